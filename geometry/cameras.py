@@ -117,3 +117,40 @@ def ray_distance_to_z_depth(distance: torch.Tensor, intrinsics: torch.Tensor) ->
     """(..., H, W) distance along each pixel's ray → z-depth; 0 stays 0."""
     _, z_per_distance = pixel_rays(intrinsics, distance.shape[-2], distance.shape[-1])
     return distance * z_per_distance
+
+
+def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor | None = None) -> torch.Tensor:
+    """OpenCV camera pose ``T_world_cam`` at ``eye`` looking at ``target``, image "up" towards ``up``.
+
+    Columns of the rotation are right ``x = normalise(f × up)``, down ``y = f × x`` and forward
+    ``z = f``. When ``f`` is parallel to ``up`` (looking straight down or up) the world +Z axis is used
+    as ``up`` instead, so the result is always a proper rotation.
+
+    Args:
+        eye, target: (..., 3). up: (3,) or (..., 3), default world +Y.
+
+    Returns:
+        (..., 4, 4) rigid poses.
+
+    Raises:
+        ValueError: where ``eye`` and ``target`` coincide.
+    """
+    if up is None:
+        up = torch.tensor([0.0, 1.0, 0.0], dtype=eye.dtype, device=eye.device)
+    offset = target - eye
+    length = torch.linalg.vector_norm(offset, dim=-1, keepdim=True)
+    if (length < 1e-9).any():
+        raise ValueError("look_at: eye and target coincide")
+    forward = offset / length
+    up = up.expand_as(forward)
+    right = torch.linalg.cross(forward, up, dim=-1)
+    parallel = torch.linalg.vector_norm(right, dim=-1, keepdim=True) < 1e-6
+    alternative = torch.linalg.cross(forward, torch.tensor([0.0, 0.0, 1.0], dtype=eye.dtype).expand_as(forward), dim=-1)
+    right = torch.where(parallel, alternative, right)
+    right = right / torch.linalg.vector_norm(right, dim=-1, keepdim=True)
+    down = torch.linalg.cross(forward, right, dim=-1)
+    pose = torch.zeros(*forward.shape[:-1], 4, 4, dtype=eye.dtype, device=eye.device)
+    pose[..., :3, :3] = torch.stack([right, down, forward], dim=-1)
+    pose[..., :3, 3] = eye
+    pose[..., 3, 3] = 1.0
+    return pose

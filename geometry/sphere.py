@@ -32,3 +32,12 @@ def ray_sphere_intersection(
     hit = crosses & (t_far > 0)
     zero = torch.zeros_like(t_near)
     return torch.where(hit, t_near, zero), torch.where(hit, t_far, zero), hit
+
+
+def sample_sphere_points(
+    n: int, radius: float = 1.0, generator: torch.Generator | None = None, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
+    """``n`` points uniform on the sphere ``|x| = radius`` (normalised Gaussians). Returns (n, 3)."""
+    points = torch.randn(n, 3, generator=generator, dtype=torch.float64)
+    points = points / torch.linalg.vector_norm(points, dim=-1, keepdim=True).clamp_min(1e-12)
+    return (radius * points).to(dtype)

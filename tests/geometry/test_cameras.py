@@ -6,6 +6,7 @@ import torch
 from geometry.cameras import (
     depth_to_points,
     intrinsics_from_fov,
+    look_at,
     pixel_grid,
     pixel_rays,
     project,
@@ -83,3 +84,21 @@ def test_world_rays_follow_the_camera_pose():
     camera_dirs, _ = pixel_rays(K, 4, 5)
     for b in range(2):
         torch.testing.assert_close(directions[b, 2, 3], pose[b, :3, :3] @ camera_dirs[2, 3])
+
+
+def test_look_at_sees_target_at_principal_point_with_up_pointing_up():
+    K = intrinsics_from_fov(60.0, 9, 9, dtype=torch.float64)
+    eye = torch.tensor([[1.0, 2.0, -3.0], [0.0, 5.0, 0.0], [0.0, -2.0, 0.0]], dtype=torch.float64)
+    target = torch.tensor([[0.2, 0.1, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]], dtype=torch.float64)
+    pose = look_at(eye, target)
+    rotation = pose[:, :3, :3]
+    torch.testing.assert_close(rotation.mT @ rotation, torch.eye(3, dtype=torch.float64).expand(3, 3, 3))
+    torch.testing.assert_close(torch.linalg.det(rotation), torch.ones(3, dtype=torch.float64))
+    world_to_cam = torch.linalg.inv(pose)
+    target_cam = (world_to_cam[:, :3, :3] @ target[..., None]).squeeze(-1) + world_to_cam[:, :3, 3]
+    torch.testing.assert_close(project(K, target_cam), K[:2, 2].expand(3, 2))
+    above = target[0] + torch.tensor([0.0, 0.3, 0.0], dtype=torch.float64)
+    above_cam = world_to_cam[0, :3, :3] @ above + world_to_cam[0, :3, 3]
+    assert project(K, above_cam)[1] < K[1, 2]  # world up is image up (smaller row)
+    with pytest.raises(ValueError, match="coincide"):
+        look_at(target, target)

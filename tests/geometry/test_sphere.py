@@ -2,7 +2,7 @@ import math
 
 import torch
 
-from geometry.sphere import ray_sphere_intersection
+from geometry.sphere import ray_sphere_intersection, sample_sphere_points
 
 
 def test_closed_form_cases():
@@ -44,3 +44,12 @@ def test_gradients_finite_on_hits_and_misses():
     assert math.isclose(origins.grad[0, 1].item(), 0.3 / math.sqrt(1 - 0.09))
     assert (origins.grad[1] == 0).all()
     assert torch.autograd.gradcheck(lambda o: ray_sphere_intersection(o, directions)[0], (origins,))
+
+
+def test_sphere_points_are_uniform():
+    points = sample_sphere_points(20000, radius=2.0, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    torch.testing.assert_close(points.norm(dim=-1), torch.full((20000,), 2.0, dtype=torch.float64))
+    assert points.mean(0).abs().max() < 0.05
+    # Archimedes: the height z/r of a uniform sphere point is uniform in [-1, 1]
+    counts = torch.histc(points[:, 2] / 2.0, bins=4, min=-1, max=1)
+    assert (counts - 5000).abs().max() < 300
