@@ -1,0 +1,23 @@
+import json
+
+from PIL import Image
+
+import cli
+
+
+def test_demo_writes_a_contact_sheet_and_the_instance_list(tmp_path):
+    sheet = cli.demo(out=tmp_path, instances=2, size=48)
+    image = Image.open(sheet)
+    assert image.format == "PNG" and image.width > 100 and image.height > 200
+    pixels = image.convert("RGB").getcolors(1 << 20)
+    assert len(pixels) > 50  # rendered content, not a blank figure
+    records = json.loads((tmp_path / "instances.json").read_text())
+    assert [r["key"].split("/")[1] for r in records] == ["chair"] * 2 + ["table"] * 2 + ["cabinet"] * 2 + ["display"] * 2
+    assert len({r["key"] for r in records}) == 8
+    assert {r["synset_id"] for r in records} == {"03001627", "04379243", "02933112", "03211117"}
+
+
+def test_main_dispatches_extra_commands(tmp_path, capsys):
+    cli.main(["demo", "--out", str(tmp_path), "--instances", "1", "--size", "32"])
+    assert "contact_sheet.png" in capsys.readouterr().out
+    assert (tmp_path / "contact_sheet.png").is_file()
