@@ -12,7 +12,8 @@ def test_demo_writes_a_contact_sheet_and_the_instance_list(tmp_path):
     pixels = image.convert("RGB").getcolors(1 << 20)
     assert len(pixels) > 50  # rendered content, not a blank figure
     records = json.loads((tmp_path / "instances.json").read_text())
-    assert [r["key"].split("/")[1] for r in records] == ["chair"] * 2 + ["table"] * 2 + ["cabinet"] * 2 + ["display"] * 2
+    categories = [r["key"].split("/")[1] for r in records]
+    assert categories == [c for c in ("chair", "table", "cabinet", "display") for _ in range(2)]
     assert len({r["key"] for r in records}) == 8
     assert {r["synset_id"] for r in records} == {"03001627", "04379243", "02933112", "03211117"}
 
