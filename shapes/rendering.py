@@ -194,11 +194,11 @@ class DepthNormalRenderer:
             )
         finally:
             scene.remove_node(camera_node)
-        face = face_ids[..., 0].astype(np.int64) | (face_ids[..., 1].astype(np.int64) << 8)
-        face |= face_ids[..., 2].astype(np.int64) << 16
-        face = np.where(face > 0, (face - 1) % len(mesh.faces), -1)
-        mask = (face >= 0) & (depth > 0)
-        normals = _camera_normals(mesh, face, mask, depth, intrinsics, cam_to_world, obj_to_world)
+        rgba = np.zeros((*face_ids.shape[:2], 4), dtype=np.uint8)
+        rgba[..., :3] = face_ids
+        triangle = rgba.view("<u4")[..., 0]  # R + 256 G + 65536 B
+        mask = (triangle > 0) & (depth > 0)
+        normals = _triangle_normal_table(mesh, cam_to_world, obj_to_world)[np.where(mask, triangle, 0)]
         return RenderedView(depth=np.where(mask, depth, 0.0).astype(np.float32), mask=mask, normals=normals)
 
 
@@ -223,18 +223,17 @@ def _check_inputs(mesh, intrinsics, cam_to_world, obj_to_world) -> None:
         raise ValueError("obj_to_world must be R·diag(s) with positive s (no shear)")
 
 
-def _camera_normals(mesh, face, mask, depth, intrinsics, cam_to_world, obj_to_world) -> np.ndarray:
-    """(H, W, 3) camera-frame unit normals of the faces seen at each pixel, facing the camera."""
-    height, width = face.shape
+def _triangle_normal_table(mesh, cam_to_world, obj_to_world) -> np.ndarray:
+    """(2F + 1, 3) float32 camera-frame normal per drawn triangle id (0 = background, then both sides).
+
+    A face is planar, so which side of it the camera sees is the same at every pixel: each face's normal
+    is oriented towards the camera once, here, instead of per pixel.
+    """
     # normals transform with the inverse transpose of the linear part: object -> world -> camera
     normal_matrix = cam_to_world[:3, :3].T @ np.linalg.inv(obj_to_world[:3, :3]).T
-    seen = np.asarray(mesh.face_normals)[face[mask]] @ normal_matrix.T
-    seen /= np.linalg.norm(seen, axis=-1, keepdims=True)
-    rows, cols = np.nonzero(mask)
-    x = (cols - intrinsics[0, 2]) / intrinsics[0, 0]
-    y = (rows - intrinsics[1, 2]) / intrinsics[1, 1]
-    rays = np.stack([x, y, np.ones_like(x)], axis=-1)
-    seen *= np.where((seen * rays).sum(-1, keepdims=True) > 0, -1.0, 1.0)
-    normals = np.zeros((height, width, 3), dtype=np.float32)
-    normals[mask] = seen
-    return normals
+    normals = np.asarray(mesh.face_normals) @ normal_matrix.T
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    world_to_cam = np.linalg.inv(cam_to_world) @ obj_to_world
+    corner = np.asarray(mesh.vertices)[mesh.faces[:, 0]] @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+    normals *= np.where((normals * corner).sum(-1, keepdims=True) > 0, -1.0, 1.0)  # face the camera at 0
+    return np.concatenate([np.zeros((1, 3)), normals, normals]).astype(np.float32)
