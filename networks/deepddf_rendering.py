@@ -1,0 +1,129 @@
+"""Depth images, inverse-distance images and normals from DeepDDF for cameras anywhere.
+
+A camera ray is mapped into the canonical object frame (``cam_to_obj``, which may carry anisotropic
+scale: directions are renormalised and distances rescaled, see ``geometry.transforms``), intersected with
+the canonical unit sphere, and DeepDDF is queried from the entry point; the camera's distance is the
+entry distance plus DeepDDF's distance from the entry point (main text, "Deep Directional Distance
+Function"). Rays that miss the sphere, or whose predicted inverse distance is below the network's
+``hit_threshold``, have no surface.
+
+Shapes: B batch, N rays, H W pixels, Z latent size. Directions are unit vectors in the OpenCV camera
+frame; depth is z-depth; distances are Euclidean along the ray (DESIGN.md conventions).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from geometry.cameras import pixel_rays
+from geometry.sphere import ray_sphere_intersection
+from geometry.transforms import transform_directions
+from networks.deepddf import DeepDDF
+
+NORMAL_OFFSET_RADIANS = 1e-3 * math.pi
+"""Angle between a ray and the neighbouring rays (right and down) used for normals."""
+
+
+@dataclass
+class RayDistances:
+    """DeepDDF along camera rays. All (B, N).
+
+    Attributes:
+        inverse: camera-frame inverse ray distance, 0 where there is no surface.
+        distance: camera-frame ray distance, 0 where there is no surface.
+        hit: where a surface is predicted in front of the camera.
+    """
+
+    inverse: torch.Tensor
+    distance: torch.Tensor
+    hit: torch.Tensor
+
+
+def query_camera_rays(model: DeepDDF, latent: torch.Tensor, cam_to_obj: torch.Tensor, directions: torch.Tensor,
+                      grid: torch.Tensor | None = None) -> RayDistances:
+    """DeepDDF's surface along rays from the camera centre.
+
+    Args:
+        latent: (B, Z). cam_to_obj: (B, 4, 4) ``T_obj_cam`` (affine, ``[[R·diag(s), p], [0, 1]]`` form).
+        directions: (B, N, 3) unit ray directions in the camera frame.
+        grid: the voxel grid of ``latent`` if already computed.
+    """
+    object_dirs, factor = transform_directions(cam_to_obj, directions)  # factor: object per camera distance
+    origins = cam_to_obj[:, None, :3, 3].expand_as(object_dirs)
+    t_near, _, on_sphere = ray_sphere_intersection(origins, object_dirs)
+    entry = origins + t_near[..., None] * object_dirs
+    inverse_from_entry = model(latent, entry, object_dirs, grid=grid)
+    denominator = 1.0 + inverse_from_entry * t_near  # > 0 iff the surface lies in front of the camera
+    hit = on_sphere & (inverse_from_entry > model.hit_threshold) & (denominator > 1e-6)
+    safe_denominator = torch.where(hit, denominator, torch.ones_like(denominator))
+    inverse = torch.where(hit, factor * inverse_from_entry / safe_denominator, torch.zeros_like(denominator))
+    safe_inverse = torch.where(hit, inverse, torch.ones_like(inverse))
+    distance = torch.where(hit, 1.0 / safe_inverse, torch.zeros_like(inverse))
+    return RayDistances(inverse=inverse, distance=distance, hit=hit)
+
+
+def neighbour_directions(directions: torch.Tensor, angle: float = NORMAL_OFFSET_RADIANS) -> tuple[torch.Tensor,
+                                                                                                  torch.Tensor]:
+    """Camera-frame directions turned by ``angle`` to the right (about the camera y axis) and down
+    (about the x axis), each (..., 3)."""
+    c, s = math.cos(angle), math.sin(angle)
+    x, y, z = directions.unbind(-1)
+    right = torch.stack([c * x + s * z, y, -s * x + c * z], dim=-1)
+    down = torch.stack([x, c * y + s * z, -s * y + c * z], dim=-1)
+    return right, down
+
+
+def normals_from_neighbours(model: DeepDDF, latent: torch.Tensor, cam_to_obj: torch.Tensor,
+                            directions: torch.Tensor, grid: torch.Tensor | None = None,
+                            centre: RayDistances | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Camera-frame unit normals ``(down − p) × (right − p)`` from DeepDDF's points on neighbouring rays.
+
+    Returns:
+        ``(normals, valid)``: (B, N, 3) facing the camera (0 where invalid) and (B, N) bool where all three
+        rays hit.
+    """
+    if grid is None and model.use_voxel_grid:
+        grid = model.voxel_grid(latent)
+    centre = centre or query_camera_rays(model, latent, cam_to_obj, directions, grid)
+    right_dirs, down_dirs = neighbour_directions(directions)
+    right = query_camera_rays(model, latent, cam_to_obj, right_dirs, grid)
+    down = query_camera_rays(model, latent, cam_to_obj, down_dirs, grid)
+    point = centre.distance[..., None] * directions
+    normals = torch.linalg.cross(down.distance[..., None] * down_dirs - point,
+                                 right.distance[..., None] * right_dirs - point, dim=-1)
+    valid = centre.hit & right.hit & down.hit
+    length = torch.linalg.vector_norm(normals, dim=-1, keepdim=True)
+    valid = valid & (length[..., 0] > 0)
+    normals = torch.where(valid[..., None], normals / torch.where(valid[..., None], length, 1.0), 0.0)
+    return normals, valid
+
+
+@dataclass
+class DepthImage:
+    """A DeepDDF rendering. depth, inverse_distance: (B, H, W) (z-depth; inverse ray distance), 0 off the
+    mask; mask: (B, H, W) bool."""
+
+    depth: torch.Tensor
+    inverse_distance: torch.Tensor
+    mask: torch.Tensor
+
+
+def render_depth(model: DeepDDF, latent: torch.Tensor, intrinsics: torch.Tensor, cam_to_obj: torch.Tensor,
+                 height: int, width: int, chunk_rays: int = 16384) -> DepthImage:
+    """Render DeepDDF depth images, one query per pixel, in chunks of ``chunk_rays`` rays per image.
+
+    Args:
+        latent: (B, Z). intrinsics: (B, 3, 3). cam_to_obj: (B, 4, 4) camera → canonical object frame.
+    """
+    directions, z_per_distance = pixel_rays(intrinsics, height, width)
+    directions = directions.reshape(latent.shape[0], -1, 3)
+    grid = model.voxel_grid(latent) if model.use_voxel_grid else None
+    parts = [query_camera_rays(model, latent, cam_to_obj, chunk, grid)
+             for chunk in directions.split(chunk_rays, dim=1)]
+    inverse = torch.cat([p.inverse for p in parts], dim=1).reshape(-1, height, width)
+    distance = torch.cat([p.distance for p in parts], dim=1).reshape(-1, height, width)
+    mask = torch.cat([p.hit for p in parts], dim=1).reshape(-1, height, width)
+    return DepthImage(depth=distance * z_per_distance, inverse_distance=inverse, mask=mask)

@@ -1,0 +1,170 @@
+import math
+
+import pytest
+import torch
+
+from geometry.cameras import intrinsics_from_fov, look_at, pixel_rays
+from geometry.sphere import ray_sphere_intersection
+from geometry.transforms import sim3_matrix
+from networks.deepddf import DeepDDF
+from networks.deepddf_rendering import (
+    NORMAL_OFFSET_RADIANS,
+    neighbour_directions,
+    normals_from_neighbours,
+    query_camera_rays,
+    render_depth,
+)
+
+TINY = dict(latent_dim=16, decoder_fc_dim=64, num_upsamplings=3, samples_per_ray=8, first_dim=26, hidden_dim=32,
+            num_layers=6, skip_layer=4)
+
+
+def linear(fan_in, fan_out):
+    return fan_in * fan_out + fan_out
+
+
+def test_default_network_matches_the_papers_description():
+    model = DeepDDF()
+    # f_d: FC 256 -> 512, then ConvTranspose3d(k=4) 512 -> 256 -> 128 -> 64 -> 32
+    decoder = linear(256, 512) + sum(c * (c // 2) * 4**3 + c // 2 for c in (512, 256, 128, 64))
+    # f_mlp: 32 samples x 32 channels = 1024 -> 250; (250 + 6) -> 512; 4 x 512 -> 512; layer 7 sees
+    # 512 + 256; 4 x 512 -> 512; 512 -> 1: twelve FC layers
+    mlp = (linear(1024, 250) + linear(256, 512) + 4 * linear(512, 512) + linear(512 + 256, 512)
+           + 4 * linear(512, 512) + linear(512, 1))
+    assert sum(p.numel() for p in model.decoder.parameters()) == decoder
+    assert sum(p.numel() for p in model.mlp.parameters()) == mlp
+    assert len(model.mlp.layers) == 12
+    latent = torch.zeros(2, 256)
+    assert model.voxel_grid(latent).shape == (2, 32, 16, 16, 16)
+    entry = torch.nn.functional.normalize(torch.randn(2, 5, 3), dim=-1)
+    assert model.ray_features(model.voxel_grid(latent), entry, -entry).shape == (2, 5, 1024)
+    torch.testing.assert_close(model.sample_distances[[0, -1]], torch.tensor([1 - math.sqrt(3) / 2,
+                                                                              1 + math.sqrt(3) / 2]))
+
+
+def test_trilinear_features_match_a_hand_interpolation():
+    torch.manual_seed(0)
+    model = DeepDDF(**TINY)
+    grid = torch.randn(1, model.decoder.channels, 8, 8, 8)
+    entry = torch.tensor([[[0.0, 0.0, -1.0]]])
+    direction = torch.tensor([[[0.1, 0.05, 1.0]]])
+    direction = direction / direction.norm()
+    features = model.ray_features(grid, entry, direction).reshape(8, -1)  # (S, C)
+    for sample, distance in enumerate(model.sample_distances):
+        point = entry[0, 0] + distance * direction[0, 0]
+        if (point.abs() > 0.5).any():
+            assert (features[sample] == 0).all()  # outside the grid's cube: zero features
+            continue
+        index = (point / 0.5 + 1) / 2 * 7  # align_corners=True: -0.5 -> 0, 0.5 -> G - 1
+        low = index.floor().long().clamp(max=6)
+        weight = index - low
+        expected = torch.zeros(grid.shape[1])
+        for dx in (0, 1):
+            for dy in (0, 1):
+                for dz in (0, 1):
+                    w = ((weight[0] if dx else 1 - weight[0]) * (weight[1] if dy else 1 - weight[1])
+                         * (weight[2] if dz else 1 - weight[2]))
+                    expected += w * grid[0, :, low[2] + dz, low[1] + dy, low[0] + dx]  # (D, H, W) = (z, y, x)
+        torch.testing.assert_close(features[sample], expected, atol=1e-5, rtol=1e-5)
+    assert (features == 0).any() and (features != 0).any()
+
+
+def camera_setup(distance):
+    K = intrinsics_from_fov(50.0, 12, 12)[None]
+    pose = look_at(torch.tensor([[0.3, 0.4, -distance]]), torch.zeros(1, 3))
+    directions, _ = pixel_rays(K, 12, 12)
+    return K, pose, directions.reshape(1, -1, 3)
+
+
+def test_depth_outside_the_sphere_is_sphere_distance_plus_entry_depth():
+    torch.manual_seed(1)
+    model = DeepDDF(**TINY, hit_threshold=0.0)
+    latent = torch.randn(1, 16)
+    _, pose, directions = camera_setup(2.5)
+    result = query_camera_rays(model, latent, pose, directions)
+    object_dirs = directions @ pose[0, :3, :3].T
+    origins = pose[:, None, :3, 3].expand_as(object_dirs)
+    t_near, _, on_sphere = ray_sphere_intersection(origins, object_dirs)
+    entry = origins + t_near[..., None] * object_dirs
+    from_entry = 1.0 / model(latent, entry, object_dirs)
+    assert on_sphere.any() and (~on_sphere).any()
+    torch.testing.assert_close(result.distance[on_sphere], (t_near + from_entry)[on_sphere])
+    assert (result.distance[~on_sphere] == 0).all() and not result.hit[~on_sphere].any()
+    # a camera moved forward along each ray to its entry point sees the same surface point
+    for ray in torch.nonzero(on_sphere[0])[:5, 0]:
+        at_entry = pose.clone()
+        at_entry[0, :3, 3] = entry[0, ray]
+        moved = query_camera_rays(model, latent, at_entry, directions[:, ray:ray + 1])
+        torch.testing.assert_close(moved.distance[0, 0] + t_near[0, ray], result.distance[0, ray])
+
+
+def test_scaling_the_object_scales_the_distances():
+    torch.manual_seed(2)
+    model = DeepDDF(**TINY, hit_threshold=0.0)
+    latent = torch.randn(1, 16)
+    _, pose, directions = camera_setup(2.0)
+    # world = camera frame here; object pose in the world: x_world = 2 x_obj (uniform scale 2)
+    obj_to_world = sim3_matrix(torch.eye(3)[None], torch.full((1, 3), 2.0), torch.zeros(1, 3))
+    scaled_pose = pose.clone()
+    scaled_pose[:, :3, 3] *= 2.0  # camera twice as far in the world: same view of the doubled object
+    cam_to_obj = torch.linalg.inv(obj_to_world) @ scaled_pose
+    plain = query_camera_rays(model, latent, pose, directions)
+    scaled = query_camera_rays(model, latent, cam_to_obj, directions)
+    torch.testing.assert_close(scaled.distance, 2.0 * plain.distance)
+    torch.testing.assert_close(scaled.inverse, plain.inverse / 2.0)
+
+
+def test_render_depth_is_z_depth_and_chunking_does_not_change_it():
+    torch.manual_seed(3)
+    model = DeepDDF(**TINY)
+    latent = torch.randn(2, 16)
+    K, pose, directions = camera_setup(1.5)
+    K, pose = K.expand(2, 3, 3), pose.expand(2, 4, 4)
+    whole = render_depth(model, latent, K, pose, 12, 12)
+    chunked = render_depth(model, latent, K, pose, 12, 12, chunk_rays=7)
+    torch.testing.assert_close(whole.depth, chunked.depth)
+    rays = query_camera_rays(model, latent, pose, directions.expand(2, -1, -1))
+    torch.testing.assert_close(whole.depth.reshape(2, -1), rays.distance * directions[..., 2])
+    assert torch.equal(whole.mask, whole.depth > 0)
+
+
+def test_neighbour_directions_turn_right_and_down_by_the_offset():
+    directions = torch.randn(50, 3, dtype=torch.float64) * 0.2 + torch.tensor([0, 0, 1.0], dtype=torch.float64)
+    directions = torch.nn.functional.normalize(directions, dim=-1)
+    right, down = neighbour_directions(directions)
+    for turned in (right, down):
+        torch.testing.assert_close(turned.norm(dim=-1), torch.ones(50, dtype=torch.float64))
+        angle = torch.acos((turned * directions).sum(-1).clamp(max=1.0))
+        # a rotation by ε about the camera y (x) axis turns a ray by ε times the sine of its angle to that axis
+        assert angle.max() <= NORMAL_OFFSET_RADIANS * (1 + 1e-9) and angle.min() > 0.8 * NORMAL_OFFSET_RADIANS
+    assert (right[:, 0] > directions[:, 0]).all() and (down[:, 1] > directions[:, 1]).all()
+
+
+class PlaneDDF(DeepDDF):
+    """A stand-in with a closed form: the plane z_obj = 0.2, whatever the latent (for normals)."""
+
+    def forward(self, latent, entry, direction, grid=None):
+        t = (0.2 - entry[..., 2]) / direction[..., 2]
+        return torch.where(t > 0, 1.0 / t, torch.zeros_like(t))
+
+
+def test_normals_from_neighbours_recover_a_plane():
+    model = PlaneDDF(**TINY, use_voxel_grid=False, hit_threshold=0.0)
+    _, pose, directions = camera_setup(1.2)
+    normals, valid = normals_from_neighbours(model, torch.zeros(1, 16), pose, directions)
+    assert valid.sum() > 50
+    expected = pose[0, :3, :3].T @ torch.tensor([0.0, 0.0, -1.0])  # the plane's normal facing a camera at z < 0
+    angle = torch.rad2deg(torch.acos((normals[valid] @ expected).clamp(max=1.0)))
+    assert angle.max() < 0.5
+    assert (normals[~valid] == 0).all()
+
+
+def test_ablation_without_voxel_grid_builds_no_decoder():
+    model = DeepDDF(**TINY, use_voxel_grid=False)
+    assert model.decoder is None and not any(n.startswith("decoder") for n, _ in model.named_parameters())
+    entry = torch.nn.functional.normalize(torch.randn(3, 4, 3), dim=-1)
+    assert model(torch.randn(3, 16), entry, -entry).shape == (3, 4)
+    with pytest.raises(RuntimeError, match="use_voxel_grid"):
+        model.voxel_grid(torch.zeros(1, 16))
+    with pytest.raises(ValueError, match="skip_layer"):
+        DeepDDF(num_layers=6, skip_layer=7)
