@@ -13,6 +13,7 @@ voxel grid spans ``[-0.5, 0.5]³``; tensor layout ``(B, C, D, H, W)`` with D ↔
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -91,14 +92,12 @@ class RayMLP(nn.Module):
         return F.softplus(x.squeeze(-1))
 
 
-class DeepDDF(nn.Module):
-    """The full DeepDDF: ``(z, entry point, direction) → inverse distance from the entry point``.
+@dataclass
+class DeepDDFConfig:
+    """DeepDDF's sizes and switches. Defaults are the paper's (supplement A.1 plus the authors' public code,
+    see DESIGN.md); :data:`TINY_DEEPDDF` is a CPU-sized variant for tests and quick runs.
 
-    Defaults are the paper's (supplement A.1 plus the authors' public code, see DESIGN.md). Rays start on
-    the canonical unit sphere; the ``samples_per_ray`` points lie evenly at distances
-    ``[1 − √3/2, 1 + √3/2]`` from the entry point, which brackets the unit cube for any entry point.
-
-    Args:
+    Attributes:
         latent_dim: Z (256).
         decoder_fc_dim: features after f_d's FC layer (512).
         num_upsamplings: f_d's transposed convolutions (4 → a 16³ grid of 512/16 = 32 channels).
@@ -113,21 +112,47 @@ class DeepDDF(nn.Module):
         negative_slope: leaky ReLU slope.
     """
 
-    def __init__(self, latent_dim: int = 256, decoder_fc_dim: int = 512, num_upsamplings: int = 4,
-                 samples_per_ray: int = 32, first_dim: int = 250, hidden_dim: int = 512, num_layers: int = 12,
-                 skip_layer: int = 7, use_voxel_grid: bool = True, hit_threshold: float = 0.25,
-                 negative_slope: float = 0.01):
+    latent_dim: int = 256
+    decoder_fc_dim: int = 512
+    num_upsamplings: int = 4
+    samples_per_ray: int = 32
+    first_dim: int = 250
+    hidden_dim: int = 512
+    num_layers: int = 12
+    skip_layer: int = 7
+    use_voxel_grid: bool = True
+    hit_threshold: float = 0.25
+    negative_slope: float = 0.01
+
+
+TINY_DEEPDDF = DeepDDFConfig(latent_dim=64, decoder_fc_dim=128, num_upsamplings=3, samples_per_ray=16,
+                             first_dim=58, hidden_dim=128, num_layers=6, skip_layer=4)
+"""CPU-sized DeepDDF: 8³ × 16 grid, 16 samples per ray, six 128-wide layers."""
+
+
+class DeepDDF(nn.Module):
+    """The full DeepDDF: ``(z, entry point, direction) → inverse distance from the entry point``.
+
+    Rays start on the canonical unit sphere; the ``samples_per_ray`` points lie evenly at distances
+    ``[1 − √3/2, 1 + √3/2]`` from the entry point, which brackets the unit cube for any entry point.
+
+    Args:
+        config: sizes and switches (:class:`DeepDDFConfig`; the paper's network by default).
+    """
+
+    def __init__(self, config: DeepDDFConfig | None = None):
         super().__init__()
-        self.latent_dim, self.use_voxel_grid, self.hit_threshold = latent_dim, use_voxel_grid, hit_threshold
-        if use_voxel_grid:
-            self.decoder = ObjectInstanceDecoder(latent_dim, decoder_fc_dim, num_upsamplings, negative_slope)
-            input_dim = samples_per_ray * self.decoder.channels
+        c = self.config = config or DeepDDFConfig()
+        self.latent_dim, self.use_voxel_grid, self.hit_threshold = c.latent_dim, c.use_voxel_grid, c.hit_threshold
+        if c.use_voxel_grid:
+            self.decoder = ObjectInstanceDecoder(c.latent_dim, c.decoder_fc_dim, c.num_upsamplings, c.negative_slope)
+            input_dim = c.samples_per_ray * self.decoder.channels
         else:
             self.decoder = None
-            input_dim = latent_dim + 6
-        self.mlp = RayMLP(input_dim, first_dim, hidden_dim, num_layers, skip_layer, negative_slope)
+            input_dim = c.latent_dim + 6
+        self.mlp = RayMLP(input_dim, c.first_dim, c.hidden_dim, c.num_layers, c.skip_layer, c.negative_slope)
         near, far = 1.0 - math.sqrt(3.0) / 2.0, 1.0 + math.sqrt(3.0) / 2.0
-        self.register_buffer("sample_distances", torch.linspace(near, far, samples_per_ray), persistent=False)
+        self.register_buffer("sample_distances", torch.linspace(near, far, c.samples_per_ray), persistent=False)
 
     def voxel_grid(self, latent: torch.Tensor) -> torch.Tensor:
         """(B, Z) → (B, C, G, G, G) features over [-0.5, 0.5]³."""

@@ -1,4 +1,5 @@
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -6,7 +7,7 @@ import torch
 from geometry.cameras import intrinsics_from_fov, look_at, pixel_rays
 from geometry.sphere import ray_sphere_intersection
 from geometry.transforms import sim3_matrix
-from networks.deepddf import DeepDDF
+from networks.deepddf import DeepDDF, DeepDDFConfig
 from networks.deepddf_rendering import (
     NORMAL_OFFSET_RADIANS,
     neighbour_directions,
@@ -15,8 +16,8 @@ from networks.deepddf_rendering import (
     render_depth,
 )
 
-TINY = dict(latent_dim=16, decoder_fc_dim=64, num_upsamplings=3, samples_per_ray=8, first_dim=26, hidden_dim=32,
-            num_layers=6, skip_layer=4)
+TINY = DeepDDFConfig(latent_dim=16, decoder_fc_dim=64, num_upsamplings=3, samples_per_ray=8, first_dim=26,
+                     hidden_dim=32, num_layers=6, skip_layer=4)
 
 
 def linear(fan_in, fan_out):
@@ -44,7 +45,7 @@ def test_default_network_matches_the_papers_description():
 
 def test_trilinear_features_match_a_hand_interpolation():
     torch.manual_seed(0)
-    model = DeepDDF(**TINY)
+    model = DeepDDF(TINY)
     grid = torch.randn(1, model.decoder.channels, 8, 8, 8)
     entry = torch.tensor([[[0.0, 0.0, -1.0]]])
     direction = torch.tensor([[[0.1, 0.05, 1.0]]])
@@ -78,7 +79,7 @@ def camera_setup(distance):
 
 def test_depth_outside_the_sphere_is_sphere_distance_plus_entry_depth():
     torch.manual_seed(1)
-    model = DeepDDF(**TINY, hit_threshold=0.0)
+    model = DeepDDF(replace(TINY, hit_threshold=0.0))
     latent = torch.randn(1, 16)
     _, pose, directions = camera_setup(2.5)
     result = query_camera_rays(model, latent, pose, directions)
@@ -100,7 +101,7 @@ def test_depth_outside_the_sphere_is_sphere_distance_plus_entry_depth():
 
 def test_scaling_the_object_scales_the_distances():
     torch.manual_seed(2)
-    model = DeepDDF(**TINY, hit_threshold=0.0)
+    model = DeepDDF(replace(TINY, hit_threshold=0.0))
     latent = torch.randn(1, 16)
     _, pose, directions = camera_setup(2.0)
     # world = camera frame here; object pose in the world: x_world = 2 x_obj (uniform scale 2)
@@ -116,7 +117,7 @@ def test_scaling_the_object_scales_the_distances():
 
 def test_render_depth_is_z_depth_and_chunking_does_not_change_it():
     torch.manual_seed(3)
-    model = DeepDDF(**TINY)
+    model = DeepDDF(TINY)
     latent = torch.randn(2, 16)
     K, pose, directions = camera_setup(1.5)
     K, pose = K.expand(2, 3, 3), pose.expand(2, 4, 4)
@@ -149,7 +150,7 @@ class PlaneDDF(DeepDDF):
 
 
 def test_normals_from_neighbours_recover_a_plane():
-    model = PlaneDDF(**TINY, use_voxel_grid=False, hit_threshold=0.0)
+    model = PlaneDDF(replace(TINY, use_voxel_grid=False, hit_threshold=0.0))
     _, pose, directions = camera_setup(1.2)
     normals, valid = normals_from_neighbours(model, torch.zeros(1, 16), pose, directions)
     assert valid.sum() > 50
@@ -160,11 +161,11 @@ def test_normals_from_neighbours_recover_a_plane():
 
 
 def test_ablation_without_voxel_grid_builds_no_decoder():
-    model = DeepDDF(**TINY, use_voxel_grid=False)
+    model = DeepDDF(replace(TINY, use_voxel_grid=False))
     assert model.decoder is None and not any(n.startswith("decoder") for n, _ in model.named_parameters())
     entry = torch.nn.functional.normalize(torch.randn(3, 4, 3), dim=-1)
     assert model(torch.randn(3, 16), entry, -entry).shape == (3, 4)
     with pytest.raises(RuntimeError, match="use_voxel_grid"):
         model.voxel_grid(torch.zeros(1, 16))
     with pytest.raises(ValueError, match="skip_layer"):
-        DeepDDF(num_layers=6, skip_layer=7)
+        DeepDDF(DeepDDFConfig(num_layers=6, skip_layer=7))
