@@ -48,6 +48,24 @@ def demo(out: Path = Path("outputs/demo"), instances: int = 6, size: int = 160, 
 EXTRA_COMMANDS = {"demo": demo}
 
 
+def _cli_class():
+    from lightning.pytorch.cli import LightningCLI
+
+    class _TransPoserCLI(LightningCLI):
+        """LightningCLI whose loggers write under ``trainer.default_root_dir`` unless told otherwise."""
+
+        def before_instantiate_classes(self) -> None:
+            config = self.config[self.subcommand] if self.subcommand else self.config
+            trainer = config["trainer"]
+            loggers = trainer.get("logger")
+            for logger in loggers if isinstance(loggers, list) else [loggers]:
+                init_args = getattr(logger, "init_args", None)
+                if init_args is not None and "save_dir" in init_args and init_args["save_dir"] in (None, "."):
+                    init_args["save_dir"] = trainer["default_root_dir"] or "."
+
+    return _TransPoserCLI
+
+
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] in EXTRA_COMMANDS:
@@ -55,9 +73,7 @@ def main(argv: list[str] | None = None) -> None:
 
         CLI(EXTRA_COMMANDS[argv[0]], args=argv[1:])
         return
-    from lightning.pytorch.cli import LightningCLI
-
-    LightningCLI(
+    _cli_class()(
         subclass_mode_model=True,
         subclass_mode_data=True,
         args=argv,

@@ -92,7 +92,7 @@ class RayMLP(nn.Module):
         return F.softplus(x.squeeze(-1))
 
 
-@dataclass
+@dataclass(frozen=True)
 class DeepDDFConfig:
     """DeepDDF's sizes and switches. Defaults are the paper's (supplement A.1 plus the authors' public code,
     see DESIGN.md); :data:`TINY_DEEPDDF` is a CPU-sized variant for tests and quick runs.
@@ -124,6 +124,12 @@ class DeepDDFConfig:
     hit_threshold: float = 0.25
     negative_slope: float = 0.01
 
+
+# checkpoints store the config in their hyper-parameters; allow it under torch.load(weights_only=True)
+torch.serialization.add_safe_globals([DeepDDFConfig])
+
+PAPER_DEEPDDF = DeepDDFConfig()
+"""The paper's network (supplement A.1)."""
 
 TINY_DEEPDDF = DeepDDFConfig(latent_dim=64, decoder_fc_dim=128, num_upsamplings=3, samples_per_ray=16,
                              first_dim=58, hidden_dim=128, num_layers=6, skip_layer=4)

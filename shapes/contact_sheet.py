@@ -27,25 +27,29 @@ def render_showcase(mesh: trimesh.Trimesh, size: int, distance: float = 1.8, fov
     return DepthNormalRenderer(size, size).render(mesh, intrinsics, pose)
 
 
-def depth_to_rgb(view: RenderedView) -> np.ndarray:
-    """(H, W, 3) float image: depth through viridis, near = bright, background white."""
+def depth_to_rgb(depth: np.ndarray, mask: np.ndarray, value_range: tuple[float, float] | None = None) -> np.ndarray:
+    """(H, W) depth → (H, W, 3) float image through viridis, near = bright, off-mask white.
+
+    ``value_range`` fixes the (near, far) of the colour scale, e.g. to compare two images; by default the
+    masked depth's own range.
+    """
     from matplotlib import colormaps
 
-    rgb = np.ones((*view.depth.shape, 3))
-    if view.mask.any():
-        depth = view.depth[view.mask]
-        span = max(float(depth.max() - depth.min()), 1e-9)
-        rgb[view.mask] = colormaps["viridis"](1.0 - (depth - depth.min()) / span)[:, :3]
+    rgb = np.ones((*depth.shape, 3))
+    if mask.any():
+        values = depth[mask]
+        near, far = value_range or (float(values.min()), float(values.max()))
+        rgb[mask] = colormaps["viridis"](1.0 - np.clip((values - near) / max(far - near, 1e-9), 0, 1))[:, :3]
     return rgb
 
 
-def normals_to_rgb(view: RenderedView) -> np.ndarray:
-    """(H, W, 3) float image of camera-frame normals in the usual normal-map colours, background white.
+def normals_to_rgb(normals: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(H, W, 3) camera-frame normals → (H, W, 3) float image in normal-map colours, off-mask white.
 
     Red = right, green = up, blue = towards the viewer (OpenCV y and z flipped to OpenGL's).
     """
-    rgb = np.ones((*view.depth.shape, 3))
-    rgb[view.mask] = (view.normals[view.mask] * np.array([1.0, -1.0, -1.0]) + 1.0) / 2.0
+    rgb = np.ones((*mask.shape, 3))
+    rgb[mask] = np.clip((normals[mask] * np.array([1.0, -1.0, -1.0]) + 1.0) / 2.0, 0, 1)
     return rgb
 
 
@@ -60,12 +64,14 @@ def write_contact_sheet(rows: list[tuple[str, list[RenderedView]]], path: Path) 
     figure, axes = plt.subplots(2 * len(rows), columns, figsize=(1.6 * columns, 1.6 * 2 * len(rows)), squeeze=False)
     for row, (label, views) in enumerate(rows):
         for column in range(columns):
-            for line, to_rgb in enumerate((depth_to_rgb, normals_to_rgb)):
+            for line in range(2):
                 axis = axes[2 * row + line, column]
                 axis.set_xticks([])
                 axis.set_yticks([])
                 if column < len(views):
-                    axis.imshow(to_rgb(views[column]))
+                    view = views[column]
+                    axis.imshow(depth_to_rgb(view.depth, view.mask) if line == 0 else
+                                normals_to_rgb(view.normals, view.mask))
                 if column == 0:
                     axis.set_ylabel(f"{label}\n{('depth', 'normals')[line]}", fontsize=8)
     figure.tight_layout()

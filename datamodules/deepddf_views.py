@@ -1,0 +1,119 @@
+"""DeepDDF's data: rendered views of a category's instances (supplement A.2).
+
+- **train**: ``views_per_instance`` (200) views per training instance from viewpoints on the canonical
+  unit sphere, 60° field of view; each epoch draws **one random view per instance** (the supplement),
+  in batches of ``batch_size`` (≈15) instances.
+- **val**: ``val_views_per_instance`` fixed views of the *training* instances from other viewpoints
+  (an auto-decoder has latents for training instances only): novel-view inverse-depth error.
+- **test**: one fixed view per *test* instance at ``test_image_size`` (256² in the paper's Table 2), for
+  shape inference from a single depth image (supplement A.4).
+
+Instances come from the embedded procedural generator by default, or from a ShapeNetCore v2 folder
+(``shapenet_root``). Views are rendered on the fly: at 128² the renderer makes ~300 images/s on one core,
+far faster than a training step consumes them (docs/benchmarks.md), so nothing is cached on disk.
+Worker processes are started with ``spawn`` (EGL contexts do not survive ``fork``, docs/rendering.md).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from lightning.pytorch import LightningDataModule
+from torch.utils.data import DataLoader, Sampler
+
+from datamodules.rendered_views import RenderedViewsDataset
+from shapes.furniture import SYNSET_IDS
+from shapes.sources import ProceduralSource, ShapeNetSource
+
+
+class OneViewPerInstanceSampler(Sampler[int]):
+    """Each epoch: every instance once, in random order, with one random view of it.
+
+    Deterministic in ``(seed, epoch)``; Lightning calls :meth:`set_epoch` before every epoch.
+    """
+
+    def __init__(self, num_instances: int, views_per_instance: int, seed: int = 0):
+        self.num_instances, self.views_per_instance, self.seed, self.epoch = (
+            num_instances, views_per_instance, seed, 0)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.num_instances
+
+    def __iter__(self):
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.epoch]))
+        order = rng.permutation(self.num_instances)
+        views = rng.integers(0, self.views_per_instance, self.num_instances)
+        return iter((order * self.views_per_instance + views).tolist())
+
+
+class DeepDDFDataModule(LightningDataModule):
+    """Rendered views of one category for DeepDDF's auto-decoder training.
+
+    Args:
+        category: ``chair``, ``table``, ``cabinet`` or ``display``.
+        shapenet_root: a ShapeNetCore v2 folder; None uses the embedded procedural dataset.
+        num_procedural: procedural instances generated before the train/val/test split.
+        seed: dataset and viewpoint seed.
+        views_per_instance: training views per instance (200).
+        image_size: training image size (512 in the paper). fov_degrees: 60.
+        val_views_per_instance: fixed validation views per training instance.
+        test_image_size: image size of the test views (256).
+        batch_size: instances per batch (15). num_workers: rendering worker processes (spawned).
+    """
+
+    def __init__(self, category: str = "chair", shapenet_root: Path | None = None, num_procedural: int = 1000,
+                 seed: int = 0, views_per_instance: int = 200, image_size: int = 512, fov_degrees: float = 60.0,
+                 val_views_per_instance: int = 2, test_image_size: int = 256, batch_size: int = 15,
+                 num_workers: int = 0):
+        super().__init__()
+        if category not in SYNSET_IDS:
+            raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
+        self.save_hyperparameters()
+        self.train_views = self.val_views = self.test_views = None
+
+    def _source(self, split: str):
+        h = self.hparams
+        if h.shapenet_root is None:
+            return ProceduralSource(h.category, h.num_procedural, seed=h.seed, split=split)
+        return ShapeNetSource(h.shapenet_root, SYNSET_IDS[h.category], split=split)
+
+    def setup(self, stage: str | None = None) -> None:
+        h = self.hparams
+        if self.train_views is None:
+            train = self._source("train")
+            if len(train) == 0:
+                raise ValueError(f"no training instances for {h.category!r} (shapenet_root={h.shapenet_root})")
+            self.train_views = RenderedViewsDataset(train, h.views_per_instance, h.image_size, h.image_size,
+                                                    h.fov_degrees, seed=h.seed)
+            # other viewpoints of the same instances: a different viewpoint seed
+            self.val_views = RenderedViewsDataset(train, h.val_views_per_instance, h.image_size, h.image_size,
+                                                  h.fov_degrees, seed=h.seed + 1)
+        if stage in ("test", "predict", None) and self.test_views is None:
+            self.test_views = RenderedViewsDataset(self._source("test"), 1, h.test_image_size, h.test_image_size,
+                                                   h.fov_degrees, seed=h.seed + 2)
+
+    @property
+    def num_train_instances(self) -> int:
+        self.setup("fit")
+        return len(self.train_views.source)
+
+    def _loader(self, dataset, **kwargs) -> DataLoader:
+        workers = self.hparams.num_workers
+        return DataLoader(dataset, batch_size=self.hparams.batch_size, num_workers=workers,
+                          multiprocessing_context="spawn" if workers else None,
+                          persistent_workers=workers > 0, **kwargs)
+
+    def train_dataloader(self) -> DataLoader:
+        sampler = OneViewPerInstanceSampler(len(self.train_views.source), self.hparams.views_per_instance,
+                                            self.hparams.seed)
+        return self._loader(self.train_views, sampler=sampler)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(self.val_views)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader(self.test_views)

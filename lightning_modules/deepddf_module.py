@@ -1,0 +1,205 @@
+"""DeepDDF's auto-decoder training, validation and shape-inference test (main text + supplement A).
+
+- **fit**: one latent per training instance in an ``nn.Embedding`` (``max_norm=1``, initialised
+  N(0, 1/√Z) as DeepSDF does), optimised jointly with the network by Adam (1e-4 network, 5e-4 latents)
+  on importance-sampled rays of one random view per instance per epoch. The latent regulariser ramps in
+  as ``min(1, epoch / latent_ramp_epochs)`` (DeepSDF's schedule).
+- **validate**: full inverse-distance images of held-out views of the training instances, rendered with
+  their learned latents and, as the baseline, with the mean latent ("mean shape"): both mean absolute
+  inverse-distance errors are logged, with predicted vs ground-truth depth and normal images and the
+  latent PCA plot.
+- **test**: shape inference on the test instances from one view (supplement A.4), a point cloud fused from
+  6 DeepDDF views, and its Chamfer distance to points sampled on the true mesh (the paper's Table 2), per
+  instance and as a mean, in ``summary/test_chamfer.json``; reconstructions as PLY files.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+
+import numpy as np
+import torch
+from lightning.pytorch import LightningModule
+from torch import nn
+from torchmetrics import CatMetric, MeanMetric
+
+from geometry.cameras import pixel_rays
+from lightning_modules.deepddf_losses import deepddf_loss, inverse_ray_distance, sample_view_rays
+from lightning_modules.run_outputs import log_images, log_latent_pca, summary_dir, write_json
+from lightning_modules.shape_inference import fuse_point_cloud, infer_latent, sample_surface, write_ply
+from metrics.chamfer import ChamferDistance
+from networks.deepddf import PAPER_DEEPDDF, DeepDDF, DeepDDFConfig
+from networks.deepddf_rendering import normals_from_neighbours, query_camera_rays, render_depth
+from shapes.contact_sheet import depth_to_rgb, normals_to_rgb
+
+
+class DeepDDFModule(LightningModule):
+    """Auto-decoder training of :class:`networks.deepddf.DeepDDF` on rendered views.
+
+    Args:
+        network: the network's sizes (:class:`DeepDDFConfig`; the paper's by default, ``TINY_DEEPDDF``-like
+            values in ``configs/deepddf_tiny.yaml``). ``network.use_voxel_grid: false`` is the ablation.
+        num_instances: latent codes; None takes the datamodule's ``num_train_instances`` at setup (the
+            checkpoint records it).
+        lr_network, lr_latents: Adam learning rates (1e-4, 5e-4).
+        lambda_normal, lambda_latent: loss weights (1e-2, 1e-4). latent_ramp_epochs: regulariser ramp (1000).
+        rays_per_view: rays drawn per view and step. inside_probability, outside_probability: importance
+            weights inside the dilated mask and outside it (0.2, 2e-3). mask_dilation: pixels.
+        use_normal_loss: False drops the normal term (and its two extra ray queries per ray).
+        logged_views: validation views shown as images.
+        inference_steps, inference_lr, inference_lambda_depth, inference_lambda_latent: test-time latent
+            inference (200, 1e-3, 10, 1). fusion_views_size: image size of the 6 fusion views.
+        chamfer_points: points sampled on the true mesh. export_ply: reconstructions written as PLY.
+    """
+
+    def __init__(self, network: DeepDDFConfig = PAPER_DEEPDDF, num_instances: int | None = None,
+                 lr_network: float = 1e-4, lr_latents: float = 5e-4, lambda_normal: float = 1e-2,
+                 lambda_latent: float = 1e-4, latent_ramp_epochs: int = 1000, rays_per_view: int = 8192,
+                 inside_probability: float = 0.2, outside_probability: float = 2e-3, mask_dilation: int = 2,
+                 use_normal_loss: bool = True, logged_views: int = 4, inference_steps: int = 200,
+                 inference_lr: float = 1e-3, inference_lambda_depth: float = 10.0,
+                 inference_lambda_latent: float = 1.0, fusion_views_size: int = 128, chamfer_points: int = 30000,
+                 export_ply: int = 8):
+        super().__init__()
+        self.save_hyperparameters()
+        self.network = DeepDDF(network)
+        self.latents: nn.Embedding | None = None
+        if num_instances is not None:
+            self._make_latents(num_instances)
+        self.val_error = MeanMetric()
+        self.val_error_mean_shape = MeanMetric()
+        self.test_chamfer = ChamferDistance(reduction="none")
+        self.test_instances = CatMetric()
+
+    def _make_latents(self, count: int) -> None:
+        latent_dim = self.network.config.latent_dim
+        self.latents = nn.Embedding(count, latent_dim, max_norm=1.0)
+        nn.init.normal_(self.latents.weight, 0.0, 1.0 / math.sqrt(latent_dim))
+        self.hparams.num_instances = count
+
+    def setup(self, stage: str) -> None:
+        if self.latents is None:
+            datamodule = self.trainer.datamodule
+            if datamodule is None or not hasattr(datamodule, "num_train_instances"):
+                raise ValueError("DeepDDFModule needs num_instances or a datamodule with num_train_instances")
+            self._make_latents(datamodule.num_train_instances)
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        if self.latents is None:
+            self._make_latents(checkpoint["state_dict"]["latents.weight"].shape[0])
+
+    def configure_optimizers(self):
+        return torch.optim.Adam([
+            {"params": self.network.parameters(), "lr": self.hparams.lr_network},
+            {"params": self.latents.parameters(), "lr": self.hparams.lr_latents},
+        ])
+
+    def mean_latent(self) -> torch.Tensor:
+        """(Z,) mean of the training latents: the "mean shape" and TransPoser's initial shape."""
+        return self.latents.weight.detach().mean(0)
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        h = self.hparams
+        rays = sample_view_rays(batch, h.rays_per_view, h.inside_probability, h.outside_probability, h.mask_dilation)
+        latent = self.latents(batch["instance"])
+        grid = self.network.voxel_grid(latent) if self.network.use_voxel_grid else None
+        predicted = query_camera_rays(self.network, latent, batch["cam_to_world"], rays.directions, grid)
+        if h.use_normal_loss:
+            normals, valid = normals_from_neighbours(self.network, latent, batch["cam_to_world"], rays.directions,
+                                                     grid, centre=predicted)
+        else:
+            normals, valid = torch.zeros_like(rays.target_normals), torch.zeros_like(rays.inside)
+        ramp = min(1.0, self.current_epoch / max(h.latent_ramp_epochs, 1))
+        terms = deepddf_loss(predicted.inverse, rays, normals, valid, latent,
+                             h.lambda_normal if h.use_normal_loss else 0.0, h.lambda_latent * ramp)
+        self.log_dict({f"train/{name}": value for name, value in terms.items()}, prog_bar=False,
+                      batch_size=latent.shape[0])
+        self.log("train/loss_total", terms["loss"], prog_bar=True, batch_size=latent.shape[0])
+        return terms["loss"]
+
+    def _render(self, latent: torch.Tensor, batch: dict[str, torch.Tensor]):
+        height, width = batch["depth"].shape[-2:]
+        return render_depth(self.network, latent, batch["intrinsics"], batch["cam_to_world"], height, width)
+
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        target = inverse_ray_distance(batch["depth"], batch["mask"], batch["intrinsics"])
+        predicted = self._render(self.latents(batch["instance"]), batch)
+        mean_shape = self._render(self.mean_latent().expand(len(target), -1), batch)
+        self.val_error.update((predicted.inverse_distance - target).abs().mean((-1, -2)))
+        self.val_error_mean_shape.update((mean_shape.inverse_distance - target).abs().mean((-1, -2)))
+        if batch_idx == 0:
+            self._log_views(batch, predicted)
+
+    def _log_views(self, batch: dict[str, torch.Tensor], predicted) -> None:
+        count = min(self.hparams.logged_views, len(batch["depth"]))
+        latent = self.latents(batch["instance"][:count])
+        directions = _pixel_directions(batch, count)
+        with torch.no_grad():
+            normals, valid = normals_from_neighbours(self.network, latent, batch["cam_to_world"][:count], directions)
+        images, captions = [], []
+        for i in range(count):
+            truth_depth, truth_mask = batch["depth"][i].cpu().numpy(), batch["mask"][i].cpu().numpy()
+            depth, mask = predicted.depth[i].cpu().numpy(), predicted.mask[i].cpu().numpy()
+            near_far = (float(truth_depth[truth_mask].min()), float(truth_depth[truth_mask].max())) \
+                if truth_mask.any() else None
+            shape = truth_mask.shape
+            row_depth = np.concatenate([depth_to_rgb(truth_depth, truth_mask, near_far),
+                                        depth_to_rgb(depth, mask, near_far)], axis=1)
+            row_normals = np.concatenate([
+                normals_to_rgb(batch["normals"][i].cpu().numpy(), truth_mask),
+                normals_to_rgb(normals[i].reshape(*shape, 3).cpu().numpy(), valid[i].reshape(shape).cpu().numpy()),
+            ], axis=1)
+            images.append(np.concatenate([row_depth, row_normals], axis=0))
+            captions.append(f"instance {int(batch['instance'][i])}: truth | DeepDDF (depth above, normals below)")
+        log_images(self, "val/views", images, captions)
+
+    def on_validation_epoch_end(self) -> None:
+        error, baseline = self.val_error.compute(), self.val_error_mean_shape.compute()
+        self.log_dict({"val/inverse_depth_l1": error, "val/inverse_depth_l1_mean_shape": baseline}, prog_bar=True)
+        self.val_error.reset()
+        self.val_error_mean_shape.reset()
+        log_latent_pca(self, self.latents.weight)
+
+    def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        h = self.hparams
+        start = self.mean_latent().expand(len(batch["depth"]), -1)
+        views = {key: batch[key][:, None] for key in ("depth", "mask", "intrinsics", "cam_to_world")}
+        latent = infer_latent(self.network, start, views["depth"], views["mask"], views["intrinsics"],
+                              views["cam_to_world"], h.inference_steps, h.inference_lr, h.inference_lambda_depth,
+                              h.inference_lambda_latent)
+        clouds = fuse_point_cloud(self.network, latent, h.fusion_views_size)
+        source = self.trainer.datamodule.test_views.source
+        truth = [sample_surface(source.mesh(int(i)), h.chamfer_points, seed=int(i)).to(latent)
+                 for i in batch["instance"]]
+        empty = [c.shape[0] == 0 for c in clouds]
+        if any(empty):
+            raise ValueError(f"DeepDDF predicts no surface for test instances {batch['instance'][empty].tolist()}: "
+                             "the model is untrained or the hit threshold too high")
+        self.test_chamfer.update(clouds, truth)
+        self.test_instances.update(batch["instance"].float())
+        for cloud, instance in zip(clouds, batch["instance"].tolist(), strict=True):
+            if instance < h.export_ply and self.trainer.is_global_zero:
+                write_ply(cloud, summary_dir(self) / "reconstructions" / f"test_{instance:04d}.ply")
+
+    def on_test_epoch_end(self) -> None:
+        chamfer = self.test_chamfer.compute()
+        instances = self.test_instances.compute().long()
+        self.log("test/chamfer", chamfer.mean())
+        source = self.trainer.datamodule.test_views.source
+        per_instance = {source.keys[i]: float(c) for i, c in zip(instances.tolist(), chamfer.tolist(), strict=True)}
+        write_json(self, "test_chamfer.json", {
+            "metric": "squared Chamfer distance, normalised by the true bbox diagonal (the paper's Table 2, x1e-3)",
+            "mean": float(chamfer.mean()),
+            "per_instance": per_instance,
+            "network": asdict(self.network.config),
+        })
+        self.test_chamfer.reset()
+        self.test_instances.reset()
+
+
+def _pixel_directions(batch: dict[str, torch.Tensor], count: int) -> torch.Tensor:
+    """(count, H·W, 3) camera-frame pixel ray directions of the batch's first ``count`` views."""
+    height, width = batch["depth"].shape[-2:]
+    directions, _ = pixel_rays(batch["intrinsics"][:count], height, width)
+    return directions.reshape(count, -1, 3)

@@ -1,0 +1,78 @@
+"""What a run shows a person: images and plots to the logger (wandb) and plain files beside the checkpoints.
+
+Every image and plot is written as a PNG under ``<run folder>/summary/`` whatever the logger, and also
+sent to Weights & Biases when the run logs there (offline by default: ``wandb sync`` uploads later).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from lightning.pytorch import LightningModule
+from lightning.pytorch.loggers import WandbLogger
+
+
+def summary_dir(module: LightningModule) -> Path:
+    """``<trainer.log_dir or default_root_dir>/summary``, created on first use."""
+    trainer = module.trainer
+    folder = Path(trainer.log_dir or trainer.default_root_dir) / "summary"
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def log_images(module: LightningModule, key: str, images: list[np.ndarray], captions: list[str]) -> list[Path]:
+    """Save (H, W, 3) float images in [0, 1] as PNGs named ``<key>_<i>.png`` and log them to wandb."""
+    import matplotlib.pyplot as plt
+
+    if not module.trainer.is_global_zero:
+        return []
+    folder = summary_dir(module)
+    paths = []
+    for index, image in enumerate(images):
+        path = folder / f"{key.replace('/', '_')}_{index}.png"
+        plt.imsave(path, np.clip(image, 0.0, 1.0))
+        paths.append(path)
+    if isinstance(module.logger, WandbLogger):
+        module.logger.log_image(key=key, images=[str(p) for p in paths], caption=captions, step=module.global_step)
+    return paths
+
+
+def log_latent_pca(module: LightningModule, latents: torch.Tensor, key: str = "latent_pca") -> Path | None:
+    """The latent codes' 2-D PCA scatter (the paper's Fig. 5), as a PNG and to wandb. latents: (N, Z)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not module.trainer.is_global_zero or latents.shape[0] < 3:
+        return None
+    centred = latents.detach().float().cpu() - latents.detach().float().cpu().mean(0)
+    _, singular, basis = torch.linalg.svd(centred, full_matrices=False)
+    coordinates = centred @ basis[:2].T
+    explained = (singular[:2] ** 2 / (singular**2).sum()).tolist()
+    figure, axis = plt.subplots(figsize=(4, 4))
+    axis.scatter(coordinates[:, 0], coordinates[:, 1], s=12)
+    for index, (x, y) in enumerate(coordinates.tolist()):
+        axis.annotate(str(index), (x, y), fontsize=6)
+    axis.set_xlabel(f"PC 1 ({explained[0]:.0%})")
+    axis.set_ylabel(f"PC 2 ({explained[1]:.0%})")
+    axis.set_title(f"latent codes, epoch {module.current_epoch}")
+    figure.tight_layout()
+    path = summary_dir(module) / f"{key}.png"
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+    if isinstance(module.logger, WandbLogger):
+        module.logger.log_image(key=key, images=[str(path)], step=module.global_step)
+    return path
+
+
+def write_json(module: LightningModule, name: str, content: dict) -> Path | None:
+    """Write ``content`` to ``summary/<name>`` (rank 0 only)."""
+    if not module.trainer.is_global_zero:
+        return None
+    path = summary_dir(module) / name
+    path.write_text(json.dumps(content, indent=2))
+    return path

@@ -1,0 +1,119 @@
+"""Shape from depth with a trained DeepDDF: latent inference, point-cloud fusion, PLY export.
+
+- :func:`infer_latent` — supplement A.4: with known camera and object pose, optimise the latent code
+  ``z* = argmin λ_d |I_obs − I_est(z)| + λ_r ‖z‖`` over inverse-distance images (Adam, lr 1e-3, 200
+  steps, λ_d 10, λ_r 1), from one or several views, starting from the mean training latent.
+- :func:`fuse_point_cloud` — the reconstruction as points: DeepDDF depth images from evenly spread
+  viewpoints around the object (6, the octahedron's vertices, as in the paper), unprojected into the
+  object frame.
+
+Shapes: B instances, K views per instance, H W pixels, Z latent size.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+
+from geometry.cameras import intrinsics_from_fov, look_at, pixel_rays
+from geometry.transforms import transform_points
+from lightning_modules.deepddf_losses import inverse_ray_distance
+from networks.deepddf import DeepDDF
+from networks.deepddf_rendering import query_camera_rays, render_depth
+
+OCTAHEDRON_DIRECTIONS = torch.tensor(
+    [[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0]]
+)
+"""Six viewpoints spread uniformly around the object."""
+
+
+def infer_latent(model: DeepDDF, initial_latent: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor,
+                 intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, steps: int = 200, lr: float = 1e-3,
+                 lambda_depth: float = 10.0, lambda_latent: float = 1.0) -> torch.Tensor:
+    """Fit one latent per instance to its observed views; the network stays fixed.
+
+    Args:
+        initial_latent: (B, Z), typically the mean training latent.
+        depth: (B, K, H, W) observed z-depth (0 = background). mask: (B, K, H, W) bool.
+        intrinsics: (B, K, 3, 3). cam_to_obj: (B, K, 4, 4) camera → canonical object frame.
+
+    Returns:
+        (B, Z) detached latents.
+    """
+    batch, views, height, width = depth.shape
+    requires_grad = [p.requires_grad for p in model.parameters()]
+    model.requires_grad_(False)
+    try:
+        # test/predict loops run under inference mode: clone the inputs into ordinary tensors for autograd
+        with torch.inference_mode(False), torch.enable_grad():
+            depth, mask, intrinsics, cam_to_obj, initial_latent = (
+                t.clone() for t in (depth, mask, intrinsics, cam_to_obj, initial_latent))
+            target = inverse_ray_distance(_merge_views(depth), _merge_views(mask), _merge_views(intrinsics))
+            target = target.reshape(batch * views, -1)
+            directions, _ = pixel_rays(_merge_views(intrinsics), height, width)
+            directions = directions.reshape(batch * views, -1, 3)
+            cam_to_obj = _merge_views(cam_to_obj)
+            latent = initial_latent.requires_grad_(True)
+            optimizer = torch.optim.Adam([latent], lr=lr)
+            for _ in range(steps):
+                per_view = latent.repeat_interleave(views, dim=0)
+                predicted = query_camera_rays(model, per_view, cam_to_obj, directions).inverse
+                error = (predicted - target).abs().mean(-1).reshape(batch, views).mean(-1)
+                loss = (lambda_depth * error + lambda_latent * latent.norm(dim=-1)).sum()
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+    finally:
+        for parameter, flag in zip(model.parameters(), requires_grad, strict=True):
+            parameter.requires_grad_(flag)
+    return latent.detach()
+
+
+def _merge_views(tensor: torch.Tensor) -> torch.Tensor:
+    """(B, K, ...) → (B·K, ...)."""
+    return tensor.reshape(-1, *tensor.shape[2:])
+
+
+def fuse_point_cloud(model: DeepDDF, latent: torch.Tensor, image_size: int = 128, fov_degrees: float = 60.0,
+                     directions: torch.Tensor = OCTAHEDRON_DIRECTIONS) -> list[torch.Tensor]:
+    """Object-frame points of DeepDDF depth images from viewpoints on the unit sphere looking at 0.
+
+    Args:
+        latent: (B, Z). directions: (V, 3) viewpoint directions.
+
+    Returns:
+        B tensors (N_b, 3) of surface points (N_b may be 0 for a latent with no surface).
+    """
+    batch, views = latent.shape[0], directions.shape[0]
+    directions = directions.to(latent)
+    eyes = directions / directions.norm(dim=-1, keepdim=True)
+    poses = look_at(eyes, torch.zeros_like(eyes))  # (V, 4, 4) camera → object
+    intrinsics = intrinsics_from_fov(fov_degrees, image_size, image_size).to(latent)
+    ray_dirs, _ = pixel_rays(intrinsics, image_size, image_size)
+    clouds = []
+    with torch.no_grad():
+        for b in range(batch):
+            image = render_depth(model, latent[b:b + 1].expand(views, -1), intrinsics.expand(views, 3, 3),
+                                 poses, image_size, image_size)
+            distance = image.depth / ray_dirs[..., 2]
+            camera_points = (distance[..., None] * ray_dirs).reshape(views, -1, 3)
+            object_points = transform_points(poses, camera_points)
+            clouds.append(object_points[image.mask.reshape(views, -1)])
+    return clouds
+
+
+def sample_surface(mesh: trimesh.Trimesh, count: int, seed: int = 0) -> torch.Tensor:
+    """``count`` points uniformly on the mesh surface (area-weighted), deterministic in ``seed``: (count, 3)."""
+    points, _ = trimesh.sample.sample_surface(mesh, count, seed=seed)
+    return torch.from_numpy(np.asarray(points, dtype=np.float32))
+
+
+def write_ply(points: torch.Tensor, path: str | Path) -> Path:
+    """Write (N, 3) points as a PLY point cloud (opens in MeshLab, Blender, CloudCompare)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    trimesh.PointCloud(points.detach().cpu().numpy()).export(path)
+    return path
