@@ -66,7 +66,8 @@ def test_fit_resume_and_test_write_their_outputs(tmp_path):
     assert resumed.global_step == steps_after_two * 3 // 2  # one more epoch, not three
 
     loaded = DeepDDFModule.load_from_checkpoint(last)
-    torch.testing.assert_close(loaded.latents.weight, torch.load(last, weights_only=False)["state_dict"]["latents.weight"])
+    saved = torch.load(last, weights_only=True)["state_dict"]  # the config is an allowed global
+    torch.testing.assert_close(loaded.latents.weight, saved["latents.weight"])
     data = small_data()
     trainer(tmp_path, 1).test(loaded, datamodule=data)
     result = json.loads((tmp_path / "summary" / "test_chamfer.json").read_text())

@@ -91,6 +91,7 @@ def test_depth_outside_the_sphere_is_sphere_distance_plus_entry_depth():
     assert on_sphere.any() and (~on_sphere).any()
     torch.testing.assert_close(result.distance[on_sphere], (t_near + from_entry)[on_sphere])
     assert (result.distance[~on_sphere] == 0).all() and not result.hit[~on_sphere].any()
+    assert (result.inverse[~on_sphere] == 0).all()
     # a camera moved forward along each ray to its entry point sees the same surface point
     for ray in torch.nonzero(on_sphere[0])[:5, 0]:
         at_entry = pose.clone()
