@@ -15,15 +15,22 @@ from pathlib import Path
 
 import shapes.rendering  # noqa: F401  (selects the EGL platform before anything imports PyOpenGL)
 
+DEEPDDF_DEMO_CONFIG = Path(__file__).with_name("configs") / "deepddf_tiny.yaml"
 
-def demo(out: Path = Path("outputs/demo"), instances: int = 6, size: int = 160, seed: int = 0) -> Path:
-    """Generate the embedded procedural dataset and write a contact sheet of rendered depth and normals.
+
+def demo(out: Path = Path("outputs/demo"), instances: int = 6, size: int = 160, seed: int = 0,
+         train: bool = True, epochs: int | None = None) -> Path:
+    """The main job on the embedded data: the dataset's contact sheet, then the tiny DeepDDF trained on the
+    procedural chairs and tested (shape inference + Chamfer).
 
     Args:
-        out: output folder; gets ``contact_sheet.png`` and ``instances.json``.
-        instances: instances per category (columns of the sheet).
-        size: rendered image size in pixels.
+        out: output folder: ``contact_sheet.png`` and ``instances.json``; the DeepDDF run in
+            ``deepddf_tiny/`` (checkpoints, ``summary/`` with depth/normal images, the latent PCA plot and
+            ``test_chamfer.json``, reconstructions as PLY, wandb offline logs).
+        instances: instances per category on the contact sheet. size: its image size in pixels.
         seed: dataset seed.
+        train: False stops after the contact sheet.
+        epochs: override the tiny config's ``max_epochs``.
 
     Returns:
         The path of the contact sheet.
@@ -42,26 +49,47 @@ def demo(out: Path = Path("outputs/demo"), instances: int = 6, size: int = 160, 
     sheet = write_contact_sheet(rows, out / "contact_sheet.png")
     (out / "instances.json").write_text(json.dumps(records, indent=1))
     print(f"wrote {sheet} and {out / 'instances.json'} ({len(records)} instances)")
+    if train:
+        run = out / "deepddf_tiny"
+        common = ["--config", str(DEEPDDF_DEMO_CONFIG), f"--trainer.default_root_dir={run}"]
+        main(["fit", *common, *([f"--trainer.max_epochs={epochs}"] if epochs is not None else [])])
+        main(["test", *common, f"--ckpt_path={run / 'checkpoints' / 'last.ckpt'}"])
+        print(f"DeepDDF run: {run}; images and test_chamfer.json in {run / 'summary'}")
     return sheet
 
 
 EXTRA_COMMANDS = {"demo": demo}
 
 
+def _as_list(value) -> list:
+    if value is None or isinstance(value, bool):
+        return []
+    return list(value) if isinstance(value, list) else [value]
+
+
 def _cli_class():
     from lightning.pytorch.cli import LightningCLI
 
     class _TransPoserCLI(LightningCLI):
-        """LightningCLI whose loggers write under ``trainer.default_root_dir`` unless told otherwise."""
+        """LightningCLI whose loggers and checkpoints go under ``trainer.default_root_dir`` unless a config
+        says otherwise (``save_dir`` of loggers, ``dirpath`` of ModelCheckpoint: ``<root>/checkpoints``), and
+        which may rewrite its ``config.yaml`` when a run folder is reused (fit, then test)."""
+
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, save_config_kwargs={"overwrite": True}, **kwargs)
 
         def before_instantiate_classes(self) -> None:
             config = self.config[self.subcommand] if self.subcommand else self.config
             trainer = config["trainer"]
-            loggers = trainer.get("logger")
-            for logger in loggers if isinstance(loggers, list) else [loggers]:
+            root = Path(trainer["default_root_dir"] or ".")
+            for logger in _as_list(trainer.get("logger")):
                 init_args = getattr(logger, "init_args", None)
                 if init_args is not None and "save_dir" in init_args and init_args["save_dir"] in (None, "."):
-                    init_args["save_dir"] = trainer["default_root_dir"] or "."
+                    init_args["save_dir"] = str(root)
+            for callback in _as_list(trainer.get("callbacks")):
+                init_args = getattr(callback, "init_args", None)
+                if callback.class_path.endswith("ModelCheckpoint") and init_args.get("dirpath") is None:
+                    init_args["dirpath"] = str(root / "checkpoints")
 
     return _TransPoserCLI
 

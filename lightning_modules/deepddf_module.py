@@ -6,8 +6,9 @@
   as ``min(1, epoch / latent_ramp_epochs)`` (DeepSDF's schedule).
 - **validate**: full inverse-distance images of held-out views of the training instances, rendered with
   their learned latents and, as the baseline, with the mean latent ("mean shape"): both mean absolute
-  inverse-distance errors are logged, with predicted vs ground-truth depth and normal images and the
-  latent PCA plot.
+  inverse-distance errors are logged, with predicted vs ground-truth depth and normal images, the mean
+  angle between DeepDDF's neighbour-ray normals and the renderer's on the logged views, and the latent
+  PCA plot.
 - **test**: shape inference on the test instances from one view (supplement A.4), a point cloud fused from
   6 DeepDDF views, and its Chamfer distance to points sampled on the true mesh (the paper's Table 2), per
   instance and as a mean, in ``summary/test_chamfer.json``; reconstructions as PLY files.
@@ -26,7 +27,7 @@ from torchmetrics import CatMetric, MeanMetric
 
 from geometry.cameras import pixel_rays
 from lightning_modules.deepddf_losses import deepddf_loss, inverse_ray_distance, sample_view_rays
-from lightning_modules.run_outputs import log_images, log_latent_pca, summary_dir, write_json
+from lightning_modules.run_outputs import append_json_line, log_images, log_latent_pca, summary_dir, write_json
 from lightning_modules.shape_inference import fuse_point_cloud, infer_latent, sample_surface, write_ply
 from metrics.chamfer import ChamferDistance
 from networks.deepddf import PAPER_DEEPDDF, DeepDDF, DeepDDFConfig
@@ -69,6 +70,7 @@ class DeepDDFModule(LightningModule):
             self._make_latents(num_instances)
         self.val_error = MeanMetric()
         self.val_error_mean_shape = MeanMetric()
+        self.val_normal_error = MeanMetric()
         self.test_chamfer = ChamferDistance(reduction="none")
         self.test_instances = CatMetric()
 
@@ -137,6 +139,10 @@ class DeepDDFModule(LightningModule):
         directions = _pixel_directions(batch, count)
         with torch.no_grad():
             normals, valid = normals_from_neighbours(self.network, latent, batch["cam_to_world"][:count], directions)
+        truth_normals = batch["normals"][:count].reshape(count, -1, 3)
+        both = valid & batch["mask"][:count].reshape(count, -1)
+        cosine = (normals[both] * truth_normals[both]).sum(-1).clamp(-1.0, 1.0)
+        self.val_normal_error.update(torch.rad2deg(torch.acos(cosine)))
         images, captions = [], []
         for i in range(count):
             truth_depth, truth_mask = batch["depth"][i].cpu().numpy(), batch["mask"][i].cpu().numpy()
@@ -155,10 +161,15 @@ class DeepDDFModule(LightningModule):
         log_images(self, "val/views", images, captions)
 
     def on_validation_epoch_end(self) -> None:
-        error, baseline = self.val_error.compute(), self.val_error_mean_shape.compute()
-        self.log_dict({"val/inverse_depth_l1": error, "val/inverse_depth_l1_mean_shape": baseline}, prog_bar=True)
-        self.val_error.reset()
-        self.val_error_mean_shape.reset()
+        values = {"val/inverse_depth_l1": self.val_error.compute(),
+                  "val/inverse_depth_l1_mean_shape": self.val_error_mean_shape.compute(),
+                  "val/normal_error_deg": self.val_normal_error.compute()}
+        self.log_dict(values, prog_bar=True)
+        for metric in (self.val_error, self.val_error_mean_shape, self.val_normal_error):
+            metric.reset()
+        if not self.trainer.sanity_checking:
+            append_json_line(self, "val_history.jsonl", {"epoch": self.current_epoch, "step": self.global_step,
+                                                        **{k: float(v) for k, v in values.items()}})
         log_latent_pca(self, self.latents.weight)
 
     def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:

@@ -76,3 +76,13 @@ def write_json(module: LightningModule, name: str, content: dict) -> Path | None
     path = summary_dir(module) / name
     path.write_text(json.dumps(content, indent=2))
     return path
+
+
+def append_json_line(module: LightningModule, name: str, record: dict) -> Path | None:
+    """Append ``record`` as one JSON line to ``summary/<name>`` (rank 0 only): a run's history as a file."""
+    if not module.trainer.is_global_zero:
+        return None
+    path = summary_dir(module) / name
+    with path.open("a") as stream:
+        stream.write(json.dumps(record) + "\n")
+    return path

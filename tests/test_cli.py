@@ -6,7 +6,7 @@ import cli
 
 
 def test_demo_writes_a_contact_sheet_and_the_instance_list(tmp_path):
-    sheet = cli.demo(out=tmp_path, instances=2, size=48)
+    sheet = cli.demo(out=tmp_path, instances=2, size=48, train=False)
     image = Image.open(sheet)
     assert image.format == "PNG" and image.width > 100 and image.height > 200
     pixels = image.convert("RGB").getcolors(1 << 20)
@@ -19,6 +19,6 @@ def test_demo_writes_a_contact_sheet_and_the_instance_list(tmp_path):
 
 
 def test_main_dispatches_extra_commands(tmp_path, capsys):
-    cli.main(["demo", "--out", str(tmp_path), "--instances", "1", "--size", "32"])
+    cli.main(["demo", "--out", str(tmp_path), "--instances", "1", "--size", "32", "--train", "false"])
     assert "contact_sheet.png" in capsys.readouterr().out
     assert (tmp_path / "contact_sheet.png").is_file()
