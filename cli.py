@@ -76,6 +76,8 @@ def _cli_class():
         which may rewrite its ``config.yaml`` when a run folder is reused (fit, then test)."""
 
         def __init__(self, *args, **kwargs):
+            omegaconf = {"parser_mode": "omegaconf"}  # ${...} interpolation and resolvers such as oc.env
+            kwargs.setdefault("parser_kwargs", {**omegaconf, **{name: omegaconf for name in self.subcommands()}})
             super().__init__(*args, save_config_kwargs={"overwrite": True}, **kwargs)
 
         def before_instantiate_classes(self) -> None:
@@ -105,7 +107,6 @@ def main(argv: list[str] | None = None) -> None:
         subclass_mode_model=True,
         subclass_mode_data=True,
         args=argv,
-        parser_kwargs={"parser_mode": "omegaconf"},
     )
 
 

@@ -16,6 +16,7 @@ Worker processes are started with ``spawn`` (EGL contexts do not survive ``fork`
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,9 @@ from torch.utils.data import DataLoader, Sampler
 from datamodules.rendered_views import RenderedViewsDataset
 from shapes.furniture import SYNSET_IDS
 from shapes.sources import ProceduralSource, ShapeNetSource
+
+
+logger = logging.getLogger(__name__)
 
 
 class OneViewPerInstanceSampler(Sampler[int]):
@@ -85,6 +89,8 @@ class DeepDDFDataModule(LightningDataModule):
         h = self.hparams
         if self.train_views is None:
             train = self._source("train")
+            logger.info("DeepDDF data: %d training %s instances from %s", len(train), h.category,
+                        h.shapenet_root or f"the procedural generator (seed {h.seed})")
             if len(train) == 0:
                 raise ValueError(f"no training instances for {h.category!r} (shapenet_root={h.shapenet_root})")
             self.train_views = RenderedViewsDataset(train, h.views_per_instance, h.image_size, h.image_size,

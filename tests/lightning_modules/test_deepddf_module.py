@@ -85,3 +85,14 @@ def test_cli_builds_the_tiny_config_and_the_voxel_grid_ablation(tmp_path):
     assert not any(name.startswith("network.decoder") for name, _ in built.model.named_parameters())
     assert built.model.network.config == replace(TINY_DEEPDDF, use_voxel_grid=False)
     assert built.datamodule.hparams.image_size == 64
+
+
+@pytest.mark.parametrize("category", ["chair", "table", "cabinet", "display"])
+def test_paper_configs_use_the_papers_network_and_the_users_shapenet(category, tmp_path, monkeypatch):
+    monkeypatch.setenv("SHAPENET_ROOT", str(tmp_path))
+    args = ["--config", f"configs/deepddf_{category}.yaml", "--trainer.logger=false"]
+    built = cli._cli_class()(args=args, run=False)
+    assert built.model.network.config == DeepDDFModule().network.config  # the paper's defaults
+    assert str(built.datamodule.hparams.shapenet_root) == str(tmp_path)
+    assert built.datamodule.hparams.image_size == 512 and built.datamodule.hparams.batch_size == 15
+    assert built.trainer.max_epochs == (3000 if category == "table" else 10000)
