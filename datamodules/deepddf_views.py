@@ -27,7 +27,6 @@ from datamodules.rendered_views import RenderedViewsDataset
 from shapes.furniture import SYNSET_IDS
 from shapes.sources import ProceduralSource, ShapeNetSource
 
-
 logger = logging.getLogger(__name__)
 
 
