@@ -2,11 +2,11 @@
 # python cli.py fit --config configs/deepddf_tiny.yaml  (then: test --ckpt_path <run>/checkpoints/last.ckpt)
 seed_everything: 0
 trainer:
-  max_epochs: 150
+  max_epochs: 120
   accelerator: auto
   devices: 1
   log_every_n_steps: 5
-  check_val_every_n_epoch: 25
+  check_val_every_n_epoch: 20
   default_root_dir: outputs/deepddf_tiny
   logger:
     class_path: lightning.pytorch.loggers.WandbLogger
@@ -35,7 +35,8 @@ model:
     lr_network: 1.0e-3
     lr_latents: 5.0e-3
     latent_ramp_epochs: 100
-    rays_per_view: 1024
+    rays_per_view: 768
+    normal_rays_per_view: 192
     inference_steps: 100
     inference_lr: 1.0e-2
     fusion_views_size: 64
@@ -49,5 +50,5 @@ data:
     image_size: 64
     test_image_size: 64
     val_views_per_instance: 2
-    batch_size: 16
+    batch_size: 8
     num_workers: 0

@@ -31,7 +31,7 @@ from lightning_modules.run_outputs import append_json_line, log_images, log_late
 from lightning_modules.shape_inference import fuse_point_cloud, infer_latent, sample_surface, write_ply
 from metrics.chamfer import ChamferDistance
 from networks.deepddf import PAPER_DEEPDDF, DeepDDF, DeepDDFConfig
-from networks.deepddf_rendering import normals_from_neighbours, query_camera_rays, render_depth
+from networks.deepddf_rendering import RayDistances, normals_from_neighbours, query_camera_rays, render_depth
 from shapes.contact_sheet import depth_to_rgb, normals_to_rgb
 
 
@@ -48,6 +48,9 @@ class DeepDDFModule(LightningModule):
         rays_per_view: rays drawn per view and step. inside_probability, outside_probability: importance
             weights inside the dilated mask and outside it (0.2, 2e-3). mask_dilation: pixels.
         use_normal_loss: False drops the normal term (and its two extra ray queries per ray).
+        normal_rays_per_view: how many of the sampled rays also get the normal term (None: all). The first
+            rays drawn are mostly inside the mask (importance sampling draws heavy pixels first), where
+            the term applies; fewer rays make a step cheaper.
         logged_views: validation views shown as images.
         inference_steps, inference_lr, inference_lambda_depth, inference_lambda_latent: test-time latent
             inference (200, 1e-3, 10, 1). fusion_views_size: image size of the 6 fusion views.
@@ -58,7 +61,8 @@ class DeepDDFModule(LightningModule):
                  lr_network: float = 1e-4, lr_latents: float = 5e-4, lambda_normal: float = 1e-2,
                  lambda_latent: float = 1e-4, latent_ramp_epochs: int = 1000, rays_per_view: int = 8192,
                  inside_probability: float = 0.2, outside_probability: float = 2e-3, mask_dilation: int = 2,
-                 use_normal_loss: bool = True, logged_views: int = 4, inference_steps: int = 200,
+                 use_normal_loss: bool = True, normal_rays_per_view: int | None = None, logged_views: int = 4,
+                 inference_steps: int = 200,
                  inference_lr: float = 1e-3, inference_lambda_depth: float = 10.0,
                  inference_lambda_latent: float = 1.0, fusion_views_size: int = 128, chamfer_points: int = 30000,
                  export_ply: int = 8):
@@ -107,11 +111,12 @@ class DeepDDFModule(LightningModule):
         latent = self.latents(batch["instance"])
         grid = self.network.voxel_grid(latent) if self.network.use_voxel_grid else None
         predicted = query_camera_rays(self.network, latent, batch["cam_to_world"], rays.directions, grid)
+        normals, valid = torch.zeros_like(rays.target_normals), torch.zeros_like(rays.inside)
         if h.use_normal_loss:
-            normals, valid = normals_from_neighbours(self.network, latent, batch["cam_to_world"], rays.directions,
-                                                     grid, centre=predicted)
-        else:
-            normals, valid = torch.zeros_like(rays.target_normals), torch.zeros_like(rays.inside)
+            count = h.normal_rays_per_view or h.rays_per_view
+            centre = RayDistances(predicted.inverse[:, :count], predicted.distance[:, :count], predicted.hit[:, :count])
+            normals[:, :count], valid[:, :count] = normals_from_neighbours(
+                self.network, latent, batch["cam_to_world"], rays.directions[:, :count], grid, centre=centre)
         ramp = min(1.0, self.current_epoch / max(h.latent_ramp_epochs, 1))
         terms = deepddf_loss(predicted.inverse, rays, normals, valid, latent,
                              h.lambda_normal if h.use_normal_loss else 0.0, h.lambda_latent * ramp)
