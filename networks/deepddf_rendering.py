@@ -32,9 +32,11 @@ class RayDistances:
     """DeepDDF along camera rays. All (B, N).
 
     Attributes:
-        inverse: camera-frame inverse ray distance, 0 where there is no surface.
-        distance: camera-frame ray distance, 0 where there is no surface.
-        hit: where a surface is predicted in front of the camera.
+        inverse: camera-frame inverse ray distance predicted for every ray that enters the sphere, *not*
+            thresholded (training losses need its gradient on every ray); 0 for rays that miss the sphere
+            or whose surface would lie behind the camera.
+        distance: camera-frame ray distance where ``hit``, else 0.
+        hit: where a surface is predicted in front of the camera (inverse above ``hit_threshold``).
     """
 
     inverse: torch.Tensor
@@ -57,9 +59,10 @@ def query_camera_rays(model: DeepDDF, latent: torch.Tensor, cam_to_obj: torch.Te
     entry = origins + t_near[..., None] * object_dirs
     inverse_from_entry = model(latent, entry, object_dirs, grid=grid)
     denominator = 1.0 + inverse_from_entry * t_near  # > 0 iff the surface lies in front of the camera
-    hit = on_sphere & (inverse_from_entry > model.hit_threshold) & (denominator > 1e-6)
-    safe_denominator = torch.where(hit, denominator, torch.ones_like(denominator))
-    inverse = torch.where(hit, factor * inverse_from_entry / safe_denominator, torch.zeros_like(denominator))
+    valid = on_sphere & (denominator > 1e-6)
+    safe_denominator = torch.where(valid, denominator, torch.ones_like(denominator))
+    inverse = torch.where(valid, factor * inverse_from_entry / safe_denominator, torch.zeros_like(denominator))
+    hit = valid & (inverse_from_entry > model.hit_threshold)
     safe_inverse = torch.where(hit, inverse, torch.ones_like(inverse))
     distance = torch.where(hit, 1.0 / safe_inverse, torch.zeros_like(inverse))
     return RayDistances(inverse=inverse, distance=distance, hit=hit)
@@ -126,4 +129,4 @@ def render_depth(model: DeepDDF, latent: torch.Tensor, intrinsics: torch.Tensor,
     inverse = torch.cat([p.inverse for p in parts], dim=1).reshape(-1, height, width)
     distance = torch.cat([p.distance for p in parts], dim=1).reshape(-1, height, width)
     mask = torch.cat([p.hit for p in parts], dim=1).reshape(-1, height, width)
-    return DepthImage(depth=distance * z_per_distance, inverse_distance=inverse, mask=mask)
+    return DepthImage(depth=distance * z_per_distance, inverse_distance=torch.where(mask, inverse, 0.0), mask=mask)
