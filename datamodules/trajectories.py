@@ -1,0 +1,132 @@
+"""TransPoser's synthetic data (supplement B.3): trajectories of 5 rendered depth views per instance.
+
+- **train**: one fresh trajectory per TransPoser-training instance per epoch
+  (:class:`~datamodules.trajectory_dataset.EpochTrajectorySampler` carries the epoch to the workers).
+- **val**: 8 fixed, seeded trajectories per TransPoser-validation instance.
+- **test**: 16 fixed, seeded trajectories per DeepDDF *test* instance; their shape error is the Chamfer
+  distance to the true mesh (``test_set.source.mesh(item["instance"])``).
+
+Splits (B.3): TransPoser needs ground-truth DeepDDF latents, which exist only for DeepDDF's *training*
+instances, so its training and validation instances are both drawn from DeepDDF's training split —
+``ProceduralSource(category, num_procedural, seed, split="train")`` (or the ShapeNet equivalent),
+exactly the source :class:`~datamodules.deepddf_views.DeepDDFDataModule` trains on. Each of those goes to
+TransPoser-train or -val by ``shapes.splits.split_of(key, (1 − val_fraction, val_fraction, 0),
+salt="transposer")``: by key only, so the split is stable when the dataset grows. ``val_fraction``
+defaults to 0.5: the paper's splits are 100/100 (cabinet, display), 512/785 (chair) and 1536/1216
+(table) training/validation instances, roughly half each. Every item's ``instance`` is its index in
+DeepDDF's training source, which *is* the DeepDDF checkpoint's latent index (``latent_index``; -1 for
+test items, whose ``instance`` indexes DeepDDF's test source). Use the same ``category``,
+``num_procedural``, ``seed`` and ``shapenet_root`` as the DeepDDF run whose latents are used.
+
+Rendering happens in the workers (``spawn``, persistent), as in :mod:`datamodules.deepddf_views`.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from lightning.pytorch import LightningDataModule
+from torch.utils.data import DataLoader
+
+from datamodules.trajectory_dataset import EpochTrajectorySampler, TrajectoryDataset
+from datamodules.trajectory_sampler import CameraPath, sample_camera_path
+from shapes.furniture import SYNSET_IDS
+from shapes.sources import ProceduralSource, ShapeNetSource
+from shapes.splits import split_of
+
+__all__ = ["CameraPath", "EpochTrajectorySampler", "TrajectoryDataModule", "TrajectoryDataset",
+           "sample_camera_path", "transposer_split"]
+
+logger = logging.getLogger(__name__)
+SPLIT_SALT = "transposer"
+
+
+def transposer_split(keys, val_fraction: float = 0.5) -> tuple[list[int], list[int]]:
+    """Positions of DeepDDF-training ``keys`` that go to TransPoser's (train, val), in their order."""
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
+    fractions = (1.0 - val_fraction, val_fraction, 0.0)
+    splits = [split_of(key, fractions, salt=SPLIT_SALT) for key in keys]
+    return ([i for i, s in enumerate(splits) if s == "train"], [i for i, s in enumerate(splits) if s == "val"])
+
+
+class TrajectoryDataModule(LightningDataModule):
+    """Synthetic trajectories of one category for TransPoser (supplement B.3).
+
+    Args:
+        category: ``chair``, ``table``, ``cabinet`` or ``display``.
+        shapenet_root: a ShapeNetCore v2 folder; None uses the embedded procedural dataset.
+        num_procedural: procedural instances generated before DeepDDF's train/val/test split (the
+            same value as the DeepDDF run). seed: dataset seed (the same as DeepDDF's) and trajectory seed.
+        image_size: 128. fov_degrees: 50 (horizontal). views_per_trajectory: 5 (B.3).
+        val_trajectories_per_instance: 8. test_trajectories_per_instance: 16 (B.3).
+        val_fraction: share of DeepDDF's training instances used for TransPoser validation.
+        scale_range: ground-truth per-axis scale factors U[0.8, 1.2] (B.3).
+        batch_size: trajectories per batch (the paper gives none). num_workers: rendering workers (spawned).
+    """
+
+    def __init__(self, category: str = "chair", shapenet_root: Path | None = None, num_procedural: int = 1000,
+                 seed: int = 0, image_size: int = 128, fov_degrees: float = 50.0, views_per_trajectory: int = 5,
+                 val_trajectories_per_instance: int = 8, test_trajectories_per_instance: int = 16,
+                 val_fraction: float = 0.5, scale_range: tuple[float, float] = (0.8, 1.2), batch_size: int = 16,
+                 num_workers: int = 0):
+        super().__init__()
+        if category not in SYNSET_IDS:
+            raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
+        if not 0.0 <= val_fraction < 1.0:
+            raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
+        self.save_hyperparameters()
+        self.train_set = self.val_set = self.test_set = None
+
+    def _source(self, split: str):
+        h = self.hparams
+        if h.shapenet_root is None:
+            return ProceduralSource(h.category, h.num_procedural, seed=h.seed, split=split)
+        return ShapeNetSource(h.shapenet_root, SYNSET_IDS[h.category], split=split)
+
+    def _dataset(self, source, trajectories: int, seed: int, fresh: bool, instances, has_latents: bool):
+        h = self.hparams
+        return TrajectoryDataset(source, trajectories, h.views_per_trajectory, h.image_size, h.fov_degrees,
+                                 scale_range=tuple(h.scale_range), seed=seed, fresh_each_epoch=fresh,
+                                 instances=instances, has_latents=has_latents)
+
+    def setup(self, stage: str | None = None) -> None:
+        h = self.hparams
+        if self.train_set is None:
+            deepddf_train = self._source("train")
+            train, val = transposer_split(deepddf_train.keys, h.val_fraction)
+            logger.info("TransPoser data: %d training / %d validation %s instances (of %d DeepDDF training "
+                        "instances) from %s", len(train), len(val), h.category, len(deepddf_train),
+                        h.shapenet_root or f"the procedural generator (seed {h.seed})")
+            if not train:
+                raise ValueError(f"no TransPoser training instances for {h.category!r} "
+                                 f"({len(deepddf_train)} DeepDDF training instances, shapenet_root={h.shapenet_root})")
+            if not val and h.val_fraction > 0:
+                logger.warning("no TransPoser validation instances for %r: validation is empty", h.category)
+            self.train_set = self._dataset(deepddf_train, 1, h.seed, True, train, True)
+            self.val_set = self._dataset(deepddf_train, h.val_trajectories_per_instance, h.seed + 1, False, val, True)
+        if stage in ("test", "predict", None) and self.test_set is None:
+            self.test_set = self._dataset(self._source("test"), h.test_trajectories_per_instance, h.seed + 2,
+                                          False, None, False)
+
+    @property
+    def num_latents(self) -> int:
+        """Size of the DeepDDF latent table these indices point into (DeepDDF's training instances)."""
+        self.setup("fit")
+        return len(self.train_set.source)
+
+    def _loader(self, dataset, **kwargs) -> DataLoader:
+        workers = self.hparams.num_workers
+        return DataLoader(dataset, batch_size=self.hparams.batch_size, num_workers=workers,
+                          multiprocessing_context="spawn" if workers else None,
+                          persistent_workers=workers > 0, **kwargs)
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.train_set, sampler=EpochTrajectorySampler(len(self.train_set), self.hparams.seed))
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(self.val_set)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader(self.test_set)
