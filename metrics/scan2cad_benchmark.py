@@ -1,0 +1,263 @@
+"""The official Scan2CAD benchmark evaluation, as a command and a function.
+
+    python -m metrics.scan2cad_benchmark --annotations full_annotations.json \\
+        --appearances cad_appearances.json --predictions DIR [--json OUT.json] [--no-center]
+
+What it computes (the reference script's behaviour, docs in ``/work/shared/FORMATS.md``):
+
+- Only scenes of the annotations with a ``DIR/<id_scan>.csv`` count (all their ground-truth models);
+  the others are ignored. CSVs of scenes not in the annotations are ignored with a warning.
+- Rows are taken in file order. A row whose ``<catid>_<id_cad>`` has already been used as often as the
+  scene's ``cad_appearances`` allow (0 if absent) is skipped; every row not skipped uses one appearance,
+  whether it fits or not.
+- A row is compared with the scene's remaining ground-truth models of the **same catid** (the CAD id
+  need not match), in annotation order; the first that fits is counted and removed (greedy first fit).
+- Ground truth in scan coordinates: ``decompose(inv(M_scan) · T · R · S · Translate(−center))``,
+  translation = last column, scale = column norms, rotation = columns / norms. ``--no-center``
+  (``use_center=False``) drops ``Translate(−center)``, the convention of most later papers; the two give
+  different numbers on the same predictions.
+- Fits when ``‖t − t_gt‖ ≤ 0.2`` m, the rotation error of
+  :func:`~metrics.functional.alignment.scan2cad_rotation_error` ≤ 20° (unnormalised quaternions, an acos
+  domain error counts as 0°, 36 samples for ``__SYM_ROTATE_UP_INF``) and
+  ``100 · |mean(s / s_gt) − 1| ≤ 20``.
+- The symmetry is the **predicted** CAD model's: the ``sym`` of the first ground-truth model in the
+  scene with the row's ``(catid, id_cad)``. Such a model always exists for a consistent pair of files
+  (a row is only evaluated when the scene's ``cad_appearances`` list its CAD, and the appearances are
+  counted from the annotations); where it does not, the ``sym`` of the ground-truth model being compared
+  is used, since that is the object the prediction claims to align. ``__SYM_NONE`` is never assumed.
+- Instance average = Σ fits / Σ ground truth; class average = mean of the per-class accuracies over
+  the classes with ground truth, ``"other"`` included. The JSON holds fractions; the table percent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from geometry.rotations import matrix_to_quaternion
+from metrics.functional.alignment import (
+    SCAN2CAD_CLASS_NAMES,
+    SCAN2CAD_THRESHOLDS,
+    AlignmentThresholds,
+    accuracy_from_counts,
+    scan2cad_class,
+    scan2cad_rotation_error,
+)
+from metrics.functional.scale import scale_error
+from metrics.functional.translation import translation_error
+from metrics.scan2cad_io import (
+    AnnotatedScan,
+    PredictedAlignment,
+    load_annotations,
+    load_appearances,
+    read_predictions,
+    trs_matrices,
+)
+
+
+@dataclass(frozen=True)
+class GroundTruthPoses:
+    """The decomposed ground truth of one scan's K models in scan coordinates."""
+
+    translation: torch.Tensor  # (K, 3)
+    quaternion: torch.Tensor  # (K, 4), (w, x, y, z)
+    scale: torch.Tensor  # (K, 3)
+
+
+@dataclass(frozen=True)
+class BenchmarkResult:
+    """Fitting (``good``) and ground-truth (``total``) alignments per class name."""
+
+    good: dict[str, int]
+    total: dict[str, int]
+    use_center: bool
+    thresholds: AlignmentThresholds
+
+    def accuracies(self) -> dict[str, torch.Tensor]:
+        """``accuracy_from_counts`` of the counts, in ``SCAN2CAD_CLASS_NAMES`` order."""
+        return accuracy_from_counts(
+            torch.tensor([self.good[name] for name in SCAN2CAD_CLASS_NAMES]),
+            torch.tensor([self.total[name] for name in SCAN2CAD_CLASS_NAMES]),
+        )
+
+    def to_dict(self) -> dict:
+        """JSON-ready: ``class_average``, ``instance_average``, ``per_class`` (fractions, ``None`` where a
+        class has no ground truth), ``counts``, ``convention`` and ``thresholds``."""
+        accuracy = self.accuracies()
+
+        def number(value: torch.Tensor) -> float | None:
+            return None if value.isnan() else float(value)
+
+        return {
+            "class_average": number(accuracy["class_average"]),
+            "instance_average": number(accuracy["instance_average"]),
+            "per_class": {
+                name: number(value) for name, value in zip(SCAN2CAD_CLASS_NAMES, accuracy["per_class"], strict=True)
+            },
+            "counts": {name: {"good": self.good[name], "total": self.total[name]} for name in SCAN2CAD_CLASS_NAMES},
+            "convention": "scan2cad (with center)" if self.use_center else "no center",
+            "thresholds": {
+                "translation_m": self.thresholds.translation,
+                "rotation_deg": self.thresholds.rotation,
+                "scale_percent": self.thresholds.scale,
+            },
+        }
+
+    def table(self) -> str:
+        """A readable table of the result, accuracies in percent."""
+        accuracy = self.accuracies()
+
+        def percent(value: torch.Tensor) -> str:
+            return "-" if value.isnan() else f"{100 * float(value):.1f} %"
+
+        t = self.thresholds
+        lines = [
+            f"Scan2CAD alignment accuracy (t <= {t.translation} m, r <= {t.rotation} deg, s <= {t.scale} %), "
+            f"ground truth {'with' if self.use_center else 'without'} center",
+            f"{'class':<18}{'good':>6}{'total':>7}{'accuracy':>11}",
+        ]
+        for name, value in zip(SCAN2CAD_CLASS_NAMES, accuracy["per_class"], strict=True):
+            lines.append(f"{name:<18}{self.good[name]:>6}{self.total[name]:>7}{percent(value):>11}")
+        lines.append(f"{'class average':<31}{percent(accuracy['class_average']):>11}")
+        good, total = sum(self.good.values()), sum(self.total.values())
+        lines.append(f"{'instance average':<18}{good:>6}{total:>7}{percent(accuracy['instance_average']):>11}")
+        return "\n".join(lines)
+
+
+def ground_truth_poses(scan: AnnotatedScan, use_center: bool = True) -> GroundTruthPoses:
+    """Decompose ``inv(M_scan) · M_model [· Translate(−center)]`` for every model of ``scan``."""
+    if not scan.models:
+        empty = torch.zeros(0, 3, dtype=torch.float64)
+        return GroundTruthPoses(empty, torch.zeros(0, 4, dtype=torch.float64), empty)
+    matrices = trs_matrices(torch.stack([scan.trs, *(model.trs for model in scan.models)]))
+    to_scan = torch.linalg.inv(matrices[0]) @ matrices[1:]
+    linear, translation = to_scan[:, :3, :3], to_scan[:, :3, 3]
+    if use_center:
+        centers = torch.stack([model.center for model in scan.models])
+        translation = translation - (linear @ centers[..., None])[..., 0]
+    scale = torch.linalg.vector_norm(linear, dim=-2)
+    return GroundTruthPoses(translation, matrix_to_quaternion(linear / scale[:, None, :]), scale)
+
+
+def match_scene(
+    scan: AnnotatedScan,
+    predictions: Sequence[PredictedAlignment],
+    appearances: dict[str, int],
+    use_center: bool = True,
+    thresholds: AlignmentThresholds = SCAN2CAD_THRESHOLDS,
+) -> Counter[str]:
+    """Greedy first-fit matching of one scene's predictions; returns the fits per class name."""
+    ground_truth = ground_truth_poses(scan, use_center)
+    cad_symmetry: dict[str, str] = {}
+    for model in scan.models:
+        cad_symmetry.setdefault(model.key, model.sym)
+    remaining = list(range(len(scan.models)))
+    used: Counter[str] = Counter()
+    good: Counter[str] = Counter()
+    for prediction in predictions:
+        if used[prediction.key] >= appearances.get(prediction.key, 0):
+            continue
+        used[prediction.key] += 1
+        candidates = [k for k in remaining if scan.models[k].catid == prediction.catid]
+        if not candidates:
+            continue
+        index = torch.tensor(candidates)
+        symmetry = [cad_symmetry.get(prediction.key, scan.models[k].sym) for k in candidates]
+        fits = thresholds.fits(
+            translation_error(
+                prediction.translation.expand(len(candidates), 3),
+                ground_truth.translation[index],
+                kind="euclidean",
+                reduction="none",
+            ),
+            scan2cad_rotation_error(
+                prediction.quaternion.expand(len(candidates), 4), ground_truth.quaternion[index], symmetry
+            ),
+            scale_error(prediction.scale.expand(len(candidates), 3), ground_truth.scale[index], reduction="none"),
+        )
+        if fits.any():
+            matched = candidates[int(fits.nonzero()[0])]
+            remaining.remove(matched)
+            good[scan2cad_class(scan.models[matched].catid)] += 1
+    return good
+
+
+def evaluate(
+    annotations: str | Path,
+    appearances: str | Path,
+    predictions: str | Path,
+    use_center: bool = True,
+    thresholds: AlignmentThresholds = SCAN2CAD_THRESHOLDS,
+) -> BenchmarkResult:
+    """Run the benchmark on a folder of ``<id_scan>.csv`` prediction files (module docstring).
+
+    Raises:
+        FileNotFoundError: for a missing annotation file or prediction folder.
+        ValueError: naming the file, entry/row and field of malformed input.
+    """
+    predictions = Path(predictions)
+    if not predictions.is_dir():
+        raise FileNotFoundError(f"prediction folder {predictions} does not exist")
+    scans = load_annotations(annotations)
+    scene_appearances = load_appearances(appearances)
+    unknown = sorted(path.stem for path in predictions.glob("*.csv") if path.stem not in scans)
+    if unknown:
+        warnings.warn(
+            f"{len(unknown)} CSV files in {predictions} have no scene in the annotations and are ignored: "
+            f"{unknown[:5]}",
+            stacklevel=2,
+        )
+    good: Counter[str] = Counter()
+    total: Counter[str] = Counter()
+    for id_scan, scan in scans.items():
+        path = predictions / f"{id_scan}.csv"
+        if not path.is_file():
+            continue
+        total.update(scan2cad_class(model.catid) for model in scan.models)
+        good.update(
+            match_scene(scan, read_predictions(path), scene_appearances.get(id_scan, {}), use_center, thresholds)
+        )
+    return BenchmarkResult(
+        good={name: good[name] for name in SCAN2CAD_CLASS_NAMES},
+        total={name: total[name] for name in SCAN2CAD_CLASS_NAMES},
+        use_center=use_center,
+        thresholds=thresholds,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point; prints the table, optionally writes the JSON. Returns the exit status."""
+    parser = argparse.ArgumentParser(
+        prog="python -m metrics.scan2cad_benchmark", description="Scan2CAD benchmark alignment accuracy."
+    )
+    parser.add_argument("--annotations", required=True, type=Path, help="full_annotations.json")
+    parser.add_argument("--appearances", required=True, type=Path, help="cad_appearances.json")
+    parser.add_argument("--predictions", required=True, type=Path, help="folder of <id_scan>.csv files")
+    parser.add_argument("--json", type=Path, help="write the result here as JSON")
+    parser.add_argument(
+        "--no-center",
+        action="store_true",
+        help="ground truth without Translate(-center), the convention of most later papers",
+    )
+    args = parser.parse_args(argv)
+    try:
+        result = evaluate(args.annotations, args.appearances, args.predictions, use_center=not args.no_center)
+    except (OSError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(result.table())
+    if args.json is not None:
+        args.json.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
