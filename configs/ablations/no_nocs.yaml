@@ -1,0 +1,5 @@
+# TransPoser without nocs (the paper's ablation), added after a TransPoser config:
+#   python cli.py fit --config configs/transposer_chair.yaml --config configs/ablations/no_nocs.yaml
+model:
+  init_args:
+    use_nocs: false

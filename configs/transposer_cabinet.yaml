@@ -1,0 +1,51 @@
+# TransPoser for the cabinet category with the paper's settings (supplement B). Needs the category's DeepDDF:
+#   python cli.py fit --config configs/deepddf_cabinet.yaml   (writes outputs/deepddf_cabinet/checkpoints/last.ckpt)
+#   python cli.py fit --config configs/transposer_cabinet.yaml [--config configs/ablations/no_decoder.yaml]
+# ShapeNet via $SHAPENET_ROOT as for DeepDDF (the same instances and split).
+seed_everything: 0
+trainer:
+  max_epochs: 512
+  accelerator: auto
+  devices: auto
+  check_val_every_n_epoch: 4
+  default_root_dir: outputs/transposer_cabinet
+  logger:
+    class_path: lightning.pytorch.loggers.WandbLogger
+    init_args:
+      project: transposer
+      name: transposer_cabinet
+      offline: true
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        save_last: true
+        monitor: val/loss    # "the one with the minimum validation loss"
+        mode: min
+model:
+  class_path: lightning_modules.transposer_module.TransPoserModule
+  init_args:
+    deepddf_checkpoint: ${oc.env:DEEPDDF_CHECKPOINT,outputs/deepddf_cabinet/checkpoints/last.ckpt}
+    network: {}              # the paper's sizes (networks.transposer.TransPoserConfig)
+    lr: 1.0e-4
+    iterations: 10
+    views_every: 2
+    warmup_iterations: 5
+    warmup_epochs: 80
+    lambda_p: 10.0
+    lambda_g: 1.0
+    lambda_r: 1.0
+    lambda_s: 1.0
+    lambda_z: 1.0
+    crop_size: 128
+data:
+  class_path: datamodules.trajectories.TrajectoryDataModule
+  init_args:
+    category: cabinet
+    shapenet_root: ${oc.env:SHAPENET_ROOT,null}
+    image_size: 128
+    fov_degrees: 50.0
+    views_per_trajectory: 5
+    val_trajectories_per_instance: 8
+    test_trajectories_per_instance: 16
+    batch_size: 16
+    num_workers: 4

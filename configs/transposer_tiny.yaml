@@ -1,0 +1,55 @@
+# Tiny TransPoser on the embedded procedural chairs, on the CPU. Needs the tiny DeepDDF first:
+#   python cli.py fit --config configs/deepddf_tiny.yaml
+#   python cli.py fit --config configs/transposer_tiny.yaml
+#   python cli.py test --config configs/transposer_tiny.yaml --ckpt_path outputs/transposer_tiny/checkpoints/last.ckpt
+# data.num_procedural and data.seed must be the DeepDDF run's (its latent table indexes those instances).
+seed_everything: 0
+trainer:
+  max_epochs: 40
+  accelerator: auto
+  devices: 1
+  log_every_n_steps: 5
+  check_val_every_n_epoch: 10
+  default_root_dir: outputs/transposer_tiny
+  logger:
+    class_path: lightning.pytorch.loggers.WandbLogger
+    init_args:
+      project: transposer
+      name: transposer_tiny_chair
+      offline: true
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        save_last: true
+        monitor: val/loss
+        mode: min
+model:
+  class_path: lightning_modules.transposer_module.TransPoserModule
+  init_args:
+    deepddf_checkpoint: outputs/deepddf_tiny/checkpoints/last.ckpt
+    network:
+      d_model: 64
+      d_ff: 128
+      heads: 4
+      encoder_layers: 2
+      decoder_layers: 2
+      backbone_width: 8
+      head_hidden: 64
+    lr: 1.0e-3
+    iterations: 6
+    warmup_iterations: 4
+    warmup_epochs: 10
+    crop_size: 64
+    fusion_views_size: 48
+    chamfer_points: 3000
+data:
+  class_path: datamodules.trajectories.TrajectoryDataModule
+  init_args:
+    category: chair
+    num_procedural: 48
+    image_size: 64
+    views_per_trajectory: 3
+    val_trajectories_per_instance: 2
+    test_trajectories_per_instance: 4
+    batch_size: 8
+    num_workers: 0

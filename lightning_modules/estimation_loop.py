@@ -1,0 +1,154 @@
+"""The estimation loop shared by training, validation, test, predict and the online estimator:
+render → surface maps → tokens → update (main text "TransPoser", supplement B).
+
+At iteration t the first ``min(1 + t // views_every, K)`` views are used (a view is added every 2
+iterations: 10 iterations, 5 views in the paper). Each view's observed depth and DeepDDF's depth at the
+current estimate become surface maps in the estimated object frame (divided by the estimated scale), their
+difference carries the XOR of the two masks; all three are cropped to the observed object's 2-D box and
+resampled to ``crop_size``² (DESIGN.md, "TransPoser inputs"), and the 7-D viewing condition records the
+crop. The network returns an update; the new estimate is handed to ``on_iteration`` (training computes its
+loss and steps the optimiser there) and continues detached, with this step's decoder tokens as the next
+step's queries (the learned momentum).
+
+Shapes: B trajectories, K views, H W pixels, h = w = crop_size, Z latent size. Frames: world = the first
+camera of each trajectory; ``cam_to_world`` (B, K, 4, 4) OpenCV.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from kornia.geometry.transform import crop_and_resize
+
+from geometry.surface_maps import surface_map, surface_map_difference
+from geometry.transforms import invert_affine, sim3_matrix
+from networks.deepddf import DeepDDF
+from networks.deepddf_rendering import render_depth
+from networks.transposer import Estimate, apply_update, mask_box, view_condition
+
+
+@dataclass
+class Views:
+    """A batch of trajectories' observations. depth, mask: (B, K, H, W); intrinsics (B, K, 3, 3);
+    cam_to_world (B, K, 4, 4); valid (B, K) bool (False for padded views)."""
+
+    depth: torch.Tensor
+    mask: torch.Tensor
+    intrinsics: torch.Tensor
+    cam_to_world: torch.Tensor
+    valid: torch.Tensor
+
+
+@dataclass
+class StepInputs:
+    """One iteration's network inputs: observed, predicted, difference (B, K, C, h, w); condition (B, K, 7);
+    view_mask (B, K) bool; predicted_mask (B, K, H, W) (DeepDDF's silhouettes, for pictures)."""
+
+    observed: torch.Tensor
+    predicted: torch.Tensor
+    difference: torch.Tensor
+    condition: torch.Tensor
+    view_mask: torch.Tensor
+    predicted_mask: torch.Tensor
+
+
+def object_to_world(estimate: Estimate) -> torch.Tensor:
+    """(B, 4, 4) ``T_world_obj`` of the estimate."""
+    return sim3_matrix(estimate.rotation(), estimate.s, estimate.p)
+
+
+def _crop(images: torch.Tensor, boxes: torch.Tensor, size: int) -> torch.Tensor:
+    """(N, C, H, W) images cropped to (N, 4) ``(u0, v0, u1, v1)`` boxes and resampled to (N, C, size, size)."""
+    u0, v0, u1, v1 = boxes.unbind(-1)
+    corners = torch.stack([torch.stack([u0, v0], -1), torch.stack([u1, v0], -1),
+                           torch.stack([u1, v1], -1), torch.stack([u0, v1], -1)], dim=1)
+    return crop_and_resize(images, corners, (size, size), mode="bilinear", align_corners=True)
+
+
+def prepare_step(deepddf: DeepDDF, estimate: Estimate, views: Views, active: torch.Tensor, crop_size: int,
+                 use_nocs: bool = True) -> StepInputs:
+    """Render DeepDDF at the estimate for the active views and build the network inputs.
+
+    Inactive views get zero images (the network masks them out). With ``use_nocs=False`` (the "w/o NOCS"
+    ablation) the images are z-depth + mask instead of surface map + mask (C = 2).
+    """
+    batch, count, height, width = views.depth.shape
+    flat_active = active.reshape(-1)
+    pose = object_to_world(estimate)
+    cam_to_obj = (invert_affine(pose)[:, None] @ views.cam_to_world).reshape(-1, 4, 4)[flat_active]
+    intrinsics = views.intrinsics.reshape(-1, 3, 3)[flat_active]
+    per_view = torch.arange(batch, device=active.device).repeat_interleave(count)[flat_active]
+    with torch.no_grad():
+        rendered = render_depth(deepddf, estimate.z[per_view], intrinsics, cam_to_obj, height, width)
+    observed_depth = views.depth.reshape(-1, height, width)[flat_active]
+    observed_mask = views.mask.reshape(-1, height, width)[flat_active]
+    boxes = mask_box(observed_mask).to(observed_depth.dtype)
+    if use_nocs:
+        cam_to_world = views.cam_to_world.reshape(-1, 4, 4)[flat_active]
+        pose_args = (estimate.rotation()[per_view], estimate.s[per_view], estimate.p[per_view])
+        obs, obs_valid = surface_map(observed_depth, observed_mask, intrinsics, cam_to_world, *pose_args)
+        pred, pred_valid = surface_map(rendered.depth, rendered.mask, intrinsics, cam_to_world, *pose_args)
+        diff, xor = surface_map_difference(obs, obs_valid, pred, pred_valid)
+        channels_last = [(obs, obs_valid), (pred, pred_valid), (diff, xor)]
+    else:
+        pred_valid = rendered.mask
+        channels_last = [(observed_depth[..., None], observed_mask), (rendered.depth[..., None], pred_valid),
+                         ((observed_depth - rendered.depth)[..., None], observed_mask ^ pred_valid)]
+    images = []
+    for values, valid in channels_last:
+        image = torch.cat([values, valid[..., None].to(values.dtype)], dim=-1).permute(0, 3, 1, 2)
+        cropped = _crop(image, boxes, crop_size)
+        full = cropped.new_zeros(batch * count, *cropped.shape[1:])
+        full[flat_active] = cropped
+        images.append(full.reshape(batch, count, *cropped.shape[1:]))
+    condition = views.depth.new_zeros(batch * count, 7)
+    condition[flat_active] = view_condition(intrinsics, cam_to_obj, (height, width), boxes)
+    predicted_mask = torch.zeros_like(views.mask).reshape(-1, height, width)
+    predicted_mask[flat_active] = rendered.mask
+    return StepInputs(*images, condition.reshape(batch, count, 7), active,
+                      predicted_mask.reshape(batch, count, height, width))
+
+
+@dataclass
+class EstimationResult:
+    """``estimates``: the T + 1 estimates (the initial one first), detached; ``attention``: per iteration
+    the (B, Q, K) map of the last attention layer (or None); ``inputs``: the last iteration's inputs."""
+
+    estimates: list[Estimate]
+    attention: list[torch.Tensor | None]
+    inputs: StepInputs
+
+
+def estimate_shape_and_pose(network: torch.nn.Module, deepddf: DeepDDF, views: Views, initial: Estimate,
+                            iterations: int = 10, views_every: int = 2, crop_size: int = 128,
+                            on_iteration: Callable[[int, Estimate], None] | None = None) -> EstimationResult:
+    """Run TransPoser (or the baseline) for ``iterations`` steps from ``initial``.
+
+    Args:
+        network: :class:`networks.transposer.TransPoser` or :class:`networks.baseline_ma.BaselineMA`.
+        deepddf: the frozen shape model (its latent space is the estimate's ``z``).
+        views: the trajectories' observations (:class:`Views`).
+        initial: the (B, ·) starting estimate.
+        on_iteration: called with ``(t, estimate_after_step_t)`` before it is detached (training: loss,
+            backward, optimiser step).
+    """
+    use_nocs = getattr(network.config, "use_nocs", True)
+    positions = torch.arange(views.depth.shape[1], device=views.depth.device)
+    estimate, tokens, token_mask = initial.detach(), None, None
+    estimates, attentions, inputs = [estimate], [], None
+    for t in range(iterations):
+        active = (positions[None, :] < 1 + t // views_every) & views.valid
+        inputs = prepare_step(deepddf, estimate, views, active, crop_size, use_nocs)
+        output = network(inputs.observed, inputs.predicted, inputs.difference, inputs.condition, active, estimate,
+                         previous_tokens=tokens, previous_mask=token_mask)
+        updated = apply_update(estimate, output.update)
+        if on_iteration is not None:
+            on_iteration(t, updated)
+        estimate = updated.detach()
+        tokens = None if output.tokens is None else output.tokens.detach()
+        token_mask = active
+        estimates.append(estimate)
+        attentions.append(None if output.attention is None else output.attention.detach())
+    return EstimationResult(estimates, attentions, inputs)

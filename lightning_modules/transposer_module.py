@@ -1,0 +1,222 @@
+"""TransPoser's training (the learned optimiser unrolled with a curriculum), validation and test.
+
+Supplement B: a frozen DeepDDF (loaded from ``deepddf_checkpoint``) renders the current estimate; the loss
+is taken after **every** iteration and the network is updated after each one (manual optimisation, the
+estimate detached between iterations); Adam 1e-4; 5 iterations for the first 80 epochs, then 10 (the
+schedule is a function of the epoch, which a checkpoint restores, so a resumed run follows it). Initial
+estimates (B.3): translation = truth + U[−0.3, 0.3] per axis, scale U[0.7, 1.3] per axis, a uniformly random
+rotation, the mean training latent. Ground-truth latents are the DeepDDF embedding's rows.
+
+Validation and test report, per iteration t = 0 … T (0 = the initial estimate), the paper's metrics:
+T = translation MSE (×10⁻²), R = symmetry-aware Riemannian distance (×10⁻¹, radians), and at test also
+S = squared Chamfer distance of the estimated shape to the true mesh in the canonical frame (×10⁻³).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import torch
+from lightning.pytorch import LightningModule
+from torch import nn
+from torchmetrics import MeanMetric
+
+from geometry.rotations import SYMMETRY_LABELS, random_rotations
+from lightning_modules.deepddf_module import DeepDDFModule
+from lightning_modules.estimation_loop import Views, estimate_shape_and_pose
+from lightning_modules.run_outputs import write_json
+from lightning_modules.shape_inference import fuse_point_cloud, sample_surface
+from lightning_modules.transposer_losses import LossWeights, transposer_loss
+from lightning_modules.transposer_reports import write_convergence_report
+from metrics.functional.chamfer import chamfer_distance
+from metrics.functional.rotation import rotation_error
+from metrics.functional.translation import translation_error
+from networks.baseline_ma import BaselineMA, BaselineMAConfig
+from networks.transposer import PAPER_TRANSPOSER, Estimate, TransPoser, TransPoserConfig
+
+MODES = ("transposer", "baseline_ma")
+METRIC_SCALES = {"T": 1e-2, "R": 1e-1, "S": 1e-3}
+"""The paper's reporting units: values are divided by these (T ×10⁻², R ×10⁻¹, S ×10⁻³)."""
+
+
+class TransPoserModule(LightningModule):
+    """TransPoser (or the Ma-et-al. baseline) trained on synthetic trajectories.
+
+    Args:
+        deepddf_checkpoint: a trained :class:`DeepDDFModule` checkpoint of the category.
+        network: TransPoser's sizes (:class:`TransPoserConfig`); its ablation fields are set by the flags
+            below and its latent size by the DeepDDF.
+        mode: ``"transposer"`` or ``"baseline_ma"`` (Table 3's "Baseline based on Ma et al.").
+        use_decoder, use_nocs, use_camera_pe, use_current_view_token: the ablations ("w/o Dec.", "w/o NOCS",
+            "w/o Camera PE", "w/o m^t_{K^t}"); a switched-off part is not built.
+        iterations, views_every: 10 iterations, a view added every 2.
+        warmup_iterations, warmup_epochs: the curriculum (5 iterations for the first 80 epochs).
+        lr: Adam (1e-4). lambda_p … lambda_z: loss weights (10, 1, 1, 1, 1; λ_r 0.1 for tables).
+        crop_size: side of the cropped, resampled surface maps (128).
+        translation_noise, scale_range: initial estimates (±0.3, [0.7, 1.3]).
+        chamfer_points, fusion_views_size: shape evaluation (points on the true mesh; DeepDDF views).
+        seed: seeds the fixed initial estimates of validation and test.
+    """
+
+    def __init__(self, deepddf_checkpoint: Path, network: TransPoserConfig = PAPER_TRANSPOSER,
+                 mode: str = "transposer", use_decoder: bool = True, use_nocs: bool = True,
+                 use_camera_pe: bool = True, use_current_view_token: bool = True, iterations: int = 10,
+                 views_every: int = 2, warmup_iterations: int = 5, warmup_epochs: int = 80, lr: float = 1e-4,
+                 lambda_p: float = 10.0, lambda_g: float = 1.0, lambda_r: float = 1.0, lambda_s: float = 1.0,
+                 lambda_z: float = 1.0, crop_size: int = 128, translation_noise: float = 0.3,
+                 scale_range: tuple[float, float] = (0.7, 1.3), chamfer_points: int = 10000,
+                 fusion_views_size: int = 64, seed: int = 0):
+        super().__init__()
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        self.save_hyperparameters()
+        self.automatic_optimization = False
+        deepddf = DeepDDFModule.load_from_checkpoint(deepddf_checkpoint, map_location="cpu")
+        self.deepddf = deepddf.network.requires_grad_(False).eval()
+        self.register_buffer("gt_latents", deepddf.latents.weight.detach().clone())
+        latent_dim = self.deepddf.config.latent_dim
+        if mode == "transposer":
+            self.config = replace(network, latent_dim=latent_dim, use_decoder=use_decoder, use_nocs=use_nocs,
+                                  use_camera_pe=use_camera_pe, use_current_view_token=use_current_view_token)
+            self.net = TransPoser(self.config)
+        else:
+            self.config = BaselineMAConfig(latent_dim=latent_dim, backbone_width=network.backbone_width,
+                                           head_hidden=network.head_hidden, use_nocs=use_nocs)
+            self.net = BaselineMA(self.config)
+        self.weights = LossWeights(lambda_p, lambda_g, lambda_r, lambda_s, lambda_z)
+        steps = iterations + 1
+        self.val_metrics = nn.ModuleDict({f"{m}_{t}": MeanMetric() for m in ("T", "R") for t in range(steps)})
+        self.val_loss = MeanMetric()
+        self.test_metrics = nn.ModuleDict({f"{m}_{t}": MeanMetric() for m in ("T", "R", "S") for t in range(steps)})
+        self.test_attention = MeanMetric()
+
+    # ------------------------------------------------------------------------------------ set-up
+
+    def configure_optimizers(self):
+        return torch.optim.Adam(self.net.parameters(), lr=self.hparams.lr)
+
+    def iterations_now(self) -> int:
+        """The curriculum: ``warmup_iterations`` during the first ``warmup_epochs`` epochs of fit."""
+        h = self.hparams
+        return h.warmup_iterations if self.current_epoch < h.warmup_epochs else h.iterations
+
+    @staticmethod
+    def views(batch: dict[str, torch.Tensor]) -> Views:
+        valid = batch.get("view_valid", torch.ones(batch["depth"].shape[:2], dtype=torch.bool,
+                                                   device=batch["depth"].device))
+        return Views(batch["depth"], batch["mask"], batch["intrinsics"], batch["cam_to_world"], valid)
+
+    def target(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        index = batch["latent_index"]
+        latent = self.gt_latents[index.clamp_min(0)]
+        return {"translation": batch["translation"], "rotation": batch["rotation"], "scale": batch["scale"],
+                "latent": latent, "symmetry": batch["symmetry"], "has_latent": index >= 0}
+
+    def initial_estimate(self, batch: dict[str, torch.Tensor], fixed: bool) -> Estimate:
+        """Supplement B.3's initialisation; ``fixed`` seeds it by (seed, instance, trajectory)."""
+        h = self.hparams
+        size = len(batch["translation"])
+        device, dtype = batch["translation"].device, batch["translation"].dtype
+        noise, scale, rotation = [], [], []
+        for i in range(size):
+            generator = None
+            if fixed:
+                generator = torch.Generator().manual_seed(
+                    hash((h.seed, int(batch["instance"][i]), int(batch["trajectory"][i]))) % (2**63))
+            noise.append((torch.rand(3, generator=generator) * 2 - 1) * h.translation_noise)
+            low, high = h.scale_range
+            scale.append(torch.rand(3, generator=generator) * (high - low) + low)
+            rotation.append(random_rotations(1, generator=generator)[0])
+        latent = self.gt_latents.mean(0).expand(size, -1)
+        return Estimate.from_pose(torch.stack(rotation).to(device, dtype), torch.stack(scale).to(device, dtype),
+                                  batch["translation"] + torch.stack(noise).to(device, dtype), latent)
+
+    def run(self, batch: dict[str, torch.Tensor], fixed: bool, iterations: int, on_iteration=None):
+        return estimate_shape_and_pose(self.net, self.deepddf, self.views(batch), self.initial_estimate(batch, fixed),
+                                       iterations, self.hparams.views_every, self.hparams.crop_size, on_iteration)
+
+    # ------------------------------------------------------------------------------------ fit
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        optimizer = self.optimizers()
+        target = self.target(batch)
+        totals: dict[str, float] = {}
+
+        def step(t: int, estimate: Estimate) -> None:
+            terms = transposer_loss(*estimate.as_tuple(), target, self.weights)
+            optimizer.zero_grad()
+            self.manual_backward(terms["loss"])
+            optimizer.step()
+            for name, value in terms.items():
+                totals[name] = totals.get(name, 0.0) + float(value.detach())
+
+        iterations = self.iterations_now()
+        self.run(batch, fixed=False, iterations=iterations, on_iteration=step)
+        size = len(batch["translation"])
+        self.log_dict({f"train/{k}": v / iterations for k, v in totals.items()}, batch_size=size)
+        self.log("train/iterations", float(iterations), batch_size=size)
+
+    # ------------------------------------------------------------------------------------ evaluation
+
+    def _pose_errors(self, estimate: Estimate, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        labels = [SYMMETRY_LABELS[int(code)] for code in batch["symmetry"]]
+        return {"T": translation_error(estimate.p, batch["translation"], reduction="none"),
+                "R": rotation_error(estimate.rotation(), batch["rotation"], labels, reduction="none")}
+
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        target = self.target(batch)
+        result = self.run(batch, fixed=True, iterations=self.hparams.iterations)
+        loss = sum(transposer_loss(*e.as_tuple(), target, self.weights)["loss"] for e in result.estimates[1:])
+        self.val_loss.update(loss)
+        for t, estimate in enumerate(result.estimates):
+            for name, values in self._pose_errors(estimate, batch).items():
+                self.val_metrics[f"{name}_{t}"].update(values)
+
+    def on_validation_epoch_end(self) -> None:
+        last = self.hparams.iterations
+        self.log("val/loss", self.val_loss.compute(), prog_bar=True)
+        self.log_dict({f"val/{m}": self.val_metrics[f"{m}_{last}"].compute() / METRIC_SCALES[m] for m in ("T", "R")},
+                      prog_bar=True)
+        self.log_dict({f"val/{m}_initial": self.val_metrics[f"{m}_0"].compute() / METRIC_SCALES[m]
+                       for m in ("T", "R")})
+        for metric in (self.val_loss, *self.val_metrics.values()):
+            metric.reset()
+
+    def _shape_error(self, latent: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        h = self.hparams
+        source = self.trainer.datamodule.test_set.source
+        clouds = fuse_point_cloud(self.deepddf, latent, h.fusion_views_size)
+        truth = [sample_surface(source.mesh(int(i)), h.chamfer_points, seed=int(i)).to(latent)
+                 for i in batch["instance"]]
+        empty = torch.tensor([c.shape[0] == 0 for c in clouds])
+        clouds = [c if c.shape[0] else torch.zeros(1, 3, dtype=latent.dtype) for c in clouds]
+        errors = chamfer_distance(clouds, truth, reduction="none")
+        return torch.where(empty.to(errors.device), torch.full_like(errors, math.nan), errors)
+
+    def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        result = self.run(batch, fixed=True, iterations=self.hparams.iterations)
+        for t, estimate in enumerate(result.estimates):
+            errors = self._pose_errors(estimate, batch)
+            errors["S"] = self._shape_error(estimate.z, batch)
+            for name, values in errors.items():
+                self.test_metrics[f"{name}_{t}"].update(values[torch.isfinite(values)])
+        if result.attention[-1] is not None:
+            attention = result.attention[-1].sum(1)  # (B, K): attention each view receives
+            self.test_attention.update(attention / attention.sum(-1, keepdim=True))
+
+    def on_test_epoch_end(self) -> None:
+        steps = self.hparams.iterations + 1
+        curves = {m: [float(self.test_metrics[f"{m}_{t}"].compute()) / METRIC_SCALES[m] for t in range(steps)]
+                  for m in ("T", "R", "S")}
+        self.log_dict({f"test/{m}": values[-1] for m, values in curves.items()})
+        self.log_dict({f"test/{m}_initial": values[0] for m, values in curves.items()})
+        category = getattr(self.trainer.datamodule.hparams, "category", "?")
+        summary = {"category": category, "mode": self.hparams.mode, "network": asdict(self.config),
+                   "units": "T: translation MSE x1e-2, R: Riemannian distance x1e-1 rad, S: Chamfer x1e-3",
+                   "per_iteration": curves}
+        write_json(self, "test_errors.json", summary)
+        write_convergence_report(self, curves, title=f"{category}: {self.hparams.mode}")
+        for metric in (*self.test_metrics.values(), self.test_attention):
+            metric.reset()
