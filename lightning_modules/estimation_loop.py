@@ -17,7 +17,7 @@ camera of each trajectory; ``cam_to_world`` (B, K, 4, 4) OpenCV.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from kornia.geometry.transform import crop_and_resize
@@ -27,6 +27,24 @@ from geometry.transforms import invert_affine, sim3_matrix
 from networks.deepddf import DeepDDF
 from networks.deepddf_rendering import render_depth
 from networks.transposer import Estimate, apply_update, mask_box, view_condition
+
+SCALE_LIMITS = (0.05, 20.0)
+"""Guard on the estimated scale (canonical units per world unit): an untrained or diverging network can
+drive ``s ← s ⊙ Δs`` towards 0 or ∞ within a few iterations, where surface maps (divided by ``s``) and the
+rendering overflow. True scales are ~1 (synthetic data: 0.8–1.2), so the limits never bind on sane
+estimates."""
+
+
+def guarded(estimate: Estimate, iteration: int) -> Estimate:
+    """The estimate with its scale clamped to :data:`SCALE_LIMITS`.
+
+    Raises:
+        FloatingPointError: naming the iteration and the parameter, if any value is NaN or inf.
+    """
+    for name, value in zip(("p", "d_g", "d_r", "s", "z"), estimate.as_tuple(), strict=True):
+        if not torch.isfinite(value).all():
+            raise FloatingPointError(f"iteration {iteration}: the estimate's {name} is not finite")
+    return replace(estimate, s=estimate.s.clamp(*SCALE_LIMITS))
 
 
 @dataclass
@@ -143,7 +161,7 @@ def estimate_shape_and_pose(network: torch.nn.Module, deepddf: DeepDDF, views: V
         inputs = prepare_step(deepddf, estimate, views, active, crop_size, use_nocs)
         output = network(inputs.observed, inputs.predicted, inputs.difference, inputs.condition, active, estimate,
                          previous_tokens=tokens, previous_mask=token_mask)
-        updated = apply_update(estimate, output.update)
+        updated = guarded(apply_update(estimate, output.update), t)
         if on_iteration is not None:
             on_iteration(t, updated)
         estimate = updated.detach()

@@ -60,7 +60,7 @@ class TransPoserModule(LightningModule):
         seed: seeds the fixed initial estimates of validation and test.
     """
 
-    def __init__(self, deepddf_checkpoint: Path, network: TransPoserConfig = PAPER_TRANSPOSER,
+    def __init__(self, deepddf_checkpoint: str | Path, network: TransPoserConfig = PAPER_TRANSPOSER,
                  mode: str = "transposer", use_decoder: bool = True, use_nocs: bool = True,
                  use_camera_pe: bool = True, use_current_view_token: bool = True, iterations: int = 10,
                  views_every: int = 2, warmup_iterations: int = 5, warmup_epochs: int = 80, lr: float = 1e-4,
@@ -71,6 +71,7 @@ class TransPoserModule(LightningModule):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        deepddf_checkpoint = str(deepddf_checkpoint)  # a plain string in the checkpoint's hyper-parameters
         self.save_hyperparameters()
         self.automatic_optimization = False
         deepddf = DeepDDFModule.load_from_checkpoint(deepddf_checkpoint, map_location="cpu")

@@ -1,0 +1,117 @@
+"""TransPoser's LightningModule and CLI on a tiny (untrained) DeepDDF: mechanics, flags, curriculum, resume."""
+
+import json
+
+import lightning
+import pytest
+import torch
+from lightning.pytorch import Trainer, seed_everything
+from lightning.pytorch.callbacks import ModelCheckpoint
+
+import cli
+from datamodules.trajectories import TrajectoryDataModule
+from lightning_modules.deepddf_module import DeepDDFModule
+from lightning_modules.transposer_module import TransPoserModule
+from networks.deepddf import TINY_DEEPDDF
+from networks.transposer import TINY_TRANSPOSER
+
+FAST = dict(network=TINY_TRANSPOSER, iterations=4, warmup_iterations=2, warmup_epochs=1, crop_size=32,
+            fusion_views_size=16, chamfer_points=300)
+
+
+def small_data():
+    return TrajectoryDataModule(num_procedural=24, image_size=32, views_per_trajectory=3,
+                                val_trajectories_per_instance=1, test_trajectories_per_instance=1, batch_size=2)
+
+
+@pytest.fixture(scope="module")
+def deepddf_checkpoint(tmp_path_factory):
+    """A tiny DeepDDF checkpoint with one latent per DeepDDF training instance (weights untrained)."""
+    data = small_data()
+    data.setup("fit")
+    module = DeepDDFModule(network=TINY_DEEPDDF, num_instances=data.num_latents)
+    path = tmp_path_factory.mktemp("deepddf") / "tiny.ckpt"
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+                "pytorch-lightning_version": lightning.__version__}, path)
+    return path
+
+
+def trainer(root, epochs, **kwargs):
+    return Trainer(max_epochs=epochs, default_root_dir=root, logger=False, enable_progress_bar=False,
+                   enable_model_summary=False, accelerator="cpu", limit_train_batches=1, limit_val_batches=1,
+                   limit_test_batches=1, **kwargs)
+
+
+def test_flags_change_what_is_built(deepddf_checkpoint):
+    names = {flags: {n for n, _ in TransPoserModule(deepddf_checkpoint, **FAST, **dict(flags)).net.named_parameters()}
+             for flags in [(), (("use_decoder", False),), (("use_camera_pe", False),),
+                           (("use_current_view_token", False),), (("use_nocs", False),), (("mode", "baseline_ma"),)]}
+    full = names[()]
+    assert any("decoder" in n for n in full) and any("camera_pe" in n for n in full)
+    assert not any("decoder" in n for n in names[(("use_decoder", False),)])
+    assert not any("camera_pe" in n for n in names[(("use_camera_pe", False),)])
+    assert not any("current_view" in n for n in names[(("use_current_view_token", False),)])
+    assert any("current_view" in n for n in full)
+    first_conv = "features.backbone.conv1.weight"
+    module = TransPoserModule(deepddf_checkpoint, **FAST, use_nocs=False)
+    assert module.net.get_parameter(first_conv).shape[1] == 2  # depth + mask instead of surface map + mask
+    assert not any("encoder" in n for n in names[(("mode", "baseline_ma"),)])
+    with pytest.raises(ValueError, match="mode"):
+        TransPoserModule(deepddf_checkpoint, mode="ma")
+
+
+def test_cli_flags_reach_the_module(deepddf_checkpoint, tmp_path):
+    base = ["--config", "configs/transposer_tiny.yaml", f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}",
+            "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}"]
+    full = cli._cli_class()(args=base, run=False).model
+    ablated = cli._cli_class()(args=[*base, "--config", "configs/ablations/no_decoder.yaml"], run=False).model
+    assert full.net.decoder_layers is not None and ablated.net.decoder_layers is None
+    assert ablated.config.d_model == 64  # the tiny sizes survive the ablation config
+    baseline = cli._cli_class()(args=[*base, "--model.init_args.mode=baseline_ma"], run=False).model
+    assert type(baseline.net).__name__ == "BaselineMA"
+
+
+def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpoint, tmp_path):
+    seed_everything(0)
+    checkpoints = tmp_path / "checkpoints"
+    module = TransPoserModule(deepddf_checkpoint, **{**FAST, "warmup_epochs": 2})
+    first = trainer(tmp_path, 1, callbacks=[ModelCheckpoint(dirpath=checkpoints, save_last=True)])
+    first.fit(module, datamodule=small_data())
+    assert module.iterations_now() == 2  # still in the warm-up after epoch 0
+    resumed = TransPoserModule(deepddf_checkpoint, **{**FAST, "warmup_epochs": 2})
+    seen = []
+    original = resumed.run
+
+    def recording_run(batch, fixed, iterations, on_iteration=None):
+        if not fixed:
+            seen.append((resumed.current_epoch, iterations))
+        return original(batch, fixed, iterations, on_iteration)
+
+    resumed.run = recording_run
+    again = trainer(tmp_path, 3, callbacks=[ModelCheckpoint(dirpath=checkpoints, save_last=True)])
+    again.fit(resumed, datamodule=small_data(), ckpt_path=checkpoints / "last.ckpt")
+    assert seen == [(1, 2), (2, 4)]  # epoch 1 still warms up, epoch 2 runs all iterations
+    again.test(resumed, datamodule=small_data())
+    report = json.loads((tmp_path / "summary" / "test_errors.json").read_text())
+    assert set(report["per_iteration"]) == {"T", "R", "S"}
+    assert all(len(values) == 5 for values in report["per_iteration"].values())  # initial + 4 iterations
+    assert (tmp_path / "summary" / "test_convergence.png").is_file()
+    assert "| 4 |" in (tmp_path / "summary" / "test_convergence.md").read_text()
+
+
+def test_training_step_updates_the_network_once_per_iteration(deepddf_checkpoint):
+    seed_everything(1)
+    data = small_data()
+    data.setup("fit")
+    module = TransPoserModule(deepddf_checkpoint, **FAST)
+    batch = next(iter(data.train_dataloader()))
+    steps = []
+    optimizer = torch.optim.Adam(module.net.parameters(), lr=1e-3)
+    original_step = optimizer.step
+    optimizer.step = lambda *a, **k: (steps.append(1), original_step(*a, **k))[1]
+    module.optimizers = lambda: optimizer
+    module.manual_backward = lambda loss: loss.backward()
+    module.log_dict = module.log = lambda *a, **k: None
+    module.trainer = None
+    module.training_step(batch, 0)
+    assert len(steps) == module.iterations_now()
