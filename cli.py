@@ -58,7 +58,55 @@ def demo(out: Path = Path("outputs/demo"), instances: int = 6, size: int = 160, 
     return sheet
 
 
-EXTRA_COMMANDS = {"demo": demo}
+ABLATIONS = ("transposer", "baseline_ma", "no_decoder", "no_nocs", "no_camera_pe", "no_current_view_token")
+ABLATION_NAMES = {"transposer": "TransPoser", "baseline_ma": "Baseline based on Ma et al.", "no_decoder": "w/o Dec.",
+                  "no_nocs": "w/o NOCS", "no_camera_pe": "w/o Camera PE", "no_current_view_token": "w/o m^t_{K^t}"}
+
+
+def ablation_sweep(config: Path = Path("configs/transposer_tiny.yaml"), out: Path = Path("outputs/ablations"),
+                   variants: tuple[str, ...] = ABLATIONS, epochs: int | None = None) -> Path:
+    """Train and test every TransPoser variant on the same data, budget and seed; write the ablation table.
+
+    Each variant is ``config`` plus ``configs/ablations/<variant>.yaml`` (none for ``transposer``), run in
+    ``out/<variant>/``. The table (``out/ablation_table.md``, the layout of the paper's Table 3: T = translation
+    MSE ×10⁻², R = Riemannian distance ×10⁻¹, S = Chamfer ×10⁻³ after the last iteration) lists each run's
+    config files and wandb run id.
+
+    Args:
+        config: the base TransPoser config (its trainer settings are every variant's budget).
+        out: the sweep folder. variants: a subset of the ablations. epochs: override ``max_epochs``.
+    """
+    out = Path(out)
+    rows = []
+    for variant in variants:
+        if variant not in ABLATIONS:
+            raise ValueError(f"unknown variant {variant!r}; expected some of {ABLATIONS}")
+        configs = [str(config)] + ([] if variant == "transposer" else [f"configs/ablations/{variant}.yaml"])
+        run = out / variant
+        common = [arg for c in configs for arg in ("--config", c)] + [f"--trainer.default_root_dir={run}"]
+        main(["fit", *common, *([f"--trainer.max_epochs={epochs}"] if epochs is not None else [])])
+        main(["test", *common, f"--ckpt_path={run / 'checkpoints' / 'last.ckpt'}"])
+        report = json.loads((run / "summary" / "test_errors.json").read_text())
+        latest = run / "wandb" / "latest-run"
+        wandb_id = latest.resolve().name.rsplit("-", 1)[-1] if latest.exists() else "-"
+        rows.append((variant, report, configs, wandb_id))
+    category = rows[0][1]["category"] if rows else "?"
+    lines = [f"| Model | {category} T | {category} R | {category} S | configs | wandb run |", "|---" * 6 + "|"]
+    for variant, report, configs, wandb_id in rows:
+        errors = {m: values[-1] for m, values in report["per_iteration"].items()}
+        lines.append(f"| {ABLATION_NAMES[variant]} | {errors['T']:.2f} | {errors['R']:.2f} | {errors['S']:.2f} | "
+                     f"{' + '.join(configs)} | {wandb_id} |")
+    if rows:
+        initial = {m: values[0] for m, values in rows[0][1]["per_iteration"].items()}
+        lines.append(f"| (initial estimate) | {initial['T']:.2f} | {initial['R']:.2f} | {initial['S']:.2f} | | |")
+    table = out / "ablation_table.md"
+    out.mkdir(parents=True, exist_ok=True)
+    table.write_text("\n".join(lines) + "\n")
+    print(table.read_text())
+    return table
+
+
+EXTRA_COMMANDS = {"demo": demo, "ablation_sweep": ablation_sweep}
 
 
 def _as_list(value) -> list:
