@@ -5,11 +5,12 @@
 # data.num_procedural and data.seed must be the DeepDDF run's (its latent table indexes those instances).
 seed_everything: 0
 trainer:
-  max_epochs: 40
+  max_epochs: 12
   accelerator: auto
   devices: 1
   log_every_n_steps: 5
-  check_val_every_n_epoch: 10
+  check_val_every_n_epoch: 6
+  num_sanity_val_steps: 0
   default_root_dir: outputs/transposer_tiny
   logger:
     class_path: lightning.pytorch.loggers.WandbLogger
@@ -38,7 +39,7 @@ model:
     lr: 1.0e-3
     iterations: 6
     warmup_iterations: 4
-    warmup_epochs: 10
+    warmup_epochs: 4
     crop_size: 64
     fusion_views_size: 48
     chamfer_points: 3000
@@ -49,7 +50,7 @@ data:
     num_procedural: 48
     image_size: 64
     views_per_trajectory: 3
-    val_trajectories_per_instance: 2
-    test_trajectories_per_instance: 4
+    val_trajectories_per_instance: 1
+    test_trajectories_per_instance: 2
     batch_size: 8
     num_workers: 0

@@ -55,7 +55,7 @@ class TransPoserModule(LightningModule):
         warmup_iterations, warmup_epochs: the curriculum (5 iterations for the first 80 epochs).
         lr: Adam (1e-4). lambda_p … lambda_z: loss weights (10, 1, 1, 1, 1; λ_r 0.1 for tables).
         crop_size: side of the cropped, resampled surface maps (128).
-        translation_noise, scale_range: initial estimates (±0.3, [0.7, 1.3]).
+        init_translation_noise, init_scale_range: initial estimates (±0.3, [0.7, 1.3]).
         chamfer_points, fusion_views_size: shape evaluation (points on the true mesh; DeepDDF views).
         seed: seeds the fixed initial estimates of validation and test.
     """
@@ -65,8 +65,8 @@ class TransPoserModule(LightningModule):
                  use_camera_pe: bool = True, use_current_view_token: bool = True, iterations: int = 10,
                  views_every: int = 2, warmup_iterations: int = 5, warmup_epochs: int = 80, lr: float = 1e-4,
                  lambda_p: float = 10.0, lambda_g: float = 1.0, lambda_r: float = 1.0, lambda_s: float = 1.0,
-                 lambda_z: float = 1.0, crop_size: int = 128, translation_noise: float = 0.3,
-                 scale_range: tuple[float, float] = (0.7, 1.3), chamfer_points: int = 10000,
+                 lambda_z: float = 1.0, crop_size: int = 128, init_translation_noise: float = 0.3,
+                 init_scale_range: tuple[float, float] = (0.7, 1.3), chamfer_points: int = 10000,
                  fusion_views_size: int = 64, seed: int = 0):
         super().__init__()
         if mode not in MODES:
@@ -126,8 +126,8 @@ class TransPoserModule(LightningModule):
             if fixed:
                 generator = torch.Generator().manual_seed(
                     hash((h.seed, int(batch["instance"][i]), int(batch["trajectory"][i]))) % (2**63))
-            noise.append((torch.rand(3, generator=generator) * 2 - 1) * h.translation_noise)
-            low, high = h.scale_range
+            noise.append((torch.rand(3, generator=generator) * 2 - 1) * h.init_translation_noise)
+            low, high = h.init_scale_range
             scale.append(torch.rand(3, generator=generator) * (high - low) + low)
             rotation.append(random_rotations(1, generator=generator)[0])
         latent = self.gt_latents.mean(0).expand(size, -1)
