@@ -23,6 +23,7 @@ import numpy as np
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Sampler
 
+from datamodules.loaders import rendering_loader
 from datamodules.rendered_views import RenderedViewsDataset
 from shapes.furniture import SYNSET_IDS
 from shapes.sources import ProceduralSource, ShapeNetSource
@@ -107,10 +108,7 @@ class DeepDDFDataModule(LightningDataModule):
         return len(self.train_views.source)
 
     def _loader(self, dataset, **kwargs) -> DataLoader:
-        workers = self.hparams.num_workers
-        return DataLoader(dataset, batch_size=self.hparams.batch_size, num_workers=workers,
-                          multiprocessing_context="spawn" if workers else None,
-                          persistent_workers=workers > 0, **kwargs)
+        return rendering_loader(dataset, self.hparams.batch_size, self.hparams.num_workers, **kwargs)
 
     def train_dataloader(self) -> DataLoader:
         sampler = OneViewPerInstanceSampler(len(self.train_views.source), self.hparams.views_per_instance,

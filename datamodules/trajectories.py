@@ -29,6 +29,7 @@ from pathlib import Path
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader
 
+from datamodules.loaders import rendering_loader
 from datamodules.trajectory_dataset import EpochTrajectorySampler, TrajectoryDataset
 from datamodules.trajectory_sampler import CameraPath, sample_camera_path
 from shapes.furniture import SYNSET_IDS
@@ -117,10 +118,7 @@ class TrajectoryDataModule(LightningDataModule):
         return len(self.train_set.source)
 
     def _loader(self, dataset, **kwargs) -> DataLoader:
-        workers = self.hparams.num_workers
-        return DataLoader(dataset, batch_size=self.hparams.batch_size, num_workers=workers,
-                          multiprocessing_context="spawn" if workers else None,
-                          persistent_workers=workers > 0, **kwargs)
+        return rendering_loader(dataset, self.hparams.batch_size, self.hparams.num_workers, **kwargs)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader(self.train_set, sampler=EpochTrajectorySampler(len(self.train_set), self.hparams.seed))

@@ -14,15 +14,6 @@ SMALL = BaselineMAConfig(latent_dim=8, backbone_width=4, head_hidden=16)
 SIZE = 32
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Small convolutions on a shared, loaded 2-core machine run far faster on one intra-op thread."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def count(module):
     return sum(p.numel() for p in module.parameters())
 

@@ -30,15 +30,6 @@ def resnet18_parameter_count(in_channels, width):
     return total
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Small convolutions on a shared, loaded 2-core machine run far faster on one intra-op thread."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def count(module):
     return sum(p.numel() for p in module.parameters())
 

@@ -30,15 +30,6 @@ SMALL = TransPoserConfig(latent_dim=8, d_model=32, d_ff=64, heads=4, encoder_lay
 SIZE = 32  # image side: the ResNet's last stage is 1x1
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Small convolutions on a shared, loaded 2-core machine run far faster on one intra-op thread."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def names(model):
     return [name for name, _ in model.named_parameters()]
 
