@@ -357,9 +357,12 @@ class UpdateHeads(nn.Module):
 
     Each head sees the pooled feature concatenated with the matching current parameter (DESIGN.md: "a
     256+3 input for Δp"): ``p``, ``d_g``, ``d_r``, ``s`` (3 each) or ``z`` (Z). ``Δs`` goes through Softplus
-    (positive, multiplicative). Initialisation: Xavier-uniform weights, zero biases, except the last bias of
-    the ``Δs`` head, ``log(e − 1)``, so that an untrained network's ``Δs`` is 1 (no change) rather than
-    Softplus(0) = ln 2, which would shrink the scale by 30 % per step.
+    (positive, multiplicative). Initialisation: Xavier-uniform weights and zero biases, then every head's
+    last layer zeroed, with the ``Δs`` head's last bias at ``log(e − 1)`` (Softplus⁻¹(1)): an untrained
+    network returns the identity update (Δp = Δd = Δz = 0, Δs = 1), so training starts from "keep the
+    initial estimate" instead of random steps (with Xavier last layers the untrained steps moved the
+    translation by ~0.7 and grew the errors tenfold within one iteration on the tiny config). The zeroed
+    layers still get gradients from the first step on (their inputs are non-zero).
 
     Args:
         in_dim: the pooled feature's size. latent_dim: Z. hidden: 256. negative_slope: 0.01.
@@ -380,6 +383,8 @@ class UpdateHeads(nn.Module):
             if isinstance(module, nn.Linear):
                 nn.init.xavier_uniform_(module.weight)
                 nn.init.zeros_(module.bias)
+        for head in self.heads.values():
+            nn.init.zeros_(head[-1].weight)
         nn.init.constant_(self.heads["s"][-1].bias, math.log(math.e - 1.0))
 
     def forward(self, features: torch.Tensor, estimate: Estimate) -> Update:

@@ -56,8 +56,25 @@ def make_estimate(batch, latent_dim=SMALL.latent_dim, seed=0):
 
 
 def model_of(config=SMALL, seed=0):
+    """A TransPoser whose heads' last layers are random (as after training), so that outputs depend on inputs;
+    at initialisation they are zero (the identity update, see test_untrained_network_keeps_the_estimate)."""
     torch.manual_seed(seed)
-    return TransPoser(config)
+    model = TransPoser(config)
+    with torch.no_grad():
+        for head in model.heads.heads.values():
+            torch.nn.init.normal_(head[-1].weight, std=0.1)
+    return model
+
+
+def test_untrained_network_keeps_the_estimate():
+    torch.manual_seed(0)
+    model = TransPoser(SMALL).eval()
+    estimate = make_estimate(2)
+    with torch.no_grad():
+        update = model(*make_inputs(2, 3), torch.ones(2, 3, dtype=torch.bool), estimate).update
+    new = apply_update(estimate, update)
+    for name in ("p", "d_g", "d_r", "s", "z"):
+        torch.testing.assert_close(getattr(new, name), getattr(estimate, name))
 
 
 def assert_updates_close(a: Update, b: Update, **tolerance):
