@@ -67,6 +67,8 @@ def test_cli_flags_reach_the_module(deepddf_checkpoint, tmp_path):
     ablated = cli._cli_class()(args=[*base, "--config", "configs/ablations/no_decoder.yaml"], run=False).model
     assert full.net.decoder_layers is not None and ablated.net.decoder_layers is None
     assert ablated.config.d_model == 64  # the tiny sizes survive the ablation config
+    flag = cli._cli_class()(args=[*base, "--model.use_decoder", "false"], run=False).model  # the form
+    assert flag.net.decoder_layers is None
     baseline = cli._cli_class()(args=[*base, "--model.init_args.mode=baseline_ma"], run=False).model
     assert type(baseline.net).__name__ == "BaselineMA"
 
