@@ -23,6 +23,46 @@ GRID_HALF_EXTENT = 0.5
 """The voxel grid covers the cube [-0.5, 0.5]³ in which every canonical shape fits."""
 
 
+def trilinear_rows(grid: torch.Tensor, voxel: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
+    """Trilinear interpolation of ``grid`` (B, C, D, H, W) at voxel coordinates ``voxel`` (3, B, *P) (x, y, z
+    in voxel units, ``align_corners=True``: 0 ↔ the first voxel centre, ``size − 1`` ↔ the last), zero where
+    the mask ``inside`` (B, *P) is false (those coordinates are ignored: they may even be NaN). Returns
+    (B, *P, C), channels last. Where ``inside``, the result is ``F.grid_sample(grid, ..., align_corners=True)``.
+
+    Why not ``grid_sample``: on the CPU its 3-D kernel is scalar and parallel over the batch only (one core
+    for B = 1), and its (B, C, *P) output needs a transposing copy into the (N, S·C) rows that DeepDDF's
+    first layer reads. Here the grid becomes a table of D·H·W rows of C features and every sample one
+    ``embedding_bag``: the weighted sum of its 8 corner rows, written straight into the sample's output
+    row; the mask is folded into the 8 weights. The per-sample arithmetic runs on planar (3, ...) / (8, ...)
+    tensors, whose contiguous inner dimension vectorises. Gradients reach the grid (through the table) and
+    the coordinates (through the weights), as with ``grid_sample``.
+    """
+    batch, channels, depth, height, width = grid.shape
+    if min(depth, height, width) < 2:
+        raise ValueError(f"trilinear sampling needs at least 2 voxels per axis, got {tuple(grid.shape[2:])}")
+    points = voxel.shape[1:]
+    # grid_sample's dtype rule under autocast (it runs in fp32 there): interpolate in the coordinates' dtype
+    table = grid.to(voxel.dtype).permute(0, 2, 3, 4, 1).reshape(-1, channels).contiguous()
+    last = voxel.new_tensor([width - 1.0, height - 1.0, depth - 1.0]).view(3, *[1] * len(points))
+    voxel = torch.where(inside, voxel, 0.0)  # masked samples: a valid corner (their weights are 0 below)
+    # lower corner in [0, size − 2], so the upper one is in the grid too (at exactly size − 1: weight 1 on it)
+    low = torch.clamp(voxel.floor(), min=torch.zeros_like(last), max=last - 1.0)
+    upper = voxel - low  # weight of the upper corner along each axis
+    strides = voxel.new_tensor([1.0, width, width * height]).view(3, *[1] * len(points))
+    index = (low * strides).sum(0).to(torch.int64)  # flat row of the lower corner (exact: small integers)
+    if batch > 1:
+        first_rows = torch.arange(batch, device=index.device) * (depth * height * width)
+        index = index + first_rows.view(batch, *[1] * (len(points) - 1))
+    corners = torch.tensor([dz * width * height + dy * width + dx for dz in (0, 1) for dy in (0, 1)
+                            for dx in (0, 1)], device=index.device)  # row offsets of the 8 corners, dx fastest
+    wx, wy, wz = torch.stack([1.0 - upper, upper], dim=1).unbind(0)  # each (2, B, *P): lower, upper
+    wz = wz * inside.to(wz.dtype)
+    weights = (wz[:, None, None] * wy[None, :, None] * wx[None, None, :]).reshape(8, -1)  # same corner order
+    sampled = F.embedding_bag(index.reshape(-1, 1) + corners, table, mode="sum",
+                              per_sample_weights=weights.t().contiguous())
+    return sampled.reshape(*points, channels)
+
+
 class ObjectInstanceDecoder(nn.Module):
     """f_d: latent (B, Z) → voxel features (B, C, G, G, G).
 
@@ -47,12 +87,30 @@ class ObjectInstanceDecoder(nn.Module):
         self.channels = channels[-1]
 
     def forward(self, latent: torch.Tensor) -> torch.Tensor:
-        x = F.leaky_relu(self.fc(latent), self.negative_slope)[..., None, None, None]
+        x = F.leaky_relu(self.fc(latent), self.negative_slope)
         for index, layer in enumerate(self.upsamplings):
-            x = layer(x)
+            x = upsample_single_voxel(layer, x) if index == 0 else layer(x)
             if index < len(self.upsamplings) - 1:
                 x = F.leaky_relu(x, self.negative_slope)
         return x
+
+
+def upsample_single_voxel(layer: nn.ConvTranspose3d, features: torch.Tensor) -> torch.Tensor:
+    """``layer(features[..., None, None, None])`` for kernel 4, stride 2, padding 1, as one matrix product:
+    (B, C_in) → (B, C_out, 2, 2, 2).
+
+    A transposed convolution of a single voxel writes the kernel scaled by that voxel's features; padding 1
+    crops the 4³ result to its centre, output voxel o ↔ kernel tap o + 1. On the CPU, oneDNN's deconvolution
+    spends tens of ms on the paper's 512 × 256 × 4³ kernel for this; a product with its central 2³ taps takes
+    well under one.
+    """
+    if (layer.kernel_size, layer.stride, layer.padding, layer.output_padding, layer.dilation, layer.groups) != (
+            (4, 4, 4), (2, 2, 2), (1, 1, 1), (0, 0, 0), (1, 1, 1), 1):
+        return layer(features[..., None, None, None])
+    centre = layer.weight[:, :, 1:3, 1:3, 1:3]  # (C_in, C_out, 2, 2, 2)
+    bias = None if layer.bias is None else layer.bias.repeat_interleave(8)
+    out = F.linear(features, centre.reshape(centre.shape[0], -1).t(), bias)  # (B, C_out · 8)
+    return out.reshape(*features.shape[:-1], layer.out_channels, 2, 2, 2)
 
 
 class RayMLP(nn.Module):
@@ -80,7 +138,11 @@ class RayMLP(nn.Module):
 
     def forward(self, features: torch.Tensor, entry: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
         """features (..., input_dim), entry and direction (..., 3) → inverse distance (...)."""
-        first = F.leaky_relu(self.layers[0](features), self.negative_slope)
+        # Activations in place: saves one allocation and one pass over (rays × width) per layer; autograd
+        # allows it (addmm keeps its inputs, not its output; leaky ReLU's backward reads its output), except
+        # for a slope ≤ 0, where it needs the input.
+        inplace = self.negative_slope > 0 or not torch.is_grad_enabled()
+        first = F.leaky_relu(self.layers[0](features), self.negative_slope, inplace=inplace)
         ray = torch.cat([first, entry, direction], dim=-1)
         x = ray
         for index, layer in enumerate(self.layers[1:], start=2):
@@ -88,7 +150,7 @@ class RayMLP(nn.Module):
                 x = torch.cat([x, ray], dim=-1)
             x = layer(x)
             if index < len(self.layers):
-                x = F.leaky_relu(x, self.negative_slope)
+                x = F.leaky_relu(x, self.negative_slope, inplace=inplace)
         return F.softplus(x.squeeze(-1))
 
 
@@ -174,7 +236,30 @@ class DeepDDF(nn.Module):
 
         Args:
             grid: (B, C, G, G, G). entry, direction: (B, N, 3) in the canonical frame.
+
+        Two implementations with the same values and gradients (tests/benchmarks/test_deepddf_speed.py):
+        the table lookup :meth:`_ray_features_table` for CPU inference, where ``grid_sample``'s 3-D kernel
+        runs on one core per image; ``grid_sample`` when gradients are needed (its backward was 2.3× faster
+        on a training batch: tiny config, B = 8, N = 768 rays, 0.056 s vs 0.13 s) and on accelerators.
         """
+        if grid.device.type != "cpu" or torch.is_grad_enabled():
+            return self._ray_features_grid_sample(grid, entry, direction)
+        return self._ray_features_table(grid, entry, direction)
+
+    def _ray_features_table(self, grid: torch.Tensor, entry: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
+        """:meth:`ray_features` by :func:`trilinear_rows` (one ``embedding_bag`` of 8 corners per sample)."""
+        grid_size = grid.new_tensor(grid.shape[:1:-1], dtype=entry.dtype)  # (W, H, D) ↔ (x, y, z)
+        # sample s of a ray at entry + t_s · direction, in voxel units: (x / GRID_HALF_EXTENT + 1)·(size − 1)/2
+        scale = (grid_size - 1.0) / (2.0 * GRID_HALF_EXTENT)
+        origin = (entry * scale + (grid_size - 1.0) / 2.0).permute(2, 0, 1)[..., None]  # (3, B, N, 1)
+        step = (direction * scale).permute(2, 0, 1)[..., None]
+        voxel = torch.addcmul(origin, step, self.sample_distances)  # (3, B, N, S), planar
+        inside = ((voxel >= 0.0) & (voxel <= (grid_size - 1.0).view(3, 1, 1, 1))).all(0)  # the grid's cube
+        return trilinear_rows(grid, voxel, inside).flatten(2)
+
+    def _ray_features_grid_sample(self, grid: torch.Tensor, entry: torch.Tensor,
+                                  direction: torch.Tensor) -> torch.Tensor:
+        """:meth:`ray_features` with ``F.grid_sample`` (the reference; used off the CPU)."""
         points = entry[:, :, None, :] + self.sample_distances[:, None] * direction[:, :, None, :]  # (B, N, S, 3)
         normalized = points / GRID_HALF_EXTENT
         sampled = F.grid_sample(grid, normalized[:, :, :, None, :], mode="bilinear", padding_mode="border",
