@@ -7,7 +7,7 @@ trainer:
   max_epochs: 10000  # supplement A.2: 3,000 for tables, 10,000 for the other categories
   accelerator: auto
   devices: auto
-  precision: bf16-mixed
+  precision: 32-true  # bf16-mixed keeps the inverse depth but degrades neighbour-ray normals (docs/benchmarks.md)
   check_val_every_n_epoch: 100
   default_root_dir: outputs/deepddf_display
   logger:
