@@ -36,7 +36,7 @@ model:
       decoder_layers: 2
       backbone_width: 8
       head_hidden: 64
-    lr: 1.0e-3
+    lr: 1.0e-4   # 1e-3 diverged within 8 epochs (docs/benchmarks.md)
     iterations: 6
     warmup_iterations: 4
     warmup_epochs: 4
