@@ -62,14 +62,13 @@ class Views:
 @dataclass
 class StepInputs:
     """One iteration's network inputs: observed, predicted, difference (B, K, C, h, w); condition (B, K, 7);
-    view_mask (B, K) bool; predicted_mask (B, K, H, W) (DeepDDF's silhouettes, for pictures)."""
+    view_mask (B, K) bool."""
 
     observed: torch.Tensor
     predicted: torch.Tensor
     difference: torch.Tensor
     condition: torch.Tensor
     view_mask: torch.Tensor
-    predicted_mask: torch.Tensor
 
 
 def object_to_world(estimate: Estimate) -> torch.Tensor:
@@ -123,10 +122,7 @@ def prepare_step(deepddf: DeepDDF, estimate: Estimate, views: Views, active: tor
         images.append(full.reshape(batch, count, *cropped.shape[1:]))
     condition = views.depth.new_zeros(batch * count, 7)
     condition[flat_active] = view_condition(intrinsics, cam_to_obj, (height, width), boxes)
-    predicted_mask = torch.zeros_like(views.mask).reshape(-1, height, width)
-    predicted_mask[flat_active] = rendered.mask
-    return StepInputs(*images, condition.reshape(batch, count, 7), active,
-                      predicted_mask.reshape(batch, count, height, width))
+    return StepInputs(*images, condition.reshape(batch, count, 7), active)
 
 
 @dataclass

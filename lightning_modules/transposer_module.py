@@ -91,7 +91,6 @@ class TransPoserModule(LightningModule):
         self.val_metrics = nn.ModuleDict({f"{m}_{t}": MeanMetric() for m in ("T", "R") for t in range(steps)})
         self.val_loss = MeanMetric()
         self.test_metrics = nn.ModuleDict({f"{m}_{t}": MeanMetric() for m in ("T", "R", "S") for t in range(steps)})
-        self.test_attention = MeanMetric()
 
     # ------------------------------------------------------------------------------------ set-up
 
@@ -203,9 +202,6 @@ class TransPoserModule(LightningModule):
             errors["S"] = self._shape_error(estimate.z, batch)
             for name, values in errors.items():
                 self.test_metrics[f"{name}_{t}"].update(values[torch.isfinite(values)])
-        if result.attention[-1] is not None:
-            attention = result.attention[-1].sum(1)  # (B, K): attention each view receives
-            self.test_attention.update(attention / attention.sum(-1, keepdim=True))
 
     def on_test_epoch_end(self) -> None:
         steps = self.hparams.iterations + 1
@@ -219,5 +215,5 @@ class TransPoserModule(LightningModule):
                    "per_iteration": curves}
         write_json(self, "test_errors.json", summary)
         write_convergence_report(self, curves, title=f"{category}: {self.hparams.mode}")
-        for metric in (*self.test_metrics.values(), self.test_attention):
+        for metric in self.test_metrics.values():
             metric.reset()
