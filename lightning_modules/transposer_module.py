@@ -18,6 +18,7 @@ import math
 from dataclasses import asdict, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 from lightning.pytorch import LightningModule
 from torch import nn
@@ -26,19 +27,24 @@ from torchmetrics import MeanMetric
 from geometry.rotations import SYMMETRY_LABELS, random_rotations
 from lightning_modules.deepddf_module import DeepDDFModule
 from lightning_modules.estimation_loop import Views, estimate_shape_and_pose
-from lightning_modules.run_outputs import write_json
+from lightning_modules.run_outputs import append_json_line, log_images, write_json
 from lightning_modules.shape_inference import fuse_point_cloud, sample_surface
 from lightning_modules.transposer_losses import LossWeights, transposer_loss
-from lightning_modules.transposer_reports import write_convergence_report
+from lightning_modules.transposer_reports import input_panel, write_attention_report, write_convergence_report
 from metrics.functional.chamfer import chamfer_distance
 from metrics.functional.rotation import rotation_error
 from metrics.functional.translation import translation_error
 from networks.baseline_ma import BaselineMA, BaselineMAConfig
-from networks.transposer import PAPER_TRANSPOSER, Estimate, TransPoser, TransPoserConfig
+from networks.transposer import PAPER_TRANSPOSER, Estimate, TransPoser, TransPoserConfig, view_attention
 
 MODES = ("transposer", "baseline_ma")
 METRIC_SCALES = {"T": 1e-2, "R": 1e-1, "S": 1e-3}
 """The paper's reporting units: values are divided by these (T ×10⁻², R ×10⁻¹, S ×10⁻³)."""
+
+
+def per_iteration_curves(metrics: nn.ModuleDict, names: tuple[str, ...], steps: int) -> dict[str, list[float]]:
+    """``{name: [metric "<name>_<t>" for t < steps]}`` computed and in the paper's units (METRIC_SCALES)."""
+    return {m: [float(metrics[f"{m}_{t}"].compute()) / METRIC_SCALES[m] for t in range(steps)] for m in names}
 
 
 class TransPoserModule(LightningModule):
@@ -91,6 +97,10 @@ class TransPoserModule(LightningModule):
         self.val_metrics = nn.ModuleDict({f"{m}_{t}": MeanMetric() for m in ("T", "R") for t in range(steps)})
         self.val_loss = MeanMetric()
         self.test_metrics = nn.ModuleDict({f"{m}_{t}": MeanMetric() for m in ("T", "R", "S") for t in range(steps)})
+        self.max_views = 1 + (iterations - 1) // views_every  # the most views the loop ever uses
+        self.test_attention = nn.ModuleDict({f"{t}_{k}": MeanMetric() for t in range(iterations)
+                                             for k in range(self.max_views)})
+        self.attention_example: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------------------------ set-up
 
@@ -169,6 +179,12 @@ class TransPoserModule(LightningModule):
         target = self.target(batch)
         result = self.run(batch, fixed=True, iterations=self.hparams.iterations)
         loss = sum(transposer_loss(*e.as_tuple(), target, self.weights)["loss"] for e in result.estimates[1:])
+        if batch_idx == 0 and not self.trainer.sanity_checking:
+            inputs, active = result.inputs, result.inputs.view_mask[0]
+            crops = [images[0, active].float().cpu().numpy()
+                     for images in (inputs.observed, inputs.predicted, inputs.difference)]
+            log_images(self, "val/inputs", [input_panel(*crops)],
+                       [f"epoch {self.current_epoch}: observed | DeepDDF at the estimate | difference, last iteration"])
         self.val_loss.update(loss)
         for t, estimate in enumerate(result.estimates):
             for name, values in self._pose_errors(estimate, batch).items():
@@ -181,6 +197,10 @@ class TransPoserModule(LightningModule):
                       prog_bar=True)
         self.log_dict({f"val/{m}_initial": self.val_metrics[f"{m}_0"].compute() / METRIC_SCALES[m]
                        for m in ("T", "R")})
+        if not self.trainer.sanity_checking:
+            append_json_line(self, "val_history.jsonl", {
+                "epoch": self.current_epoch, "step": self.global_step, "loss": float(self.val_loss.compute()),
+                "per_iteration": per_iteration_curves(self.val_metrics, ("T", "R"), last + 1)})
         for metric in (self.val_loss, *self.val_metrics.values()):
             metric.reset()
 
@@ -202,18 +222,41 @@ class TransPoserModule(LightningModule):
             errors["S"] = self._shape_error(estimate.z, batch)
             for name, values in errors.items():
                 self.test_metrics[f"{name}_{t}"].update(values[torch.isfinite(values)])
+        self._update_attention(result.attention, batch)
+
+    def _update_attention(self, attention: list[torch.Tensor | None], batch: dict[str, torch.Tensor]) -> None:
+        """Accumulate the per-view attention of every iteration; keep the first trajectory as the example."""
+        if attention[0] is None:  # the baseline has no attention
+            return
+        per_view = torch.stack([view_attention(a) for a in attention], dim=1)  # (B, T, K)
+        valid = self.views(batch).valid
+        for t in range(per_view.shape[1]):
+            for k in range(min(per_view.shape[2], self.max_views)):
+                self.test_attention[f"{t}_{k}"].update(per_view[valid[:, k], t, k])
+        if self.attention_example is None:
+            views = min(per_view.shape[2], self.max_views)
+            self.attention_example = (batch["depth"][0, :views].float().cpu().numpy(),
+                                      per_view[0, :, :views].float().cpu().numpy())
 
     def on_test_epoch_end(self) -> None:
         steps = self.hparams.iterations + 1
-        curves = {m: [float(self.test_metrics[f"{m}_{t}"].compute()) / METRIC_SCALES[m] for t in range(steps)]
-                  for m in ("T", "R", "S")}
+        curves = per_iteration_curves(self.test_metrics, ("T", "R", "S"), steps)
         self.log_dict({f"test/{m}": values[-1] for m, values in curves.items()})
         self.log_dict({f"test/{m}_initial": values[0] for m, values in curves.items()})
         category = getattr(self.trainer.datamodule.hparams, "category", "?")
         summary = {"category": category, "mode": self.hparams.mode, "network": asdict(self.config),
                    "units": "T: translation MSE x1e-2, R: Riemannian distance x1e-1 rad, S: Chamfer x1e-3",
                    "per_iteration": curves}
+        title = f"{category}: {self.hparams.mode}"
+        write_convergence_report(self, curves, title=title)
+        if self.attention_example is not None:
+            depth, example = self.attention_example
+            views = depth.shape[0]
+            summary["attention_per_iteration"] = [
+                [float(self.test_attention[f"{t}_{k}"].compute()) for k in range(views)]
+                for t in range(self.hparams.iterations)]
+            write_attention_report(self, summary["attention_per_iteration"], depth, example, title)
         write_json(self, "test_errors.json", summary)
-        write_convergence_report(self, curves, title=f"{category}: {self.hparams.mode}")
-        for metric in self.test_metrics.values():
+        for metric in (*self.test_metrics.values(), *self.test_attention.values()):
             metric.reset()
+        self.attention_example = None

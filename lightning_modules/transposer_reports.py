@@ -1,9 +1,11 @@
-"""TransPoser's test report: the per-iteration errors as a table and the paper's convergence plot."""
+"""TransPoser's test report: the per-iteration errors as a table and the paper's convergence plot, and the
+attention over views per iteration (the paper's attended-views figure)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from lightning.pytorch import LightningModule
 from lightning.pytorch.loggers import WandbLogger
 
@@ -46,3 +48,72 @@ def write_convergence_report(module: LightningModule, curves: dict[str, list[flo
     if isinstance(module.logger, WandbLogger):
         module.logger.log_image(key="test/convergence", images=[str(path)], step=module.global_step)
     return path
+
+
+def write_attention_report(module: LightningModule, attention: list[list[float]], example_depth: np.ndarray,
+                           example_attention: np.ndarray, title: str) -> Path | None:
+    """Write ``summary/test_attended_views.png`` (rank 0) and log it to wandb.
+
+    Top: the observed depth of one test trajectory's views, each titled with the attention it got at the last
+    iteration. Bottom: the mean attention per view (columns) at every iteration (rows) over the test set.
+
+    Args:
+        attention: (T, K) mean attention of the last attention layer per iteration and view (rows sum to 1
+            over the views active at that iteration, 0 for views not yet added).
+        example_depth: (K, H, W) the example trajectory's observed depth (0 = no object).
+        example_attention: (T, K) the example's attention.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not module.trainer.is_global_zero:
+        return None
+    matrix = np.asarray(attention, dtype=float)
+    iterations, views = matrix.shape
+    figure = plt.figure(figsize=(max(6.0, 1.6 * views), 2.2 + 0.35 * iterations))
+    grid = figure.add_gridspec(2, views, height_ratios=[1.6, 0.35 * iterations])
+    for k in range(views):
+        axis = figure.add_subplot(grid[0, k])
+        depth = np.ma.masked_where(example_depth[k] <= 0, example_depth[k])
+        axis.imshow(depth, cmap="viridis")
+        axis.set_title(f"view {k}: {example_attention[-1, k]:.2f}", fontsize=8)
+        axis.axis("off")
+    axis = figure.add_subplot(grid[1, :])
+    image = axis.imshow(matrix, cmap="magma", vmin=0.0, vmax=1.0, aspect="auto")
+    axis.set_xticks(range(views), [f"view {k}" for k in range(views)])
+    axis.set_yticks(range(iterations), [str(t + 1) for t in range(iterations)])
+    axis.set_ylabel("iteration")
+    figure.colorbar(image, ax=axis, label="mean attention")
+    figure.suptitle(title)
+    figure.tight_layout()
+    path = summary_dir(module) / "test_attended_views.png"
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+    if isinstance(module.logger, WandbLogger):
+        module.logger.log_image(key="test/attended_views", images=[str(path)], step=module.global_step)
+    return path
+
+
+def input_panel(observed: np.ndarray, predicted: np.ndarray, difference: np.ndarray) -> np.ndarray:
+    """One trajectory's network inputs as an image: a row per view, columns observed | predicted | difference.
+
+    Args:
+        observed, predicted, difference: (K, C, h, w) the crops of one sample (C = 4: surface map in the
+            estimated object frame + mask, coloured as ``xyz + 0.5``; C = 2: depth + mask, grey, scaled by
+            the largest observed depth). Pixels outside a crop's mask are white.
+
+    Returns:
+        (K·h, 3·w, 3) float image in [0, 1].
+    """
+    rows = []
+    depth_scale = max(float(np.abs(observed[:, 0]).max()), 1e-6)
+    for views in zip(observed, predicted, difference, strict=True):
+        cells = []
+        for image in views:
+            values, mask = image[:-1], image[-1] > 0.5
+            colour = values + 0.5 if values.shape[0] == 3 else np.repeat(values / depth_scale + 0.5, 3, axis=0)
+            cells.append(np.where(mask[None], np.clip(colour, 0.0, 1.0), 1.0).transpose(1, 2, 0))
+        rows.append(np.concatenate(cells, axis=1))
+    return np.concatenate(rows, axis=0)

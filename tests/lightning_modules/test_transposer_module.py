@@ -99,6 +99,15 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     assert all(len(values) == 5 for values in report["per_iteration"].values())  # initial + 4 iterations
     assert (tmp_path / "summary" / "test_convergence.png").is_file()
     assert "| 4 |" in (tmp_path / "summary" / "test_convergence.md").read_text()
+    attention = torch.tensor(report["attention_per_iteration"])  # (4 iterations, 2 views used)
+    assert attention.shape == (4, 2)
+    torch.testing.assert_close(attention[:2], torch.tensor([[1.0, 0.0], [1.0, 0.0]]))  # one view before t = 2
+    torch.testing.assert_close(attention.sum(1), torch.ones(4))
+    assert (tmp_path / "summary" / "test_attended_views.png").is_file()
+    history = [json.loads(line) for line in (tmp_path / "summary" / "val_history.jsonl").read_text().splitlines()]
+    assert [record["epoch"] for record in history] == [0, 1, 2]
+    assert all(len(record["per_iteration"]["T"]) == 5 for record in history)
+    assert (tmp_path / "summary" / "val_inputs_0.png").is_file()
 
 
 def test_training_step_updates_the_network_once_per_iteration(deepddf_checkpoint):
