@@ -42,6 +42,7 @@ data:
   init_args:
     category: chair
     shapenet_root: ${oc.env:SHAPENET_ROOT,null}
+    scan2cad_annotations: ${oc.env:SCAN2CAD_ANNOTATIONS,null}  # symmetry labels of the ShapeNet models
     image_size: 128
     fov_degrees: 50.0
     views_per_trajectory: 5

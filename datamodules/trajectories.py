@@ -33,6 +33,7 @@ from datamodules.loaders import rendering_loader
 from datamodules.trajectory_dataset import EpochTrajectorySampler, TrajectoryDataset
 from datamodules.trajectory_sampler import CameraPath, sample_camera_path
 from shapes.furniture import SYNSET_IDS
+from shapes.scan2cad_symmetries import load_symmetry_labels
 from shapes.sources import ProceduralSource, ShapeNetSource
 from shapes.splits import split_of
 
@@ -65,13 +66,17 @@ class TrajectoryDataModule(LightningDataModule):
         val_fraction: share of DeepDDF's training instances used for TransPoser validation.
         scale_range: ground-truth per-axis scale factors U[0.8, 1.2] (B.3).
         batch_size: trajectories per batch (the paper gives none). num_workers: rendering workers (spawned).
+        scan2cad_annotations: Scan2CAD's ``full_annotations.json`` for the symmetry labels of ShapeNet
+            models (the symmetry-aware loss and rotation error); models it does not align are taken as
+            ``__SYM_NONE``, as is every model without it (a warning says so). Procedural shapes carry
+            their own labels.
     """
 
     def __init__(self, category: str = "chair", shapenet_root: Path | None = None, num_procedural: int = 1000,
                  seed: int = 0, image_size: int = 128, fov_degrees: float = 50.0, views_per_trajectory: int = 5,
                  val_trajectories_per_instance: int = 8, test_trajectories_per_instance: int = 16,
                  val_fraction: float = 0.5, scale_range: tuple[float, float] = (0.8, 1.2), batch_size: int = 16,
-                 num_workers: int = 0):
+                 num_workers: int = 0, scan2cad_annotations: Path | None = None):
         super().__init__()
         if category not in SYNSET_IDS:
             raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
@@ -79,12 +84,27 @@ class TrajectoryDataModule(LightningDataModule):
             raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
         self.save_hyperparameters()
         self.train_set = self.val_set = self.test_set = None
+        self._symmetries: dict[str, str] | None = None
 
     def _source(self, split: str):
         h = self.hparams
         if h.shapenet_root is None:
             return ProceduralSource(h.category, h.num_procedural, seed=h.seed, split=split)
-        return ShapeNetSource(h.shapenet_root, SYNSET_IDS[h.category], split=split)
+        return ShapeNetSource(h.shapenet_root, SYNSET_IDS[h.category], split=split, symmetries=self._symmetry_labels())
+
+    def _symmetry_labels(self) -> dict[str, str]:
+        """``{model_id: Scan2CAD label}`` of the category (read once)."""
+        h = self.hparams
+        if self._symmetries is None:
+            if h.scan2cad_annotations is None:
+                logger.warning("no scan2cad_annotations: every ShapeNet %s is treated as asymmetric "
+                               "(__SYM_NONE) in the loss and the rotation error", h.category)
+                self._symmetries = {}
+            else:
+                self._symmetries = load_symmetry_labels(h.scan2cad_annotations, SYNSET_IDS[h.category])
+                logger.info("symmetry labels of %d %s models from %s", len(self._symmetries), h.category,
+                            h.scan2cad_annotations)
+        return self._symmetries
 
     def _dataset(self, source, trajectories: int, seed: int, fresh: bool, instances, has_latents: bool):
         h = self.hparams

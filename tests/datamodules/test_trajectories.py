@@ -1,4 +1,5 @@
 import itertools
+import json
 import math
 
 import numpy as np
@@ -249,3 +250,24 @@ def test_datamodule_splits_follow_deepddf():
     assert batch["latent_index"].tolist() == batch["instance"].tolist()
     with pytest.raises(ValueError, match="unknown category"):
         TrajectoryDataModule(category="sofa")
+
+
+def test_shapenet_trajectories_carry_scan2cad_symmetry_labels(tmp_path):
+    chair = "03001627"
+    for model_id in ("m_round", "m_plain"):
+        folder = tmp_path / "shapenet" / chair / model_id / "models"
+        folder.mkdir(parents=True)
+        trimesh.creation.box(extents=(0.5, 0.6, 0.5)).export(folder / "model_normalized.obj")
+    annotations = tmp_path / "full_annotations.json"
+    annotations.write_text(json.dumps([{"id_scan": "scene0000_00", "trs": {}, "aligned_models": [
+        {"catid_cad": chair, "id_cad": "m_round", "sym": "__SYM_ROTATE_UP_INF"},
+        {"catid_cad": "04379243", "id_cad": "m_plain", "sym": "__SYM_ROTATE_UP_2"}]}]))  # another synset
+    data = TrajectoryDataModule(category="chair", shapenet_root=tmp_path / "shapenet", scan2cad_annotations=annotations,
+                                image_size=32, views_per_trajectory=2)
+    source = data._source(None)
+    labels = dict(zip(source.model_ids, source.symmetries, strict=True))
+    assert labels == {"m_round": "__SYM_ROTATE_UP_INF", "m_plain": "__SYM_NONE"}
+    dataset = TrajectoryDataset(source, 1, 2, 32, 50.0, seed=0, has_latents=False)
+    codes = {source.model_ids[int(item["instance"])]: SYMMETRY_LABELS[int(item["symmetry"])]
+             for item in (dataset[0], dataset[1])}
+    assert codes == labels
