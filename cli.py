@@ -1,10 +1,11 @@
 """Command-line entry point.
 
-    python cli.py demo --out outputs/demo        # the embedded dataset, rendered: a contact sheet
+    python cli.py demo --out outputs/demo        # the main job: contact sheet, tiny DeepDDF, tiny TransPoser
+    python cli.py ablation_sweep --config configs/transposer_tiny.yaml   # the paper's Table 3 for one category
     python cli.py fit --config configs/....yaml  # LightningCLI subcommands: fit, validate, test, predict
 
-Extra subcommands (``demo``) are plain functions whose signatures jsonargparse turns into options; every
-other command goes to LightningCLI with OmegaConf interpolation in configs.
+Extra subcommands (``demo``, ``ablation_sweep``) are plain functions whose signatures jsonargparse turns into
+options; every other command goes to LightningCLI with OmegaConf interpolation in configs.
 """
 
 from __future__ import annotations
@@ -16,21 +17,25 @@ from pathlib import Path
 import shapes.rendering  # noqa: F401  (selects the EGL platform before anything imports PyOpenGL)
 
 DEEPDDF_DEMO_CONFIG = Path(__file__).with_name("configs") / "deepddf_tiny.yaml"
+TRANSPOSER_DEMO_CONFIG = Path(__file__).with_name("configs") / "transposer_tiny.yaml"
 
 
 def demo(out: Path = Path("outputs/demo"), instances: int = 6, size: int = 160, seed: int = 0,
-         train: bool = True, epochs: int | None = None) -> Path:
-    """The main job on the embedded data: the dataset's contact sheet, then the tiny DeepDDF trained on the
-    procedural chairs and tested (shape inference + Chamfer).
+         train: bool = True, deepddf_epochs: int | None = None, transposer_epochs: int | None = None) -> Path:
+    """The main job on the embedded data: the dataset's contact sheet, then the whole pipeline on the
+    procedural chairs: the tiny DeepDDF trained and tested (shape inference + Chamfer), then the tiny
+    TransPoser trained on its latents and tested (per-iteration errors and the convergence plot).
 
     Args:
         out: output folder: ``contact_sheet.png`` and ``instances.json``; the DeepDDF run in
             ``deepddf_tiny/`` (checkpoints, ``summary/`` with depth/normal images, the latent PCA plot and
-            ``test_chamfer.json``, reconstructions as PLY, wandb offline logs).
+            ``test_chamfer.json``, reconstructions as PLY, wandb offline logs); the TransPoser run in
+            ``transposer_tiny/`` (checkpoints, ``summary/`` with ``test_convergence.{md,png}``,
+            ``test_errors.json``, ``test_attended_views.png``, ``val_history.jsonl``, wandb offline logs).
         instances: instances per category on the contact sheet. size: its image size in pixels.
         seed: dataset seed.
         train: False stops after the contact sheet.
-        epochs: override the tiny config's ``max_epochs``.
+        deepddf_epochs, transposer_epochs: override the tiny configs' ``max_epochs``.
 
     Returns:
         The path of the contact sheet.
@@ -50,12 +55,21 @@ def demo(out: Path = Path("outputs/demo"), instances: int = 6, size: int = 160, 
     (out / "instances.json").write_text(json.dumps(records, indent=1))
     print(f"wrote {sheet} and {out / 'instances.json'} ({len(records)} instances)")
     if train:
-        run = out / "deepddf_tiny"
-        common = ["--config", str(DEEPDDF_DEMO_CONFIG), f"--trainer.default_root_dir={run}"]
-        main(["fit", *common, *([f"--trainer.max_epochs={epochs}"] if epochs is not None else [])])
-        main(["test", *common, f"--ckpt_path={run / 'checkpoints' / 'last.ckpt'}"])
-        print(f"DeepDDF run: {run}; images and test_chamfer.json in {run / 'summary'}")
+        deepddf = _fit_and_test(DEEPDDF_DEMO_CONFIG, out / "deepddf_tiny", deepddf_epochs)
+        print(f"DeepDDF run: {deepddf}; images and test_chamfer.json in {deepddf / 'summary'}")
+        transposer = _fit_and_test(TRANSPOSER_DEMO_CONFIG, out / "transposer_tiny", transposer_epochs,
+                                   f"--model.init_args.deepddf_checkpoint={deepddf / 'checkpoints' / 'last.ckpt'}")
+        print(f"TransPoser run: {transposer}; per-iteration test errors (0 = the initial estimate):\n")
+        print((transposer / "summary" / "test_convergence.md").read_text())
     return sheet
+
+
+def _fit_and_test(config: Path, run: Path, epochs: int | None, *overrides: str) -> Path:
+    """``fit`` then ``test`` (with the last checkpoint) of ``config`` in the run folder ``run``."""
+    common = ["--config", str(config), *overrides, f"--trainer.default_root_dir={run}"]
+    main(["fit", *common, *([f"--trainer.max_epochs={epochs}"] if epochs is not None else [])])
+    main(["test", *common, f"--ckpt_path={run / 'checkpoints' / 'last.ckpt'}"])
+    return run
 
 
 ABLATIONS = ("transposer", "baseline_ma", "no_decoder", "no_nocs", "no_camera_pe", "no_current_view_token")
@@ -82,10 +96,8 @@ def ablation_sweep(config: Path = Path("configs/transposer_tiny.yaml"), out: Pat
         if variant not in ABLATIONS:
             raise ValueError(f"unknown variant {variant!r}; expected some of {ABLATIONS}")
         configs = [str(config)] + ([] if variant == "transposer" else [f"configs/ablations/{variant}.yaml"])
-        run = out / variant
-        common = [arg for c in configs for arg in ("--config", c)] + [f"--trainer.default_root_dir={run}"]
-        main(["fit", *common, *([f"--trainer.max_epochs={epochs}"] if epochs is not None else [])])
-        main(["test", *common, f"--ckpt_path={run / 'checkpoints' / 'last.ckpt'}"])
+        run = _fit_and_test(Path(config), out / variant, epochs,
+                            *[arg for c in configs[1:] for arg in ("--config", c)])
         report = json.loads((run / "summary" / "test_errors.json").read_text())
         latest = run / "wandb" / "latest-run"
         wandb_id = latest.resolve().name.rsplit("-", 1)[-1] if latest.exists() else "-"

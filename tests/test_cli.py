@@ -1,5 +1,6 @@
 import json
 
+import pytest
 from PIL import Image
 
 import cli
@@ -22,3 +23,14 @@ def test_main_dispatches_extra_commands(tmp_path, capsys):
     cli.main(["demo", "--out", str(tmp_path), "--instances", "1", "--size", "32", "--train", "false"])
     assert "contact_sheet.png" in capsys.readouterr().out
     assert (tmp_path / "contact_sheet.png").is_file()
+
+
+@pytest.mark.slow
+def test_demo_runs_the_whole_pipeline(tmp_path):
+    """One epoch each: DeepDDF fit + test, then TransPoser on that DeepDDF, fit + test (a few minutes)."""
+    cli.demo(out=tmp_path, instances=1, size=32, deepddf_epochs=1, transposer_epochs=1)
+    assert (tmp_path / "deepddf_tiny" / "summary" / "test_chamfer.json").is_file()
+    report = json.loads((tmp_path / "transposer_tiny" / "summary" / "test_errors.json").read_text())
+    assert set(report["per_iteration"]) == {"T", "R", "S"}
+    config = (tmp_path / "transposer_tiny" / "config.yaml").read_text()
+    assert str(tmp_path / "deepddf_tiny" / "checkpoints" / "last.ckpt") in config
