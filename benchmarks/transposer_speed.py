@@ -1,0 +1,440 @@
+"""TransPoser inference speed per iteration, split into DeepDDF rendering, backbone, transformer and the rest.
+
+    python -m benchmarks.transposer_speed [--networks paper tiny] [--size 128] [--views 5] [--iterations 10]
+                                          [--batch 1] [--repeats 3] [--device cpu|cuda|auto] [--threads T]
+                                          [--crop-size 128] [--clock wall|cpu] [--square-gemm N] [--json OUT]
+
+The paper's figure is 0.06 s per iteration on an RTX 2080 Ti (5 views, 128² images, 10 iterations).
+
+One estimate = :func:`lightning_modules.estimation_loop.estimate_shape_and_pose` with ``--iterations``
+iterations, a view added every ``views_every = 2`` iterations (the loop's default: iteration t renders and
+encodes the first ``min(1 + t // 2, K)`` views, so 10 iterations of 5 views are 1+1+2+2+3+3+4+4+5+5 = 30
+view-iterations, not 50) and ``--crop-size``² crops, under ``torch.inference_mode``, on ``--batch``
+copies of one synthetic trajectory. The networks are untrained (seed 0; speed does not depend on the
+weights), in eval mode; TransPoser's config gets DeepDDF's latent size (``dataclasses.replace``).
+
+The trajectory: ``--views`` cameras 1.5 units from the object on a 90° arc 20° above it, looking at it
+(:func:`geometry.cameras.look_at`, OpenCV), ``intrinsics_from_fov(50°, size, size)``; world = the first
+camera (its ``cam_to_world`` is the identity). The observed depth and mask (B, K, H, W) are DeepDDF's own
+rendering at a "true" estimate (identity rotation in the object-centred scene frame, scale 1, a latent
+0.1·N(0, 1)), so every mask is non-empty (an untrained DeepDDF hits nearly every ray that enters its unit
+sphere, which at 1.5 units fills the 50° view: the boxes are the whole image); the initial estimate is
+that pose turned by 30° about the object's up axis, its scale × 1.1, its translation + 0.1 on each world
+axis, and another 0.1·N(0, 1) latent. (An untrained TransPoser returns the identity update, so the
+estimate stays there; no part of the loop's cost depends on the values: rendering queries DeepDDF at
+every pixel, hit or not, and the crops are resampled to ``--crop-size``² whatever the box.)
+
+What is timed (``--clock wall`` by default; ``cpu``: this process's CPU time, meaningful with
+``--threads 1`` only), on CUDA with ``torch.cuda.synchronize()`` before and after every timed region:
+
+* **total**: the whole :func:`estimate_shape_and_pose` call.
+* **DeepDDF rendering**: every call of :func:`networks.deepddf_rendering.render_depth` made by
+  :func:`~lightning_modules.estimation_loop.prepare_step` (patched under the name that module looks up):
+  f_d, ray generation, sphere intersection and f_mlp for all pixels of all active views (one call per
+  iteration, the active views batched).
+* **backbone**: ``network.features`` (:class:`networks.transposer.ViewFeatures`: gathering the valid
+  views' 3 images, ResNet-18 on 3·N_valid crops, scattering the features back).
+* **transformer+heads**: ``network.forward`` minus the backbone: input checks, token projections and
+  ``W_PE``, encoder, decoder queries and layers, pooling and the five heads.
+* **rest**: total minus the three: the surface maps (observed and predicted), their difference, the
+  crops, the box and viewing condition, ``apply_update`` and ``guarded`` and the loop's bookkeeping.
+
+One warm-up estimate, then ``--repeats`` timed ones. **s/estimate** is the total of the repeat with the
+median total (the lower median for an even count) and **s/iteration** that divided by the iterations
+(a mean over iterations with 1 to K views); the shares are that repeat's split. **GEMM GFLOP/s**: the
+rate of one ``--square-gemm``³ fp32 matrix product (``deepddf_speed.square_gemm_rate`` on the CPU; the
+same on the GPU with synchronisation), measured right before and right after each timed estimate (their
+geometric mean; the median over repeats), so that a time measured under other processes' load can be
+read against the machine's rate at that moment: ``s/iteration × GEMM GFLOP/s`` (the JSON's
+``gemm_gflop_per_iteration``) is the number of GEMM-GFLOP one iteration costs and moves less with the
+load than the seconds do.
+
+Shapes: B trajectories, K views, H = W = ``--size`` pixels, crops ``--crop-size``²; Z latent size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import inspect
+import json
+import math
+import statistics
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field, replace
+from unittest import mock
+
+import torch
+
+from benchmarks.deepddf_speed import CLOCKS, machine_description, set_clock, square_gemm_rate, timed
+from geometry.cameras import intrinsics_from_fov, look_at
+from geometry.rotations import rotation_about_y
+from geometry.transforms import decompose_sim3, invert_affine, sim3_matrix
+from lightning_modules import estimation_loop
+from lightning_modules.estimation_loop import Views, estimate_shape_and_pose
+from networks.deepddf import PAPER_DEEPDDF, TINY_DEEPDDF, DeepDDF, DeepDDFConfig
+from networks.deepddf_rendering import render_depth
+from networks.transposer import PAPER_TRANSPOSER, TINY_TRANSPOSER, Estimate, TransPoser, TransPoserConfig
+
+NETWORKS: dict[str, tuple[TransPoserConfig, DeepDDFConfig]] = {
+    "paper": (PAPER_TRANSPOSER, PAPER_DEEPDDF), "tiny": (TINY_TRANSPOSER, TINY_DEEPDDF)}
+VIEWS_EVERY = inspect.signature(estimate_shape_and_pose).parameters["views_every"].default  # 2
+PAPER_GPU_SECONDS_PER_ITERATION = 0.06
+"""The paper's figure for one iteration on an RTX 2080 Ti."""
+FOV_DEGREES = 50.0
+CAMERA_DISTANCE = 1.5
+ARC_DEGREES = 90.0
+ELEVATION_DEGREES = 20.0
+PERTURBATION = {"rotation_degrees": 30.0, "scale": 1.1, "translation": 0.1}
+PARTS = ("rendering", "backbone", "transformer_heads", "rest")
+PART_TITLES = {"rendering": "DeepDDF rendering", "backbone": "backbone", "transformer_heads": "transformer+heads",
+               "rest": "rest"}
+
+
+# --------------------------------------------------------------------------------------------- set-up
+
+
+def build_networks(name: str, device: torch.device, seed: int = 0) -> tuple[TransPoser, DeepDDF]:
+    """Untrained TransPoser and DeepDDF of the named sizes, eval mode, on ``device``; the TransPoser's
+    ``latent_dim`` is set to DeepDDF's."""
+    transposer_config, deepddf_config = NETWORKS[name]
+    torch.manual_seed(seed)
+    deepddf = DeepDDF(deepddf_config)
+    network = TransPoser(replace(transposer_config, latent_dim=deepddf_config.latent_dim))
+    return network.to(device).eval(), deepddf.to(device).eval()
+
+
+def scene_camera_poses(count: int) -> torch.Tensor:
+    """(K, 4, 4) OpenCV ``T_scene_cam`` of ``count`` cameras on an arc around the object (at the origin of
+    the object-centred scene frame, +Y up), ``CAMERA_DISTANCE`` from it, looking at it."""
+    angles = torch.deg2rad(torch.linspace(0.0, ARC_DEGREES, count))
+    elevation = torch.tensor(math.radians(ELEVATION_DEGREES))
+    eyes = CAMERA_DISTANCE * torch.stack([elevation.cos() * angles.sin(), elevation.sin().expand_as(angles),
+                                          elevation.cos() * angles.cos()], dim=-1)
+    return look_at(eyes, torch.zeros_like(eyes))
+
+
+def true_estimate(world_from_scene: torch.Tensor, latent: torch.Tensor) -> Estimate:
+    """(1, ·) estimate in the world frame of an object at the scene origin with identity rotation and unit
+    scale: ``T_world_obj = world_from_scene`` (4, 4, rigid); ``latent`` (1, Z)."""
+    rotation, scale, translation = decompose_sim3(world_from_scene[None])
+    return Estimate.from_pose(rotation, scale, translation, latent)
+
+
+def perturbed(estimate: Estimate, latent: torch.Tensor) -> Estimate:
+    """The estimate turned by ``PERTURBATION['rotation_degrees']`` about its own up axis, its scale and
+    translation changed by ``PERTURBATION``, with ``latent`` (B, Z) instead of its own."""
+    turn = rotation_about_y(torch.tensor(math.radians(PERTURBATION["rotation_degrees"])))
+    rotation = estimate.rotation() @ turn.to(estimate.p)
+    return Estimate.from_pose(rotation, estimate.s * PERTURBATION["scale"],
+                              estimate.p + PERTURBATION["translation"], latent)
+
+
+def camera_to_object_poses(estimate: Estimate, cam_to_world: torch.Tensor) -> torch.Tensor:
+    """(K, 4, 4) ``T_obj_cam`` of (K, 4, 4) ``T_world_cam`` for a (1, ·) estimate."""
+    pose = sim3_matrix(estimate.rotation(), estimate.s, estimate.p)  # (1, 4, 4) T_world_obj
+    return invert_affine(pose) @ cam_to_world
+
+
+def observed_views(deepddf: DeepDDF, truth: Estimate, cam_to_world: torch.Tensor, intrinsics: torch.Tensor,
+                   size: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """DeepDDF's (K, H, W) z-depth and mask at the (1, ·) ``truth`` for (K, 4, 4) cameras, (K, 3, 3) ``K``.
+
+    Raises:
+        ValueError: if a view's mask is empty (the loop's ``mask_box`` needs every observed mask).
+    """
+    count = cam_to_world.shape[0]
+    with torch.inference_mode():
+        rendered = render_depth(deepddf, truth.z.expand(count, -1), intrinsics,
+                                camera_to_object_poses(truth, cam_to_world), size, size)
+    empty = (~rendered.mask.flatten(1).any(dim=1)).nonzero().flatten().tolist()
+    if empty:
+        raise ValueError(f"DeepDDF's rendering at the true estimate is empty in views {empty}")
+    return rendered.depth, rendered.mask
+
+
+@dataclass
+class Scene:
+    """The benchmark's input: ``views`` (B, K, ·) and the (B, ·) ``initial`` estimate."""
+
+    views: Views
+    initial: Estimate
+
+
+def synthetic_scene(deepddf: DeepDDF, views: int, size: int, batch: int, seed: int = 0) -> Scene:
+    """``batch`` copies of one trajectory of ``views`` views of ``size``² pixels (see the module docstring),
+    on DeepDDF's device."""
+    device = next(deepddf.parameters()).device
+    generator = torch.Generator().manual_seed(seed)
+    true_latent, initial_latent = (0.1 * torch.randn(2, deepddf.latent_dim, generator=generator)).to(device)
+    scene_from_camera = scene_camera_poses(views).to(device)
+    world_from_scene = invert_affine(scene_from_camera[0])  # world = the first camera
+    cam_to_world = world_from_scene @ scene_from_camera  # (K, 4, 4), the first one the identity
+    truth = true_estimate(world_from_scene, true_latent[None])
+    intrinsics = intrinsics_from_fov(FOV_DEGREES, size, size).to(device).expand(views, 3, 3)
+    depth, mask = observed_views(deepddf, truth, cam_to_world, intrinsics, size)
+
+    def copies(tensor: torch.Tensor) -> torch.Tensor:
+        return tensor[None].expand(batch, *tensor.shape).contiguous()
+
+    observed = Views(copies(depth), copies(mask), copies(intrinsics), copies(cam_to_world),
+                     torch.ones(batch, views, dtype=torch.bool, device=device))
+    initial = perturbed(truth, initial_latent[None])
+    return Scene(observed, Estimate(*(t.expand(batch, -1).contiguous() for t in initial.as_tuple())))
+
+
+# ------------------------------------------------------------------------------------------ timing
+
+
+def synchronizer(device: torch.device) -> Callable[[], None]:
+    """``torch.cuda.synchronize`` on CUDA, else a no-op."""
+    return torch.cuda.synchronize if device.type == "cuda" else lambda: None
+
+
+class PartTimers:
+    """Per-call seconds of DeepDDF rendering, the backbone and the whole TransPoser forward, recorded while
+    :meth:`active`: ``estimation_loop.render_depth`` (the name ``prepare_step`` calls), ``network.forward``
+    and ``network.features.forward`` are replaced by timing wrappers (``mock.patch.object``, restored on
+    exit), so the loop itself runs unchanged."""
+
+    CALLS = ("rendering", "backbone", "network")
+
+    def __init__(self, network: TransPoser, device: torch.device):
+        self.network = network
+        self.synchronize = synchronizer(device)
+        self.seconds: dict[str, list[float]] = {name: [] for name in self.CALLS}
+
+    def _wrap(self, name: str, function: Callable) -> Callable:
+        def wrapper(*args, **kwargs):
+            result = []
+
+            def call() -> None:
+                result.append(function(*args, **kwargs))
+                self.synchronize()
+
+            self.synchronize()
+            self.seconds[name].append(timed(call))
+            return result[0]
+        return wrapper
+
+    @contextlib.contextmanager
+    def active(self) -> Iterator[PartTimers]:
+        targets = [(estimation_loop, "render_depth", "rendering"), (self.network, "forward", "network"),
+                   (self.network.features, "forward", "backbone")]
+        with contextlib.ExitStack() as stack:
+            for owner, attribute, name in targets:
+                stack.enter_context(mock.patch.object(owner, attribute, self._wrap(name, getattr(owner, attribute))))
+            yield self
+
+    def split(self, total: float) -> dict[str, float]:
+        """Seconds of each of :data:`PARTS` within an estimate that took ``total`` seconds."""
+        rendering, backbone, network = (sum(self.seconds[name]) for name in self.CALLS)
+        return {"rendering": rendering, "backbone": backbone, "transformer_heads": max(network - backbone, 0.0),
+                "rest": max(total - rendering - network, 0.0)}
+
+
+def run_estimate(network: TransPoser, deepddf: DeepDDF, scene: Scene, iterations: int, crop_size: int) -> None:
+    """One estimate under ``torch.inference_mode``, synchronised on CUDA."""
+    with torch.inference_mode():
+        estimate_shape_and_pose(network, deepddf, scene.views, scene.initial, iterations=iterations,
+                                views_every=VIEWS_EVERY, crop_size=crop_size)
+    synchronizer(scene.views.depth.device)()
+
+
+def gemm_rate(device: torch.device, size: int, repeats: int = 3) -> float:
+    """GFLOP/s of one ``size``³ fp32 product on ``device`` (median of ``repeats``, after a warm-up)."""
+    if device.type == "cpu":
+        return square_gemm_rate(torch.float32, size, repeats)
+    synchronize = synchronizer(device)
+    x, w = (torch.randn(size, size, device=device) for _ in range(2))
+
+    def product() -> None:
+        x @ w.T
+        synchronize()
+
+    with torch.inference_mode():
+        product()
+        seconds = statistics.median([timed(product) for _ in range(repeats)])
+    return 2 * size**3 / seconds / 1e9
+
+
+def active_views(views: int, iterations: int) -> list[int]:
+    """Views per trajectory the loop renders and encodes at each iteration: ``min(1 + t // 2, K)``."""
+    return [min(1 + t // VIEWS_EVERY, views) for t in range(iterations)]
+
+
+@dataclass
+class Repeat:
+    """One timed estimate: ``total`` seconds, its :data:`PARTS` split, the per-call seconds of
+    :class:`PartTimers` and the GEMM rate around it."""
+
+    total: float
+    parts: dict[str, float]
+    call_seconds: dict[str, list[float]]
+    gemm_gflops: float
+
+
+def timed_estimate(network: TransPoser, deepddf: DeepDDF, scene: Scene, iterations: int, crop_size: int,
+                   square_gemm: int) -> Repeat:
+    """One estimate inside :class:`PartTimers`, with the GEMM rate measured right before and after."""
+    device = scene.views.depth.device
+    before = gemm_rate(device, square_gemm)
+    timers = PartTimers(network, device)
+    with timers.active():
+        synchronizer(device)()
+        total = timed(lambda: run_estimate(network, deepddf, scene, iterations, crop_size))
+    after = gemm_rate(device, square_gemm)
+    return Repeat(total, timers.split(total), timers.seconds, math.sqrt(before * after))
+
+
+@dataclass
+class Result:
+    """One configuration's row; seconds are those of the median repeat (see the module docstring)."""
+
+    network: str
+    size: int
+    views: int
+    iterations: int
+    batch: int
+    crop_size: int
+    device: str
+    threads: int
+    clock: str
+    seconds_per_iteration: float
+    seconds_per_estimate: float
+    fractions: dict[str, float]
+    seconds_per_iteration_parts: dict[str, float]
+    gemm_gflops: float
+    gemm_gflop_per_iteration: float
+    calls: dict[str, int]
+    active_views: list[int]
+    call_seconds: dict[str, list[float]] = field(default_factory=dict)
+    all_seconds: list[float] = field(default_factory=list)
+    all_gemm_gflops: list[float] = field(default_factory=list)
+
+
+def summarize(name: str, scene: Scene, iterations: int, crop_size: int, clock: str,
+              repeats: list[Repeat]) -> Result:
+    """The :class:`Result` of ``repeats``: the split of the repeat with the median total."""
+    totals = [r.total for r in repeats]
+    median = repeats[totals.index(statistics.median_low(totals))]
+    batch, views, size = scene.views.depth.shape[:3]
+    parts_total = sum(median.parts.values())
+    gemm = statistics.median([r.gemm_gflops for r in repeats])
+    return Result(network=name, size=size, views=views, iterations=iterations, batch=batch, crop_size=crop_size,
+                  device=str(scene.views.depth.device), threads=torch.get_num_threads(), clock=clock,
+                  seconds_per_iteration=median.total / iterations, seconds_per_estimate=median.total,
+                  fractions={k: v / parts_total for k, v in median.parts.items()},
+                  seconds_per_iteration_parts={k: v / iterations for k, v in median.parts.items()},
+                  gemm_gflops=gemm, gemm_gflop_per_iteration=median.total / iterations * gemm,
+                  calls={k: len(v) for k, v in median.call_seconds.items()},
+                  active_views=active_views(views, iterations), call_seconds=median.call_seconds,
+                  all_seconds=totals, all_gemm_gflops=[r.gemm_gflops for r in repeats])
+
+
+def measure(name: str, network: TransPoser, deepddf: DeepDDF, scene: Scene, iterations: int = 10,
+            crop_size: int = 128, repeats: int = 3, square_gemm: int = 1024, clock: str = "wall") -> Result:
+    """One warm-up estimate, then ``repeats`` timed ones (``clock``: the name :func:`set_clock` was given)."""
+    run_estimate(network, deepddf, scene, iterations, crop_size)
+    timed_repeats = [timed_estimate(network, deepddf, scene, iterations, crop_size, square_gemm)
+                     for _ in range(repeats)]
+    return summarize(name, scene, iterations, crop_size, clock, timed_repeats)
+
+
+def benchmark(name: str, size: int = 128, views: int = 5, iterations: int = 10, batch: int = 1, repeats: int = 3,
+              crop_size: int = 128, device: str = "cpu", square_gemm: int = 1024, clock: str = "wall") -> Result:
+    """Build the named networks and the synthetic scene on ``device`` and :func:`measure` them."""
+    network, deepddf = build_networks(name, torch.device(device))
+    scene = synthetic_scene(deepddf, views, size, batch)
+    return measure(name, network, deepddf, scene, iterations, crop_size, repeats, square_gemm, clock)
+
+
+# ----------------------------------------------------------------------------------------- report
+
+
+def format_table(results: list[Result]) -> str:
+    """The markdown table of the module docstring, one row per result."""
+    iterations = sorted({r.iterations for r in results})
+    header = (f"| network | size | views | s/iteration | s/estimate ({'/'.join(map(str, iterations))} it.) | "
+              + " | ".join(f"{PART_TITLES[p]} %" for p in PARTS) + " | GEMM GFLOP/s |")
+    lines = [header, "|" + "---|" * (header.count("|") - 1)]
+    for r in results:
+        shares = " | ".join(f"{r.fractions[p]:.1%}" for p in PARTS)
+        lines.append(f"| {r.network} | {r.size}² | {r.views} | {r.seconds_per_iteration:.3g} "
+                     f"| {r.seconds_per_estimate:.3g} | {shares} | {r.gemm_gflops:.3g} |")
+    return "\n".join(lines)
+
+
+def format_details(result: Result) -> str:
+    """Per-iteration seconds of each timed call of one result (the growth with the active views)."""
+    calls = " ".join(f"{k}: {', '.join(f'{s * 1e3:.3g}' for s in v)} ms;" for k, v in result.call_seconds.items())
+    return (f"  {result.network} {result.size}², active views per iteration {result.active_views} "
+            f"(× batch {result.batch}); {calls} GEMM-GFLOP per iteration {result.gemm_gflop_per_iteration:.3g}")
+
+
+def resolve_device(name: str) -> str:
+    """``auto`` → ``cuda`` if available, else ``cpu``."""
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return name
+
+
+def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--networks", nargs="+", choices=sorted(NETWORKS), default=["paper", "tiny"])
+    parser.add_argument("--size", type=int, default=128)
+    parser.add_argument("--views", type=int, default=5)
+    parser.add_argument("--iterations", type=int, default=10)
+    parser.add_argument("--batch", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--crop-size", type=int, default=128)
+    parser.add_argument("--device", choices=["cpu", "cuda", "auto"], default="auto")
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                        help="cpu: process CPU time instead of wall time (CPU with --threads 1 only)")
+    parser.add_argument("--square-gemm", type=int, default=None,
+                        help="size of the reference fp32 GEMM (default 1024 on the CPU, 4096 on CUDA)")
+    parser.add_argument("--json", help="also write the results to this file")
+    args = parser.parse_args(argv)
+    args.device = resolve_device(args.device)
+    if args.device == "cuda" and args.clock == "cpu":
+        parser.error("--clock cpu does not time GPU work; use --clock wall with --device cuda")
+    if args.square_gemm is None:
+        args.square_gemm = 4096 if args.device == "cuda" else 1024
+    return args
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_arguments(argv)
+    torch.set_num_threads(args.threads)
+    set_clock(args.clock)
+    print(machine_description())
+    if args.device == "cuda":
+        print(f"GPU: {torch.cuda.get_device_name()}")
+    print(f"{args.device}; {args.views} views of {args.size}², {args.iterations} iterations (a view every "
+          f"{VIEWS_EVERY}), batch {args.batch}, crops {args.crop_size}²; {args.repeats} repeats (median); "
+          f"{args.clock} clock; reference GEMM {args.square_gemm}³ fp32; paper: "
+          f"{PAPER_GPU_SECONDS_PER_ITERATION} s per iteration on an RTX 2080 Ti\n")
+    results = []
+    for name in args.networks:
+        result = benchmark(name, args.size, args.views, args.iterations, args.batch, args.repeats, args.crop_size,
+                           args.device, args.square_gemm, args.clock)
+        results.append(result)
+        print(f"  {name}: {result.seconds_per_iteration:.3g} s/iteration (estimates: "
+              f"{', '.join(f'{s:.3g} s' for s in result.all_seconds)})", flush=True)
+    print()
+    print(format_table(results))
+    print("\nShares of the median estimate's time (module docstring: rendering = render_depth, backbone = "
+          "network.features, transformer+heads = the rest of network.forward, rest = surface maps, crops, "
+          "viewing condition, update). GEMM GFLOP/s: a square fp32 product right before and after each "
+          "estimate. Per-call milliseconds of the median estimate:")
+    for result in results:
+        print(format_details(result))
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump({"machine": machine_description(), "arguments": vars(args),
+                       "results": [asdict(r) for r in results]}, handle, indent=1)
+
+
+if __name__ == "__main__":
+    main()
