@@ -15,11 +15,15 @@ trainer:
       name: deepddf_tiny_chair
       offline: true
   callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint  # the best epoch: best-epoch=N.ckpt
       init_args:
-        save_last: true
+        filename: best-{epoch}
         monitor: val/inverse_depth_l1
         mode: min
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint  # every epoch: last.ckpt, to resume from
+      init_args:
+        save_last: true
+        save_on_train_epoch_end: true
 model:
   class_path: lightning_modules.deepddf_module.DeepDDFModule
   init_args:

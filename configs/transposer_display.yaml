@@ -16,11 +16,15 @@ trainer:
       name: transposer_display
       offline: true
   callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint  # the best epoch: best-epoch=N.ckpt
       init_args:
-        save_last: true
+        filename: best-{epoch}
         monitor: val/loss    # "the one with the minimum validation loss"
         mode: min
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint  # every epoch: last.ckpt, to resume from
+      init_args:
+        save_last: true
+        save_on_train_epoch_end: true
 model:
   class_path: lightning_modules.transposer_module.TransPoserModule
   init_args:

@@ -126,3 +126,27 @@ def test_training_step_updates_the_network_once_per_iteration(deepddf_checkpoint
     module.trainer = None
     module.training_step(batch, 0)
     assert len(steps) == module.iterations_now()
+
+
+def test_config_checkpoints_every_epoch_for_resuming(deepddf_checkpoint, tmp_path):
+    """The tiny config's last.ckpt follows every training epoch, also when no validation ran (Lightning
+    copies last.ckpt only when another checkpoint is written, so a monitored checkpoint alone would leave a
+    stale last.ckpt behind an interrupted run)."""
+    args = ["--config", "configs/transposer_tiny.yaml", f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}",
+            "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}", "--trainer.max_epochs=2",
+            "--trainer.check_val_every_n_epoch=5", "--trainer.limit_train_batches=1",
+            "--trainer.enable_progress_bar=false",
+            "--model.init_args.iterations=2", "--model.init_args.warmup_iterations=2", "--model.init_args.crop_size=32",
+            "--data.init_args.num_procedural=24", "--data.init_args.image_size=32", "--data.init_args.batch_size=2"]
+    built = cli._cli_class()(args=args, run=False)
+    seen = []
+
+    class LastCheckpointProbe(lightning.pytorch.Callback):
+        def on_train_epoch_start(self, trainer, module):
+            if trainer.current_epoch == 1:
+                seen.append(torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=False)["epoch"])
+
+    built.trainer.callbacks.append(LastCheckpointProbe())
+    built.trainer.fit(built.model, datamodule=built.datamodule)
+    assert seen == [0]  # written at the end of epoch 0, before any validation
+    assert torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=False)["epoch"] == 1
