@@ -56,20 +56,24 @@ def demo(out: Path = Path("outputs/demo"), instances: int = 6, size: int = 160, 
     print(f"wrote {sheet} and {out / 'instances.json'} ({len(records)} instances)")
     if train:
         deepddf = _fit_and_test(DEEPDDF_DEMO_CONFIG, out / "deepddf_tiny", deepddf_epochs)
-        print(f"DeepDDF run: {deepddf}; images and test_chamfer.json in {deepddf / 'summary'}")
+        print(f"DeepDDF: {deepddf}; images and test_chamfer.json in {out / 'deepddf_tiny' / 'summary'}")
         transposer = _fit_and_test(TRANSPOSER_DEMO_CONFIG, out / "transposer_tiny", transposer_epochs,
-                                   f"--model.init_args.deepddf_checkpoint={deepddf / 'checkpoints' / 'last.ckpt'}")
-        print(f"TransPoser run: {transposer}; per-iteration test errors (0 = the initial estimate):\n")
-        print((transposer / "summary" / "test_convergence.md").read_text())
+                                   f"--model.init_args.deepddf_checkpoint={deepddf}")
+        print(f"TransPoser: {transposer}; per-iteration test errors (0 = the initial estimate):\n")
+        print((out / "transposer_tiny" / "summary" / "test_convergence.md").read_text())
     return sheet
 
 
 def _fit_and_test(config: Path, run: Path, epochs: int | None, *overrides: str) -> Path:
-    """``fit`` then ``test`` (with the last checkpoint) of ``config`` in the run folder ``run``."""
+    """``fit`` then ``test`` of ``config`` in the run folder ``run``; returns the tested checkpoint: the one
+    with the best validation score (the paper: "the one with the minimum validation loss";
+    ``best-epoch=N.ckpt``) or, when no validation ran, ``last.ckpt``."""
     common = ["--config", str(config), *overrides, f"--trainer.default_root_dir={run}"]
     main(["fit", *common, *([f"--trainer.max_epochs={epochs}"] if epochs is not None else [])])
-    main(["test", *common, f"--ckpt_path={run / 'checkpoints' / 'last.ckpt'}"])
-    return run
+    best = sorted((run / "checkpoints").glob("best-*.ckpt"), key=lambda path: path.stat().st_mtime)
+    checkpoint = best[-1] if best else run / "checkpoints" / "last.ckpt"
+    main(["test", *common, f"--ckpt_path={checkpoint}"])
+    return checkpoint
 
 
 ABLATIONS = ("transposer", "baseline_ma", "no_decoder", "no_nocs", "no_camera_pe", "no_current_view_token")
@@ -78,17 +82,20 @@ ABLATION_NAMES = {"transposer": "TransPoser", "baseline_ma": "Baseline based on 
 
 
 def ablation_sweep(config: Path = Path("configs/transposer_tiny.yaml"), out: Path = Path("outputs/ablations"),
-                   variants: tuple[str, ...] = ABLATIONS, epochs: int | None = None) -> Path:
+                   variants: tuple[str, ...] = ABLATIONS, epochs: int | None = None,
+                   overrides: tuple[str, ...] = ()) -> Path:
     """Train and test every TransPoser variant on the same data, budget and seed; write the ablation table.
 
     Each variant is ``config`` plus ``configs/ablations/<variant>.yaml`` (none for ``transposer``), run in
-    ``out/<variant>/``. The table (``out/ablation_table.md``, the layout of the paper's Table 3: T = translation
-    MSE ×10⁻², R = Riemannian distance ×10⁻¹, S = Chamfer ×10⁻³ after the last iteration) lists each run's
-    config files and wandb run id.
+    ``out/<variant>/`` and tested with its best validation checkpoint. The table (``out/ablation_table.md``,
+    the layout of the paper's Table 3: T = translation MSE ×10⁻², R = Riemannian distance ×10⁻¹, S = Chamfer
+    ×10⁻³ after the last iteration) lists each run's config files, the tested checkpoint and the wandb runs
+    of its fit and test.
 
     Args:
         config: the base TransPoser config (its trainer settings are every variant's budget).
         out: the sweep folder. variants: a subset of the ablations. epochs: override ``max_epochs``.
+        overrides: more command-line arguments for every run, e.g. ``--model.init_args.deepddf_checkpoint=…``.
     """
     out = Path(out)
     rows = []
@@ -96,21 +103,22 @@ def ablation_sweep(config: Path = Path("configs/transposer_tiny.yaml"), out: Pat
         if variant not in ABLATIONS:
             raise ValueError(f"unknown variant {variant!r}; expected some of {ABLATIONS}")
         configs = [str(config)] + ([] if variant == "transposer" else [f"configs/ablations/{variant}.yaml"])
-        run = _fit_and_test(Path(config), out / variant, epochs,
-                            *[arg for c in configs[1:] for arg in ("--config", c)])
+        run = out / variant
+        checkpoint = _fit_and_test(Path(config), run, epochs, *[a for c in configs[1:] for a in ("--config", c)],
+                                   *overrides)
         report = json.loads((run / "summary" / "test_errors.json").read_text())
-        latest = run / "wandb" / "latest-run"
-        wandb_id = latest.resolve().name.rsplit("-", 1)[-1] if latest.exists() else "-"
-        rows.append((variant, report, configs, wandb_id))
+        wandb_runs = [path.name.rsplit("-", 1)[-1] for path in sorted((run / "wandb").glob("offline-run-*"))]
+        rows.append((variant, report, configs, checkpoint.name, " / ".join(wandb_runs[-2:]) or "-"))
     category = rows[0][1]["category"] if rows else "?"
-    lines = [f"| Model | {category} T | {category} R | {category} S | configs | wandb run |", "|---" * 6 + "|"]
-    for variant, report, configs, wandb_id in rows:
+    lines = [f"| Model | {category} T | {category} R | {category} S | configs | checkpoint | wandb runs (fit / test) |",
+             "|---" * 7 + "|"]
+    for variant, report, configs, checkpoint, wandb_runs in rows:
         errors = {m: values[-1] for m, values in report["per_iteration"].items()}
         lines.append(f"| {ABLATION_NAMES[variant]} | {errors['T']:.2f} | {errors['R']:.2f} | {errors['S']:.2f} | "
-                     f"{' + '.join(configs)} | {wandb_id} |")
+                     f"{' + '.join(configs)} | {checkpoint} | {wandb_runs} |")
     if rows:
         initial = {m: values[0] for m, values in rows[0][1]["per_iteration"].items()}
-        lines.append(f"| (initial estimate) | {initial['T']:.2f} | {initial['R']:.2f} | {initial['S']:.2f} | | |")
+        lines.append(f"| (initial estimate) | {initial['T']:.2f} | {initial['R']:.2f} | {initial['S']:.2f} | | | |")
     table = out / "ablation_table.md"
     out.mkdir(parents=True, exist_ok=True)
     table.write_text("\n".join(lines) + "\n")

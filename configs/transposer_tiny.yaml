@@ -1,15 +1,17 @@
 # Tiny TransPoser on the embedded procedural chairs, on the CPU. Needs the tiny DeepDDF first:
 #   python cli.py fit --config configs/deepddf_tiny.yaml
 #   python cli.py fit --config configs/transposer_tiny.yaml
-#   python cli.py test --config configs/transposer_tiny.yaml --ckpt_path outputs/transposer_tiny/checkpoints/last.ckpt
+#   python cli.py test --config configs/transposer_tiny.yaml --ckpt_path outputs/transposer_tiny/checkpoints/best-epoch=N.ckpt
+# (`python cli.py demo` runs all three.) Budget: 200 epochs of 7 batches of 4 trajectories (7,560 optimiser
+# steps); the measured time and the errors it reaches are in docs/benchmarks.md.
 # data.num_procedural and data.seed must be the DeepDDF run's (its latent table indexes those instances).
 seed_everything: 0
 trainer:
-  max_epochs: 12
+  max_epochs: 200
   accelerator: auto
   devices: 1
   log_every_n_steps: 5
-  check_val_every_n_epoch: 6
+  check_val_every_n_epoch: 20
   num_sanity_val_steps: 0
   default_root_dir: outputs/transposer_tiny
   logger:
@@ -40,10 +42,10 @@ model:
       decoder_layers: 2
       backbone_width: 8
       head_hidden: 64
-    lr: 1.0e-4   # 1e-3 diverged within 8 epochs (docs/benchmarks.md)
+    lr: 1.0e-4   # the paper's; 1e-3 diverged within 8 epochs (docs/benchmarks.md)
     iterations: 6
     warmup_iterations: 4
-    warmup_epochs: 4
+    warmup_epochs: 60
     crop_size: 64
     fusion_views_size: 48
     chamfer_points: 3000
@@ -55,6 +57,7 @@ data:
     image_size: 64
     views_per_trajectory: 3
     val_trajectories_per_instance: 1
-    test_trajectories_per_instance: 2
-    batch_size: 8
+    test_trajectories_per_instance: 8
+    val_fraction: 0.25   # 28 training / 10 validation chairs of DeepDDF's 38
+    batch_size: 4
     num_workers: 0

@@ -33,4 +33,4 @@ def test_demo_runs_the_whole_pipeline(tmp_path):
     report = json.loads((tmp_path / "transposer_tiny" / "summary" / "test_errors.json").read_text())
     assert set(report["per_iteration"]) == {"T", "R", "S"}
     config = (tmp_path / "transposer_tiny" / "config.yaml").read_text()
-    assert str(tmp_path / "deepddf_tiny" / "checkpoints" / "last.ckpt") in config
+    assert str(tmp_path / "deepddf_tiny" / "checkpoints") in config  # the DeepDDF it just trained

@@ -128,16 +128,34 @@ def test_training_step_updates_the_network_once_per_iteration(deepddf_checkpoint
     assert len(steps) == module.iterations_now()
 
 
+SMALL_RUN = ["--trainer.logger=false", "--trainer.limit_train_batches=1", "--trainer.enable_progress_bar=false",
+             "--model.init_args.iterations=2", "--model.init_args.warmup_iterations=2",
+             "--model.init_args.crop_size=32", "--model.init_args.fusion_views_size=16",
+             "--model.init_args.chamfer_points=300",
+             "--data.init_args.num_procedural=24", "--data.init_args.image_size=32", "--data.init_args.batch_size=2",
+             "--data.init_args.test_trajectories_per_instance=1"]
+
+
+def test_ablation_sweep_writes_the_table_of_its_runs(deepddf_checkpoint, tmp_path):
+    table = cli.ablation_sweep(out=tmp_path, variants=("transposer", "no_decoder"), epochs=1,
+                               overrides=(f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}", *SMALL_RUN))
+    rows = [line.split(" | ") for line in table.read_text().splitlines()[2:]]
+    assert [row[0] for row in rows] == ["| TransPoser", "| w/o Dec.", "| (initial estimate)"]
+    for row, variant in zip(rows, ("transposer", "no_decoder"), strict=False):
+        report = json.loads((tmp_path / variant / "summary" / "test_errors.json").read_text())
+        assert [float(v) for v in row[1:4]] == [round(report["per_iteration"][m][-1], 2) for m in ("T", "R", "S")]
+    assert "configs/ablations/no_decoder.yaml" in rows[1][4]
+    assert "use_decoder: false" in (tmp_path / "no_decoder" / "config.yaml").read_text()
+    assert "use_decoder: true" in (tmp_path / "transposer" / "config.yaml").read_text()
+
+
 def test_config_checkpoints_every_epoch_for_resuming(deepddf_checkpoint, tmp_path):
     """The tiny config's last.ckpt follows every training epoch, also when no validation ran (Lightning
     copies last.ckpt only when another checkpoint is written, so a monitored checkpoint alone would leave a
     stale last.ckpt behind an interrupted run)."""
     args = ["--config", "configs/transposer_tiny.yaml", f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}",
-            "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}", "--trainer.max_epochs=2",
-            "--trainer.check_val_every_n_epoch=5", "--trainer.limit_train_batches=1",
-            "--trainer.enable_progress_bar=false",
-            "--model.init_args.iterations=2", "--model.init_args.warmup_iterations=2", "--model.init_args.crop_size=32",
-            "--data.init_args.num_procedural=24", "--data.init_args.image_size=32", "--data.init_args.batch_size=2"]
+            f"--trainer.default_root_dir={tmp_path}", "--trainer.max_epochs=2", "--trainer.check_val_every_n_epoch=5",
+            *SMALL_RUN]
     built = cli._cli_class()(args=args, run=False)
     seen = []
 
