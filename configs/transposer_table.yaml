@@ -25,6 +25,7 @@ trainer:
       init_args:
         save_last: true
         save_on_train_epoch_end: true
+    - class_path: lightning_modules.estimate_writer.EstimateWriter  # predict: <root>/predictions/*.jsonl
 model:
   class_path: lightning_modules.transposer_module.TransPoserModule
   init_args:

@@ -148,3 +148,7 @@ class TrajectoryDataModule(LightningDataModule):
 
     def test_dataloader(self) -> DataLoader:
         return self._loader(self.test_set)
+
+    def predict_dataloader(self) -> DataLoader:
+        """The test trajectories (``predict`` writes their estimates)."""
+        return self._loader(self.test_set)

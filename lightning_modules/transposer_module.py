@@ -238,6 +238,18 @@ class TransPoserModule(LightningModule):
             self.attention_example = (batch["depth"][0, :views].float().cpu().numpy(),
                                       per_view[0, :, :views].float().cpu().numpy())
 
+    def predict_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> dict:
+        """The estimates of a batch of trajectories from the fixed initial estimates: ``key`` (B strings),
+        ``instance``, ``trajectory`` (B,); per iteration t = 0 … T (0 = the initial estimate) ``translation``
+        (B, T+1, 3), ``rotation`` (B, T+1, 3, 3) and ``scale`` (B, T+1, 3) of ``T_world_obj`` (world = the
+        first camera); ``latent`` (B, Z) after the last iteration.
+        :class:`~lightning_modules.estimate_writer.EstimateWriter` writes them."""
+        estimates = self.run(batch, fixed=True, iterations=self.hparams.iterations).estimates
+        return {"key": batch["key"], "instance": batch["instance"], "trajectory": batch["trajectory"],
+                "translation": torch.stack([e.p for e in estimates], dim=1),
+                "rotation": torch.stack([e.rotation() for e in estimates], dim=1),
+                "scale": torch.stack([e.s for e in estimates], dim=1), "latent": estimates[-1].z}
+
     def on_test_epoch_end(self) -> None:
         steps = self.hparams.iterations + 1
         curves = per_iteration_curves(self.test_metrics, ("T", "R", "S"), steps)

@@ -168,3 +168,34 @@ def test_config_checkpoints_every_epoch_for_resuming(deepddf_checkpoint, tmp_pat
     built.trainer.fit(built.model, datamodule=built.datamodule)
     assert seen == [0]  # written at the end of epoch 0, before any validation
     assert torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=False)["epoch"] == 1
+
+
+def test_predict_writes_every_trajectorys_estimates(deepddf_checkpoint, tmp_path):
+    """``predict`` through the CLI with the tiny config's writer; an untrained network returns the identity
+    update, so every iteration's estimate is the fixed initial one, checked with scipy's quaternions."""
+    from scipy.spatial.transform import Rotation
+
+    args = ["predict", "--config", "configs/transposer_tiny.yaml", f"--trainer.default_root_dir={tmp_path}",
+            f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}", *SMALL_RUN]
+    cli.main(args)
+    lines = (tmp_path / "predictions" / "estimates_rank0.jsonl").read_text().splitlines()
+    records = [json.loads(line) for line in lines]
+    built = cli._cli_class()(args=args[1:], run=False)
+    built.datamodule.setup("predict")
+    dataset = built.datamodule.test_set
+    assert len(records) == len(dataset) > 0
+    for index, record in enumerate(records):  # the predict loader keeps the dataset's order
+        item = dataset[index]
+        assert (record["key"], record["instance"], record["trajectory"]) == \
+            (item["key"], int(item["instance"]), int(item["trajectory"]))
+        assert len(record["per_iteration"]) == 3  # the initial estimate + 2 iterations
+        first = record["per_iteration"][0]
+        assert all(step == first for step in record["per_iteration"])
+        assert len(record["latent"]) == built.model.gt_latents.shape[1]
+        batch = {k: (v[None] if isinstance(v, torch.Tensor) else [v]) for k, v in item.items()}
+        initial = built.model.initial_estimate(batch, fixed=True)
+        w, x, y, z = first["quaternion"]
+        rotation = torch.tensor(Rotation.from_quat([x, y, z, w]).as_matrix(), dtype=torch.float32)
+        torch.testing.assert_close(rotation, initial.rotation()[0], atol=1e-5, rtol=0)
+        torch.testing.assert_close(torch.tensor(first["translation"]), initial.p[0])
+        torch.testing.assert_close(torch.tensor(first["scale"]), initial.s[0])
