@@ -70,18 +70,24 @@ class TrajectoryDataModule(LightningDataModule):
             models (the symmetry-aware loss and rotation error); models it does not align are taken as
             ``__SYM_NONE``, as is every model without it (a warning says so). Procedural shapes carry
             their own labels.
+        test_instances: ``"test"`` (the paper's: DeepDDF's test instances, unseen by both networks) or
+            ``"val"``: TransPoser's validation instances, DeepDDF training shapes unseen by TransPoser, whose
+            true latents exist — their shape error measures TransPoser's latent updates without DeepDDF's
+            generalisation to new shapes.
     """
 
     def __init__(self, category: str = "chair", shapenet_root: Path | None = None, num_procedural: int = 1000,
                  seed: int = 0, image_size: int = 128, fov_degrees: float = 50.0, views_per_trajectory: int = 5,
                  val_trajectories_per_instance: int = 8, test_trajectories_per_instance: int = 16,
                  val_fraction: float = 0.5, scale_range: tuple[float, float] = (0.8, 1.2), batch_size: int = 16,
-                 num_workers: int = 0, scan2cad_annotations: Path | None = None):
+                 num_workers: int = 0, scan2cad_annotations: Path | None = None, test_instances: str = "test"):
         super().__init__()
         if category not in SYNSET_IDS:
             raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
         if not 0.0 <= val_fraction < 1.0:
             raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
+        if test_instances not in ("test", "val"):
+            raise ValueError(f"test_instances must be 'test' or 'val', got {test_instances!r}")
         self.save_hyperparameters()
         self.train_set = self.val_set = self.test_set = None
         self._symmetries: dict[str, str] | None = None
@@ -128,8 +134,12 @@ class TrajectoryDataModule(LightningDataModule):
             self.train_set = self._dataset(deepddf_train, 1, h.seed, True, train, True)
             self.val_set = self._dataset(deepddf_train, h.val_trajectories_per_instance, h.seed + 1, False, val, True)
         if stage in ("test", "predict", None) and self.test_set is None:
-            self.test_set = self._dataset(self._source("test"), h.test_trajectories_per_instance, h.seed + 2,
-                                          False, None, False)
+            if h.test_instances == "test":
+                self.test_set = self._dataset(self._source("test"), h.test_trajectories_per_instance, h.seed + 2,
+                                              False, None, False)
+            else:  # TransPoser's validation chairs: DeepDDF knows them (they have latents), TransPoser does not
+                self.test_set = self._dataset(self.val_set.source, h.test_trajectories_per_instance, h.seed + 2,
+                                              False, self.val_set.instances, True)
 
     @property
     def num_latents(self) -> int:

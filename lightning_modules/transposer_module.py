@@ -101,6 +101,7 @@ class TransPoserModule(LightningModule):
         self.test_attention = nn.ModuleDict({f"{t}_{k}": MeanMetric() for t in range(iterations)
                                              for k in range(self.max_views)})
         self.attention_example: tuple[np.ndarray, np.ndarray] | None = None
+        self.test_shape_floor = MeanMetric()  # S of the true latents, for test instances that have one
 
     # ------------------------------------------------------------------------------------ set-up
 
@@ -223,6 +224,10 @@ class TransPoserModule(LightningModule):
             for name, values in errors.items():
                 self.test_metrics[f"{name}_{t}"].update(values[torch.isfinite(values)])
         self._update_attention(result.attention, batch)
+        known = self.target(batch)["has_latent"]
+        if known.any():  # the floor of S: DeepDDF's own shape for the true latent
+            truth = self._shape_error(self.gt_latents[batch["latent_index"].clamp_min(0)], batch)
+            self.test_shape_floor.update(truth[known & torch.isfinite(truth)])
 
     def _update_attention(self, attention: list[torch.Tensor | None], batch: dict[str, torch.Tensor]) -> None:
         """Accumulate the per-view attention of every iteration; keep the first trajectory as the example."""
@@ -259,6 +264,8 @@ class TransPoserModule(LightningModule):
         summary = {"category": category, "mode": self.hparams.mode, "network": asdict(self.config),
                    "units": "T: translation MSE x1e-2, R: Riemannian distance x1e-1 rad, S: Chamfer x1e-3",
                    "per_iteration": curves}
+        if self.test_shape_floor.update_called:
+            summary["S_true_latent"] = float(self.test_shape_floor.compute()) / METRIC_SCALES["S"]
         title = f"{category}: {self.hparams.mode}"
         write_convergence_report(self, curves, title=title)
         if self.attention_example is not None:
@@ -269,6 +276,6 @@ class TransPoserModule(LightningModule):
                 for t in range(self.hparams.iterations)]
             write_attention_report(self, summary["attention_per_iteration"], depth, example, title)
         write_json(self, "test_errors.json", summary)
-        for metric in (*self.test_metrics.values(), *self.test_attention.values()):
+        for metric in (*self.test_metrics.values(), *self.test_attention.values(), self.test_shape_floor):
             metric.reset()
         self.attention_example = None

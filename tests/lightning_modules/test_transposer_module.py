@@ -1,6 +1,7 @@
 """TransPoser's LightningModule and CLI on a tiny (untrained) DeepDDF: mechanics, flags, curriculum, resume."""
 
 import json
+import math
 
 import lightning
 import pytest
@@ -19,9 +20,10 @@ FAST = dict(network=TINY_TRANSPOSER, iterations=4, warmup_iterations=2, warmup_e
             fusion_views_size=16, chamfer_points=300)
 
 
-def small_data():
+def small_data(**kwargs):
     return TrajectoryDataModule(num_procedural=24, image_size=32, views_per_trajectory=3,
-                                val_trajectories_per_instance=1, test_trajectories_per_instance=1, batch_size=2)
+                                val_trajectories_per_instance=1, test_trajectories_per_instance=1, batch_size=2,
+                                **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -108,6 +110,12 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     assert [record["epoch"] for record in history] == [0, 1, 2]
     assert all(len(record["per_iteration"]["T"]) == 5 for record in history)
     assert (tmp_path / "summary" / "val_inputs_0.png").is_file()
+    assert "S_true_latent" not in report  # DeepDDF's test chairs have no latent
+    known = small_data(test_instances="val")
+    again.test(resumed, datamodule=known)
+    assert known.test_set.instances == known.val_set.instances and known.test_set.has_latents
+    report = json.loads((tmp_path / "summary" / "test_errors.json").read_text())
+    assert math.isfinite(report["S_true_latent"]) and report["S_true_latent"] > 0
 
 
 def test_training_step_updates_the_network_once_per_iteration(deepddf_checkpoint):
