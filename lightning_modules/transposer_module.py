@@ -10,6 +10,10 @@ rotation, the mean training latent. Ground-truth latents are the DeepDDF embeddi
 Validation and test report, per iteration t = 0 … T (0 = the initial estimate), the paper's metrics:
 T = translation MSE (×10⁻²), R = symmetry-aware Riemannian distance (×10⁻¹, radians), and at test also
 S = squared Chamfer distance of the estimated shape to the true mesh in the canonical frame (×10⁻³).
+Test also writes the per-iteration attention over views (the paper's attended-views figure) and, for test
+instances with a true latent, the S of that latent (the floor DeepDDF sets); validation writes
+``val_history.jsonl`` and an image of the last iteration's inputs. ``predict`` returns every trajectory's
+per-iteration estimates (:meth:`TransPoserModule.predict_step`).
 """
 
 from __future__ import annotations
