@@ -19,8 +19,9 @@ What each column means:
   right before the render and read right after; where that reset is not allowed, ``ru_maxrss`` after the
   render minus the RSS before it. (torch has no allocator statistics on the CPU, and ``tracemalloc`` does
   not see torch's allocations.)
-* **GFLOP/image**: counted analytically from the layer shapes: 2·in·out per ray for each of f_mlp's linear
-  layers; once per image f_d: 2·in·out for its FC layer, 2·C_in·C_out·2³ for the first ConvTranspose3d
+* **GFLOP/image**: counted analytically from the layer shapes: 2·in·out per queried ray (the rays that
+  enter DeepDDF's unit sphere, 97 % of the pixels at the benchmark's camera distance) for each of f_mlp's
+  linear layers; once per image f_d: 2·in·out for its FC layer, 2·C_in·C_out·2³ for the first ConvTranspose3d
   (a single input voxel: only the 2³ central kernel taps reach the output, and only those are computed)
   and 2·C_in·C_out·k³ per input voxel for the others. Bias adds, activations, the trilinear interpolation
   and the ray geometry are not counted. ``--check-flops`` compares this with
@@ -66,7 +67,9 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch.nn import functional as F
 
-from geometry.cameras import intrinsics_from_fov, look_at
+from geometry.cameras import intrinsics_from_fov, look_at, pixel_rays
+from geometry.sphere import ray_sphere_intersection
+from geometry.transforms import transform_directions
 from networks.deepddf import PAPER_DEEPDDF, TINY_DEEPDDF, DeepDDF, DeepDDFConfig
 from networks.deepddf_rendering import render_depth
 
@@ -108,9 +111,19 @@ def decoder_flops(model: DeepDDF) -> int:
     return flops
 
 
-def flops_per_image(model: DeepDDF, height: int, width: int) -> int:
-    """Counted FLOPs of one rendered image: f_d once, f_mlp once per pixel."""
-    return decoder_flops(model) + height * width * mlp_flops_per_ray(model)
+def flops_per_image(model: DeepDDF, height: int, width: int, rays: int | None = None) -> int:
+    """Counted FLOPs of one rendered image: f_d once, f_mlp once per queried ray (``rays``, by default every
+    pixel; :func:`entering_rays` for what ``render_depth`` queries)."""
+    return decoder_flops(model) + (height * width if rays is None else rays) * mlp_flops_per_ray(model)
+
+
+def entering_rays(intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, size: int) -> int:
+    """Pixels of one ``size``² view whose rays enter DeepDDF's unit sphere: the rays ``render_depth``
+    queries (the others are skipped). intrinsics (1, 3, 3), cam_to_obj (1, 4, 4)."""
+    directions, _ = pixel_rays(intrinsics, size, size)
+    object_dirs, _ = transform_directions(cam_to_obj, directions.reshape(1, -1, 3))
+    origins = cam_to_obj[:, None, :3, 3].expand_as(object_dirs)
+    return int(ray_sphere_intersection(origins, object_dirs)[2].sum())
 
 
 def counted_flops(model: DeepDDF, size: int, chunk_rays: int) -> int:
@@ -300,7 +313,7 @@ def measure(network: str, size: int, dtype_name: str, repeats: int, chunk_rays: 
             render_depth(model, latent, K, cam_to_obj, size, size, chunk_rays)
 
     peak, peak_method = peak_memory_growth(render)  # the first render is also the warm-up
-    flops = flops_per_image(model, size, size)
+    flops = flops_per_image(model, size, size, entering_rays(K, cam_to_obj, size))
     gemm = gemm_benchmark(mlp_gemm_shapes(model), min(chunk_rays, size * size), dtype)
     seconds, fractions, rates = [], [], []
     for _ in range(repeats):
@@ -467,7 +480,9 @@ def main(argv: list[str] | None = None) -> None:
         for network in args.networks:
             model = build_model(network)
             size = min(args.sizes)
-            print(f"FLOPs {network} {size}²: analytical {flops_per_image(model, size, size):,}, "
+            _, intrinsics, cam_to_obj = views(model, 1)
+            rays = entering_rays(intrinsics(size), cam_to_obj, size)
+            print(f"FLOPs {network} {size}²: analytical {flops_per_image(model, size, size, rays):,}, "
                   f"FlopCounterMode {counted_flops(model, size, args.chunk_rays):,}")
     agreements = []
     if args.agreement_views and "bf16" in args.dtypes:

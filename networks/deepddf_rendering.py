@@ -57,7 +57,7 @@ def query_camera_rays(model: DeepDDF, latent: torch.Tensor, cam_to_obj: torch.Te
     origins = cam_to_obj[:, None, :3, 3].expand_as(object_dirs)
     t_near, _, on_sphere = ray_sphere_intersection(origins, object_dirs)
     entry = origins + t_near[..., None] * object_dirs
-    inverse_from_entry = model(latent, entry, object_dirs, grid=grid)
+    inverse_from_entry = query_entering_rays(model, latent, entry, object_dirs, on_sphere, grid)
     denominator = 1.0 + inverse_from_entry * t_near  # > 0 iff the surface lies in front of the camera
     valid = on_sphere & (denominator > 1e-6)
     safe_denominator = torch.where(valid, denominator, torch.ones_like(denominator))
@@ -66,6 +66,33 @@ def query_camera_rays(model: DeepDDF, latent: torch.Tensor, cam_to_obj: torch.Te
     safe_inverse = torch.where(hit, inverse, torch.ones_like(inverse))
     distance = torch.where(hit, 1.0 / safe_inverse, torch.zeros_like(inverse))
     return RayDistances(inverse=inverse, distance=distance, hit=hit)
+
+
+def query_entering_rays(model: DeepDDF, latent: torch.Tensor, entry: torch.Tensor, directions: torch.Tensor,
+                        on_sphere: torch.Tensor, grid: torch.Tensor | None = None) -> torch.Tensor:
+    """DeepDDF's inverse distance from the entry point, computed only for rays that enter the sphere.
+
+    The rays of each image are reordered so that those entering the sphere come first and the model runs on
+    the first ``max_b(count_b)`` of every image; the other rays get 0 (their value is never used: callers
+    mask them with ``on_sphere``). A camera far from the object sees the sphere in a small part of the
+    image, so this skips most of the work there; where every ray enters (cameras close to the object), it
+    is one plain model call. Values and gradients at the entering rays are those of a call on all rays.
+
+    Args:
+        latent: (B, Z). entry, directions: (B, N, 3) in the canonical frame. on_sphere: (B, N) bool.
+        grid: the voxel grid of ``latent`` if already computed.
+
+    Returns:
+        (B, N) inverse distances, 0 where not ``on_sphere``.
+    """
+    if on_sphere.all():
+        return model(latent, entry, directions, grid=grid)
+    count = int(on_sphere.sum(dim=1).max())
+    order = torch.argsort((~on_sphere).to(torch.uint8), dim=1, stable=True)[:, :count]  # entering rays first
+    rows = order[..., None].expand(-1, -1, 3)
+    inverse = model(latent, entry.gather(1, rows), directions.gather(1, rows), grid=grid)
+    inverse = torch.where(on_sphere.gather(1, order), inverse, torch.zeros_like(inverse))
+    return inverse.new_zeros(on_sphere.shape).scatter(1, order, inverse)
 
 
 def neighbour_directions(directions: torch.Tensor, angle: float = NORMAL_OFFSET_RADIANS) -> tuple[torch.Tensor,

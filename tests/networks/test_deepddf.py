@@ -13,6 +13,7 @@ from networks.deepddf_rendering import (
     neighbour_directions,
     normals_from_neighbours,
     query_camera_rays,
+    query_entering_rays,
     render_depth,
 )
 
@@ -98,6 +99,36 @@ def test_depth_outside_the_sphere_is_sphere_distance_plus_entry_depth():
         at_entry[0, :3, 3] = entry[0, ray]
         moved = query_camera_rays(model, latent, at_entry, directions[:, ray:ray + 1])
         torch.testing.assert_close(moved.distance[0, 0] + t_near[0, ray], result.distance[0, ray])
+
+
+def test_only_rays_entering_the_sphere_are_queried_with_the_same_values_and_gradients():
+    torch.manual_seed(2)
+    model = DeepDDF(TINY)
+    latent = torch.randn(2, 16, requires_grad=True)
+    poses, directions = [], []
+    for distance in (2.5, 6.0):  # different numbers of entering rays per image
+        _, pose, rays = camera_setup(distance)
+        poses.append(pose)
+        directions.append(rays)
+    pose, directions = torch.cat(poses), torch.cat(directions)
+    object_dirs = directions @ pose[:, :3, :3].transpose(1, 2)
+    origins = pose[:, None, :3, 3].expand_as(object_dirs)
+    t_near, _, on_sphere = ray_sphere_intersection(origins, object_dirs)
+    entry = origins + t_near[..., None] * object_dirs
+    counts = on_sphere.sum(1)
+    assert counts[1] < counts[0] < on_sphere.shape[1]
+    queried = []
+    handle = model.mlp.register_forward_hook(lambda module, args, output: queried.append(output.shape[1]))
+    culled = query_entering_rays(model, latent, entry, object_dirs, on_sphere)
+    handle.remove()
+    assert queried == [int(counts[0])]  # the model ran on the largest image's entering rays only
+    reference = model(latent, entry, object_dirs)  # every ray
+    torch.testing.assert_close(culled[on_sphere], reference[on_sphere])
+    assert (culled[~on_sphere] == 0).all()
+    weights = torch.rand_like(reference)
+    (grad_culled,) = torch.autograd.grad((culled * weights * on_sphere).sum(), latent)
+    (grad_reference,) = torch.autograd.grad((reference * weights * on_sphere).sum(), latent)
+    torch.testing.assert_close(grad_culled, grad_reference)
 
 
 def test_scaling_the_object_scales_the_distances():
