@@ -209,12 +209,17 @@ class TransPoserModule(LightningModule):
         for metric in (self.val_loss, *self.val_metrics.values()):
             metric.reset()
 
-    def _shape_error(self, latent: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        h = self.hparams
+    def _true_surfaces(self, batch: dict[str, torch.Tensor]) -> list[torch.Tensor]:
+        """(chamfer_points, 3) samples of each trajectory's true mesh (canonical frame), one per batch item."""
         source = self.trainer.datamodule.test_set.source
-        clouds = fuse_point_cloud(self.deepddf, latent, h.fusion_views_size)
-        truth = [sample_surface(source.mesh(int(i)), h.chamfer_points, seed=int(i)).to(latent)
-                 for i in batch["instance"]]
+        return [sample_surface(source.mesh(int(i)), self.hparams.chamfer_points, seed=int(i))
+                for i in batch["instance"]]
+
+    def _shape_error(self, latent: torch.Tensor, truth: list[torch.Tensor]) -> torch.Tensor:
+        """(B,) Chamfer distance of DeepDDF's fused shape for each (B, Z) latent to ``truth``; NaN where
+        DeepDDF predicts no surface."""
+        clouds = fuse_point_cloud(self.deepddf, latent, self.hparams.fusion_views_size)
+        truth = [points.to(latent) for points in truth]
         empty = torch.tensor([c.shape[0] == 0 for c in clouds])
         clouds = [c if c.shape[0] else torch.zeros(1, 3, dtype=latent.dtype) for c in clouds]
         errors = chamfer_distance(clouds, truth, reduction="none")
@@ -222,16 +227,17 @@ class TransPoserModule(LightningModule):
 
     def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         result = self.run(batch, fixed=True, iterations=self.hparams.iterations)
+        truth = self._true_surfaces(batch)
         for t, estimate in enumerate(result.estimates):
             errors = self._pose_errors(estimate, batch)
-            errors["S"] = self._shape_error(estimate.z, batch)
+            errors["S"] = self._shape_error(estimate.z, truth)
             for name, values in errors.items():
                 self.test_metrics[f"{name}_{t}"].update(values[torch.isfinite(values)])
         self._update_attention(result.attention, batch)
-        known = self.target(batch)["has_latent"]
-        if known.any():  # the floor of S: DeepDDF's own shape for the true latent
-            truth = self._shape_error(self.gt_latents[batch["latent_index"].clamp_min(0)], batch)
-            self.test_shape_floor.update(truth[known & torch.isfinite(truth)])
+        target = self.target(batch)
+        if target["has_latent"].any():  # the floor of S: DeepDDF's own shape for the true latent
+            floor = self._shape_error(target["latent"], truth)
+            self.test_shape_floor.update(floor[target["has_latent"] & torch.isfinite(floor)])
 
     def _update_attention(self, attention: list[torch.Tensor | None], batch: dict[str, torch.Tensor]) -> None:
         """Accumulate the per-view attention of every iteration; keep the first trajectory as the example."""
@@ -239,11 +245,11 @@ class TransPoserModule(LightningModule):
             return
         per_view = torch.stack([view_attention(a) for a in attention], dim=1)  # (B, T, K)
         valid = self.views(batch).valid
+        views = min(per_view.shape[2], self.max_views)
         for t in range(per_view.shape[1]):
-            for k in range(min(per_view.shape[2], self.max_views)):
+            for k in range(views):
                 self.test_attention[f"{t}_{k}"].update(per_view[valid[:, k], t, k])
         if self.attention_example is None:
-            views = min(per_view.shape[2], self.max_views)
             self.attention_example = (batch["depth"][0, :views].float().cpu().numpy(),
                                       per_view[0, :, :views].float().cpu().numpy())
 
