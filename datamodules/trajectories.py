@@ -135,11 +135,11 @@ class TrajectoryDataModule(LightningDataModule):
             self.val_set = self._dataset(deepddf_train, h.val_trajectories_per_instance, h.seed + 1, False, val, True)
         if stage in ("test", "predict", None) and self.test_set is None:
             if h.test_instances == "test":
-                self.test_set = self._dataset(self._source("test"), h.test_trajectories_per_instance, h.seed + 2,
-                                              False, None, False)
+                source, instances, has_latents = self._source("test"), None, False
             else:  # TransPoser's validation chairs: DeepDDF knows them (they have latents), TransPoser does not
-                self.test_set = self._dataset(self.val_set.source, h.test_trajectories_per_instance, h.seed + 2,
-                                              False, self.val_set.instances, True)
+                source, instances, has_latents = self.val_set.source, self.val_set.instances, True
+            self.test_set = self._dataset(source, h.test_trajectories_per_instance, h.seed + 2, False, instances,
+                                          has_latents)
 
     @property
     def num_latents(self) -> int:
