@@ -170,7 +170,10 @@ class DeepDDFConfig:
             (its input is ``[z, entry, direction]``).
         hit_threshold: predicted inverse distances above it count as surface hits. A surface inside the
             unit cube lies at most ``1 + √3/2`` from the entry point (inverse ≥ 0.536); background rays are
-            trained towards 0. The default 0.25 sits between the two.
+            trained towards 0. The default 0.25 sits between the two. Rendering also rejects a predicted
+            surface beyond the ray's exit from the sphere (``networks.deepddf_rendering``): near the
+            silhouette, background rays ramp down through the threshold and would otherwise be hits far
+            outside the object.
         negative_slope: leaky ReLU slope.
     """
 

@@ -4,8 +4,9 @@ A camera ray is mapped into the canonical object frame (``cam_to_obj``, which ma
 scale: directions are renormalised and distances rescaled, see ``geometry.transforms``), intersected with
 the canonical unit sphere, and DeepDDF is queried from the entry point; the camera's distance is the
 entry distance plus DeepDDF's distance from the entry point (main text, "Deep Directional Distance
-Function"). Rays that miss the sphere, or whose predicted inverse distance is below the network's
-``hit_threshold``, have no surface.
+Function"). Rays that miss the sphere, whose predicted inverse distance is below the network's
+``hit_threshold``, or whose predicted surface lies beyond the ray's exit from the sphere (no surface can:
+the object lies inside it) have no surface.
 
 Shapes: B batch, N rays, H W pixels, Z latent size. Directions are unit vectors in the OpenCV camera
 frame; depth is z-depth; distances are Euclidean along the ray (DESIGN.md conventions).
@@ -36,7 +37,8 @@ class RayDistances:
             thresholded (training losses need its gradient on every ray); 0 for rays that miss the sphere
             or whose surface would lie behind the camera.
         distance: camera-frame ray distance where ``hit``, else 0.
-        hit: where a surface is predicted in front of the camera (inverse above ``hit_threshold``).
+        hit: where a surface is predicted in front of the camera and inside the sphere (inverse above
+            ``hit_threshold`` and distance from the entry point at most the ray's chord through the sphere).
     """
 
     inverse: torch.Tensor
@@ -55,14 +57,15 @@ def query_camera_rays(model: DeepDDF, latent: torch.Tensor, cam_to_obj: torch.Te
     """
     object_dirs, factor = transform_directions(cam_to_obj, directions)  # factor: object per camera distance
     origins = cam_to_obj[:, None, :3, 3].expand_as(object_dirs)
-    t_near, _, on_sphere = ray_sphere_intersection(origins, object_dirs)
+    t_near, t_far, on_sphere = ray_sphere_intersection(origins, object_dirs)
     entry = origins + t_near[..., None] * object_dirs
     inverse_from_entry = query_entering_rays(model, latent, entry, object_dirs, on_sphere, grid)
     denominator = 1.0 + inverse_from_entry * t_near  # > 0 iff the surface lies in front of the camera
     valid = on_sphere & (denominator > 1e-6)
     safe_denominator = torch.where(valid, denominator, torch.ones_like(denominator))
     inverse = torch.where(valid, factor * inverse_from_entry / safe_denominator, torch.zeros_like(denominator))
-    hit = valid & (inverse_from_entry > model.hit_threshold)
+    inside_sphere = inverse_from_entry * (t_far - t_near) >= 1.0  # distance from entry ≤ chord
+    hit = valid & (inverse_from_entry > model.hit_threshold) & inside_sphere
     safe_inverse = torch.where(hit, inverse, torch.ones_like(inverse))
     distance = torch.where(hit, 1.0 / safe_inverse, torch.zeros_like(inverse))
     return RayDistances(inverse=inverse, distance=distance, hit=hit)

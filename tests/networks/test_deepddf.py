@@ -86,19 +86,45 @@ def test_depth_outside_the_sphere_is_sphere_distance_plus_entry_depth():
     result = query_camera_rays(model, latent, pose, directions)
     object_dirs = directions @ pose[0, :3, :3].T
     origins = pose[:, None, :3, 3].expand_as(object_dirs)
-    t_near, _, on_sphere = ray_sphere_intersection(origins, object_dirs)
+    t_near, t_far, on_sphere = ray_sphere_intersection(origins, object_dirs)
     entry = origins + t_near[..., None] * object_dirs
     from_entry = 1.0 / model(latent, entry, object_dirs)
-    assert on_sphere.any() and (~on_sphere).any()
-    torch.testing.assert_close(result.distance[on_sphere], (t_near + from_entry)[on_sphere])
-    assert (result.distance[~on_sphere] == 0).all() and not result.hit[~on_sphere].any()
+    inside = on_sphere & (from_entry <= t_far - t_near)
+    assert inside.any() and (~on_sphere).any()
+    assert torch.equal(result.hit, inside)
+    torch.testing.assert_close(result.distance[inside], (t_near + from_entry)[inside])
+    assert (result.distance[~inside] == 0).all()
     assert (result.inverse[~on_sphere] == 0).all()
     # a camera moved forward along each ray to its entry point sees the same surface point
-    for ray in torch.nonzero(on_sphere[0])[:5, 0]:
+    for ray in torch.nonzero(inside[0])[:5, 0]:
         at_entry = pose.clone()
         at_entry[0, :3, 3] = entry[0, ray]
         moved = query_camera_rays(model, latent, at_entry, directions[:, ray:ray + 1])
         torch.testing.assert_close(moved.distance[0, 0] + t_near[0, ray], result.distance[0, ray])
+
+
+class ConstantDDF(DeepDDF):
+    """A stand-in that puts the surface at ``distance`` from every entry point, whatever the latent."""
+
+    distance = 1.5
+
+    def forward(self, latent, entry, direction, grid=None):
+        return torch.full(entry.shape[:-1], 1.0 / self.distance)
+
+
+def test_a_surface_predicted_beyond_the_sphere_exit_is_no_hit():
+    model = ConstantDDF(replace(TINY, use_voxel_grid=False, hit_threshold=0.0))
+    _, pose, directions = camera_setup(2.5)
+    result = query_camera_rays(model, torch.zeros(1, 16), pose, directions)
+    object_dirs = directions @ pose[0, :3, :3].T
+    origins = pose[:, None, :3, 3].expand_as(object_dirs)
+    t_near, t_far, on_sphere = ray_sphere_intersection(origins, object_dirs)
+    chord = t_far - t_near  # 2 through the centre, shorter towards the sphere's silhouette
+    inside = on_sphere & (chord >= ConstantDDF.distance)
+    assert inside.any() and (on_sphere & ~inside).any()
+    assert torch.equal(result.hit, inside)
+    torch.testing.assert_close(result.distance[inside], t_near[inside] + ConstantDDF.distance)
+    assert (result.distance[~inside] == 0).all()
 
 
 def test_only_rays_entering_the_sphere_are_queried_with_the_same_values_and_gradients():
