@@ -598,9 +598,13 @@ class TransPoser(nn.Module):
         queries are ``previous_tokens`` (the previous step's :attr:`TransPoserOutput.tokens`) plus, if
         the sample has more valid views than ``previous_mask`` (a view was just added) and the
         current-view token is built, one token ``m^t_{K^t}`` of the newest view: Q = K' + 1 (the extra
-        slot padded where no view was added), else Q = K'. Without ``previous_tokens`` (the first step)
-        the queries are this step's own decoder tokens (Q = K): there is no past to weigh yet. Only the
-        newest view gets a current-view token, also when several were added at once.
+        slot padded where no view was added), else Q = K'. Only the newest view gets a current-view
+        token, also when several were added at once. Without ``previous_tokens`` (the first step) there
+        is no past and every view is new: the queries are the current-view tokens of all views (Q = K),
+        or, without the current-view token, this step's own decoder tokens. (With the decoder
+        projection at the first step, the heads saw the same kind of query for fresh errors at step 0
+        and for already-corrected ones later, and the first step barely moved the estimate in training:
+        docs/benchmarks.md.)
 
         Args:
             observed: (B, K, C, H, W) observed surface map + mask (C = 4), or depth + mask (C = 2, w/o NOCS).
@@ -663,7 +667,10 @@ class TransPoser(nn.Module):
     def _decoder_queries(self, tokens, features, condition, view_mask, previous_tokens, previous_mask):
         """(B, Q, d) decoder queries and their (B, Q) mask; see :meth:`forward`. ``tokens``: this step's."""
         if previous_tokens is None:
-            return self._decoder_tokens(tokens, view_mask), view_mask
+            if self.current_view_proj is None:
+                return self._decoder_tokens(tokens, view_mask), view_mask
+            current = self._embed(self.current_view_proj, features, condition)  # every view is new
+            return torch.where(view_mask[..., None], current, torch.zeros_like(current)), view_mask
         batch = view_mask.shape[0]
         if previous_tokens.dim() != 3 or previous_tokens.shape[0] != batch or \
                 previous_tokens.shape[2] != self.token_dim:

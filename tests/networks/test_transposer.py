@@ -391,6 +391,28 @@ def test_current_view_token_is_the_newest_view_projection():
     assert queries.shape == (2, 2, SMALL.d_model) and query_mask.tolist() == [[True, False], [True, True]]
 
 
+def test_first_step_queries_are_every_views_current_view_token():
+    model = model_of().eval()
+    no_token = model_of(replace(SMALL, use_current_view_token=False)).eval()
+    observed, predicted, difference, condition = make_inputs(2, 3)
+    mask = torch.tensor([[True, True, False], [True, True, True]])
+    with torch.no_grad():
+        features = model.features(observed, predicted, difference, mask)
+        tokens = torch.cat([features, condition], dim=-1)
+        queries, query_mask = model._decoder_queries(tokens, features, condition, mask, None, None)
+        expected = features @ model.current_view_proj.weight.T + model.current_view_proj.bias \
+            + condition @ model.camera_pe.weight.T
+        no_token_features = no_token.features(observed, predicted, difference, mask)
+        no_token_tokens = torch.cat([no_token_features, condition], dim=-1)
+        plain, plain_mask = no_token._decoder_queries(no_token_tokens, no_token_features, condition, mask, None, None)
+        expected_plain = no_token_features @ no_token.decoder_token_proj.weight.T + no_token.decoder_token_proj.bias \
+            + condition @ no_token.camera_pe.weight.T
+    assert torch.equal(query_mask, mask) and torch.equal(plain_mask, mask)
+    torch.testing.assert_close(queries[mask], expected[mask])
+    torch.testing.assert_close(plain[mask], expected_plain[mask])  # without the token: the decoder projection
+    assert (queries[~mask] == 0).all() and (plain[~mask] == 0).all()
+
+
 @pytest.mark.parametrize("train", [False, True])
 def test_padded_views_do_not_change_the_output(train):
     """A sample padded with garbage views (NaN images, conditions and previous tokens) gives the same
