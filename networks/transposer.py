@@ -601,10 +601,8 @@ class TransPoser(nn.Module):
         slot padded where no view was added), else Q = K'. Only the newest view gets a current-view
         token, also when several were added at once. Without ``previous_tokens`` (the first step) there
         is no past and every view is new: the queries are the current-view tokens of all views (Q = K),
-        or, without the current-view token, this step's own decoder tokens. (With the decoder
-        projection at the first step, the heads saw the same kind of query for fresh errors at step 0
-        and for already-corrected ones later, and the first step barely moved the estimate in training:
-        docs/benchmarks.md.)
+        or, without the current-view token, this step's own decoder tokens: the decoder projection
+        stays the one for tokens whose error the previous update has already acted on (docs/design_notes.md).
 
         Args:
             observed: (B, K, C, H, W) observed surface map + mask (C = 4), or depth + mask (C = 2, w/o NOCS).
