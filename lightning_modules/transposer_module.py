@@ -11,7 +11,8 @@ Validation and test report, per iteration t = 0 … T (0 = the initial estimate)
 T = translation MSE (×10⁻²), R = symmetry-aware Riemannian distance (×10⁻¹, radians), and at test also
 S = squared Chamfer distance of the estimated shape to the true mesh in the canonical frame (×10⁻³).
 Test also writes the per-iteration attention over views (the paper's attended-views figure) and, for test
-instances with a true latent, the S of that latent (the floor DeepDDF sets); validation writes
+instances with a true latent, the S of that latent (the floor DeepDDF sets) and, per iteration, the mean
+squared error of the estimated latent to it (``latent_mse_per_iteration``, raw units); validation writes
 ``val_history.jsonl`` and an image of the last iteration's inputs. ``predict`` returns every trajectory's
 per-iteration estimates (:meth:`TransPoserModule.predict_step`).
 """
@@ -106,6 +107,7 @@ class TransPoserModule(LightningModule):
                                              for k in range(self.max_views)})
         self.attention_example: tuple[np.ndarray, np.ndarray] | None = None
         self.test_shape_floor = MeanMetric()  # S of the true latents, for test instances that have one
+        self.test_latent_error = nn.ModuleDict({str(t): MeanMetric() for t in range(steps)})  # MSE(z, z_true)
 
     # ------------------------------------------------------------------------------------ set-up
 
@@ -235,9 +237,12 @@ class TransPoserModule(LightningModule):
                 self.test_metrics[f"{name}_{t}"].update(values[torch.isfinite(values)])
         self._update_attention(result.attention, batch)
         target = self.target(batch)
-        if target["has_latent"].any():  # the floor of S: DeepDDF's own shape for the true latent
+        known = target["has_latent"]
+        if known.any():  # the floor of S (DeepDDF's own shape for the true latent) and the latent's error
             floor = self._shape_error(target["latent"], truth)
-            self.test_shape_floor.update(floor[target["has_latent"] & torch.isfinite(floor)])
+            self.test_shape_floor.update(floor[known & torch.isfinite(floor)])
+            for t, estimate in enumerate(result.estimates):
+                self.test_latent_error[str(t)].update((estimate.z - target["latent"])[known].pow(2).mean(-1))
 
     def _update_attention(self, attention: list[torch.Tensor | None], batch: dict[str, torch.Tensor]) -> None:
         """Accumulate the per-view attention of every iteration; keep the first trajectory as the example."""
@@ -276,6 +281,8 @@ class TransPoserModule(LightningModule):
                    "per_iteration": curves}
         if self.test_shape_floor.update_called:
             summary["S_true_latent"] = float(self.test_shape_floor.compute()) / METRIC_SCALES["S"]
+            summary["latent_mse_per_iteration"] = [float(self.test_latent_error[str(t)].compute())
+                                                   for t in range(steps)]
         title = f"{category}: {self.hparams.mode}"
         write_convergence_report(self, curves, title=title)
         if self.attention_example is not None:
@@ -286,6 +293,7 @@ class TransPoserModule(LightningModule):
                 for t in range(self.hparams.iterations)]
             write_attention_report(self, summary["attention_per_iteration"], depth, example, title)
         write_json(self, "test_errors.json", summary)
-        for metric in (*self.test_metrics.values(), *self.test_attention.values(), self.test_shape_floor):
+        for metric in (*self.test_metrics.values(), *self.test_attention.values(), self.test_shape_floor,
+                       *self.test_latent_error.values()):
             metric.reset()
         self.attention_example = None

@@ -116,6 +116,13 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     assert known.test_set.instances == known.val_set.instances and known.test_set.has_latents
     report = json.loads((tmp_path / "summary" / "test_errors.json").read_text())
     assert math.isfinite(report["S_true_latent"]) and report["S_true_latent"] > 0
+    latent_mse = report["latent_mse_per_iteration"]
+    assert len(latent_mse) == 5 and all(math.isfinite(v) for v in latent_mse)
+    # iteration 0 is the mean training latent: its MSE to each known test instance's row of the table
+    table = resumed.gt_latents
+    tested = [int(known.test_set[i]["latent_index"]) for i in range(2)]  # limit_test_batches=1, batch 2
+    expected = (table.mean(0) - table[tested]).pow(2).mean(-1).mean()
+    assert latent_mse[0] == pytest.approx(float(expected), rel=1e-4)
 
 
 def test_training_step_updates_the_network_once_per_iteration(deepddf_checkpoint):
