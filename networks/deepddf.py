@@ -173,7 +173,8 @@ class DeepDDFConfig:
             trained towards 0. The default 0.25 sits between the two. Rendering also rejects a predicted
             surface beyond the ray's exit from the sphere (``networks.deepddf_rendering``): near the
             silhouette, background rays ramp down through the threshold and would otherwise be hits far
-            outside the object.
+            outside the object. No chord exceeds 2, so that rule alone demands an inverse ≥ 0.5: a
+            threshold below 0.5 (like the default) no longer changes the images; higher ones still do.
         negative_slope: leaky ReLU slope.
     """
 
