@@ -654,21 +654,20 @@ class TransPoser(nn.Module):
         attention = torch.where(query_mask[..., None], weights, torch.zeros_like(weights))
         return TransPoserOutput(self.heads(pooled, estimate), tokens, attention)
 
-    def _decoder_tokens(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """(B, K, token_dim) ``[features, condition]`` → (B, K, d) decoder tokens ``m_k``, 0 where not ``mask``."""
+    def _decoder_tokens(self, tokens: torch.Tensor, mask: torch.Tensor,
+                        projection: nn.Linear | None = None) -> torch.Tensor:
+        """(B, K, token_dim) ``[features, condition]`` → (B, K, d) decoder queries through ``projection``
+        (the decoder-token projection by default: ``m_k``), 0 where not ``mask``."""
         tokens = torch.where(mask[..., None], tokens, torch.zeros_like(tokens))  # padded entries never read
         feature_dim = self.features.feature_dim
         condition = tokens[..., feature_dim:] if self.camera_pe is not None else None
-        embedded = self._embed(self.decoder_token_proj, tokens[..., :feature_dim], condition)
+        embedded = self._embed(projection or self.decoder_token_proj, tokens[..., :feature_dim], condition)
         return torch.where(mask[..., None], embedded, torch.zeros_like(embedded))
 
     def _decoder_queries(self, tokens, features, condition, view_mask, previous_tokens, previous_mask):
         """(B, Q, d) decoder queries and their (B, Q) mask; see :meth:`forward`. ``tokens``: this step's."""
-        if previous_tokens is None:
-            if self.current_view_proj is None:
-                return self._decoder_tokens(tokens, view_mask), view_mask
-            current = self._embed(self.current_view_proj, features, condition)  # every view is new
-            return torch.where(view_mask[..., None], current, torch.zeros_like(current)), view_mask
+        if previous_tokens is None:  # every view is new: its current-view token, if built
+            return self._decoder_tokens(tokens, view_mask, self.current_view_proj), view_mask
         batch = view_mask.shape[0]
         if previous_tokens.dim() != 3 or previous_tokens.shape[0] != batch or \
                 previous_tokens.shape[2] != self.token_dim:
