@@ -68,10 +68,8 @@ import torch
 from torch.nn import functional as F
 
 from geometry.cameras import intrinsics_from_fov, look_at, pixel_rays
-from geometry.sphere import ray_sphere_intersection
-from geometry.transforms import transform_directions
 from networks.deepddf import PAPER_DEEPDDF, TINY_DEEPDDF, DeepDDF, DeepDDFConfig
-from networks.deepddf_rendering import render_depth
+from networks.deepddf_rendering import render_depth, sphere_crossings
 
 NETWORKS: dict[str, DeepDDFConfig] = {"paper": PAPER_DEEPDDF, "tiny": TINY_DEEPDDF}
 DTYPES: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.bfloat16}
@@ -121,9 +119,7 @@ def entering_rays(intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, size: int)
     """Pixels of one ``size``² view whose rays enter DeepDDF's unit sphere: the rays ``render_depth``
     queries (the others are skipped). intrinsics (1, 3, 3), cam_to_obj (1, 4, 4)."""
     directions, _ = pixel_rays(intrinsics, size, size)
-    object_dirs, _ = transform_directions(cam_to_obj, directions.reshape(1, -1, 3))
-    origins = cam_to_obj[:, None, :3, 3].expand_as(object_dirs)
-    return int(ray_sphere_intersection(origins, object_dirs)[2].sum())
+    return int(sphere_crossings(cam_to_obj, directions.reshape(1, -1, 3)).on_sphere.sum())
 
 
 def counted_flops(model: DeepDDF, size: int, chunk_rays: int) -> int:

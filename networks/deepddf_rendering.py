@@ -46,6 +46,35 @@ class RayDistances:
     hit: torch.Tensor
 
 
+@dataclass
+class SphereCrossings:
+    """Camera rays in the canonical object frame and where they cross its unit sphere. All (B, N) or (B, N, 3).
+
+    Attributes:
+        directions: unit ray directions in the object frame. factor: object-frame distance per camera-frame
+            distance along each ray (anisotropic scale). t_near, t_far: object-frame distances from the camera
+            centre to the sphere's entry and exit. on_sphere: the ray meets the sphere ahead of the camera.
+        entry: the entry points (the camera centre for a camera inside the sphere).
+    """
+
+    directions: torch.Tensor
+    factor: torch.Tensor
+    t_near: torch.Tensor
+    t_far: torch.Tensor
+    on_sphere: torch.Tensor
+    entry: torch.Tensor
+
+
+def sphere_crossings(cam_to_obj: torch.Tensor, directions: torch.Tensor) -> SphereCrossings:
+    """Map (B, N, 3) camera-frame unit ray directions into the object frame of ``cam_to_obj`` (B, 4, 4) and
+    intersect them with the unit sphere (the rays DeepDDF is queried on)."""
+    object_dirs, factor = transform_directions(cam_to_obj, directions)
+    origins = cam_to_obj[:, None, :3, 3].expand_as(object_dirs)
+    t_near, t_far, on_sphere = ray_sphere_intersection(origins, object_dirs)
+    entry = origins + t_near[..., None] * object_dirs
+    return SphereCrossings(object_dirs, factor, t_near, t_far, on_sphere, entry)
+
+
 def query_camera_rays(model: DeepDDF, latent: torch.Tensor, cam_to_obj: torch.Tensor, directions: torch.Tensor,
                       grid: torch.Tensor | None = None) -> RayDistances:
     """DeepDDF's surface along rays from the camera centre.
@@ -55,16 +84,13 @@ def query_camera_rays(model: DeepDDF, latent: torch.Tensor, cam_to_obj: torch.Te
         directions: (B, N, 3) unit ray directions in the camera frame.
         grid: the voxel grid of ``latent`` if already computed.
     """
-    object_dirs, factor = transform_directions(cam_to_obj, directions)  # factor: object per camera distance
-    origins = cam_to_obj[:, None, :3, 3].expand_as(object_dirs)
-    t_near, t_far, on_sphere = ray_sphere_intersection(origins, object_dirs)
-    entry = origins + t_near[..., None] * object_dirs
-    inverse_from_entry = query_entering_rays(model, latent, entry, object_dirs, on_sphere, grid)
-    denominator = 1.0 + inverse_from_entry * t_near  # > 0 iff the surface lies in front of the camera
-    valid = on_sphere & (denominator > 1e-6)
+    rays = sphere_crossings(cam_to_obj, directions)
+    inverse_from_entry = query_entering_rays(model, latent, rays.entry, rays.directions, rays.on_sphere, grid)
+    denominator = 1.0 + inverse_from_entry * rays.t_near  # > 0 iff the surface lies in front of the camera
+    valid = rays.on_sphere & (denominator > 1e-6)
     safe_denominator = torch.where(valid, denominator, torch.ones_like(denominator))
-    inverse = torch.where(valid, factor * inverse_from_entry / safe_denominator, torch.zeros_like(denominator))
-    inside_sphere = inverse_from_entry * (t_far - t_near) >= 1.0  # distance from entry ≤ chord
+    inverse = torch.where(valid, rays.factor * inverse_from_entry / safe_denominator, torch.zeros_like(denominator))
+    inside_sphere = inverse_from_entry * (rays.t_far - rays.t_near) >= 1.0  # distance from entry ≤ chord
     hit = valid & (inverse_from_entry > model.hit_threshold) & inside_sphere
     safe_inverse = torch.where(hit, inverse, torch.ones_like(inverse))
     distance = torch.where(hit, 1.0 / safe_inverse, torch.zeros_like(inverse))
