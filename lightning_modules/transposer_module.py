@@ -111,6 +111,16 @@ class TransPoserModule(LightningModule):
 
     # ------------------------------------------------------------------------------------ set-up
 
+    def setup(self, stage: str) -> None:
+        """Check that the data's latent indices point into this DeepDDF's latent table (one row per DeepDDF
+        training instance): a DeepDDF trained on other instances would give wrong or out-of-range targets."""
+        expected = getattr(getattr(self.trainer, "datamodule", None), "num_latents", None)
+        if expected is not None and expected != len(self.gt_latents):
+            raise ValueError(
+                f"deepddf_checkpoint {self.hparams.deepddf_checkpoint} holds {len(self.gt_latents)} latents, but the "
+                f"data has {expected} DeepDDF training instances: data.num_procedural, data.seed and "
+                f"data.shapenet_root must be those of the DeepDDF run")
+
     def configure_optimizers(self):
         return torch.optim.Adam(self.net.parameters(), lr=self.hparams.lr)
 

@@ -214,3 +214,10 @@ def test_predict_writes_every_trajectorys_estimates(deepddf_checkpoint, tmp_path
         torch.testing.assert_close(rotation, initial.rotation()[0], atol=1e-5, rtol=0)
         torch.testing.assert_close(torch.tensor(first["translation"]), initial.p[0])
         torch.testing.assert_close(torch.tensor(first["scale"]), initial.s[0])
+
+
+def test_a_deepddf_of_other_instances_is_refused_with_both_counts(deepddf_checkpoint, tmp_path):
+    module = TransPoserModule(deepddf_checkpoint, **FAST)
+    other = TrajectoryDataModule(num_procedural=30, image_size=32, views_per_trajectory=3, batch_size=2)
+    with pytest.raises(ValueError, match=rf"holds {len(module.gt_latents)} latents.*has {other.num_latents} DeepDDF"):
+        trainer(tmp_path, 1).fit(module, other)
