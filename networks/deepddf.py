@@ -170,11 +170,14 @@ class DeepDDFConfig:
             (its input is ``[z, entry, direction]``).
         hit_threshold: predicted inverse distances above it count as surface hits. A surface inside the
             unit cube lies at most ``1 + √3/2`` from the entry point (inverse ≥ 0.536); background rays are
-            trained towards 0. The default 0.25 sits between the two. Rendering also rejects a predicted
-            surface beyond the ray's exit from the sphere (``networks.deepddf_rendering``): near the
-            silhouette, background rays ramp down through the threshold and would otherwise be hits far
-            outside the object. No chord exceeds 2, so that rule alone demands an inverse ≥ 0.5: a
-            threshold below 0.5 (like the default) no longer changes the images; higher ones still do.
+            trained towards 0. The default 0.25 sits between the two. Near the silhouette, though,
+            background rays ramp down through any threshold, so rendering also needs ``surface_radius``.
+        surface_radius: a predicted surface point farther than this from the object frame's origin is no
+            hit (``networks.deepddf_rendering``). Objects lie within 0.5 of it (half the unit bbox diagonal,
+            DESIGN.md's canonical frame); the default 0.55 leaves 10 % for the network's error; 1.0 only
+            rejects surfaces beyond the ray's exit from the canonical sphere. A point within radius r ≤ 1
+            lies at most ``2r`` from the entry point (inverse ≥ 1/(2r)), so thresholds below that (like the
+            default 0.25) no longer change the images; higher ones still do.
         negative_slope: leaky ReLU slope.
     """
 
@@ -188,7 +191,13 @@ class DeepDDFConfig:
     skip_layer: int = 7
     use_voxel_grid: bool = True
     hit_threshold: float = 0.25
+    surface_radius: float = 0.55
     negative_slope: float = 0.01
+
+    def __post_init__(self):
+        if not 0.0 < self.surface_radius <= 1.0:
+            raise ValueError(f"surface_radius must lie in (0, 1] (within the canonical sphere), "
+                             f"got {self.surface_radius}")
 
 
 # checkpoints store the config in their hyper-parameters; allow it under torch.load(weights_only=True)
@@ -216,6 +225,7 @@ class DeepDDF(nn.Module):
         super().__init__()
         c = self.config = config or DeepDDFConfig()
         self.latent_dim, self.use_voxel_grid, self.hit_threshold = c.latent_dim, c.use_voxel_grid, c.hit_threshold
+        self.surface_radius = c.surface_radius
         if c.use_voxel_grid:
             self.decoder = ObjectInstanceDecoder(c.latent_dim, c.decoder_fc_dim, c.num_upsamplings, c.negative_slope)
             input_dim = c.samples_per_ray * self.decoder.channels

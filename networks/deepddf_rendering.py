@@ -5,8 +5,8 @@ scale: directions are renormalised and distances rescaled, see ``geometry.transf
 the canonical unit sphere, and DeepDDF is queried from the entry point; the camera's distance is the
 entry distance plus DeepDDF's distance from the entry point (main text, "Deep Directional Distance
 Function"). Rays that miss the sphere, whose predicted inverse distance is below the network's
-``hit_threshold``, or whose predicted surface lies beyond the ray's exit from the sphere (no surface can:
-the object lies inside it) have no surface.
+``hit_threshold``, or whose predicted surface point lies farther than the network's ``surface_radius``
+from the origin (no surface can: the canonical frame puts objects within 0.5 of it) have no surface.
 
 Shapes: B batch, N rays, H W pixels, Z latent size. Directions are unit vectors in the OpenCV camera
 frame; depth is z-depth; distances are Euclidean along the ray (DESIGN.md conventions).
@@ -37,8 +37,8 @@ class RayDistances:
             thresholded (training losses need its gradient on every ray); 0 for rays that miss the sphere
             or whose surface would lie behind the camera.
         distance: camera-frame ray distance where ``hit``, else 0.
-        hit: where a surface is predicted in front of the camera and inside the sphere (inverse above
-            ``hit_threshold`` and distance from the entry point at most the ray's chord through the sphere).
+        hit: where a surface is predicted in front of the camera, with an inverse above ``hit_threshold``,
+            at a point within ``surface_radius`` of the object frame's origin.
     """
 
     inverse: torch.Tensor
@@ -52,15 +52,14 @@ class SphereCrossings:
 
     Attributes:
         directions: unit ray directions in the object frame. factor: object-frame distance per camera-frame
-            distance along each ray (anisotropic scale). t_near, t_far: object-frame distances from the camera
-            centre to the sphere's entry and exit. on_sphere: the ray meets the sphere ahead of the camera.
-        entry: the entry points (the camera centre for a camera inside the sphere).
+            distance along each ray (anisotropic scale). t_near: object-frame distance from the camera centre
+            to the sphere's entry (negative for a camera inside the sphere). on_sphere: the ray crosses the
+            sphere ahead of the camera. entry: the entry points on the sphere.
     """
 
     directions: torch.Tensor
     factor: torch.Tensor
     t_near: torch.Tensor
-    t_far: torch.Tensor
     on_sphere: torch.Tensor
     entry: torch.Tensor
 
@@ -70,9 +69,9 @@ def sphere_crossings(cam_to_obj: torch.Tensor, directions: torch.Tensor) -> Sphe
     intersect them with the unit sphere (the rays DeepDDF is queried on)."""
     object_dirs, factor = transform_directions(cam_to_obj, directions)
     origins = cam_to_obj[:, None, :3, 3].expand_as(object_dirs)
-    t_near, t_far, on_sphere = ray_sphere_intersection(origins, object_dirs)
+    t_near, _, on_sphere = ray_sphere_intersection(origins, object_dirs)
     entry = origins + t_near[..., None] * object_dirs
-    return SphereCrossings(object_dirs, factor, t_near, t_far, on_sphere, entry)
+    return SphereCrossings(object_dirs, factor, t_near, on_sphere, entry)
 
 
 def query_camera_rays(model: DeepDDF, latent: torch.Tensor, cam_to_obj: torch.Tensor, directions: torch.Tensor,
@@ -90,8 +89,11 @@ def query_camera_rays(model: DeepDDF, latent: torch.Tensor, cam_to_obj: torch.Te
     valid = rays.on_sphere & (denominator > 1e-6)
     safe_denominator = torch.where(valid, denominator, torch.ones_like(denominator))
     inverse = torch.where(valid, rays.factor * inverse_from_entry / safe_denominator, torch.zeros_like(denominator))
-    inside_sphere = inverse_from_entry * (rays.t_far - rays.t_near) >= 1.0  # distance from entry ≤ chord
-    hit = valid & (inverse_from_entry > model.hit_threshold) & inside_sphere
+    ahead = inverse_from_entry > 0
+    from_entry = 1.0 / torch.where(ahead, inverse_from_entry, torch.ones_like(inverse_from_entry))
+    point = rays.entry + from_entry[..., None] * rays.directions  # the predicted surface, object frame
+    within = ahead & (point.square().sum(dim=-1) <= model.surface_radius ** 2)
+    hit = valid & (inverse_from_entry > model.hit_threshold) & within
     safe_inverse = torch.where(hit, inverse, torch.ones_like(inverse))
     distance = torch.where(hit, 1.0 / safe_inverse, torch.zeros_like(inverse))
     return RayDistances(inverse=inverse, distance=distance, hit=hit)

@@ -80,7 +80,7 @@ def camera_setup(distance):
 
 def test_depth_outside_the_sphere_is_sphere_distance_plus_entry_depth():
     torch.manual_seed(1)
-    model = DeepDDF(replace(TINY, hit_threshold=0.0))
+    model = DeepDDF(replace(TINY, hit_threshold=0.0, surface_radius=1.0))  # hits: before the sphere exit
     latent = torch.randn(1, 16)
     _, pose, directions = camera_setup(2.5)
     result = query_camera_rays(model, latent, pose, directions)
@@ -106,25 +106,44 @@ def test_depth_outside_the_sphere_is_sphere_distance_plus_entry_depth():
 class ConstantDDF(DeepDDF):
     """A stand-in that puts the surface at ``distance`` from every entry point, whatever the latent."""
 
-    distance = 1.5
+    def __init__(self, config, distance=1.5):
+        super().__init__(config)
+        self.distance = distance
 
     def forward(self, latent, entry, direction, grid=None):
         return torch.full(entry.shape[:-1], 1.0 / self.distance)
 
 
 def test_a_surface_predicted_beyond_the_sphere_exit_is_no_hit():
-    model = ConstantDDF(replace(TINY, use_voxel_grid=False, hit_threshold=0.0))
+    model = ConstantDDF(replace(TINY, use_voxel_grid=False, hit_threshold=0.0, surface_radius=1.0))
     _, pose, directions = camera_setup(2.5)
     result = query_camera_rays(model, torch.zeros(1, 16), pose, directions)
     object_dirs = directions @ pose[0, :3, :3].T
     origins = pose[:, None, :3, 3].expand_as(object_dirs)
     t_near, t_far, on_sphere = ray_sphere_intersection(origins, object_dirs)
     chord = t_far - t_near  # 2 through the centre, shorter towards the sphere's silhouette
-    inside = on_sphere & (chord >= ConstantDDF.distance)
+    inside = on_sphere & (chord >= model.distance)
     assert inside.any() and (on_sphere & ~inside).any()
     assert torch.equal(result.hit, inside)
-    torch.testing.assert_close(result.distance[inside], t_near[inside] + ConstantDDF.distance)
+    torch.testing.assert_close(result.distance[inside], t_near[inside] + model.distance)
     assert (result.distance[~inside] == 0).all()
+
+
+@pytest.mark.parametrize("radius", [0.55, 0.8])
+def test_a_surface_point_outside_the_surface_radius_is_no_hit(radius):
+    """Rays at impact parameter b from the centre (closest approach) put the constant-distance surface at
+    radius² = b² + (d − √(1 − b²))² from the centre (entry at √(1 − b²) before the closest point)."""
+    model = ConstantDDF(replace(TINY, use_voxel_grid=False, hit_threshold=0.0, surface_radius=radius), distance=0.9)
+    pose = look_at(torch.tensor([[0.0, 0.0, -3.0]]), torch.zeros(1, 3))
+    directions = torch.nn.functional.normalize(torch.stack([
+        torch.linspace(-0.32, 0.32, 41), torch.zeros(41), torch.ones(41)], dim=-1), dim=-1)[None]
+    result = query_camera_rays(model, torch.zeros(1, 16), pose, directions)
+    impact = 3.0 * torch.linalg.vector_norm(directions[0, :, :2], dim=-1)  # b = 3 sin(angle to the axis)
+    half_chord = (1.0 - impact.square()).clamp_min(0).sqrt()
+    surface_radius = (impact.square() + (0.9 - half_chord).square()).sqrt()
+    expected = (impact < 1.0) & (surface_radius <= radius)
+    assert expected.any() and ((impact < 1.0) & ~expected).any()
+    assert torch.equal(result.hit[0], expected)
 
 
 def test_only_rays_entering_the_sphere_are_queried_with_the_same_values_and_gradients():
@@ -208,7 +227,7 @@ class PlaneDDF(DeepDDF):
 
 
 def test_normals_from_neighbours_recover_a_plane():
-    model = PlaneDDF(replace(TINY, use_voxel_grid=False, hit_threshold=0.0))
+    model = PlaneDDF(replace(TINY, use_voxel_grid=False, hit_threshold=0.0, surface_radius=1.0))
     _, pose, directions = camera_setup(1.2)
     normals, valid = normals_from_neighbours(model, torch.zeros(1, 16), pose, directions)
     assert valid.sum() > 50
