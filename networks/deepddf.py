@@ -175,9 +175,9 @@ class DeepDDFConfig:
         surface_radius: a predicted surface point farther than this from the object frame's origin is no
             hit (``networks.deepddf_rendering``). Objects lie within 0.5 of it (half the unit bbox diagonal,
             DESIGN.md's canonical frame); the default 0.55 leaves 10 % for the network's error; 1.0 only
-            rejects surfaces beyond the ray's exit from the canonical sphere. A point within radius r ≤ 1
-            lies at most ``2r`` from the entry point (inverse ≥ 1/(2r)), so thresholds below that (like the
-            default 0.25) no longer change the images; higher ones still do.
+            rejects surfaces beyond the ray's exit from the canonical sphere. A point within radius r lies at
+            most ``1 + r`` from the entry point (inverse ≥ 1/(1 + r), 0.65 for the default), so thresholds
+            below that (like the default 0.25) no longer change the images; higher ones still do.
         negative_slope: leaky ReLU slope.
     """
 
