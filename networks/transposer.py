@@ -644,8 +644,7 @@ class TransPoser(nn.Module):
             pooled, tokens, query_mask = masked_mean(memory, view_mask), None, view_mask
         else:
             tokens = features if condition is None else torch.cat([features, condition], dim=-1)
-            queries, query_mask = self._decoder_queries(tokens, features, condition, view_mask,
-                                                        previous_tokens, previous_mask)
+            queries, query_mask = self._decoder_queries(tokens, view_mask, previous_tokens, previous_mask)
             x, query_padding = queries, ~query_mask
             for index, layer in enumerate(self.decoder_layers):
                 last = index == len(self.decoder_layers) - 1
@@ -664,7 +663,7 @@ class TransPoser(nn.Module):
         embedded = self._embed(projection or self.decoder_token_proj, tokens[..., :feature_dim], condition)
         return torch.where(mask[..., None], embedded, torch.zeros_like(embedded))
 
-    def _decoder_queries(self, tokens, features, condition, view_mask, previous_tokens, previous_mask):
+    def _decoder_queries(self, tokens, view_mask, previous_tokens, previous_mask):
         """(B, Q, d) decoder queries and their (B, Q) mask; see :meth:`forward`. ``tokens``: this step's."""
         if previous_tokens is None:  # every view is new: its current-view token, if built
             return self._decoder_tokens(tokens, view_mask, self.current_view_proj), view_mask
@@ -686,10 +685,8 @@ class TransPoser(nn.Module):
             positions = torch.arange(view_mask.shape[1], device=view_mask.device)
             newest = torch.where(view_mask, positions, -1).argmax(dim=1)  # the last valid view
             rows = torch.arange(batch, device=view_mask.device)
-            current = self._embed(self.current_view_proj, features[rows, newest],
-                                  None if condition is None else condition[rows, newest])
-            current = torch.where(added[:, None], current, torch.zeros_like(current))
-            queries = torch.cat([queries, current[:, None].to(queries.dtype)], dim=1)
+            current = self._decoder_tokens(tokens[rows, newest][:, None], added[:, None], self.current_view_proj)
+            queries = torch.cat([queries, current.to(queries.dtype)], dim=1)
             query_mask = torch.cat([query_mask, added[:, None]], dim=1)
         if not query_mask.any(dim=1).all():
             raise ValueError("decoder queries: a sample has no valid previous token and no newly added view")

@@ -367,7 +367,8 @@ def test_current_view_token_is_the_newest_view_projection():
     previous_mask = torch.tensor([[True, False], [True, True]])  # sample 0: 2 > 1 views; sample 1: 3 > 2
     with torch.no_grad():
         features = model.features(observed, predicted, difference, mask)
-        queries, query_mask = model._decoder_queries(None, features, condition, mask, previous, previous_mask)
+        tokens = torch.cat([features, condition], dim=-1)
+        queries, query_mask = model._decoder_queries(tokens, mask, previous, previous_mask)
         newest = torch.stack([features[0, 1], features[1, 2]])
         newest_condition = torch.stack([condition[0, 1], condition[1, 2]])
         expected = newest @ model.current_view_proj.weight.T + model.current_view_proj.bias \
@@ -382,12 +383,11 @@ def test_current_view_token_is_the_newest_view_projection():
     assert (queries[0, 1] == 0).all()  # padded
     assert query_mask.tolist() == [[True, False, True], [True, True, True]]
     # no view added: the extra slot is padded; without the token there is no extra slot
-    _, query_mask = model._decoder_queries(None, features, condition, mask, previous[:, :2],
-                                           torch.tensor([[True, True], [True, True]]))
+    _, query_mask = model._decoder_queries(tokens, mask, previous[:, :2], torch.tensor([[True, True], [True, True]]))
     assert query_mask.tolist() == [[True, True, False], [True, True, True]]
     no_token = model_of(replace(SMALL, use_current_view_token=False)).eval()
     with torch.no_grad():
-        queries, query_mask = no_token._decoder_queries(None, features, condition, mask, previous, previous_mask)
+        queries, query_mask = no_token._decoder_queries(tokens, mask, previous, previous_mask)
     assert queries.shape == (2, 2, SMALL.d_model) and query_mask.tolist() == [[True, False], [True, True]]
 
 
@@ -399,12 +399,12 @@ def test_first_step_queries_are_every_views_current_view_token():
     with torch.no_grad():
         features = model.features(observed, predicted, difference, mask)
         tokens = torch.cat([features, condition], dim=-1)
-        queries, query_mask = model._decoder_queries(tokens, features, condition, mask, None, None)
+        queries, query_mask = model._decoder_queries(tokens, mask, None, None)
         expected = features @ model.current_view_proj.weight.T + model.current_view_proj.bias \
             + condition @ model.camera_pe.weight.T
         no_token_features = no_token.features(observed, predicted, difference, mask)
         no_token_tokens = torch.cat([no_token_features, condition], dim=-1)
-        plain, plain_mask = no_token._decoder_queries(no_token_tokens, no_token_features, condition, mask, None, None)
+        plain, plain_mask = no_token._decoder_queries(no_token_tokens, mask, None, None)
         expected_plain = no_token_features @ no_token.decoder_token_proj.weight.T + no_token.decoder_token_proj.bias \
             + condition @ no_token.camera_pe.weight.T
     assert torch.equal(query_mask, mask) and torch.equal(plain_mask, mask)
