@@ -25,7 +25,7 @@ from kornia.geometry.transform import crop_and_resize
 from geometry.surface_maps import surface_map, surface_map_difference
 from geometry.transforms import invert_affine, sim3_matrix
 from networks.deepddf import DeepDDF
-from networks.deepddf_rendering import render_depth
+from networks.deepddf_rendering import DepthImage, render_depth
 from networks.transposer import Estimate, apply_update, mask_box, view_condition
 
 SCALE_LIMITS = (0.05, 20.0)
@@ -84,6 +84,21 @@ def _crop(images: torch.Tensor, boxes: torch.Tensor, size: int) -> torch.Tensor:
     return crop_and_resize(images, corners, (size, size), mode="bilinear", align_corners=True)
 
 
+def render_views(deepddf: DeepDDF, estimate: Estimate, views: Views,
+                 selected: torch.Tensor) -> tuple[DepthImage, torch.Tensor]:
+    """DeepDDF's depth at the estimate for the (B, K) ``selected`` views, flattened in (b, k) order:
+    a :class:`DepthImage` of N = ``selected.sum()`` (N, H, W) images and their (N, 4, 4) camera → object
+    transforms (no gradient: DeepDDF is frozen and the renderer is not differentiated through)."""
+    batch, count, height, width = views.depth.shape
+    flat = selected.reshape(-1)
+    cam_to_obj = (invert_affine(object_to_world(estimate))[:, None] @ views.cam_to_world).reshape(-1, 4, 4)[flat]
+    per_view = torch.arange(batch, device=selected.device).repeat_interleave(count)[flat]
+    with torch.no_grad():
+        rendered = render_depth(deepddf, estimate.z[per_view], views.intrinsics.reshape(-1, 3, 3)[flat], cam_to_obj,
+                                height, width)
+    return rendered, cam_to_obj
+
+
 def prepare_step(deepddf: DeepDDF, estimate: Estimate, views: Views, active: torch.Tensor, crop_size: int,
                  use_nocs: bool = True) -> StepInputs:
     """Render DeepDDF at the estimate for the active views and build the network inputs.
@@ -93,12 +108,9 @@ def prepare_step(deepddf: DeepDDF, estimate: Estimate, views: Views, active: tor
     """
     batch, count, height, width = views.depth.shape
     flat_active = active.reshape(-1)
-    pose = object_to_world(estimate)
-    cam_to_obj = (invert_affine(pose)[:, None] @ views.cam_to_world).reshape(-1, 4, 4)[flat_active]
+    rendered, cam_to_obj = render_views(deepddf, estimate, views, active)
     intrinsics = views.intrinsics.reshape(-1, 3, 3)[flat_active]
     per_view = torch.arange(batch, device=active.device).repeat_interleave(count)[flat_active]
-    with torch.no_grad():
-        rendered = render_depth(deepddf, estimate.z[per_view], intrinsics, cam_to_obj, height, width)
     observed_depth = views.depth.reshape(-1, height, width)[flat_active]
     observed_mask = views.mask.reshape(-1, height, width)[flat_active]
     boxes = mask_box(observed_mask).to(observed_depth.dtype)

@@ -13,7 +13,8 @@ S = squared Chamfer distance of the estimated shape to the true mesh in the cano
 Test also writes the per-iteration attention over views (the paper's attended-views figure) and, for test
 instances with a true latent, the S of that latent (the floor DeepDDF sets) and, per iteration, the mean
 squared error of the estimated latent to it (``latent_mse_per_iteration``, raw units); validation writes
-``val_history.jsonl`` and an image of the last iteration's inputs. ``predict`` returns every trajectory's
+``val_history.jsonl`` (with the per-iteration latent error: validation chairs are DeepDDF training shapes)
+and an image of the last iteration's inputs. ``predict`` returns every trajectory's
 per-iteration estimates (:meth:`TransPoserModule.predict_step`).
 """
 
@@ -34,6 +35,7 @@ from lightning_modules.deepddf_module import DeepDDFModule
 from lightning_modules.estimation_loop import Views, estimate_shape_and_pose
 from lightning_modules.run_outputs import append_json_line, log_images, write_json
 from lightning_modules.shape_inference import fuse_point_cloud, sample_surface
+from lightning_modules.synthetic_shapes import synthetic_shape_views
 from lightning_modules.transposer_losses import LossWeights, transposer_loss
 from lightning_modules.transposer_reports import input_panel, write_attention_report, write_convergence_report
 from metrics.functional.chamfer import chamfer_distance
@@ -68,6 +70,8 @@ class TransPoserModule(LightningModule):
         crop_size: side of the cropped, resampled surface maps (128).
         init_translation_noise, init_scale_range: initial estimates (±0.3, [0.7, 1.3]).
         chamfer_points, fusion_views_size: shape evaluation (points on the true mesh; DeepDDF views).
+        synthetic_shape_fraction: the fraction of training trajectories whose shape is a latent mix seen
+            through DeepDDF (:mod:`lightning_modules.synthetic_shapes`; not in the paper, 0 = off).
         seed: seeds the fixed initial estimates of validation and test.
     """
 
@@ -78,10 +82,12 @@ class TransPoserModule(LightningModule):
                  lambda_p: float = 10.0, lambda_g: float = 1.0, lambda_r: float = 1.0, lambda_s: float = 1.0,
                  lambda_z: float = 1.0, crop_size: int = 128, init_translation_noise: float = 0.3,
                  init_scale_range: tuple[float, float] = (0.7, 1.3), chamfer_points: int = 10000,
-                 fusion_views_size: int = 64, seed: int = 0):
+                 fusion_views_size: int = 64, synthetic_shape_fraction: float = 0.0, seed: int = 0):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if not 0.0 <= synthetic_shape_fraction <= 1.0:
+            raise ValueError(f"synthetic_shape_fraction must lie in [0, 1], got {synthetic_shape_fraction}")
         deepddf_checkpoint = str(deepddf_checkpoint)  # a plain string in the checkpoint's hyper-parameters
         self.save_hyperparameters()
         self.automatic_optimization = False
@@ -101,6 +107,7 @@ class TransPoserModule(LightningModule):
         steps = iterations + 1
         self.val_metrics = nn.ModuleDict({f"{m}_{t}": MeanMetric() for m in ("T", "R") for t in range(steps)})
         self.val_loss = MeanMetric()
+        self.val_latent_error = nn.ModuleDict({str(t): MeanMetric() for t in range(steps)})  # MSE(z, z_true)
         self.test_metrics = nn.ModuleDict({f"{m}_{t}": MeanMetric() for m in ("T", "R", "S") for t in range(steps)})
         self.max_views = 1 + (iterations - 1) // views_every  # the most views the loop ever uses
         self.test_attention = nn.ModuleDict({f"{t}_{k}": MeanMetric() for t in range(iterations)
@@ -160,15 +167,24 @@ class TransPoserModule(LightningModule):
         return Estimate.from_pose(torch.stack(rotation).to(device, dtype), torch.stack(scale).to(device, dtype),
                                   batch["translation"] + torch.stack(noise).to(device, dtype), latent)
 
-    def run(self, batch: dict[str, torch.Tensor], fixed: bool, iterations: int, on_iteration=None):
-        return estimate_shape_and_pose(self.net, self.deepddf, self.views(batch), self.initial_estimate(batch, fixed),
+    def run(self, batch: dict[str, torch.Tensor], fixed: bool, iterations: int, on_iteration=None,
+            views: Views | None = None):
+        """The estimation loop on ``views`` (default: the batch's own observations)."""
+        views = self.views(batch) if views is None else views
+        return estimate_shape_and_pose(self.net, self.deepddf, views, self.initial_estimate(batch, fixed),
                                        iterations, self.hparams.views_every, self.hparams.crop_size, on_iteration)
 
     # ------------------------------------------------------------------------------------ fit
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         optimizer = self.optimizers()
-        target = self.target(batch)
+        target, views = self.target(batch), self.views(batch)
+        size = len(batch["translation"])
+        if self.hparams.synthetic_shape_fraction > 0:
+            truth = Estimate.from_pose(target["rotation"], target["scale"], target["translation"], target["latent"])
+            views, target["latent"], replaced = synthetic_shape_views(
+                self.deepddf, views, truth, self.gt_latents, self.hparams.synthetic_shape_fraction)
+            self.log("train/synthetic_shapes", replaced.float().mean(), batch_size=size)
         totals: dict[str, float] = {}
 
         def step(t: int, estimate: Estimate) -> None:
@@ -180,8 +196,7 @@ class TransPoserModule(LightningModule):
                 totals[name] = totals.get(name, 0.0) + float(value.detach())
 
         iterations = self.iterations_now()
-        self.run(batch, fixed=False, iterations=iterations, on_iteration=step)
-        size = len(batch["translation"])
+        self.run(batch, fixed=False, iterations=iterations, on_iteration=step, views=views)
         self.log_dict({f"train/{k}": v / iterations for k, v in totals.items()}, batch_size=size)
         self.log("train/iterations", float(iterations), batch_size=size)
 
@@ -204,6 +219,7 @@ class TransPoserModule(LightningModule):
                        [f"epoch {self.current_epoch}: observed | DeepDDF at the estimate | difference, last iteration"])
         self.val_loss.update(loss)
         for t, estimate in enumerate(result.estimates):
+            self.val_latent_error[str(t)].update((estimate.z - target["latent"]).pow(2).mean(-1))
             for name, values in self._pose_errors(estimate, batch).items():
                 self.val_metrics[f"{name}_{t}"].update(values)
 
@@ -214,11 +230,14 @@ class TransPoserModule(LightningModule):
                       prog_bar=True)
         self.log_dict({f"val/{m}_initial": self.val_metrics[f"{m}_0"].compute() / METRIC_SCALES[m]
                        for m in ("T", "R")})
+        latent_errors = [float(self.val_latent_error[str(t)].compute()) for t in range(last + 1)]
+        self.log_dict({"val/latent_mse": latent_errors[-1], "val/latent_mse_initial": latent_errors[0]})
         if not self.trainer.sanity_checking:
             append_json_line(self, "val_history.jsonl", {
                 "epoch": self.current_epoch, "step": self.global_step, "loss": float(self.val_loss.compute()),
-                "per_iteration": per_iteration_curves(self.val_metrics, ("T", "R"), last + 1)})
-        for metric in (self.val_loss, *self.val_metrics.values()):
+                "per_iteration": per_iteration_curves(self.val_metrics, ("T", "R"), last + 1),
+                "latent_mse_per_iteration": latent_errors})
+        for metric in (self.val_loss, *self.val_metrics.values(), *self.val_latent_error.values()):
             metric.reset()
 
     def _true_surfaces(self, batch: dict[str, torch.Tensor]) -> list[torch.Tensor]:

@@ -2,6 +2,7 @@
 
 import json
 import math
+from dataclasses import replace
 
 import lightning
 import pytest
@@ -11,6 +12,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 
 import cli
 from datamodules.trajectories import TrajectoryDataModule
+from lightning_modules import transposer_module
 from lightning_modules.deepddf_module import DeepDDFModule
 from lightning_modules.transposer_module import TransPoserModule
 from networks.deepddf import TINY_DEEPDDF
@@ -86,10 +88,10 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     seen = []
     original = resumed.run
 
-    def recording_run(batch, fixed, iterations, on_iteration=None):
+    def recording_run(batch, fixed, iterations, on_iteration=None, views=None):
         if not fixed:
             seen.append((resumed.current_epoch, iterations))
-        return original(batch, fixed, iterations, on_iteration)
+        return original(batch, fixed, iterations, on_iteration, views)
 
     resumed.run = recording_run
     again = trainer(tmp_path, 3, callbacks=[ModelCheckpoint(dirpath=checkpoints, save_last=True)])
@@ -141,6 +143,44 @@ def test_training_step_updates_the_network_once_per_iteration(deepddf_checkpoint
     module.trainer = None
     module.training_step(batch, 0)
     assert len(steps) == module.iterations_now()
+
+
+def test_training_on_synthetic_shapes_uses_their_views_and_latents(deepddf_checkpoint, monkeypatch):
+    """The views and target latents that synthetic_shape_views returns are the ones the loop and the loss
+    see (its own behaviour: tests/lightning_modules/test_synthetic_shapes.py)."""
+    seed_everything(2)
+    data = small_data()
+    data.setup("fit")
+    module = TransPoserModule(deepddf_checkpoint, **FAST, synthetic_shape_fraction=0.5)
+    batch = next(iter(data.train_dataloader()))
+    calls, seen_views, seen_latents, logged = [], [], [], {}
+
+    def marked_views(deepddf, views, truth, table, fraction):
+        calls.append(fraction)
+        torch.testing.assert_close(truth.z, module.gt_latents[batch["latent_index"]])
+        replaced = torch.tensor([True, False])
+        return replace(views, depth=views.depth * 1.1), truth.z + 1.0, replaced
+
+    monkeypatch.setattr(transposer_module, "synthetic_shape_views", marked_views)
+    monkeypatch.setattr(transposer_module, "transposer_loss",
+                        lambda p, d_g, d_r, s, z, target, weights: (seen_latents.append(target["latent"]),
+                                                                     {"loss": p.sum() + z.sum()})[1])
+    original_run = module.run
+    module.run = lambda batch, fixed, iterations, on_iteration=None, views=None: (
+        seen_views.append(views), original_run(batch, fixed, iterations, on_iteration, views))[1]
+    module.optimizers = lambda: torch.optim.Adam(module.net.parameters())
+    module.manual_backward = lambda loss: loss.backward()
+    module.log_dict = lambda *a, **k: None
+    module.log = lambda name, value, **k: logged.__setitem__(name, float(value))
+    module.trainer = None
+    module.training_step(batch, 0)
+    assert calls == [0.5] and logged["train/synthetic_shapes"] == 0.5
+    torch.testing.assert_close(seen_views[0].depth, batch["depth"] * 1.1)
+    assert len(seen_latents) == module.iterations_now()
+    for latent in seen_latents:
+        torch.testing.assert_close(latent, module.gt_latents[batch["latent_index"]] + 1.0)
+    with pytest.raises(ValueError, match="synthetic_shape_fraction"):
+        TransPoserModule(deepddf_checkpoint, **FAST, synthetic_shape_fraction=1.5)
 
 
 SMALL_RUN = ["--trainer.logger=false", "--trainer.limit_train_batches=1", "--trainer.enable_progress_bar=false",
