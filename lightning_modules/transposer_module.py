@@ -94,6 +94,7 @@ class TransPoserModule(LightningModule):
         deepddf = DeepDDFModule.load_from_checkpoint(deepddf_checkpoint, map_location="cpu")
         self.deepddf = deepddf.network.requires_grad_(False).eval()
         self.register_buffer("gt_latents", deepddf.latents.weight.detach().clone())
+        self.training_rows: torch.Tensor | None = None  # TransPoser's training instances' rows, set in setup
         latent_dim = self.deepddf.config.latent_dim
         if mode == "transposer":
             self.config = replace(network, latent_dim=latent_dim, use_decoder=use_decoder, use_nocs=use_nocs,
@@ -120,13 +121,23 @@ class TransPoserModule(LightningModule):
 
     def setup(self, stage: str) -> None:
         """Check that the data's latent indices point into this DeepDDF's latent table (one row per DeepDDF
-        training instance): a DeepDDF trained on other instances would give wrong or out-of-range targets."""
-        expected = getattr(getattr(self.trainer, "datamodule", None), "num_latents", None)
+        training instance): a DeepDDF trained on other instances would give wrong or out-of-range targets.
+        Synthetic shapes mix only the latents of TransPoser's training instances (:meth:`mixing_latents`)."""
+        data = getattr(self.trainer, "datamodule", None)
+        expected = getattr(data, "num_latents", None)
         if expected is not None and expected != len(self.gt_latents):
             raise ValueError(
                 f"deepddf_checkpoint {self.hparams.deepddf_checkpoint} holds {len(self.gt_latents)} latents, but the "
                 f"data has {expected} DeepDDF training instances: data.num_procedural, data.seed and "
                 f"data.shapenet_root must be those of the DeepDDF run")
+        train_set = getattr(data, "train_set", None)
+        self.training_rows = None if train_set is None else torch.as_tensor(train_set.instances)
+
+    def mixing_latents(self) -> torch.Tensor:
+        """(N, Z) the partners of synthetic shapes: the TransPoser-training instances' latents (all rows when
+        no datamodule says which), so validation chairs' shapes never leak into training."""
+        rows = self.training_rows
+        return self.gt_latents if rows is None else self.gt_latents[rows.to(self.gt_latents.device)]
 
     def configure_optimizers(self):
         return torch.optim.Adam(self.net.parameters(), lr=self.hparams.lr)
@@ -183,7 +194,7 @@ class TransPoserModule(LightningModule):
         if self.hparams.synthetic_shape_fraction > 0:
             truth = Estimate.from_pose(target["rotation"], target["scale"], target["translation"], target["latent"])
             views, target["latent"], replaced = synthetic_shape_views(
-                self.deepddf, views, truth, self.gt_latents, self.hparams.synthetic_shape_fraction)
+                self.deepddf, views, truth, self.mixing_latents(), self.hparams.synthetic_shape_fraction)
             self.log("train/synthetic_shapes", replaced.float().mean(), batch_size=size)
         totals: dict[str, float] = {}
 

@@ -3,6 +3,7 @@
 import json
 import math
 from dataclasses import replace
+from types import SimpleNamespace
 
 import lightning
 import pytest
@@ -181,6 +182,22 @@ def test_training_on_synthetic_shapes_uses_their_views_and_latents(deepddf_check
         torch.testing.assert_close(latent, module.gt_latents[batch["latent_index"]] + 1.0)
     with pytest.raises(ValueError, match="synthetic_shape_fraction"):
         TransPoserModule(deepddf_checkpoint, **FAST, synthetic_shape_fraction=1.5)
+
+
+def test_synthetic_shapes_mix_only_transposer_training_latents(deepddf_checkpoint):
+    data = small_data()
+    data.setup("fit")
+    module = TransPoserModule(deepddf_checkpoint, **FAST, synthetic_shape_fraction=0.5)
+    torch.testing.assert_close(module.mixing_latents(), module.gt_latents)  # no datamodule: every row
+    module.trainer = SimpleNamespace(datamodule=data)  # what setup reads of the trainer
+    module.setup("fit")
+    train_rows = {int(data.train_set[i]["latent_index"]) for i in range(len(data.train_set))}
+    val_rows = {int(data.val_set[i]["latent_index"]) for i in range(len(data.val_set))}
+    table = module.mixing_latents()
+    assert len(table) == len(train_rows) and val_rows and not train_rows & val_rows
+    for row in range(len(module.gt_latents)):
+        present = (table == module.gt_latents[row]).all(-1).any()
+        assert bool(present) == (row in train_rows)
 
 
 SMALL_RUN = ["--trainer.logger=false", "--trainer.limit_train_batches=1", "--trainer.enable_progress_bar=false",
