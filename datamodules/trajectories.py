@@ -73,7 +73,8 @@ class TrajectoryDataModule(LightningDataModule):
         test_instances: ``"test"`` (the paper's: DeepDDF's test instances, unseen by both networks) or
             ``"val"``: TransPoser's validation instances, DeepDDF training shapes unseen by TransPoser, whose
             true latents exist — their shape error measures TransPoser's latent updates without DeepDDF's
-            generalisation to new shapes.
+            generalisation to new shapes; or ``"train"``: TransPoser's own training instances (fixed
+            trajectories), to tell a latent that is not learned from one that does not generalise.
     """
 
     def __init__(self, category: str = "chair", shapenet_root: Path | None = None, num_procedural: int = 1000,
@@ -86,8 +87,8 @@ class TrajectoryDataModule(LightningDataModule):
             raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
         if not 0.0 <= val_fraction < 1.0:
             raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
-        if test_instances not in ("test", "val"):
-            raise ValueError(f"test_instances must be 'test' or 'val', got {test_instances!r}")
+        if test_instances not in ("test", "val", "train"):
+            raise ValueError(f"test_instances must be 'test', 'val' or 'train', got {test_instances!r}")
         self.save_hyperparameters()
         self.train_set = self.val_set = self.test_set = None
         self._symmetries: dict[str, str] | None = None
@@ -136,8 +137,9 @@ class TrajectoryDataModule(LightningDataModule):
         if stage in ("test", "predict", None) and self.test_set is None:
             if h.test_instances == "test":
                 source, instances, has_latents = self._source("test"), None, False
-            else:  # TransPoser's validation chairs: DeepDDF knows them (they have latents), TransPoser does not
-                source, instances, has_latents = self.val_set.source, self.val_set.instances, True
+            else:  # DeepDDF knows these (they have latents); TransPoser trains on "train", not on "val"
+                known = self.val_set if h.test_instances == "val" else self.train_set
+                source, instances, has_latents = known.source, known.instances, True
             self.test_set = self._dataset(source, h.test_trajectories_per_instance, h.seed + 2, False, instances,
                                           has_latents)
 

@@ -252,6 +252,19 @@ def test_datamodule_splits_follow_deepddf():
         TrajectoryDataModule(category="sofa")
 
 
+@pytest.mark.parametrize("known", ["val", "train"])
+def test_known_shape_test_sets_are_fixed_trajectories_of_instances_with_latents(known):
+    data = TrajectoryDataModule(num_procedural=40, test_trajectories_per_instance=2, test_instances=known)
+    data.setup("fit")
+    data.setup("test")
+    split = data.val_set if known == "val" else data.train_set
+    assert data.test_set.instances == split.instances and data.test_set.source is split.source
+    assert data.test_set.has_latents and not data.test_set.fresh_each_epoch
+    assert len(data.test_set) == 2 * len(split.instances)
+    with pytest.raises(ValueError, match="test_instances"):
+        TrajectoryDataModule(test_instances="all")
+
+
 def test_shapenet_trajectories_carry_scan2cad_symmetry_labels(tmp_path):
     chair = "03001627"
     for model_id in ("m_round", "m_plain"):

@@ -10,14 +10,16 @@ import pytest
 import torch
 from lightning.pytorch import Trainer, seed_everything
 from lightning.pytorch.callbacks import ModelCheckpoint
+from torch.utils.data import default_collate
 
 import cli
 from datamodules.trajectories import TrajectoryDataModule
 from lightning_modules import transposer_module
 from lightning_modules.deepddf_module import DeepDDFModule
+from lightning_modules.estimation_loop import prepare_step
 from lightning_modules.transposer_module import TransPoserModule
 from networks.deepddf import TINY_DEEPDDF
-from networks.transposer import TINY_TRANSPOSER
+from networks.transposer import TINY_TRANSPOSER, Estimate, apply_update
 
 FAST = dict(network=TINY_TRANSPOSER, iterations=4, warmup_iterations=2, warmup_epochs=1, crop_size=32,
             fusion_views_size=16, chamfer_points=300)
@@ -144,6 +146,34 @@ def test_training_step_updates_the_network_once_per_iteration(deepddf_checkpoint
     module.trainer = None
     module.training_step(batch, 0)
     assert len(steps) == module.iterations_now()
+
+
+@pytest.mark.parametrize("mode", ["transposer", "baseline_ma"])
+def test_the_latent_update_fits_a_fixed_batch(deepddf_checkpoint, mode):
+    """Gradients reach Δz through the whole network: on inputs that repeat, the latent error falls 100×
+    (benchmarks/latent_learning.py asks whether it is learned from fresh trajectories)."""
+    seed_everything(3)
+    data = small_data()
+    data.setup("fit")
+    module = TransPoserModule(deepddf_checkpoint, **{**FAST, "network": replace(TINY_TRANSPOSER, dropout=0.0)},
+                              mode=mode)
+    batch = default_collate([data.train_set[i] for i in range(4)])
+    target = module.target(batch)["latent"]
+    start = Estimate.from_pose(batch["rotation"], batch["scale"], batch["translation"],
+                               module.gt_latents.mean(0).expand(4, -1))
+    active = torch.zeros(4, 3, dtype=torch.bool)
+    active[:, 0] = True
+    inputs = prepare_step(module.deepddf, start, module.views(batch), active, FAST["crop_size"])
+    optimizer = torch.optim.Adam(module.net.parameters(), lr=1e-3)
+    errors = []
+    for _ in range(80):
+        output = module.net(inputs.observed, inputs.predicted, inputs.difference, inputs.condition, active, start)
+        loss = (apply_update(start, output.update).z - target).pow(2).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        errors.append(float(loss))
+    assert min(errors[-10:]) < errors[0] / 100
 
 
 def test_training_on_synthetic_shapes_uses_their_views_and_latents(deepddf_checkpoint, monkeypatch):

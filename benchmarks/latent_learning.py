@@ -1,0 +1,128 @@
+"""Does TransPoser learn the shape latent? The latent error per iteration while the tiny network trains.
+
+    python -m benchmarks.latent_learning [--mode transposer|baseline_ma] [--initial-pose true|random]
+        [--lambda-z 1] [--synthetic-fraction 0] [--epochs 20] [--eval-every 5] [--lr 3e-4]
+        [--deepddf-checkpoint outputs/deepddf_tiny/checkpoints/last.ckpt] [--num-procedural 48] [--json OUT]
+
+A diagnostic for the shape error S that no TransPoser run has lowered (docs/benchmarks.md). It trains the
+tiny network (``configs/transposer_tiny.yaml``'s sizes, 6 iterations, 3 views of 64²) the way
+:class:`~lightning_modules.transposer_module.TransPoserModule` does — loss after every iteration, one Adam
+step each — but can start every trajectory at its **true pose** (``--initial-pose true``; the latent is
+still the mean training latent), so that only the latent is left to learn, and can weight the latent term
+(``--lambda-z``) and replace trajectories by latent-mixed DeepDDF shapes (``--synthetic-fraction``,
+:mod:`lightning_modules.synthetic_shapes`). Every ``--eval-every`` epochs it prints the mean squared error
+of the estimated latent to the true one (raw units) after iterations 0 (the mean latent), 2, 4 and 6, in
+eval mode, on: the training chairs (their epoch-0 trajectories), the validation chairs (DeepDDF training
+shapes TransPoser never sees), and the validation chairs' trajectories re-rendered as latent-mixed DeepDDF
+shapes ("synthetic"; mixing partners: the training chairs). A network that learns the latent lowers these
+below iteration 0; one that does not leaves them at or above it.
+
+1 thread; about 20 s per epoch (28 training chairs, batches of 4) on this machine's cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+
+import torch
+from torch.utils.data import default_collate
+
+from datamodules.trajectories import TrajectoryDataModule
+from lightning_modules.synthetic_shapes import synthetic_shape_views
+from lightning_modules.transposer_losses import transposer_loss
+from lightning_modules.transposer_module import TransPoserModule
+from networks.transposer import TINY_TRANSPOSER, Estimate
+
+REPORTED_ITERATIONS = (0, 2, 4, 6)
+
+
+def true_pose(batch: dict[str, torch.Tensor], latent: torch.Tensor) -> Estimate:
+    """The batch's true pose with ``latent``: (B, Z), or (Z,) for every trajectory."""
+    return Estimate.from_pose(batch["rotation"], batch["scale"], batch["translation"],
+                              latent.expand(len(batch["scale"]), -1))
+
+
+def latent_errors(module: TransPoserModule, items: list[dict], synthetic: bool, batch_size: int = 7) -> list[float]:
+    """Mean squared latent error after each of REPORTED_ITERATIONS on ``items`` (eval mode, no gradient)."""
+    module.net.eval()
+    generator = torch.Generator().manual_seed(0)
+    errors = []
+    for start in range(0, len(items), batch_size):
+        batch = default_collate(items[start:start + batch_size])
+        target, views = module.target(batch)["latent"], module.views(batch)
+        with torch.no_grad():
+            if synthetic:
+                truth = true_pose(batch, target)
+                views, target, _ = synthetic_shape_views(module.deepddf, views, truth, module.mixing_latents(), 1.0,
+                                                         generator=generator)
+            estimates = module.run(batch, fixed=True, iterations=module.hparams.iterations, views=views).estimates
+        errors.append(torch.stack([(estimates[t].z - target).pow(2).mean(-1) for t in REPORTED_ITERATIONS], 1))
+    module.net.train()
+    return [round(float(value), 5) for value in torch.cat(errors).mean(0)]
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    args = parse_arguments(argv)
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    data = TrajectoryDataModule(category="chair", num_procedural=args.num_procedural, image_size=64,
+                                views_per_trajectory=3, val_fraction=0.25, val_trajectories_per_instance=1)
+    data.setup("fit")
+    module = TransPoserModule(args.deepddf_checkpoint, network=replace(TINY_TRANSPOSER, dropout=0.0), mode=args.mode,
+                              iterations=6, crop_size=64, lr=args.lr, lambda_z=args.lambda_z)
+    module.training_rows = torch.as_tensor(data.train_set.instances)
+    if args.initial_pose == "true":
+        module.initial_estimate = lambda batch, fixed: true_pose(batch, module.gt_latents.mean(0))
+    optimizer = torch.optim.Adam(module.net.parameters(), lr=args.lr)
+    train_items = [data.train_set[i] for i in range(len(data.train_set))]
+    val_items = [data.val_set[i] for i in range(len(data.val_set))]
+    records, started = [], time.perf_counter()
+    for epoch in range(args.epochs):
+        order = torch.randperm(len(data.train_set)).tolist()
+        for start in range(0, len(order), 4):
+            batch = default_collate([data.train_set[(i, epoch)] for i in order[start:start + 4]])
+            target, views = module.target(batch), module.views(batch)
+            if args.synthetic_fraction > 0:
+                truth = true_pose(batch, target["latent"])
+                views, target["latent"], _ = synthetic_shape_views(module.deepddf, views, truth,
+                                                                   module.mixing_latents(), args.synthetic_fraction)
+
+            def step(t: int, estimate: Estimate, target: dict = target) -> None:
+                optimizer.zero_grad()
+                transposer_loss(*estimate.as_tuple(), target, module.weights)["loss"].backward()
+                optimizer.step()
+
+            module.run(batch, fixed=False, iterations=module.hparams.iterations, on_iteration=step, views=views)
+        if (epoch + 1) % args.eval_every == 0 or epoch + 1 == args.epochs:
+            record = {"epoch": epoch, "seconds": round(time.perf_counter() - started),
+                      "train": latent_errors(module, train_items, False),
+                      "val": latent_errors(module, val_items, False),
+                      "val_synthetic": latent_errors(module, val_items, True)}
+            records.append(record)
+            print(json.dumps(record), flush=True)
+    if args.json:
+        with open(args.json, "w") as file:
+            json.dump({"arguments": vars(args), "iterations": REPORTED_ITERATIONS, "records": records}, file, indent=1)
+    return records
+
+
+def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--mode", choices=("transposer", "baseline_ma"), default="transposer")
+    parser.add_argument("--initial-pose", choices=("true", "random"), default="true")
+    parser.add_argument("--lambda-z", type=float, default=1.0)
+    parser.add_argument("--synthetic-fraction", type=float, default=0.0)
+    parser.add_argument("--epochs", type=int, default=20)
+    parser.add_argument("--eval-every", type=int, default=5)
+    parser.add_argument("--lr", type=float, default=3e-4)
+    parser.add_argument("--deepddf-checkpoint", default="outputs/deepddf_tiny/checkpoints/last.ckpt")
+    parser.add_argument("--num-procedural", type=int, default=48)
+    parser.add_argument("--json", default=None)
+    return parser.parse_args(argv)
+
+
+if __name__ == "__main__":
+    main()
