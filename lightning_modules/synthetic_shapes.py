@@ -1,9 +1,11 @@
 """Latent augmentation for small shape sets: training trajectories of shapes that exist only in DeepDDF's
 latent space.
 
-With a few dozen training shapes the latent update memorises them instead of reading the shape from the
-residual: on chairs it was not trained on, the latent error of both TransPoser and the baseline *rises* with
-every iteration (docs/benchmarks.md). So a fraction of each training batch gets a new shape: the latent
+With a few dozen training shapes the latent update does not learn to read the shape from the residual
+(docs/benchmarks.md, "Why S does not move": the latent error of both TransPoser and the baseline rises with
+the iterations, on unseen chairs and on their own training chairs). This gives it unlimited shapes whose
+observations a latent explains exactly — at the tiny size that did not help either (same section). A
+fraction of each training batch gets a new shape: the latent
 ``z = z_a + α (z_b − z_a)``, α ~ U[0, 1], between the trajectory's own true latent ``z_a`` and another
 training instance's ``z_b``, observed as DeepDDF's rendering of ``z`` at the true pose through the
 trajectory's cameras, so the target latent is exact. A trajectory keeps its real views when any rendered

@@ -114,6 +114,14 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     history = [json.loads(line) for line in (tmp_path / "summary" / "val_history.jsonl").read_text().splitlines()]
     assert [record["epoch"] for record in history] == [0, 1, 2]
     assert all(len(record["per_iteration"]["T"]) == 5 for record in history)
+    validation = small_data()
+    validation.setup("fit")
+    validated = validation.val_set.instances[:2]  # = their latent rows; limit_val_batches=1, batch 2
+    table = resumed.gt_latents
+    initial_error = (table.mean(0) - table[validated]).pow(2).mean(-1).mean()
+    for record in history:  # iteration 0 is the mean training latent
+        assert len(record["latent_mse_per_iteration"]) == 5
+        assert record["latent_mse_per_iteration"][0] == pytest.approx(float(initial_error), rel=1e-4)
     assert (tmp_path / "summary" / "val_inputs_0.png").is_file()
     assert "S_true_latent" not in report  # DeepDDF's test chairs have no latent
     known = small_data(test_instances="val")
