@@ -17,7 +17,7 @@ shapes TransPoser never sees), and the validation chairs' trajectories re-render
 shapes ("synthetic"; mixing partners: the training chairs). A network that learns the latent lowers these
 below iteration 0; one that does not leaves them at or above it.
 
-1 thread; about 20 s per epoch (28 training chairs, batches of 4) on this machine's cores.
+1 thread; 15 epochs (28 training chairs, batches of 4) took 14–24 min with two or three such jobs on 2 cores.
 """
 
 from __future__ import annotations
