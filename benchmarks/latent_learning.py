@@ -72,7 +72,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                 views_per_trajectory=3, val_fraction=0.25, val_trajectories_per_instance=1)
     data.setup("fit")
     module = TransPoserModule(args.deepddf_checkpoint, network=replace(TINY_TRANSPOSER, dropout=0.0), mode=args.mode,
-                              iterations=6, crop_size=64, lr=args.lr, lambda_z=args.lambda_z)
+                              iterations=6, crop_size=64, lr=args.lr, lambda_z=args.lambda_z,
+                              synthetic_shape_fraction=args.synthetic_fraction)
     module.training_rows = torch.as_tensor(data.train_set.instances)
     if args.initial_pose == "true":
         module.initial_estimate = lambda batch, fixed: true_pose(batch, module.gt_latents.mean(0))
@@ -84,11 +85,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         order = torch.randperm(len(data.train_set)).tolist()
         for start in range(0, len(order), 4):
             batch = default_collate([data.train_set[(i, epoch)] for i in order[start:start + 4]])
-            target, views = module.target(batch), module.views(batch)
-            if args.synthetic_fraction > 0:
-                truth = true_pose(batch, target["latent"])
-                views, target["latent"], _ = synthetic_shape_views(module.deepddf, views, truth,
-                                                                   module.mixing_latents(), args.synthetic_fraction)
+            target, views, _ = module.training_inputs(batch)
 
             def step(t: int, estimate: Estimate, target: dict = target) -> None:
                 optimizer.zero_grad()

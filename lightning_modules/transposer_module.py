@@ -187,14 +187,22 @@ class TransPoserModule(LightningModule):
 
     # ------------------------------------------------------------------------------------ fit
 
-    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
-        optimizer = self.optimizers()
+    def training_inputs(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], Views, torch.Tensor]:
+        """``(target, views, replaced)`` of a training batch: with ``synthetic_shape_fraction`` > 0 some
+        trajectories' views and target latents are synthetic shapes (the (B,) bool ``replaced``)."""
         target, views = self.target(batch), self.views(batch)
-        size = len(batch["translation"])
+        replaced = torch.zeros(len(target["latent"]), dtype=torch.bool, device=target["latent"].device)
         if self.hparams.synthetic_shape_fraction > 0:
             truth = Estimate.from_pose(target["rotation"], target["scale"], target["translation"], target["latent"])
             views, target["latent"], replaced = synthetic_shape_views(
                 self.deepddf, views, truth, self.mixing_latents(), self.hparams.synthetic_shape_fraction)
+        return target, views, replaced
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        optimizer = self.optimizers()
+        target, views, replaced = self.training_inputs(batch)
+        size = len(batch["translation"])
+        if self.hparams.synthetic_shape_fraction > 0:
             self.log("train/synthetic_shapes", replaced.float().mean(), batch_size=size)
         totals: dict[str, float] = {}
 
