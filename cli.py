@@ -16,8 +16,10 @@ from pathlib import Path
 
 import shapes.rendering  # noqa: F401  (selects the EGL platform before anything imports PyOpenGL)
 
-DEEPDDF_DEMO_CONFIG = Path(__file__).with_name("configs") / "deepddf_tiny.yaml"
-TRANSPOSER_DEMO_CONFIG = Path(__file__).with_name("configs") / "transposer_tiny.yaml"
+CONFIG_DIR = Path(__file__).resolve().with_name("configs")
+"""The configs shipped with the package (found from here, not from the working directory)."""
+DEEPDDF_DEMO_CONFIG = CONFIG_DIR / "deepddf_tiny.yaml"
+TRANSPOSER_DEMO_CONFIG = CONFIG_DIR / "transposer_tiny.yaml"
 
 
 def demo(out: Path = Path("outputs/demo"), instances: int = 6, size: int = 160, seed: int = 0,
@@ -76,12 +78,23 @@ def _fit_and_test(config: Path, run: Path, epochs: int | None, *overrides: str) 
     return checkpoint
 
 
-ABLATIONS = ("transposer", "baseline_ma", "no_decoder", "no_nocs", "no_camera_pe", "no_current_view_token")
-ABLATION_NAMES = {"transposer": "TransPoser", "baseline_ma": "Baseline based on Ma et al.", "no_decoder": "w/o Dec.",
-                  "no_nocs": "w/o NOCS", "no_camera_pe": "w/o Camera PE", "no_current_view_token": "w/o m^t_{K^t}"}
+def ablation_names(folder: Path = CONFIG_DIR / "ablations") -> dict[str, str]:
+    """``{variant: table name}``: ``transposer`` (the full model), then every ``<variant>.yaml`` of ``folder``,
+    named by its first line, ``# <table name> — <description>``."""
+    names = {"transposer": "TransPoser"}
+    for path in sorted(folder.glob("*.yaml")):
+        first = path.read_text().splitlines()[0] if path.read_text().strip() else ""
+        if not first.startswith("# ") or " — " not in first:
+            raise ValueError(f"{path}: the first line must be '# <table name> — <description>', got {first!r}")
+        names[path.stem] = first[2:].split(" — ", 1)[0].strip()
+    return names
 
 
-def ablation_sweep(config: Path = Path("configs/transposer_tiny.yaml"), out: Path = Path("outputs/ablations"),
+ABLATION_NAMES = ablation_names()
+ABLATIONS = tuple(ABLATION_NAMES)
+
+
+def ablation_sweep(config: Path = TRANSPOSER_DEMO_CONFIG, out: Path = Path("outputs/ablations"),
                    variants: tuple[str, ...] = ABLATIONS, epochs: int | None = None,
                    overrides: tuple[str, ...] = ()) -> Path:
     """Train and test every TransPoser variant on the same data, budget and seed; write the ablation table.
@@ -102,7 +115,8 @@ def ablation_sweep(config: Path = Path("configs/transposer_tiny.yaml"), out: Pat
     for variant in variants:
         if variant not in ABLATIONS:
             raise ValueError(f"unknown variant {variant!r}; expected some of {ABLATIONS}")
-        configs = [str(config)] + ([] if variant == "transposer" else [f"configs/ablations/{variant}.yaml"])
+        ablation = [] if variant == "transposer" else [str(CONFIG_DIR / "ablations" / f"{variant}.yaml")]
+        configs = [str(config), *ablation]
         run = out / variant
         checkpoint = _fit_and_test(Path(config), run, epochs, *[a for c in configs[1:] for a in ("--config", c)],
                                    *overrides)
@@ -128,6 +142,45 @@ def ablation_sweep(config: Path = Path("configs/transposer_tiny.yaml"), out: Pat
 
 EXTRA_COMMANDS = {"demo": demo, "ablation_sweep": ablation_sweep}
 
+ABLATION_SWITCHES = ("use_decoder", "use_nocs", "use_camera_pe", "use_current_view_token")
+"""TransPoser's ablation switches: set in ``model.init_args.network`` (:class:`TransPoserConfig`), the one
+place they live; ``--model.<switch>`` and ``--model.init_args.<switch>`` are accepted as aliases."""
+
+
+def resolve_aliases(argv: list[str]) -> list[str]:
+    """``argv`` with every alias of an ablation switch (``--model.use_decoder false``,
+    ``--model.init_args.use_decoder=false``) rewritten to ``--model.init_args.network.use_decoder``.
+
+    Raises:
+        ValueError: when one switch is given twice with different values, in any spelling, e.g.
+            ``--model.use_decoder false --model.init_args.network.use_decoder true`` (the CLI reports it as a
+            usage error).
+    """
+    canonical = {f"--model.{p}{name}": f"--model.init_args.network.{name}" for name in ABLATION_SWITCHES
+                 for p in ("", "init_args.", "init_args.network.")}
+    out, seen, index = [], {}, 0
+    while index < len(argv):
+        token = argv[index]
+        key, has_value, value = token.partition("=")
+        if key not in canonical:
+            out.append(token)
+            index += 1
+            continue
+        if not has_value:
+            if index + 1 >= len(argv):
+                raise ValueError(f"{key} needs a value (true or false)")
+            value, index = argv[index + 1], index + 1
+        target = canonical[key]
+        normalised = value.strip().lower()
+        if target in seen and seen[target][1] != normalised:
+            raise ValueError(f"conflicting values for {target}: {seen[target][0]} {seen[target][1]} and "
+                             f"{key} {value}")
+        seen[target] = (key, normalised)
+        out.append(f"{target}={value}")
+        index += 1
+    return out
+
+
 
 def _as_list(value) -> list:
     if value is None or isinstance(value, bool):
@@ -147,6 +200,17 @@ def _cli_class():
             omegaconf = {"parser_mode": "omegaconf"}  # ${...} interpolation and resolvers such as oc.env
             kwargs.setdefault("parser_kwargs", {**omegaconf, **{name: omegaconf for name in self.subcommands()}})
             super().__init__(*args, save_config_kwargs={"overwrite": True}, **kwargs)
+
+        def parse_arguments(self, parser, args) -> None:
+            """The ablation switches' aliases resolved (:func:`resolve_aliases`) before LightningCLI parses."""
+            if args is not None and not isinstance(args, list):  # a dict or Namespace: no command-line spellings
+                super().parse_arguments(parser, args)
+                return
+            try:
+                resolved = resolve_aliases(sys.argv[1:] if args is None else list(args))
+            except ValueError as error:
+                parser.error(str(error))
+            self.config = parser.parse_args(resolved)
 
         def before_instantiate_classes(self) -> None:
             config = self.config[self.subcommand] if self.subcommand else self.config

@@ -68,7 +68,8 @@ import torch
 from torch.nn import functional as F
 
 from geometry.cameras import intrinsics_from_fov, look_at, pixel_rays
-from networks.deepddf import PAPER_DEEPDDF, TINY_DEEPDDF, DeepDDF, DeepDDFConfig
+from networks.deepddf import DeepDDF
+from networks.deepddf_config import PAPER_DEEPDDF, TINY_DEEPDDF, DeepDDFConfig
 from networks.deepddf_rendering import render_depth, sphere_crossings
 
 NETWORKS: dict[str, DeepDDFConfig] = {"paper": PAPER_DEEPDDF, "tiny": TINY_DEEPDDF}
@@ -141,7 +142,7 @@ def views(model: DeepDDF, count: int, seed: int = 0) -> tuple[torch.Tensor, Call
     """A random latent per view (N(0, 0.1²)) and cameras ``CAMERA_DISTANCE`` from the object on a ring
     above it, looking at the origin. Returns ``(latent (V, Z), size → K (V, 3, 3), cam_to_obj (V, 4, 4))``."""
     generator = torch.Generator().manual_seed(seed)
-    latent = 0.1 * torch.randn(count, model.latent_dim, generator=generator)
+    latent = 0.1 * torch.randn(count, model.config.latent_dim, generator=generator)
     angles = torch.arange(count) * (2 * math.pi / max(count, 1)) + 0.3
     eyes = torch.stack([angles.cos(), torch.full_like(angles, 0.5), angles.sin()], dim=-1)
     eyes = CAMERA_DISTANCE * eyes / eyes.norm(dim=-1, keepdim=True)

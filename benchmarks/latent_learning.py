@@ -10,7 +10,7 @@ tiny network (``configs/transposer_tiny.yaml``'s sizes, 6 iterations, 3 views of
 step each — but can start every trajectory at its **true pose** (``--initial-pose true``; the latent is
 still the mean training latent), so that only the latent is left to learn, and can weight the latent term
 (``--lambda-z``) and replace trajectories by latent-mixed DeepDDF shapes (``--synthetic-fraction``,
-:mod:`lightning_modules.synthetic_shapes`). Every ``--eval-every`` epochs it prints the mean squared error
+:mod:`estimation.synthetic_shapes`). Every ``--eval-every`` epochs it prints the mean squared error
 of the estimated latent to the true one (raw units) after iterations 0 (the mean latent), 2, 4 and 6, in
 eval mode, on: the training chairs (their epoch-0 trajectories), the validation chairs (DeepDDF training
 shapes TransPoser never sees), and the validation chairs' trajectories re-rendered as latent-mixed DeepDDF
@@ -31,10 +31,11 @@ import torch
 from torch.utils.data import default_collate
 
 from datamodules.trajectories import TrajectoryDataModule
-from lightning_modules.synthetic_shapes import synthetic_shape_views
-from lightning_modules.transposer_losses import transposer_loss
+from estimation.synthetic_shapes import synthetic_shape_views
+from estimation.transposer_losses import transposer_loss
 from lightning_modules.transposer_module import TransPoserModule
-from networks.transposer import TINY_TRANSPOSER, Estimate
+from networks.estimate import Estimate
+from networks.transposer_config import TINY_TRANSPOSER
 
 REPORTED_ITERATIONS = (0, 2, 4, 6)
 
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     module = TransPoserModule(args.deepddf_checkpoint, network=replace(TINY_TRANSPOSER, dropout=0.0), mode=args.mode,
                               iterations=6, crop_size=64, lr=args.lr, lambda_z=args.lambda_z,
                               synthetic_shape_fraction=args.synthetic_fraction)
-    module.training_rows = torch.as_tensor(data.train_set.instances)
+    module.training_rows = torch.as_tensor(data.training_latent_rows)
     if args.initial_pose == "true":
         module.initial_estimate = lambda batch, fixed: true_pose(batch, module.gt_latents.mean(0))
     optimizer = torch.optim.Adam(module.net.parameters(), lr=args.lr)

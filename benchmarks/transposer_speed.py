@@ -6,7 +6,7 @@
 
 The paper's figure is 0.06 s per iteration on an RTX 2080 Ti (5 views, 128² images, 10 iterations).
 
-One estimate = :func:`lightning_modules.estimation_loop.estimate_shape_and_pose` with ``--iterations``
+One estimate = :func:`estimation.loop.estimate_shape_and_pose` with ``--iterations``
 iterations, a view added every ``views_every = 2`` iterations (the loop's default: iteration t renders and
 encodes the first ``min(1 + t // 2, K)`` views, so 10 iterations of 5 views are 1+1+2+2+3+3+4+4+5+5 = 30
 view-iterations, not 50) and ``--crop-size``² crops, under ``torch.inference_mode``, on ``--batch``
@@ -28,14 +28,17 @@ What is timed (``--clock wall`` by default; ``cpu``: this process's CPU time, me
 ``--threads 1`` only), on CUDA with ``torch.cuda.synchronize()`` before and after every timed region:
 
 * **total**: the whole :func:`estimate_shape_and_pose` call.
-* **DeepDDF rendering**: every call of :func:`networks.deepddf_rendering.render_depth` made by
-  :func:`~lightning_modules.estimation_loop.prepare_step` (patched under the name that module looks up):
-  f_d, ray generation, sphere intersection and f_mlp for all pixels of all active views (one call per
+* **DeepDDF rendering**: the loop's ``"rendering"`` sections (:data:`estimation.loop.SECTIONS`, timed
+  through the ``sections`` argument of :func:`estimate_shape_and_pose`): the
+  :func:`networks.deepddf_rendering.render_depth` call of :func:`~estimation.loop.prepare_step`, i.e. f_d,
+  ray generation, sphere intersection and f_mlp for all pixels of all active views (one call per
   iteration, the active views batched).
-* **backbone**: ``network.features`` (:class:`networks.transposer.ViewFeatures`: gathering the valid
-  views' 3 images, ResNet-18 on 3·N_valid crops, scattering the features back).
-* **transformer+heads**: ``network.forward`` minus the backbone: input checks, token projections and
-  ``W_PE``, encoder, decoder queries and layers, pooling and the five heads.
+* **backbone**: ``network.features`` (:class:`networks.view_features.ViewFeatures`: gathering the valid
+  views' 3 images, ResNet-18 on 3·N_valid crops, scattering the features back), timed by a forward
+  pre-hook and a forward hook on that module.
+* **transformer+heads**: the loop's ``"network"`` sections (the network's forward call) minus the
+  backbone: input checks, token projections and ``W_PE``, encoder, decoder queries and layers, pooling
+  and the five heads.
 * **rest**: total minus the three: the surface maps (observed and predicted), their difference, the
   crops, the box and viewing condition, ``apply_update`` and ``guarded`` and the loop's bookkeeping.
 
@@ -62,19 +65,22 @@ import math
 import statistics
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, replace
-from unittest import mock
 
 import torch
 
+from benchmarks import deepddf_speed
 from benchmarks.deepddf_speed import CLOCKS, machine_description, set_clock, square_gemm_rate, timed
+from estimation import loop as estimation_loop
+from estimation.loop import Views, estimate_shape_and_pose
 from geometry.cameras import intrinsics_from_fov, look_at
 from geometry.rotations import rotation_about_y
 from geometry.transforms import decompose_sim3, invert_affine, sim3_matrix
-from lightning_modules import estimation_loop
-from lightning_modules.estimation_loop import Views, estimate_shape_and_pose
-from networks.deepddf import PAPER_DEEPDDF, TINY_DEEPDDF, DeepDDF, DeepDDFConfig
+from networks.deepddf import DeepDDF
+from networks.deepddf_config import PAPER_DEEPDDF, TINY_DEEPDDF, DeepDDFConfig
 from networks.deepddf_rendering import render_depth
-from networks.transposer import PAPER_TRANSPOSER, TINY_TRANSPOSER, Estimate, TransPoser, TransPoserConfig
+from networks.estimate import Estimate
+from networks.transposer import TransPoser
+from networks.transposer_config import PAPER_TRANSPOSER, TINY_TRANSPOSER, TransPoserConfig
 
 NETWORKS: dict[str, tuple[TransPoserConfig, DeepDDFConfig]] = {
     "paper": (PAPER_TRANSPOSER, PAPER_DEEPDDF), "tiny": (TINY_TRANSPOSER, TINY_DEEPDDF)}
@@ -166,7 +172,7 @@ def synthetic_scene(deepddf: DeepDDF, views: int, size: int, batch: int, seed: i
     on DeepDDF's device."""
     device = next(deepddf.parameters()).device
     generator = torch.Generator().manual_seed(seed)
-    true_latent, initial_latent = (0.1 * torch.randn(2, deepddf.latent_dim, generator=generator)).to(device)
+    true_latent, initial_latent = (0.1 * torch.randn(2, deepddf.config.latent_dim, generator=generator)).to(device)
     scene_from_camera = scene_camera_poses(views).to(device)
     world_from_scene = invert_affine(scene_from_camera[0])  # world = the first camera
     cam_to_world = world_from_scene @ scene_from_camera  # (K, 4, 4), the first one the identity
@@ -191,40 +197,72 @@ def synchronizer(device: torch.device) -> Callable[[], None]:
     return torch.cuda.synchronize if device.type == "cuda" else lambda: None
 
 
+def now() -> float:
+    """The clock :func:`~benchmarks.deepddf_speed.timed` reads (the one :func:`set_clock` chose)."""
+    return deepddf_speed._clock()
+
+
 class PartTimers:
-    """Per-call seconds of DeepDDF rendering, the backbone and the whole TransPoser forward, recorded while
-    :meth:`active`: ``estimation_loop.render_depth`` (the name ``prepare_step`` calls), ``network.forward``
-    and ``network.features.forward`` are replaced by timing wrappers (``mock.patch.object``, restored on
-    exit), so the loop itself runs unchanged."""
+    """Per-call seconds of DeepDDF rendering, the backbone and the whole TransPoser forward.
+
+    Rendering and the forward call are the loop's own sections: pass :meth:`section` as the ``sections``
+    argument of :func:`estimate_shape_and_pose` (the names are :data:`estimation.loop.SECTIONS`). The
+    backbone is timed by a forward pre-hook and a forward hook on ``network.features``, registered while
+    :meth:`active` (removed on exit). Nothing of the loop or the networks is replaced. On CUDA every timed
+    region starts and ends with ``torch.cuda.synchronize()``.
+    """
 
     CALLS = ("rendering", "backbone", "network")
+    SECTIONS = ("rendering", "network")
+    """The loop's sections that are timed; :data:`estimation.loop.SECTIONS` must name them."""
 
     def __init__(self, network: TransPoser, device: torch.device):
+        missing = set(self.SECTIONS) - set(estimation_loop.SECTIONS)
+        if missing:
+            raise RuntimeError(f"estimation.loop.SECTIONS {estimation_loop.SECTIONS} lacks {sorted(missing)}")
         self.network = network
         self.synchronize = synchronizer(device)
         self.seconds: dict[str, list[float]] = {name: [] for name in self.CALLS}
+        self._backbone_starts: list[float] = []
 
-    def _wrap(self, name: str, function: Callable) -> Callable:
-        def wrapper(*args, **kwargs):
-            result = []
+    @contextlib.contextmanager
+    def section(self, name: str) -> Iterator[None]:
+        """The ``sections`` factory: times the loop's section ``name`` (other names are not timed)."""
+        if name not in self.SECTIONS:
+            yield
+            return
+        self.synchronize()
+        start = now()
+        yield
+        self.synchronize()
+        self.seconds[name].append(now() - start)
 
-            def call() -> None:
-                result.append(function(*args, **kwargs))
-                self.synchronize()
+    def _backbone_started(self, module: torch.nn.Module, inputs: tuple) -> None:
+        self.synchronize()
+        self._backbone_starts.append(now())
 
-            self.synchronize()
-            self.seconds[name].append(timed(call))
-            return result[0]
-        return wrapper
+    def _backbone_finished(self, module: torch.nn.Module, inputs: tuple, output: torch.Tensor) -> None:
+        self.synchronize()
+        self.seconds["backbone"].append(now() - self._backbone_starts.pop())
 
     @contextlib.contextmanager
     def active(self) -> Iterator[PartTimers]:
-        targets = [(estimation_loop, "render_depth", "rendering"), (self.network, "forward", "network"),
-                   (self.network.features, "forward", "backbone")]
-        with contextlib.ExitStack() as stack:
-            for owner, attribute, name in targets:
-                stack.enter_context(mock.patch.object(owner, attribute, self._wrap(name, getattr(owner, attribute))))
+        """The backbone hooks are registered inside."""
+        features = self.network.features
+        handles = [features.register_forward_pre_hook(self._backbone_started),
+                   features.register_forward_hook(self._backbone_finished)]
+        try:
             yield self
+        finally:
+            for handle in handles:
+                handle.remove()
+
+    def check(self, iterations: int) -> None:
+        """Raises RuntimeError unless every part was timed once per iteration (a section the loop no longer
+        enters, or a backbone the network no longer calls, would otherwise read as 0 s)."""
+        counts = {name: len(seconds) for name, seconds in self.seconds.items()}
+        if any(count != iterations for count in counts.values()):
+            raise RuntimeError(f"timed calls per part {counts}, expected {iterations} each")
 
     def split(self, total: float) -> dict[str, float]:
         """Seconds of each of :data:`PARTS` within an estimate that took ``total`` seconds."""
@@ -233,11 +271,12 @@ class PartTimers:
                 "rest": max(total - rendering - network, 0.0)}
 
 
-def run_estimate(network: TransPoser, deepddf: DeepDDF, scene: Scene, iterations: int, crop_size: int) -> None:
-    """One estimate under ``torch.inference_mode``, synchronised on CUDA."""
+def run_estimate(network: TransPoser, deepddf: DeepDDF, scene: Scene, iterations: int, crop_size: int,
+                 sections: estimation_loop.Sections = estimation_loop.no_sections) -> None:
+    """One estimate under ``torch.inference_mode``, synchronised on CUDA; ``sections``: the loop's."""
     with torch.inference_mode():
         estimate_shape_and_pose(network, deepddf, scene.views, scene.initial, iterations=iterations,
-                                views_every=VIEWS_EVERY, crop_size=crop_size)
+                                views_every=VIEWS_EVERY, crop_size=crop_size, sections=sections)
     synchronizer(scene.views.depth.device)()
 
 
@@ -276,14 +315,19 @@ class Repeat:
 
 def timed_estimate(network: TransPoser, deepddf: DeepDDF, scene: Scene, iterations: int, crop_size: int,
                    square_gemm: int) -> Repeat:
-    """One estimate inside :class:`PartTimers`, with the GEMM rate measured right before and after."""
+    """One estimate timed by :class:`PartTimers`, with the GEMM rate measured right before and after.
+
+    Raises:
+        RuntimeError: if a part was not timed once per iteration (:meth:`PartTimers.check`).
+    """
     device = scene.views.depth.device
     before = gemm_rate(device, square_gemm)
     timers = PartTimers(network, device)
     with timers.active():
         synchronizer(device)()
-        total = timed(lambda: run_estimate(network, deepddf, scene, iterations, crop_size))
+        total = timed(lambda: run_estimate(network, deepddf, scene, iterations, crop_size, timers.section))
     after = gemm_rate(device, square_gemm)
+    timers.check(iterations)
     return Repeat(total, timers.split(total), timers.seconds, math.sqrt(before * after))
 
 

@@ -38,7 +38,7 @@ model:
     network:
       d_model: 64
       d_ff: 128
-      heads: 4
+      attention_heads: 4
       encoder_layers: 2
       decoder_layers: 2
       backbone_width: 8

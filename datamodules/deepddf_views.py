@@ -102,10 +102,22 @@ class DeepDDFDataModule(LightningDataModule):
             self.test_views = RenderedViewsDataset(self._source("test"), 1, h.test_image_size, h.test_image_size,
                                                    h.fov_degrees, seed=h.seed + 2)
 
+    # ------------------------------------------------------------------ datamodules.contracts.ShapeViewsData
+
     @property
     def num_train_instances(self) -> int:
         self.setup("fit")
         return len(self.train_views.source)
+
+    def test_mesh(self, instance: int):
+        """The canonical-frame mesh of test item ``instance``."""
+        self.setup("test")
+        return self.test_views.source.mesh(instance)
+
+    def test_key(self, instance: int) -> str:
+        """The instance key (procedural key or ShapeNet model id) of test item ``instance``."""
+        self.setup("test")
+        return self.test_views.source.keys[instance]
 
     def _loader(self, dataset, **kwargs) -> DataLoader:
         return rendering_loader(dataset, self.hparams.batch_size, self.hparams.num_workers, **kwargs)

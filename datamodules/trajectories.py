@@ -4,7 +4,7 @@
   (:class:`~datamodules.trajectory_dataset.EpochTrajectorySampler` carries the epoch to the workers).
 - **val**: 8 fixed, seeded trajectories per TransPoser-validation instance.
 - **test**: 16 fixed, seeded trajectories per DeepDDF *test* instance; their shape error is the Chamfer
-  distance to the true mesh (``test_set.source.mesh(item["instance"])``).
+  distance to the true mesh (:meth:`TrajectoryDataModule.test_mesh` of ``item["instance"]``).
 
 Splits (B.3): TransPoser needs ground-truth DeepDDF latents, which exist only for DeepDDF's *training*
 instances, so its training and validation instances are both drawn from DeepDDF's training split —
@@ -143,11 +143,28 @@ class TrajectoryDataModule(LightningDataModule):
             self.test_set = self._dataset(source, h.test_trajectories_per_instance, h.seed + 2, False, instances,
                                           has_latents)
 
+    # ------------------------------------------------------------------ datamodules.contracts.TrajectoryData
+
+    @property
+    def category(self) -> str:
+        return self.hparams.category
+
     @property
     def num_latents(self) -> int:
         """Size of the DeepDDF latent table these indices point into (DeepDDF's training instances)."""
         self.setup("fit")
         return len(self.train_set.source)
+
+    @property
+    def training_latent_rows(self) -> list[int]:
+        """The latent rows of TransPoser's training instances (their index in DeepDDF's training source)."""
+        self.setup("fit")
+        return list(self.train_set.instances)
+
+    def test_mesh(self, instance: int):
+        """The canonical-frame mesh of test item ``instance``."""
+        self.setup("test")
+        return self.test_set.source.mesh(instance)
 
     def _loader(self, dataset, **kwargs) -> DataLoader:
         return rendering_loader(dataset, self.hparams.batch_size, self.hparams.num_workers, **kwargs)

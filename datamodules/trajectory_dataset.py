@@ -8,7 +8,7 @@ Per trajectory (deterministic in ``(seed, instance, trajectory[, epoch])``):
    upper hemisphere of radius 1.5, moves of ≤ 2 grid steps per axis, ≥ 2 % object pixels), in the
    object-centred frame ``O`` where ``T_O_obj = diag(s)``; every accepted view is rendered (128², 50°
    horizontal field of view) and its mask is the final ≥ 2 % check;
-3. everything re-expressed in the world frame = camera 0 (DESIGN.md): ``T_world_cam_k =
+3. everything re-expressed in the world frame = camera 0 (docs/conventions.md): ``T_world_cam_k =
    T_O_cam0⁻¹ T_O_cam_k`` (view 0 is exactly the identity) and ``T_world_obj = T_O_cam0⁻¹ diag(s)``,
    i.e. ``R = R_O_cam0ᵀ``, ``p = −R_O_cam0ᵀ t_O_cam0``.
 
@@ -33,7 +33,9 @@ from torch.utils.data import Dataset, Sampler
 
 from datamodules.trajectory_sampler import sample_camera_path
 from geometry.cameras import intrinsics_from_fov
+from geometry.crops import mask_box
 from geometry.rotations import SYMMETRY_LABELS
+from geometry.transforms import invert_rigid
 from shapes.rendering import DepthNormalRenderer
 
 _FIXED, _FRESH = 0, 1  # seed-stream tags
@@ -81,7 +83,7 @@ class TrajectoryDataset(Dataset):
     (K, H, W) bool, ``intrinsics`` (K, 3, 3), ``cam_to_world`` (K, 4, 4) ``T_world_cam`` (world = camera
     0), ``boxes`` (K, 4) float32 ``(x0, y0, x1, y1)``: the mask's tight box in continuous pixel
     coordinates (pixel centres are integers, so mask columns ``u0 … u1`` give ``x0 = u0 − 0.5``,
-    ``x1 = u1 + 0.5``, the box is ``x1 − x0`` pixels wide; ``networks.transposer.mask_box``'s convention,
+    ``x1 = u1 + 0.5``, the box is ``x1 − x0`` pixels wide; ``geometry.crops.mask_box``'s convention,
     the full image being ``[−0.5, W − 0.5] × [−0.5, H − 0.5]``); the ground-truth
     pose ``rotation`` (3, 3), ``scale`` (3,), ``translation`` (3,) and ``obj_to_world`` (4, 4) =
     ``[[R·diag(s), p], [0, 1]]``; int64 ``instance`` (index into ``source``), ``latent_index``,
@@ -150,23 +152,17 @@ class TrajectoryDataset(Dataset):
                                       accept=accept, **self.path_options)
         except RuntimeError as error:
             raise RuntimeError(f"trajectory {trajectory} of instance {instance} ({key}): {error}") from error
-        cam0 = path.cam_to_objframe[0]
-        objframe_to_world = np.eye(4)
-        objframe_to_world[:3, :3], objframe_to_world[:3, 3] = cam0[:3, :3].T, -cam0[:3, :3].T @ cam0[:3, 3]
+        objframe_to_world = invert_rigid(torch.from_numpy(path.cam_to_objframe[0])).numpy()  # T_O_cam0⁻¹
         cam_to_world = objframe_to_world @ path.cam_to_objframe
         cam_to_world[0] = np.eye(4)
         masks = np.stack([rendered[k].mask for k in range(self.views)])
-        boxes = []
-        for mask in masks:
-            rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
-            boxes.append([cols[0] - 0.5, rows[0] - 0.5, cols[-1] + 0.5, rows[-1] + 0.5])
         obj_to_world = objframe_to_world @ obj_to_objframe
         return {
             "depth": torch.from_numpy(np.stack([rendered[k].depth for k in range(self.views)])),
             "mask": torch.from_numpy(masks),
             "intrinsics": self.intrinsics.float().expand(self.views, 3, 3).clone(),
             "cam_to_world": torch.from_numpy(cam_to_world).float(),
-            "boxes": torch.tensor(boxes, dtype=torch.float32),
+            "boxes": mask_box(torch.from_numpy(masks)).float(),
             "rotation": torch.from_numpy(objframe_to_world[:3, :3].copy()).float(),
             "scale": torch.from_numpy(scale).float(),
             "translation": torch.from_numpy(objframe_to_world[:3, 3].copy()).float(),

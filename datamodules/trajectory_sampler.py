@@ -45,6 +45,7 @@ import numpy as np
 import torch
 
 from geometry.cameras import look_at
+from geometry.polygons import clip_to_rectangle, convex_hull, polygon_area
 
 
 @dataclass(frozen=True)
@@ -100,53 +101,8 @@ def projected_box_fraction(box_min, box_max, cam_to_frame: np.ndarray, intrinsic
     if (corners[:, 2] <= 1e-6).any():
         return 1.0
     pixels = corners @ np.asarray(intrinsics, np.float64).T
-    polygon = _clip_to_rectangle(_convex_hull(pixels[:, :2] / pixels[:, 2:]), -0.5, -0.5, width - 0.5, height - 0.5)
-    return _polygon_area(polygon) / float(height * width)
-
-
-def _convex_hull(points: np.ndarray) -> list[tuple[float, float]]:
-    """Counter-clockwise hull (Andrew's monotone chain) of (N, 2) points."""
-    pts = sorted(set(map(tuple, points.tolist())))
-    if len(pts) <= 2:
-        return pts
-
-    def half(sequence):
-        chain = []
-        for p in sequence:
-            while len(chain) >= 2 and ((chain[-1][0] - chain[-2][0]) * (p[1] - chain[-2][1])
-                                       - (chain[-1][1] - chain[-2][1]) * (p[0] - chain[-2][0])) <= 0:
-                chain.pop()
-            chain.append(p)
-        return chain
-
-    return half(pts)[:-1] + half(pts[::-1])[:-1]
-
-
-def _clip_to_rectangle(polygon, x0: float, y0: float, x1: float, y1: float):
-    """Sutherland–Hodgman clipping of a convex polygon to ``[x0, x1] × [y0, y1]``."""
-    for axis, bound, keep_below in ((0, x0, False), (0, x1, True), (1, y0, False), (1, y1, True)):
-        def inside(p, axis=axis, bound=bound, keep_below=keep_below):
-            return p[axis] <= bound if keep_below else p[axis] >= bound
-        clipped = []
-        for i, current in enumerate(polygon):
-            previous = polygon[i - 1]
-            if inside(current) != inside(previous):
-                t = (bound - previous[axis]) / (current[axis] - previous[axis])
-                clipped.append((previous[0] + t * (current[0] - previous[0]),
-                                previous[1] + t * (current[1] - previous[1])))
-            if inside(current):
-                clipped.append(current)
-        polygon = clipped
-        if not polygon:
-            break
-    return polygon
-
-
-def _polygon_area(polygon) -> float:
-    if len(polygon) < 3:
-        return 0.0
-    x, y = np.asarray(polygon).T
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    polygon = clip_to_rectangle(convex_hull(pixels[:, :2] / pixels[:, 2:]), -0.5, -0.5, width - 0.5, height - 0.5)
+    return polygon_area(polygon) / float(height * width)
 
 
 def camera_pose(position: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:

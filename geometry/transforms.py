@@ -1,6 +1,6 @@
 """Similarity transforms with anisotropic scale, as 4×4 affine matrices.
 
-An object pose is ``(R, s, p)``: ``x_world = R (s ⊙ x_obj) + p`` (DESIGN.md). ``T_a_b`` maps points
+An object pose is ``(R, s, p)``: ``x_world = R (s ⊙ x_obj) + p`` (docs/conventions.md). ``T_a_b`` maps points
 from frame b to frame a: ``x_a = T_a_b @ x_b``. Such a matrix is ``[[R·diag(s), p], [0, 1]]``. A product
 of two of them is a general affine map (anisotropic scales do not commute with rotations), so
 composition and inversion work on general affine matrices; :func:`decompose_sim3` recovers ``(R, s, p)``
@@ -45,6 +45,14 @@ def invert_affine(matrix: torch.Tensor) -> torch.Tensor:
     linear_inv = torch.linalg.inv(matrix[..., :3, :3])
     translation = -(linear_inv @ matrix[..., :3, 3:])
     top = torch.cat([linear_inv, translation], dim=-1)
+    return torch.cat([top, matrix[..., 3:, :]], dim=-2)
+
+
+def invert_rigid(matrix: torch.Tensor) -> torch.Tensor:
+    """Inverse of rigid ``(..., 4, 4)`` matrices ``[[R, t], [0, 1]]`` (R a rotation): ``[[Rᵀ, −Rᵀ t], [0, 1]]``,
+    exact where :func:`invert_affine` solves a linear system."""
+    rotation_t = matrix[..., :3, :3].transpose(-1, -2)
+    top = torch.cat([rotation_t, -(rotation_t @ matrix[..., :3, 3:])], dim=-1)
     return torch.cat([top, matrix[..., 3:, :]], dim=-2)
 
 

@@ -25,12 +25,14 @@ from lightning.pytorch import LightningModule
 from torch import nn
 from torchmetrics import CatMetric, MeanMetric
 
+from datamodules.contracts import ShapeViewsData, check_contract
+from estimation.deepddf_losses import deepddf_loss, inverse_ray_distance, sample_view_rays
+from estimation.shape_inference import fuse_point_cloud, infer_latent, sample_surface, write_ply
 from geometry.cameras import pixel_rays
-from lightning_modules.deepddf_losses import deepddf_loss, inverse_ray_distance, sample_view_rays
 from lightning_modules.run_outputs import append_json_line, log_images, log_latent_pca, summary_dir, write_json
-from lightning_modules.shape_inference import fuse_point_cloud, infer_latent, sample_surface, write_ply
 from metrics.chamfer import ChamferDistance
-from networks.deepddf import PAPER_DEEPDDF, DeepDDF, DeepDDFConfig
+from networks.deepddf import DeepDDF
+from networks.deepddf_config import PAPER_DEEPDDF, DeepDDFConfig
 from networks.deepddf_rendering import RayDistances, normals_from_neighbours, query_camera_rays, render_depth
 from shapes.contact_sheet import depth_to_rgb, normals_to_rgb
 
@@ -85,10 +87,10 @@ class DeepDDFModule(LightningModule):
         self.hparams.num_instances = count
 
     def setup(self, stage: str) -> None:
+        datamodule = self.trainer.datamodule
+        if self.latents is None or stage == "test":
+            check_contract(datamodule, ShapeViewsData, "DeepDDFModule")
         if self.latents is None:
-            datamodule = self.trainer.datamodule
-            if datamodule is None or not hasattr(datamodule, "num_train_instances"):
-                raise ValueError("DeepDDFModule needs num_instances or a datamodule with num_train_instances")
             self._make_latents(datamodule.num_train_instances)
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
@@ -109,7 +111,7 @@ class DeepDDFModule(LightningModule):
         h = self.hparams
         rays = sample_view_rays(batch, h.rays_per_view, h.inside_probability, h.outside_probability, h.mask_dilation)
         latent = self.latents(batch["instance"])
-        grid = self.network.voxel_grid(latent) if self.network.use_voxel_grid else None
+        grid = self.network.voxel_grid(latent) if self.network.config.use_voxel_grid else None
         predicted = query_camera_rays(self.network, latent, batch["cam_to_world"], rays.directions, grid)
         normals, valid = torch.zeros_like(rays.target_normals), torch.zeros_like(rays.inside)
         if h.use_normal_loss:
@@ -185,8 +187,8 @@ class DeepDDFModule(LightningModule):
                               views["cam_to_world"], h.inference_steps, h.inference_lr, h.inference_lambda_depth,
                               h.inference_lambda_latent)
         clouds = fuse_point_cloud(self.network, latent, h.fusion_views_size)
-        source = self.trainer.datamodule.test_views.source
-        truth = [sample_surface(source.mesh(int(i)), h.chamfer_points, seed=int(i)).to(latent)
+        data = self.trainer.datamodule
+        truth = [sample_surface(data.test_mesh(int(i)), h.chamfer_points, seed=int(i)).to(latent)
                  for i in batch["instance"]]
         empty = [c.shape[0] == 0 for c in clouds]
         if any(empty):
@@ -202,8 +204,8 @@ class DeepDDFModule(LightningModule):
         chamfer = self.test_chamfer.compute()
         instances = self.test_instances.compute().long()
         self.log("test/chamfer", chamfer.mean())
-        source = self.trainer.datamodule.test_views.source
-        per_instance = {source.keys[i]: float(c) for i, c in zip(instances.tolist(), chamfer.tolist(), strict=True)}
+        data = self.trainer.datamodule
+        per_instance = {data.test_key(i): float(c) for i, c in zip(instances.tolist(), chamfer.tolist(), strict=True)}
         write_json(self, "test_chamfer.json", {
             "metric": "squared Chamfer distance, normalised by the true bbox diagonal (the paper's Table 2, x1e-3)",
             "mean": float(chamfer.mean()),

@@ -1,6 +1,7 @@
 """TransPoser's training (the learned optimiser unrolled with a curriculum), validation and test.
 
-Supplement B: a frozen DeepDDF (loaded from ``deepddf_checkpoint``) renders the current estimate; the loss
+Supplement B: a frozen DeepDDF (loaded from ``deepddf_checkpoint`` when a fit starts, and part of this module's
+own checkpoint from then on) renders the current estimate; the loss
 is taken after **every** iteration and the network is updated after each one (manual optimisation, the
 estimate detached between iterations); Adam 1e-4; 5 iterations for the first 80 epochs, then 10 (the
 schedule is a function of the epoch, which a checkpoint restores, so a resumed run follows it). Initial
@@ -24,46 +25,65 @@ import math
 from dataclasses import asdict, replace
 from pathlib import Path
 
-import numpy as np
 import torch
 from lightning.pytorch import LightningModule
 from torch import nn
-from torchmetrics import MeanMetric
 
-from geometry.rotations import SYMMETRY_LABELS, random_rotations
-from lightning_modules.deepddf_module import DeepDDFModule
-from lightning_modules.estimation_loop import Views, estimate_shape_and_pose
+from datamodules.contracts import TrajectoryData, check_contract
+from estimation.initial_estimate import initial_estimate, sample_seed
+from estimation.loop import Views, estimate_shape_and_pose
+from estimation.shape_inference import fuse_point_cloud, sample_surface
+from estimation.synthetic_shapes import synthetic_shape_views
+from estimation.transposer_losses import LossWeights, transposer_loss
+from lightning_modules.frozen_deepddf import load_frozen_deepddf
 from lightning_modules.run_outputs import append_json_line, log_images, write_json
-from lightning_modules.shape_inference import fuse_point_cloud, sample_surface
-from lightning_modules.synthetic_shapes import synthetic_shape_views
-from lightning_modules.transposer_losses import LossWeights, transposer_loss
+from lightning_modules.transposer_evaluation import TransPoserEvaluation
 from lightning_modules.transposer_reports import input_panel, write_attention_report, write_convergence_report
 from metrics.functional.chamfer import chamfer_distance
-from metrics.functional.rotation import rotation_error
-from metrics.functional.translation import translation_error
 from networks.baseline_ma import BaselineMA, BaselineMAConfig
-from networks.transposer import PAPER_TRANSPOSER, Estimate, TransPoser, TransPoserConfig, view_attention
+from networks.deepddf import DeepDDF
+from networks.deepddf_config import DeepDDFConfig
+from networks.estimate import Estimate
+from networks.transposer import TransPoser
+from networks.transposer_config import TransPoserConfig
 
+PAPER_SIZES = TransPoserConfig()
+"""The paper's network with the latent size left to the DeepDDF."""
 MODES = ("transposer", "baseline_ma")
-METRIC_SCALES = {"T": 1e-2, "R": 1e-1, "S": 1e-3}
-"""The paper's reporting units: values are divided by these (T ×10⁻², R ×10⁻¹, S ×10⁻³)."""
+TRANSPOSER_ONLY_SWITCHES = ("use_decoder", "use_camera_pe", "use_current_view_token")
+"""Ablation switches of parts the Ma-et-al. baseline does not have: switching one off there is refused."""
 
 
-def per_iteration_curves(metrics: nn.ModuleDict, names: tuple[str, ...], steps: int) -> dict[str, list[float]]:
-    """``{name: [metric "<name>_<t>" for t < steps]}`` computed and in the paper's units (METRIC_SCALES)."""
-    return {m: [float(metrics[f"{m}_{t}"].compute()) / METRIC_SCALES[m] for t in range(steps)] for m in names}
+def build_network(mode: str, network: TransPoserConfig, latent_dim: int) -> tuple[nn.Module, object]:
+    """``(net, config)``: TransPoser or the baseline at ``network``'s sizes, with DeepDDF's ``latent_dim``.
+
+    ``network.latent_dim`` is None (take DeepDDF's) or must equal it; in ``baseline_ma`` mode the
+    backbone, head and ``use_nocs`` fields apply and switching off a TransPoser-only part is an error."""
+    if network.latent_dim is not None and network.latent_dim != latent_dim:
+        raise ValueError(f"network.latent_dim is {network.latent_dim} but the DeepDDF's latents have {latent_dim} "
+                         f"entries; leave network.latent_dim unset (null) to take the DeepDDF's")
+    if mode == "transposer":
+        config = replace(network, latent_dim=latent_dim)
+        return TransPoser(config), config
+    switched_off = [name for name in TRANSPOSER_ONLY_SWITCHES if not getattr(network, name)]
+    if switched_off:
+        raise ValueError(f"mode baseline_ma has no decoder, camera PE or current-view token: "
+                         f"network.{switched_off[0]}=false applies to TransPoser only")
+    config = BaselineMAConfig(latent_dim=latent_dim, backbone_width=network.backbone_width,
+                              head_hidden=network.head_hidden, negative_slope=network.negative_slope,
+                              use_nocs=network.use_nocs)
+    return BaselineMA(config), config
 
 
 class TransPoserModule(LightningModule):
     """TransPoser (or the Ma-et-al. baseline) trained on synthetic trajectories.
 
     Args:
-        deepddf_checkpoint: a trained :class:`DeepDDFModule` checkpoint of the category.
-        network: TransPoser's sizes (:class:`TransPoserConfig`); its ablation fields are set by the flags
-            below and its latent size by the DeepDDF.
+        deepddf_checkpoint: a trained :class:`DeepDDFModule` checkpoint of the category; read only when the
+            frozen DeepDDF is not already part of this module's own checkpoint (to start a ``fit``).
+        network: TransPoser's sizes and ablation switches (:class:`TransPoserConfig`: the only place they are
+            set; ``latent_dim`` unset takes the DeepDDF's).
         mode: ``"transposer"`` or ``"baseline_ma"`` (Table 3's "Baseline based on Ma et al.").
-        use_decoder, use_nocs, use_camera_pe, use_current_view_token: the ablations ("w/o Dec.", "w/o NOCS",
-            "w/o Camera PE", "w/o m^t_{K^t}"); a switched-off part is not built.
         iterations, views_every: 10 iterations, a view added every 2.
         warmup_iterations, warmup_epochs: the curriculum (5 iterations for the first 80 epochs).
         lr: Adam (1e-4). lambda_p … lambda_z: loss weights (10, 1, 1, 1, 1; λ_r 0.1 for tables).
@@ -71,67 +91,86 @@ class TransPoserModule(LightningModule):
         init_translation_noise, init_scale_range: initial estimates (±0.3, [0.7, 1.3]).
         chamfer_points, fusion_views_size: shape evaluation (points on the true mesh; DeepDDF views).
         synthetic_shape_fraction: the fraction of training trajectories whose shape is a latent mix seen
-            through DeepDDF (:mod:`lightning_modules.synthetic_shapes`; not in the paper, 0 = off).
+            through DeepDDF (:mod:`estimation.synthetic_shapes`; not in the paper, 0 = off).
         seed: seeds the fixed initial estimates of validation and test.
+        deepddf_network, num_latents: the frozen DeepDDF's config and latent-table size. Filled in from
+            ``deepddf_checkpoint`` and stored in this module's checkpoint, so ``test``/``predict`` (and
+            ``load_from_checkpoint``) rebuild the DeepDDF from the TransPoser checkpoint alone; leave unset.
     """
 
-    def __init__(self, deepddf_checkpoint: str | Path, network: TransPoserConfig = PAPER_TRANSPOSER,
-                 mode: str = "transposer", use_decoder: bool = True, use_nocs: bool = True,
-                 use_camera_pe: bool = True, use_current_view_token: bool = True, iterations: int = 10,
-                 views_every: int = 2, warmup_iterations: int = 5, warmup_epochs: int = 80, lr: float = 1e-4,
-                 lambda_p: float = 10.0, lambda_g: float = 1.0, lambda_r: float = 1.0, lambda_s: float = 1.0,
-                 lambda_z: float = 1.0, crop_size: int = 128, init_translation_noise: float = 0.3,
-                 init_scale_range: tuple[float, float] = (0.7, 1.3), chamfer_points: int = 10000,
-                 fusion_views_size: int = 64, synthetic_shape_fraction: float = 0.0, seed: int = 0):
+    def __init__(self, deepddf_checkpoint: str | Path | None = None, network: TransPoserConfig = PAPER_SIZES,
+                 mode: str = "transposer", iterations: int = 10, views_every: int = 2, warmup_iterations: int = 5,
+                 warmup_epochs: int = 80, lr: float = 1e-4, lambda_p: float = 10.0, lambda_g: float = 1.0,
+                 lambda_r: float = 1.0, lambda_s: float = 1.0, lambda_z: float = 1.0, crop_size: int = 128,
+                 init_translation_noise: float = 0.3, init_scale_range: tuple[float, float] = (0.7, 1.3),
+                 chamfer_points: int = 10000, fusion_views_size: int = 64, synthetic_shape_fraction: float = 0.0,
+                 seed: int = 0, deepddf_network: DeepDDFConfig | None = None, num_latents: int | None = None):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if not 0.0 <= synthetic_shape_fraction <= 1.0:
             raise ValueError(f"synthetic_shape_fraction must lie in [0, 1], got {synthetic_shape_fraction}")
-        deepddf_checkpoint = str(deepddf_checkpoint)  # a plain string in the checkpoint's hyper-parameters
+        if deepddf_checkpoint is not None:
+            deepddf_checkpoint = str(deepddf_checkpoint)  # a plain string in the checkpoint's hyper-parameters
         self.save_hyperparameters()
         self.automatic_optimization = False
-        deepddf = DeepDDFModule.load_from_checkpoint(deepddf_checkpoint, map_location="cpu")
-        self.deepddf = deepddf.network.requires_grad_(False).eval()
-        self.register_buffer("gt_latents", deepddf.latents.weight.detach().clone())
-        self.training_rows: torch.Tensor | None = None  # TransPoser's training instances' rows, set in setup
-        latent_dim = self.deepddf.config.latent_dim
-        if mode == "transposer":
-            self.config = replace(network, latent_dim=latent_dim, use_decoder=use_decoder, use_nocs=use_nocs,
-                                  use_camera_pe=use_camera_pe, use_current_view_token=use_current_view_token)
-            self.net = TransPoser(self.config)
+        if (deepddf_network is None) != (num_latents is None):
+            raise ValueError("deepddf_network and num_latents come together (from a TransPoser checkpoint)")
+        self.deepddf_loaded = deepddf_network is None  # else the weights come from a checkpoint (or at start)
+        if deepddf_network is None:
+            deepddf, latents = load_frozen_deepddf(deepddf_checkpoint)
+            # a plain dict: jsonargparse serialises it into config.yaml when the CLI reads the checkpoint's
+            self.hparams.deepddf_network, self.hparams.num_latents = asdict(deepddf.config), len(latents)
         else:
-            self.config = BaselineMAConfig(latent_dim=latent_dim, backbone_width=network.backbone_width,
-                                           head_hidden=network.head_hidden, use_nocs=use_nocs)
-            self.net = BaselineMA(self.config)
+            config = DeepDDFConfig(**deepddf_network) if isinstance(deepddf_network, dict) else deepddf_network
+            deepddf = DeepDDF(config)
+            latents = torch.zeros(num_latents, deepddf.config.latent_dim)
+        self.deepddf = deepddf.requires_grad_(False).eval()
+        self.register_buffer("gt_latents", latents)
+        self.training_rows: torch.Tensor | None = None  # TransPoser's training instances' rows, set in setup
+        self.net, self.config = build_network(mode, network, self.deepddf.config.latent_dim)
         self.weights = LossWeights(lambda_p, lambda_g, lambda_r, lambda_s, lambda_z)
-        steps = iterations + 1
-        self.val_metrics = nn.ModuleDict({f"{m}_{t}": MeanMetric() for m in ("T", "R") for t in range(steps)})
-        self.val_loss = MeanMetric()
-        self.val_latent_error = nn.ModuleDict({str(t): MeanMetric() for t in range(steps)})  # MSE(z, z_true)
-        self.test_metrics = nn.ModuleDict({f"{m}_{t}": MeanMetric() for m in ("T", "R", "S") for t in range(steps)})
-        self.max_views = 1 + (iterations - 1) // views_every  # the most views the loop ever uses
-        self.test_attention = nn.ModuleDict({f"{t}_{k}": MeanMetric() for t in range(iterations)
-                                             for k in range(self.max_views)})
-        self.attention_example: tuple[np.ndarray, np.ndarray] | None = None
-        self.test_shape_floor = MeanMetric()  # S of the true latents, for test instances that have one
-        self.test_latent_error = nn.ModuleDict({str(t): MeanMetric() for t in range(steps)})  # MSE(z, z_true)
+        self.evaluation = TransPoserEvaluation(iterations, views_every)
 
     # ------------------------------------------------------------------------------------ set-up
 
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        self.deepddf_loaded = True  # the state_dict holds the frozen DeepDDF and its latents
+
     def setup(self, stage: str) -> None:
-        """Check that the data's latent indices point into this DeepDDF's latent table (one row per DeepDDF
-        training instance): a DeepDDF trained on other instances would give wrong or out-of-range targets.
-        Synthetic shapes mix only the latents of TransPoser's training instances (:meth:`mixing_latents`)."""
-        data = getattr(self.trainer, "datamodule", None)
-        expected = getattr(data, "num_latents", None)
-        if expected is not None and expected != len(self.gt_latents):
+        """Check the data contract and that the data's latent indices point into this DeepDDF's latent table
+        (one row per DeepDDF training instance): a DeepDDF trained on other instances would give wrong or
+        out-of-range targets. Synthetic shapes mix only the latents of TransPoser's training instances."""
+        data = self.trainer.datamodule
+        check_contract(data, TrajectoryData, "TransPoserModule")
+        if data.num_latents != len(self.gt_latents):
             raise ValueError(
-                f"deepddf_checkpoint {self.hparams.deepddf_checkpoint} holds {len(self.gt_latents)} latents, but the "
-                f"data has {expected} DeepDDF training instances: data.num_procedural, data.seed and "
+                f"the DeepDDF ({self.hparams.deepddf_checkpoint}) holds {len(self.gt_latents)} latents, but the "
+                f"data has {data.num_latents} DeepDDF training instances: data.num_procedural, data.seed and "
                 f"data.shapenet_root must be those of the DeepDDF run")
-        train_set = getattr(data, "train_set", None)
-        self.training_rows = None if train_set is None else torch.as_tensor(train_set.instances)
+        self.training_rows = torch.as_tensor(data.training_latent_rows)
+
+    def _require_deepddf(self) -> None:
+        """Before a run: without a checkpoint to restore from, the frozen DeepDDF comes from ``deepddf_checkpoint``
+        (only a config that was copied from a checkpoint's hyper-parameters gets here)."""
+        if not self.deepddf_loaded:
+            deepddf, latents = load_frozen_deepddf(self.hparams.deepddf_checkpoint, self.deepddf.config,
+                                                   len(self.gt_latents))
+            self.deepddf.load_state_dict(deepddf.state_dict())
+            self.gt_latents.copy_(latents)
+            self.deepddf_loaded = True
+
+    def on_fit_start(self) -> None:
+        self._require_deepddf()
+
+    def on_validation_start(self) -> None:
+        self._require_deepddf()
+
+    def on_test_start(self) -> None:
+        self._require_deepddf()
+
+    def on_predict_start(self) -> None:
+        self._require_deepddf()
 
     def mixing_latents(self) -> torch.Tensor:
         """(N, Z) the partners of synthetic shapes: the TransPoser-training instances' latents (all rows when
@@ -160,23 +199,15 @@ class TransPoserModule(LightningModule):
                 "latent": latent, "symmetry": batch["symmetry"], "has_latent": index >= 0}
 
     def initial_estimate(self, batch: dict[str, torch.Tensor], fixed: bool) -> Estimate:
-        """Supplement B.3's initialisation; ``fixed`` seeds it by (seed, instance, trajectory)."""
+        """Supplement B.3's initialisation (:func:`estimation.initial_estimate.initial_estimate`); ``fixed``
+        seeds it by (seed, instance, trajectory)."""
         h = self.hparams
-        size = len(batch["translation"])
-        device, dtype = batch["translation"].device, batch["translation"].dtype
-        noise, scale, rotation = [], [], []
-        for i in range(size):
-            generator = None
-            if fixed:
-                generator = torch.Generator().manual_seed(
-                    hash((h.seed, int(batch["instance"][i]), int(batch["trajectory"][i]))) % (2**63))
-            noise.append((torch.rand(3, generator=generator) * 2 - 1) * h.init_translation_noise)
-            low, high = h.init_scale_range
-            scale.append(torch.rand(3, generator=generator) * (high - low) + low)
-            rotation.append(random_rotations(1, generator=generator)[0])
-        latent = self.gt_latents.mean(0).expand(size, -1)
-        return Estimate.from_pose(torch.stack(rotation).to(device, dtype), torch.stack(scale).to(device, dtype),
-                                  batch["translation"] + torch.stack(noise).to(device, dtype), latent)
+        seeds = None
+        if fixed:
+            seeds = [sample_seed(h.seed, int(i), int(t)) for i, t in zip(batch["instance"], batch["trajectory"],
+                                                                          strict=True)]
+        return initial_estimate(batch["translation"], self.gt_latents.mean(0), h.init_translation_noise,
+                                tuple(h.init_scale_range), seeds)
 
     def run(self, batch: dict[str, torch.Tensor], fixed: bool, iterations: int, on_iteration=None,
             views: Views | None = None):
@@ -221,11 +252,6 @@ class TransPoserModule(LightningModule):
 
     # ------------------------------------------------------------------------------------ evaluation
 
-    def _pose_errors(self, estimate: Estimate, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        labels = [SYMMETRY_LABELS[int(code)] for code in batch["symmetry"]]
-        return {"T": translation_error(estimate.p, batch["translation"], reduction="none"),
-                "R": rotation_error(estimate.rotation(), batch["rotation"], labels, reduction="none")}
-
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         target = self.target(batch)
         result = self.run(batch, fixed=True, iterations=self.hparams.iterations)
@@ -236,36 +262,20 @@ class TransPoserModule(LightningModule):
                      for images in (inputs.observed, inputs.predicted, inputs.difference)]
             log_images(self, "val/inputs", [input_panel(*crops)],
                        [f"epoch {self.current_epoch}: observed | DeepDDF at the estimate | difference, last iteration"])
-        self.val_loss.update(loss)
-        for t, estimate in enumerate(result.estimates):
-            self.val_latent_error[str(t)].update((estimate.z - target["latent"]).pow(2).mean(-1))
-            for name, values in self._pose_errors(estimate, batch).items():
-                self.val_metrics[f"{name}_{t}"].update(values)
+        self.evaluation.update_validation(result.estimates, batch, target["latent"], loss)
 
     def on_validation_epoch_end(self) -> None:
-        last = self.hparams.iterations
-        self.log("val/loss", self.val_loss.compute(), prog_bar=True)
-        self.log_dict({f"val/{m}": self.val_metrics[f"{m}_{last}"].compute() / METRIC_SCALES[m] for m in ("T", "R")},
-                      prog_bar=True)
-        self.log_dict({f"val/{m}_initial": self.val_metrics[f"{m}_0"].compute() / METRIC_SCALES[m]
-                       for m in ("T", "R")})
-        latent_errors = [float(self.val_latent_error[str(t)].compute()) for t in range(last + 1)]
+        summary = self.evaluation.validation_summary()
+        curves, latent_errors = summary["per_iteration"], summary["latent_mse_per_iteration"]
+        self.log("val/loss", summary["loss"], prog_bar=True)
+        self.log_dict({f"val/{m}": values[-1] for m, values in curves.items()}, prog_bar=True)
+        self.log_dict({f"val/{m}_initial": values[0] for m, values in curves.items()})
         self.log_dict({"val/latent_mse": latent_errors[-1], "val/latent_mse_initial": latent_errors[0]})
         if not self.trainer.sanity_checking:
-            append_json_line(self, "val_history.jsonl", {
-                "epoch": self.current_epoch, "step": self.global_step, "loss": float(self.val_loss.compute()),
-                "per_iteration": per_iteration_curves(self.val_metrics, ("T", "R"), last + 1),
-                "latent_mse_per_iteration": latent_errors})
-        for metric in (self.val_loss, *self.val_metrics.values(), *self.val_latent_error.values()):
-            metric.reset()
+            append_json_line(self, "val_history.jsonl", {"epoch": self.current_epoch, "step": self.global_step,
+                                                         **summary})
 
-    def _true_surfaces(self, batch: dict[str, torch.Tensor]) -> list[torch.Tensor]:
-        """(chamfer_points, 3) samples of each trajectory's true mesh (canonical frame), one per batch item."""
-        source = self.trainer.datamodule.test_set.source
-        return [sample_surface(source.mesh(int(i)), self.hparams.chamfer_points, seed=int(i))
-                for i in batch["instance"]]
-
-    def _shape_error(self, latent: torch.Tensor, truth: list[torch.Tensor]) -> torch.Tensor:
+    def shape_error(self, latent: torch.Tensor, truth: list[torch.Tensor]) -> torch.Tensor:
         """(B,) Chamfer distance of DeepDDF's fused shape for each (B, Z) latent to ``truth``; NaN where
         DeepDDF predicts no surface."""
         clouds = fuse_point_cloud(self.deepddf, latent, self.hparams.fusion_views_size)
@@ -277,34 +287,30 @@ class TransPoserModule(LightningModule):
 
     def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         result = self.run(batch, fixed=True, iterations=self.hparams.iterations)
-        truth = self._true_surfaces(batch)
-        for t, estimate in enumerate(result.estimates):
-            errors = self._pose_errors(estimate, batch)
-            errors["S"] = self._shape_error(estimate.z, truth)
-            for name, values in errors.items():
-                self.test_metrics[f"{name}_{t}"].update(values[torch.isfinite(values)])
-        self._update_attention(result.attention, batch)
+        data = self.trainer.datamodule
+        truth = [sample_surface(data.test_mesh(int(i)), self.hparams.chamfer_points, seed=int(i))
+                 for i in batch["instance"]]
+        shape_errors = [self.shape_error(estimate.z, truth) for estimate in result.estimates]
         target = self.target(batch)
-        known = target["has_latent"]
-        if known.any():  # the floor of S (DeepDDF's own shape for the true latent) and the latent's error
-            floor = self._shape_error(target["latent"], truth)
-            self.test_shape_floor.update(floor[known & torch.isfinite(floor)])
-            for t, estimate in enumerate(result.estimates):
-                self.test_latent_error[str(t)].update((estimate.z - target["latent"])[known].pow(2).mean(-1))
+        floor = self.shape_error(target["latent"], truth) if target["has_latent"].any() else None
+        self.evaluation.update_test(result.estimates, shape_errors, batch, target, floor)
+        self.evaluation.update_attention(result.attention, self.views(batch).valid, batch["depth"])
 
-    def _update_attention(self, attention: list[torch.Tensor | None], batch: dict[str, torch.Tensor]) -> None:
-        """Accumulate the per-view attention of every iteration; keep the first trajectory as the example."""
-        if attention[0] is None:  # the baseline has no attention
-            return
-        per_view = torch.stack([view_attention(a) for a in attention], dim=1)  # (B, T, K)
-        valid = self.views(batch).valid
-        views = min(per_view.shape[2], self.max_views)
-        for t in range(per_view.shape[1]):
-            for k in range(views):
-                self.test_attention[f"{t}_{k}"].update(per_view[valid[:, k], t, k])
-        if self.attention_example is None:
-            self.attention_example = (batch["depth"][0, :views].float().cpu().numpy(),
-                                      per_view[0, :, :views].float().cpu().numpy())
+    def on_test_epoch_end(self) -> None:
+        example = self.evaluation.attention_example
+        summary = self.evaluation.test_summary()
+        curves = summary["per_iteration"]
+        self.log_dict({f"test/{m}": values[-1] for m, values in curves.items()})
+        self.log_dict({f"test/{m}_initial": values[0] for m, values in curves.items()})
+        category = self.trainer.datamodule.category
+        summary = {"category": category, "mode": self.hparams.mode, "network": asdict(self.config),
+                   "units": "T: translation MSE x1e-2, R: Riemannian distance x1e-1 rad, S: Chamfer x1e-3", **summary}
+        title = f"{category}: {self.hparams.mode}"
+        write_convergence_report(self, curves, title=title)
+        if example is not None:
+            write_attention_report(self, summary["attention_per_iteration"], *example, title)
+            self.evaluation.attention_example = None
+        write_json(self, "test_errors.json", summary)
 
     def predict_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> dict:
         """The estimates of a batch of trajectories from the fixed initial estimates: ``key`` (B strings),
@@ -317,31 +323,3 @@ class TransPoserModule(LightningModule):
                 "translation": torch.stack([e.p for e in estimates], dim=1),
                 "rotation": torch.stack([e.rotation() for e in estimates], dim=1),
                 "scale": torch.stack([e.s for e in estimates], dim=1), "latent": estimates[-1].z}
-
-    def on_test_epoch_end(self) -> None:
-        steps = self.hparams.iterations + 1
-        curves = per_iteration_curves(self.test_metrics, ("T", "R", "S"), steps)
-        self.log_dict({f"test/{m}": values[-1] for m, values in curves.items()})
-        self.log_dict({f"test/{m}_initial": values[0] for m, values in curves.items()})
-        category = getattr(self.trainer.datamodule.hparams, "category", "?")
-        summary = {"category": category, "mode": self.hparams.mode, "network": asdict(self.config),
-                   "units": "T: translation MSE x1e-2, R: Riemannian distance x1e-1 rad, S: Chamfer x1e-3",
-                   "per_iteration": curves}
-        if self.test_shape_floor.update_called:
-            summary["S_true_latent"] = float(self.test_shape_floor.compute()) / METRIC_SCALES["S"]
-            summary["latent_mse_per_iteration"] = [float(self.test_latent_error[str(t)].compute())
-                                                   for t in range(steps)]
-        title = f"{category}: {self.hparams.mode}"
-        write_convergence_report(self, curves, title=title)
-        if self.attention_example is not None:
-            depth, example = self.attention_example
-            views = depth.shape[0]
-            summary["attention_per_iteration"] = [
-                [float(self.test_attention[f"{t}_{k}"].compute()) for k in range(views)]
-                for t in range(self.hparams.iterations)]
-            write_attention_report(self, summary["attention_per_iteration"], depth, example, title)
-        write_json(self, "test_errors.json", summary)
-        for metric in (*self.test_metrics.values(), *self.test_attention.values(), self.test_shape_floor,
-                       *self.test_latent_error.values()):
-            metric.reset()
-        self.attention_example = None

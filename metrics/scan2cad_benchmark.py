@@ -3,7 +3,7 @@
     python -m metrics.scan2cad_benchmark --annotations full_annotations.json \\
         --appearances cad_appearances.json --predictions DIR [--json OUT.json] [--no-center]
 
-What it computes (the reference script's behaviour, docs in ``/work/shared/FORMATS.md``):
+What it computes (the reference script's behaviour, docs/data_formats.md):
 
 - Only scenes of the annotations with a ``DIR/<id_scan>.csv`` count (all their ground-truth models);
   the others are ignored. CSVs of scenes not in the annotations are ignored with a warning.

@@ -24,15 +24,12 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from networks.transposer import (
-    Estimate,
-    TransPoserOutput,
-    Update,
-    UpdateHeads,
-    ViewFeatures,
-    check_view_inputs,
-    masked_mean,
-)
+from networks.estimate import Estimate, Update
+from networks.transposer import TransPoserOutput
+from networks.transposer_inputs import check_view_inputs
+from networks.transposer_layers import masked_mean
+from networks.update_heads import UpdateHeads
+from networks.view_features import ViewFeatures
 
 
 @dataclass(frozen=True)
@@ -77,17 +74,17 @@ class BaselineMA(nn.Module):
         super().__init__()
         c = self.config = config or BaselineMAConfig()
         self.features = ViewFeatures(c.image_channels, c.backbone_width)
-        self.heads = UpdateHeads(self.features.feature_dim, c.latent_dim, c.head_hidden, c.negative_slope)
+        self.update_heads = UpdateHeads(self.features.feature_dim, c.latent_dim, c.head_hidden, c.negative_slope)
 
     def forward(self, observed: torch.Tensor, predicted: torch.Tensor, difference: torch.Tensor,
                 view_condition: torch.Tensor | None, view_mask: torch.Tensor, estimate: Estimate,
-                previous_tokens: torch.Tensor | None = None,
+                previous_query_inputs: torch.Tensor | None = None,
                 previous_mask: torch.Tensor | None = None) -> TransPoserOutput:
         """One step, with :meth:`networks.transposer.TransPoser.forward`'s signature.
 
         Args:
             observed, predicted, difference: (B, K, C, H, W) as for TransPoser.
-            view_condition: ignored (may be None). previous_tokens, previous_mask: ignored.
+            view_condition: ignored (may be None). previous_query_inputs, previous_mask: ignored.
             view_mask: (B, K) bool valid views. estimate: the current (B, ·) estimate.
 
         Returns:
@@ -98,6 +95,6 @@ class BaselineMA(nn.Module):
         if estimate.z.shape[-1] != self.config.latent_dim:
             raise ValueError(f"estimate.z has {estimate.z.shape[-1]} entries, latent_dim is {self.config.latent_dim}")
         features = self.features(observed, predicted, difference, view_mask)  # (B, K, F)
-        per_view = self.heads(features, estimate)  # each (B, K, ·)
+        per_view = self.update_heads(features, estimate)  # each (B, K, ·)
         update = Update(*(masked_mean(value, view_mask) for value in per_view.as_tuple()))
         return TransPoserOutput(update, None, None)

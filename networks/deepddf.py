@@ -13,54 +13,16 @@ voxel grid spans ``[-0.5, 0.5]³``; tensor layout ``(B, C, D, H, W)`` with D ↔
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
+from networks.deepddf_config import DeepDDFConfig
+from networks.deepddf_cpu_kernels import trilinear_rows, upsample_single_voxel
+
 GRID_HALF_EXTENT = 0.5
 """The voxel grid covers the cube [-0.5, 0.5]³ in which every canonical shape fits."""
-
-
-def trilinear_rows(grid: torch.Tensor, voxel: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
-    """Trilinear interpolation of ``grid`` (B, C, D, H, W) at voxel coordinates ``voxel`` (3, B, *P) (x, y, z
-    in voxel units, ``align_corners=True``: 0 ↔ the first voxel centre, ``size − 1`` ↔ the last), zero where
-    the mask ``inside`` (B, *P) is false (those coordinates are ignored: they may even be NaN). Returns
-    (B, *P, C), channels last. Where ``inside``, the result is ``F.grid_sample(grid, ..., align_corners=True)``.
-
-    Why not ``grid_sample``: on the CPU its 3-D kernel is scalar and parallel over the batch only (one core
-    for B = 1), and its (B, C, *P) output needs a transposing copy into the (N, S·C) rows that DeepDDF's
-    first layer reads. Here the grid becomes a table of D·H·W rows of C features and every sample one
-    ``embedding_bag``: the weighted sum of its 8 corner rows, written straight into the sample's output
-    row; the mask is folded into the 8 weights. The per-sample arithmetic runs on planar (3, ...) / (8, ...)
-    tensors, whose contiguous inner dimension vectorises. Gradients reach the grid (through the table) and
-    the coordinates (through the weights), as with ``grid_sample``.
-    """
-    batch, channels, depth, height, width = grid.shape
-    if min(depth, height, width) < 2:
-        raise ValueError(f"trilinear sampling needs at least 2 voxels per axis, got {tuple(grid.shape[2:])}")
-    points = voxel.shape[1:]
-    # grid_sample's dtype rule under autocast (it runs in fp32 there): interpolate in the coordinates' dtype
-    table = grid.to(voxel.dtype).permute(0, 2, 3, 4, 1).reshape(-1, channels).contiguous()
-    last = voxel.new_tensor([width - 1.0, height - 1.0, depth - 1.0]).view(3, *[1] * len(points))
-    voxel = torch.where(inside, voxel, 0.0)  # masked samples: a valid corner (their weights are 0 below)
-    # lower corner in [0, size − 2], so the upper one is in the grid too (at exactly size − 1: weight 1 on it)
-    low = torch.clamp(voxel.floor(), min=torch.zeros_like(last), max=last - 1.0)
-    upper = voxel - low  # weight of the upper corner along each axis
-    strides = voxel.new_tensor([1.0, width, width * height]).view(3, *[1] * len(points))
-    index = (low * strides).sum(0).to(torch.int64)  # flat row of the lower corner (exact: small integers)
-    if batch > 1:
-        first_rows = torch.arange(batch, device=index.device) * (depth * height * width)
-        index = index + first_rows.view(batch, *[1] * (len(points) - 1))
-    corners = torch.tensor([dz * width * height + dy * width + dx for dz in (0, 1) for dy in (0, 1)
-                            for dx in (0, 1)], device=index.device)  # row offsets of the 8 corners, dx fastest
-    wx, wy, wz = torch.stack([1.0 - upper, upper], dim=1).unbind(0)  # each (2, B, *P): lower, upper
-    wz = wz * inside.to(wz.dtype)
-    weights = (wz[:, None, None] * wy[None, :, None] * wx[None, None, :]).reshape(8, -1)  # same corner order
-    sampled = F.embedding_bag(index.reshape(-1, 1) + corners, table, mode="sum",
-                              per_sample_weights=weights.t().contiguous())
-    return sampled.reshape(*points, channels)
 
 
 class ObjectInstanceDecoder(nn.Module):
@@ -94,23 +56,6 @@ class ObjectInstanceDecoder(nn.Module):
                 x = F.leaky_relu(x, self.negative_slope)
         return x
 
-
-def upsample_single_voxel(layer: nn.ConvTranspose3d, features: torch.Tensor) -> torch.Tensor:
-    """``layer(features[..., None, None, None])`` for kernel 4, stride 2, padding 1, as one matrix product:
-    (B, C_in) → (B, C_out, 2, 2, 2).
-
-    A transposed convolution of a single voxel writes the kernel scaled by that voxel's features; padding 1
-    crops the 4³ result to its centre, output voxel o ↔ kernel tap o + 1. On the CPU, oneDNN's deconvolution
-    spends tens of ms on the paper's 512 × 256 × 4³ kernel for this; a product with its central 2³ taps takes
-    well under one.
-    """
-    if (layer.kernel_size, layer.stride, layer.padding, layer.output_padding, layer.dilation, layer.groups) != (
-            (4, 4, 4), (2, 2, 2), (1, 1, 1), (0, 0, 0), (1, 1, 1), 1):
-        return layer(features[..., None, None, None])
-    centre = layer.weight[:, :, 1:3, 1:3, 1:3]  # (C_in, C_out, 2, 2, 2)
-    bias = None if layer.bias is None else layer.bias.repeat_interleave(8)
-    out = F.linear(features, centre.reshape(centre.shape[0], -1).t(), bias)  # (B, C_out · 8)
-    return out.reshape(*features.shape[:-1], layer.out_channels, 2, 2, 2)
 
 
 class RayMLP(nn.Module):
@@ -154,62 +99,6 @@ class RayMLP(nn.Module):
         return F.softplus(x.squeeze(-1))
 
 
-@dataclass(frozen=True)
-class DeepDDFConfig:
-    """DeepDDF's sizes and switches. Defaults are the paper's (supplement A.1 plus the authors' public code,
-    see DESIGN.md); :data:`TINY_DEEPDDF` is a CPU-sized variant for tests and quick runs.
-
-    Attributes:
-        latent_dim: Z (256).
-        decoder_fc_dim: features after f_d's FC layer (512).
-        num_upsamplings: f_d's transposed convolutions (4 → a 16³ grid of 512/16 = 32 channels).
-        samples_per_ray: S (32), so f_mlp's input is S·C = 1024 features.
-        first_dim: f_mlp's first-layer output (250; +6 for entry point and direction = 256).
-        hidden_dim: f_mlp's width (512). num_layers: f_mlp's FC layers (12). skip_layer: 7.
-        use_voxel_grid: False is the ablation of supplement Fig. A.2: no f_d, f_mlp sees ``z`` directly
-            (its input is ``[z, entry, direction]``).
-        hit_threshold: predicted inverse distances above it count as surface hits. A surface inside the
-            unit cube lies at most ``1 + √3/2`` from the entry point (inverse ≥ 0.536); background rays are
-            trained towards 0. The default 0.25 sits between the two. Near the silhouette, though,
-            background rays ramp down through any threshold, so rendering also needs ``surface_radius``.
-        surface_radius: a predicted surface point farther than this from the object frame's origin is no
-            hit (``networks.deepddf_rendering``). Objects lie within 0.5 of it (half the unit bbox diagonal,
-            DESIGN.md's canonical frame); the default 0.55 leaves 10 % for the network's error; 1.0 only
-            rejects surfaces beyond the ray's exit from the canonical sphere. A point within radius r lies at
-            most ``1 + r`` from the entry point (inverse ≥ 1/(1 + r), 0.65 for the default), so thresholds
-            below that (like the default 0.25) no longer change the images; higher ones still do.
-        negative_slope: leaky ReLU slope.
-    """
-
-    latent_dim: int = 256
-    decoder_fc_dim: int = 512
-    num_upsamplings: int = 4
-    samples_per_ray: int = 32
-    first_dim: int = 250
-    hidden_dim: int = 512
-    num_layers: int = 12
-    skip_layer: int = 7
-    use_voxel_grid: bool = True
-    hit_threshold: float = 0.25
-    surface_radius: float = 0.55
-    negative_slope: float = 0.01
-
-    def __post_init__(self):
-        if not 0.0 < self.surface_radius <= 1.0:
-            raise ValueError(f"surface_radius must lie in (0, 1] (within the canonical sphere), "
-                             f"got {self.surface_radius}")
-
-
-# checkpoints store the config in their hyper-parameters; allow it under torch.load(weights_only=True)
-torch.serialization.add_safe_globals([DeepDDFConfig])
-
-PAPER_DEEPDDF = DeepDDFConfig()
-"""The paper's network (supplement A.1)."""
-
-TINY_DEEPDDF = DeepDDFConfig(latent_dim=64, decoder_fc_dim=128, num_upsamplings=3, samples_per_ray=16,
-                             first_dim=58, hidden_dim=128, num_layers=6, skip_layer=4)
-"""CPU-sized DeepDDF: 8³ × 16 grid, 16 samples per ray, six 128-wide layers."""
-
 
 class DeepDDF(nn.Module):
     """The full DeepDDF: ``(z, entry point, direction) → inverse distance from the entry point``.
@@ -224,8 +113,6 @@ class DeepDDF(nn.Module):
     def __init__(self, config: DeepDDFConfig | None = None):
         super().__init__()
         c = self.config = config or DeepDDFConfig()
-        self.latent_dim, self.use_voxel_grid, self.hit_threshold = c.latent_dim, c.use_voxel_grid, c.hit_threshold
-        self.surface_radius = c.surface_radius
         if c.use_voxel_grid:
             self.decoder = ObjectInstanceDecoder(c.latent_dim, c.decoder_fc_dim, c.num_upsamplings, c.negative_slope)
             input_dim = c.samples_per_ray * self.decoder.channels
@@ -252,7 +139,8 @@ class DeepDDF(nn.Module):
             grid: (B, C, G, G, G). entry, direction: (B, N, 3) in the canonical frame.
 
         Two implementations with the same values and gradients (tests/benchmarks/test_deepddf_speed.py):
-        the table lookup :meth:`_ray_features_table` for CPU inference, where ``grid_sample``'s 3-D kernel
+        the table lookup :meth:`_ray_features_table` (:mod:`networks.deepddf_cpu_kernels`) for CPU inference, where
+        ``grid_sample``'s 3-D kernel
         runs on one core per image; ``grid_sample`` when gradients are needed (its backward was 2.3× faster
         on a training batch: tiny config, B = 8, N = 768 rays, 0.056 s vs 0.13 s) and on accelerators.
         """

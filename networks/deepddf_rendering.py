@@ -9,7 +9,7 @@ Function"). Rays that miss the sphere, whose predicted inverse distance is below
 from the origin (no surface can: the canonical frame puts objects within 0.5 of it) have no surface.
 
 Shapes: B batch, N rays, H W pixels, Z latent size. Directions are unit vectors in the OpenCV camera
-frame; depth is z-depth; distances are Euclidean along the ray (DESIGN.md conventions).
+frame; depth is z-depth; distances are Euclidean along the ray (docs/conventions.md).
 """
 
 from __future__ import annotations
@@ -92,8 +92,8 @@ def query_camera_rays(model: DeepDDF, latent: torch.Tensor, cam_to_obj: torch.Te
     ahead = inverse_from_entry > 0
     from_entry = 1.0 / torch.where(ahead, inverse_from_entry, torch.ones_like(inverse_from_entry))
     point = rays.entry + from_entry[..., None] * rays.directions  # the predicted surface, object frame
-    within = ahead & (point.square().sum(dim=-1) <= model.surface_radius ** 2)
-    hit = valid & (inverse_from_entry > model.hit_threshold) & within
+    within = ahead & (point.square().sum(dim=-1) <= model.config.surface_radius ** 2)
+    hit = valid & (inverse_from_entry > model.config.hit_threshold) & within
     safe_inverse = torch.where(hit, inverse, torch.ones_like(inverse))
     distance = torch.where(hit, 1.0 / safe_inverse, torch.zeros_like(inverse))
     return RayDistances(inverse=inverse, distance=distance, hit=hit)
@@ -146,7 +146,7 @@ def normals_from_neighbours(model: DeepDDF, latent: torch.Tensor, cam_to_obj: to
         ``(normals, valid)``: (B, N, 3) facing the camera (0 where invalid) and (B, N) bool where all three
         rays hit.
     """
-    if grid is None and model.use_voxel_grid:
+    if grid is None and model.config.use_voxel_grid:
         grid = model.voxel_grid(latent)
     centre = centre or query_camera_rays(model, latent, cam_to_obj, directions, grid)
     right_dirs, down_dirs = neighbour_directions(directions)
@@ -181,7 +181,7 @@ def render_depth(model: DeepDDF, latent: torch.Tensor, intrinsics: torch.Tensor,
     """
     directions, z_per_distance = pixel_rays(intrinsics, height, width)
     directions = directions.reshape(latent.shape[0], -1, 3)
-    grid = model.voxel_grid(latent) if model.use_voxel_grid else None
+    grid = model.voxel_grid(latent) if model.config.use_voxel_grid else None
     parts = [query_camera_rays(model, latent, cam_to_obj, chunk, grid)
              for chunk in directions.split(chunk_rays, dim=1)]
     inverse = torch.cat([p.inverse for p in parts], dim=1).reshape(-1, height, width)

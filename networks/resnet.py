@@ -1,6 +1,6 @@
 """ResNet-18 feature extractor (He et al. 2016), written here because torchvision is not a dependency.
 
-TransPoser's backbone (supplement B "Details of Network Architecture", DESIGN.md): the ResNet-18 layout —
+TransPoser's backbone (supplement B "Details of Network Architecture"; docs/paper_map.md): the ResNet-18 layout —
 a 7×7/2 stem convolution, BatchNorm, ReLU, 3×3/2 max pooling, then four stages of two BasicBlocks with
 ``width·(1, 2, 4, 8)`` channels (strides 1, 2, 2, 2) — on images of ``in_channels`` channels (4: a
 3-channel surface map plus its mask), global average pooling of the last stage ("the 5th convolution

@@ -1,4 +1,4 @@
-"""Scan2CAD's symmetry labels of ShapeNet models, read from ``full_annotations.json`` (FORMATS.md).
+"""Scan2CAD's symmetry labels of ShapeNet models, read from ``full_annotations.json`` (docs/data_formats.md).
 
 Each aligned model of each scan carries ``catid_cad`` (8-digit synset string), ``id_cad`` (the ShapeNet
 model id) and ``sym`` (one of :data:`geometry.rotations.SYMMETRY_LABELS`). The label belongs to the CAD

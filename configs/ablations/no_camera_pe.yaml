@@ -1,5 +1,8 @@
-# TransPoser without camera pe (the paper's ablation), added after a TransPoser config:
+# w/o Camera PE — no viewing-condition encoding W_PE (Table 3)
+# Added after a TransPoser config:
 #   python cli.py fit --config configs/transposer_chair.yaml --config configs/ablations/no_camera_pe.yaml
+# or, the same switch on the command line: --model.use_camera_pe false
 model:
   init_args:
-    use_camera_pe: false
+    network:
+      use_camera_pe: false

@@ -1,5 +1,8 @@
-# TransPoser without current view token (the paper's ablation), added after a TransPoser config:
+# w/o m^t_{K^t} — no current-view token among the decoder queries (Table 3)
+# Added after a TransPoser config:
 #   python cli.py fit --config configs/transposer_chair.yaml --config configs/ablations/no_current_view_token.yaml
+# or, the same switch on the command line: --model.use_current_view_token false
 model:
   init_args:
-    use_current_view_token: false
+    network:
+      use_current_view_token: false

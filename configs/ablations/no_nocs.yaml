@@ -1,5 +1,8 @@
-# TransPoser without nocs (the paper's ablation), added after a TransPoser config:
+# w/o NOCS — depth + mask images instead of surface maps (Table A.3)
+# Added after a TransPoser config:
 #   python cli.py fit --config configs/transposer_chair.yaml --config configs/ablations/no_nocs.yaml
+# or, the same switch on the command line: --model.use_nocs false
 model:
   init_args:
-    use_nocs: false
+    network:
+      use_nocs: false

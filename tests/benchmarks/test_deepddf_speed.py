@@ -7,7 +7,8 @@ import torch
 from torch.nn import functional as F
 
 from benchmarks import deepddf_speed as speed
-from networks.deepddf import DeepDDF, DeepDDFConfig
+from networks.deepddf import DeepDDF
+from networks.deepddf_config import DeepDDFConfig
 
 SMALL = DeepDDFConfig(latent_dim=16, decoder_fc_dim=64, num_upsamplings=3, samples_per_ray=8, first_dim=26,
                       hidden_dim=32, num_layers=6, skip_layer=4)

@@ -10,7 +10,7 @@ import torch
 from benchmarks import latent_learning
 from datamodules.trajectories import TrajectoryDataModule
 from lightning_modules.deepddf_module import DeepDDFModule
-from networks.deepddf import TINY_DEEPDDF
+from networks.deepddf_config import TINY_DEEPDDF
 
 
 def test_iteration_0_is_the_mean_latent_and_the_report_is_written(tmp_path):

@@ -1,5 +1,6 @@
 """Smoke test of benchmarks.transposer_speed on the tiny networks, 32² images, 3 views, 4 iterations."""
 
+import contextlib
 import json
 import time
 
@@ -7,7 +8,7 @@ import pytest
 import torch
 
 from benchmarks import transposer_speed as speed
-from lightning_modules import estimation_loop
+from estimation import loop as estimation_loop
 
 SIZE, VIEWS, ITERATIONS, CROP = 32, 3, 4, 32
 
@@ -34,65 +35,107 @@ def test_scene_frames_and_masks(tiny):
     truth_centre = views.cam_to_world[0].inverse() @ torch.cat([scene.initial.p[0] - 0.1, torch.ones(1)])
     assert truth_centre[:, :2].abs().max() < 1e-4
     torch.testing.assert_close(truth_centre[:, 2], torch.full((VIEWS,), speed.CAMERA_DISTANCE))
-    assert scene.initial.z.shape == (2, deepddf.latent_dim)
+    assert scene.initial.z.shape == (2, deepddf.config.latent_dim)
 
 
-def test_split_sums_to_one_and_counts_every_call(tiny, monkeypatch):
-    """Independent counts: render_depth's calls and rendered views, and backbone calls and images, seen by
-    a wrapper and a forward hook installed outside the benchmark's own timers."""
-    network, _, _ = tiny
-    rendered, backbone_images = [], []
-    original = estimation_loop.render_depth
-
-    def counting_render(model, latent, *args, **kwargs):
-        rendered.append(latent.shape[0])
-        return original(model, latent, *args, **kwargs)
-
-    monkeypatch.setattr(estimation_loop, "render_depth", counting_render)
-    handle = network.features.backbone.register_forward_hook(lambda m, inputs, out: backbone_images.append(
-        inputs[0].shape[0]))
+@contextlib.contextmanager
+def hooks(*registrations):
+    """Forward (pre-)hooks ``(module, "register_forward_pre_hook" | "register_forward_hook", hook)``,
+    removed on exit."""
+    handles = [getattr(module, register)(hook) for module, register, hook in registrations]
     try:
-        result = measure(tiny, repeats=2)
+        yield
     finally:
-        handle.remove()
-    assert estimation_loop.render_depth is counting_render  # the benchmark restored what it patched
-    assert "forward" not in vars(network) and "forward" not in vars(network.features)
+        for handle in handles:
+            handle.remove()
+
+
+def test_loop_sections_enclose_rendering_and_the_network():
+    """The loop's ``sections``: rendering then network, once per iteration, and DeepDDF is queried only
+    inside "rendering", the backbone only inside "network" (seen by forward pre-hooks, not by names)."""
+    network, deepddf = speed.build_networks("tiny", torch.device("cpu"))
+    scene = speed.synthetic_scene(deepddf, VIEWS, SIZE, batch=1)
+    entered, open_sections, deepddf_in, features_in = [], [], [], []
+
+    @contextlib.contextmanager
+    def sections(name):
+        entered.append(name)
+        open_sections.append(name)
+        try:
+            yield
+        finally:
+            open_sections.pop()
+
+    with hooks((deepddf, "register_forward_pre_hook", lambda m, i: deepddf_in.append(tuple(open_sections))),
+               (network.features, "register_forward_pre_hook",
+                lambda m, i: features_in.append(tuple(open_sections)))), torch.inference_mode():
+        estimation_loop.estimate_shape_and_pose(network, deepddf, scene.views, scene.initial, iterations=ITERATIONS,
+                                                crop_size=CROP, sections=sections)
+    assert set(estimation_loop.SECTIONS) == {"rendering", "network"}
+    assert entered == ["rendering", "network"] * ITERATIONS
+    assert deepddf_in and set(deepddf_in) == {("rendering",)}
+    assert features_in == [("network",)] * ITERATIONS
+
+
+def test_split_sums_to_one_and_counts_every_call(tiny):
+    """Independent counts of rendered views and backbone images, seen by forward pre-hooks on DeepDDF and
+    on the ResNet (registered outside the benchmark's own timers), against the benchmark's sections."""
+    network, deepddf, _ = tiny
+    rendered, backbone_images = [], []
+    with hooks((deepddf, "register_forward_pre_hook", lambda m, inputs: rendered.append(inputs[0].shape[0])),
+               (network.features.backbone, "register_forward_pre_hook",
+                lambda m, inputs: backbone_images.append(inputs[0].shape[0]))):
+        result = measure(tiny, repeats=2)
+    assert not network.features._forward_pre_hooks and not network.features._forward_hooks  # removed
 
     estimates = 1 + 2  # warm-up + repeats
     schedule = [min(1 + t // 2, VIEWS) for t in range(ITERATIONS)]  # the loop's views per iteration
-    assert rendered == [2 * k for k in schedule] * estimates  # batch 2: one call per iteration, views batched
+    # batch 2, 32² pixels: one DeepDDF call (one chunk) per iteration, the active views batched
+    assert rendered == [2 * k for k in schedule] * estimates
     assert backbone_images == [3 * 2 * k for k in schedule] * estimates  # 3 images per active view
+    # the sections: one rendering and one network section per iteration, one backbone call in each
     assert result.calls == {"rendering": ITERATIONS, "backbone": ITERATIONS, "network": ITERATIONS}
+    assert all(seconds > 0 for calls in result.call_seconds.values() for seconds in calls)
     assert result.active_views == schedule
 
     assert set(result.fractions) == set(speed.PARTS)
     assert all(0.0 <= share <= 1.0 for share in result.fractions.values())
     assert sum(result.fractions.values()) == pytest.approx(1.0, abs=1e-6)
     assert result.fractions["rendering"] > 0 and result.fractions["backbone"] > 0
+    assert result.seconds_per_iteration_parts["rendering"] > 0
     assert result.seconds_per_estimate == pytest.approx(ITERATIONS * result.seconds_per_iteration)
     assert result.seconds_per_estimate in result.all_seconds and len(result.all_seconds) == 2
     parts = sum(result.seconds_per_iteration_parts.values())
     assert parts == pytest.approx(result.seconds_per_iteration, rel=1e-6)
+    # the timed calls are disjoint and inside the estimate: nothing is counted twice or clamped away
+    rendering, backbone, whole_network = (sum(result.call_seconds[k]) for k in ("rendering", "backbone", "network"))
+    assert backbone < whole_network and rendering + whole_network < result.seconds_per_estimate
     assert result.gemm_gflops > 0 and len(result.all_gemm_gflops) == 2
 
 
-def test_time_is_charged_to_the_part_that_spends_it(tiny, monkeypatch):
-    """A sleep added inside rendering and inside the backbone shows up in those parts, not elsewhere."""
-    network, _, _ = tiny
-    pause = 0.1
-    original_render, original_features = estimation_loop.render_depth, network.features.forward
+def test_a_part_the_loop_no_longer_times_is_an_error(tiny):
+    """Without the loop's sections (as if it stopped entering them) the check fails instead of reading 0 s."""
+    network, deepddf, scene = tiny
+    timers = speed.PartTimers(network, torch.device("cpu"))
+    with timers.active():
+        speed.run_estimate(network, deepddf, scene, ITERATIONS, CROP)  # sections not passed
+    assert timers.seconds["rendering"] == [] and len(timers.seconds["backbone"]) == ITERATIONS
+    with pytest.raises(RuntimeError, match="expected 4 each"):
+        timers.check(ITERATIONS)
 
-    def slow_render(*args, **kwargs):
+
+def test_time_is_charged_to_the_part_that_spends_it(tiny):
+    """A sleep added inside rendering (a pre-hook on DeepDDF, called once per render at 32²) and inside the
+    backbone (a pre-hook on the ResNet) shows up in those parts, not elsewhere."""
+    network, deepddf, _ = tiny
+    pause = 0.05
+
+    def sleep(module, inputs):
         time.sleep(pause)
-        return original_render(*args, **kwargs)
 
-    def slow_features(*args, **kwargs):
-        time.sleep(pause)
-        return original_features(*args, **kwargs)
-
-    monkeypatch.setattr(estimation_loop, "render_depth", slow_render)
-    monkeypatch.setattr(network.features, "forward", slow_features)
-    per_iteration = measure(tiny).seconds_per_iteration_parts
+    with hooks((deepddf, "register_forward_pre_hook", sleep),
+               (network.features.backbone, "register_forward_pre_hook", sleep)):
+        per_iteration = measure(tiny).seconds_per_iteration_parts
     assert per_iteration["rendering"] >= pause and per_iteration["backbone"] >= pause
     assert per_iteration["transformer_heads"] < pause and per_iteration["rest"] < pause
 

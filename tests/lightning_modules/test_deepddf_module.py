@@ -12,7 +12,7 @@ from torch.utils.data import default_collate
 import cli
 from datamodules.deepddf_views import DeepDDFDataModule
 from lightning_modules.deepddf_module import DeepDDFModule
-from networks.deepddf import TINY_DEEPDDF
+from networks.deepddf_config import TINY_DEEPDDF
 
 FAST = dict(network=TINY_DEEPDDF, rays_per_view=96, logged_views=2, inference_steps=3, fusion_views_size=24,
             chamfer_points=500, export_ply=1)

@@ -14,33 +14,12 @@ from torch.utils.data import default_collate
 
 import cli
 from datamodules.trajectories import TrajectoryDataModule
+from estimation.loop import prepare_step
 from lightning_modules import transposer_module
-from lightning_modules.deepddf_module import DeepDDFModule
-from lightning_modules.estimation_loop import prepare_step
 from lightning_modules.transposer_module import TransPoserModule
-from networks.deepddf import TINY_DEEPDDF
-from networks.transposer import TINY_TRANSPOSER, Estimate, apply_update
-
-FAST = dict(network=TINY_TRANSPOSER, iterations=4, warmup_iterations=2, warmup_epochs=1, crop_size=32,
-            fusion_views_size=16, chamfer_points=300)
-
-
-def small_data(**kwargs):
-    return TrajectoryDataModule(num_procedural=24, image_size=32, views_per_trajectory=3,
-                                val_trajectories_per_instance=1, test_trajectories_per_instance=1, batch_size=2,
-                                **kwargs)
-
-
-@pytest.fixture(scope="module")
-def deepddf_checkpoint(tmp_path_factory):
-    """A tiny DeepDDF checkpoint with one latent per DeepDDF training instance (weights untrained)."""
-    data = small_data()
-    data.setup("fit")
-    module = DeepDDFModule(network=TINY_DEEPDDF, num_instances=data.num_latents)
-    path = tmp_path_factory.mktemp("deepddf") / "tiny.ckpt"
-    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
-                "pytorch-lightning_version": lightning.__version__}, path)
-    return path
+from networks.deepddf_config import TINY_DEEPDDF
+from networks.estimate import Estimate, apply_update
+from networks.transposer_config import TINY_TRANSPOSER
 
 
 def trainer(root, epochs, **kwargs):
@@ -49,22 +28,39 @@ def trainer(root, epochs, **kwargs):
                    limit_test_batches=1, **kwargs)
 
 
-def test_flags_change_what_is_built(deepddf_checkpoint):
-    names = {flags: {n for n, _ in TransPoserModule(deepddf_checkpoint, **FAST, **dict(flags)).net.named_parameters()}
-             for flags in [(), (("use_decoder", False),), (("use_camera_pe", False),),
-                           (("use_current_view_token", False),), (("use_nocs", False),), (("mode", "baseline_ma"),)]}
-    full = names[()]
+def parameter_names(module) -> set[str]:
+    return {name for name, _ in module.net.named_parameters()}
+
+
+def test_flags_change_what_is_built(deepddf_checkpoint, fast):
+    def built(mode="transposer", **switches):
+        network = replace(fast["network"], **switches)
+        return parameter_names(TransPoserModule(deepddf_checkpoint, **{**fast, "network": network}, mode=mode))
+
+    full = built()
     assert any("decoder" in n for n in full) and any("camera_pe" in n for n in full)
-    assert not any("decoder" in n for n in names[(("use_decoder", False),)])
-    assert not any("camera_pe" in n for n in names[(("use_camera_pe", False),)])
-    assert not any("current_view" in n for n in names[(("use_current_view_token", False),)])
     assert any("current_view" in n for n in full)
+    assert not any("decoder" in n for n in built(use_decoder=False))
+    assert not any("camera_pe" in n for n in built(use_camera_pe=False))
+    assert not any("current_view" in n for n in built(use_current_view_token=False))
+    assert not any("encoder" in n for n in built(mode="baseline_ma"))
     first_conv = "features.backbone.conv1.weight"
-    module = TransPoserModule(deepddf_checkpoint, **FAST, use_nocs=False)
+    module = TransPoserModule(deepddf_checkpoint, **{**fast, "network": replace(fast["network"], use_nocs=False)})
     assert module.net.get_parameter(first_conv).shape[1] == 2  # depth + mask instead of surface map + mask
-    assert not any("encoder" in n for n in names[(("mode", "baseline_ma"),)])
     with pytest.raises(ValueError, match="mode"):
         TransPoserModule(deepddf_checkpoint, mode="ma")
+
+
+def test_the_network_config_is_the_one_source_of_its_sizes(deepddf_checkpoint, fast):
+    """The latent size comes from the DeepDDF (a different explicit one is refused); TransPoser-only switches
+    are refused for the baseline instead of being ignored."""
+    module = TransPoserModule(deepddf_checkpoint, **fast)
+    assert module.config.latent_dim == module.deepddf.config.latent_dim == TINY_DEEPDDF.latent_dim
+    with pytest.raises(ValueError, match="network.latent_dim is 7"):
+        TransPoserModule(deepddf_checkpoint, **{**fast, "network": replace(fast["network"], latent_dim=7)})
+    with pytest.raises(ValueError, match="use_decoder=false applies to TransPoser only"):
+        TransPoserModule(deepddf_checkpoint, **{**fast, "network": replace(fast["network"], use_decoder=False)},
+                         mode="baseline_ma")
 
 
 def test_cli_flags_reach_the_module(deepddf_checkpoint, tmp_path):
@@ -74,20 +70,28 @@ def test_cli_flags_reach_the_module(deepddf_checkpoint, tmp_path):
     ablated = cli._cli_class()(args=[*base, "--config", "configs/ablations/no_decoder.yaml"], run=False).model
     assert full.net.decoder_layers is not None and ablated.net.decoder_layers is None
     assert ablated.config.d_model == 64  # the tiny sizes survive the ablation config
-    flag = cli._cli_class()(args=[*base, "--model.use_decoder", "false"], run=False).model  # the issue's form
-    assert flag.net.decoder_layers is None
+    flag = cli._cli_class()(args=[*base, "--model.use_decoder", "false"], run=False).model  # the alias
+    network_flag = cli._cli_class()(args=[*base, "--model.init_args.network.use_decoder=false"], run=False).model
+    assert parameter_names(flag) == parameter_names(network_flag) == parameter_names(ablated)
+    assert not any("decoder" in name for name in parameter_names(flag))
+    assert any("decoder" in name for name in parameter_names(full))
     baseline = cli._cli_class()(args=[*base, "--model.init_args.mode=baseline_ma"], run=False).model
     assert type(baseline.net).__name__ == "BaselineMA"
+    with pytest.raises(SystemExit):  # a conflicting pair of spellings is refused
+        cli._cli_class()(args=[*base, "--model.use_decoder=false", "--model.init_args.network.use_decoder", "true"],
+                         run=False)
+    with pytest.raises(SystemExit):  # the switches no longer exist beside the network config
+        cli._cli_class()(args=[*base, "--model.init_args.use_decoder_typo=false"], run=False)
 
 
-def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpoint, tmp_path):
+def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpoint, tmp_path, fast, small_data):
     seed_everything(0)
     checkpoints = tmp_path / "checkpoints"
-    module = TransPoserModule(deepddf_checkpoint, **{**FAST, "warmup_epochs": 2})
+    module = TransPoserModule(deepddf_checkpoint, **{**fast, "warmup_epochs": 2})
     first = trainer(tmp_path, 1, callbacks=[ModelCheckpoint(dirpath=checkpoints, save_last=True)])
     first.fit(module, datamodule=small_data())
     assert module.iterations_now() == 2  # still in the warm-up after epoch 0
-    resumed = TransPoserModule(deepddf_checkpoint, **{**FAST, "warmup_epochs": 2})
+    resumed = TransPoserModule(deepddf_checkpoint, **{**fast, "warmup_epochs": 2})
     seen = []
     original = resumed.run
 
@@ -138,11 +142,11 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     assert latent_mse[0] == pytest.approx(float(expected), rel=1e-4)
 
 
-def test_training_step_updates_the_network_once_per_iteration(deepddf_checkpoint):
+def test_training_step_updates_the_network_once_per_iteration(deepddf_checkpoint, fast, small_data):
     seed_everything(1)
     data = small_data()
     data.setup("fit")
-    module = TransPoserModule(deepddf_checkpoint, **FAST)
+    module = TransPoserModule(deepddf_checkpoint, **fast)
     batch = next(iter(data.train_dataloader()))
     steps = []
     optimizer = torch.optim.Adam(module.net.parameters(), lr=1e-3)
@@ -157,13 +161,13 @@ def test_training_step_updates_the_network_once_per_iteration(deepddf_checkpoint
 
 
 @pytest.mark.parametrize("mode", ["transposer", "baseline_ma"])
-def test_the_latent_update_fits_a_fixed_batch(deepddf_checkpoint, mode):
+def test_the_latent_update_fits_a_fixed_batch(deepddf_checkpoint, mode, fast, small_data):
     """Gradients reach Δz through the whole network: on inputs that repeat, the latent error falls 100×
     (benchmarks/latent_learning.py asks whether it is learned from fresh trajectories)."""
     seed_everything(3)
     data = small_data()
     data.setup("fit")
-    module = TransPoserModule(deepddf_checkpoint, **{**FAST, "network": replace(TINY_TRANSPOSER, dropout=0.0)},
+    module = TransPoserModule(deepddf_checkpoint, **{**fast, "network": replace(TINY_TRANSPOSER, dropout=0.0)},
                               mode=mode)
     batch = default_collate([data.train_set[i] for i in range(4)])
     target = module.target(batch)["latent"]
@@ -171,7 +175,7 @@ def test_the_latent_update_fits_a_fixed_batch(deepddf_checkpoint, mode):
                                module.gt_latents.mean(0).expand(4, -1))
     active = torch.zeros(4, 3, dtype=torch.bool)
     active[:, 0] = True
-    inputs = prepare_step(module.deepddf, start, module.views(batch), active, FAST["crop_size"])
+    inputs = prepare_step(module.deepddf, start, module.views(batch), active, fast["crop_size"])
     optimizer = torch.optim.Adam(module.net.parameters(), lr=1e-3)
     errors = []
     for _ in range(80):
@@ -184,13 +188,13 @@ def test_the_latent_update_fits_a_fixed_batch(deepddf_checkpoint, mode):
     assert min(errors[-10:]) < errors[0] / 100
 
 
-def test_training_on_synthetic_shapes_uses_their_views_and_latents(deepddf_checkpoint, monkeypatch):
+def test_training_on_synthetic_shapes_uses_their_views_and_latents(deepddf_checkpoint, monkeypatch, fast, small_data):
     """The views and target latents that synthetic_shape_views returns are the ones the loop and the loss
-    see (its own behaviour: tests/lightning_modules/test_synthetic_shapes.py)."""
+    see (its own behaviour: tests/estimation/test_synthetic_shapes.py)."""
     seed_everything(2)
     data = small_data()
     data.setup("fit")
-    module = TransPoserModule(deepddf_checkpoint, **FAST, synthetic_shape_fraction=0.5)
+    module = TransPoserModule(deepddf_checkpoint, **fast, synthetic_shape_fraction=0.5)
     batch = next(iter(data.train_dataloader()))
     calls, seen_views, seen_latents, logged = [], [], [], {}
 
@@ -219,14 +223,14 @@ def test_training_on_synthetic_shapes_uses_their_views_and_latents(deepddf_check
     for latent in seen_latents:
         torch.testing.assert_close(latent, module.gt_latents[batch["latent_index"]] + 1.0)
     with pytest.raises(ValueError, match="synthetic_shape_fraction"):
-        TransPoserModule(deepddf_checkpoint, **FAST, synthetic_shape_fraction=1.5)
+        TransPoserModule(deepddf_checkpoint, **fast, synthetic_shape_fraction=1.5)
 
 
-def test_synthetic_shapes_mix_only_transposer_training_latents(deepddf_checkpoint):
+def test_synthetic_shapes_mix_only_transposer_training_latents(deepddf_checkpoint, fast, small_data):
     data = small_data()
     data.setup("fit")
-    module = TransPoserModule(deepddf_checkpoint, **FAST, synthetic_shape_fraction=0.5)
-    torch.testing.assert_close(module.mixing_latents(), module.gt_latents)  # no datamodule: every row
+    module = TransPoserModule(deepddf_checkpoint, **fast, synthetic_shape_fraction=0.5)
+    torch.testing.assert_close(module.mixing_latents(), module.gt_latents)  # not set up: every row
     module.trainer = SimpleNamespace(datamodule=data)  # what setup reads of the trainer
     module.setup("fit")
     train_rows = {int(data.train_set[i]["latent_index"]) for i in range(len(data.train_set))}
@@ -257,6 +261,27 @@ def test_ablation_sweep_writes_the_table_of_its_runs(deepddf_checkpoint, tmp_pat
     assert "configs/ablations/no_decoder.yaml" in rows[1][4]
     assert "use_decoder: false" in (tmp_path / "no_decoder" / "config.yaml").read_text()
     assert "use_decoder: true" in (tmp_path / "transposer" / "config.yaml").read_text()
+
+
+def test_ablations_are_the_yaml_files_named_by_their_first_line(tmp_path):
+    names = cli.ablation_names()
+    assert set(names) == {"transposer"} | {path.stem for path in (cli.CONFIG_DIR / "ablations").glob("*.yaml")}
+    assert names["no_decoder"] == "w/o Dec." and names["baseline_ma"] == "Baseline based on Ma et al."
+    assert cli.ABLATIONS[0] == "transposer"
+    (tmp_path / "unnamed.yaml").write_text("model:\n  init_args:\n    mode: baseline_ma\n")
+    with pytest.raises(ValueError, match="unnamed.yaml: the first line"):
+        cli.ablation_names(tmp_path)
+
+
+def test_alias_resolution_of_the_ablation_switches():
+    assert cli.resolve_aliases(["fit", "--model.use_nocs", "false", "--model.init_args.use_camera_pe=False"]) == [
+        "fit", "--model.init_args.network.use_nocs=false", "--model.init_args.network.use_camera_pe=False"]
+    assert cli.resolve_aliases(["--model.use_decoder=false", "--model.init_args.network.use_decoder", "FALSE"]) == [
+        "--model.init_args.network.use_decoder=false", "--model.init_args.network.use_decoder=FALSE"]
+    with pytest.raises(ValueError, match="conflicting values for --model.init_args.network.use_decoder"):
+        cli.resolve_aliases(["--model.use_decoder=false", "--model.init_args.use_decoder=true"])
+    with pytest.raises(ValueError, match="needs a value"):
+        cli.resolve_aliases(["--model.use_decoder"])
 
 
 def test_config_checkpoints_every_epoch_for_resuming(deepddf_checkpoint, tmp_path):
@@ -311,8 +336,35 @@ def test_predict_writes_every_trajectorys_estimates(deepddf_checkpoint, tmp_path
         torch.testing.assert_close(torch.tensor(first["scale"]), initial.s[0])
 
 
-def test_a_deepddf_of_other_instances_is_refused_with_both_counts(deepddf_checkpoint, tmp_path):
-    module = TransPoserModule(deepddf_checkpoint, **FAST)
+def test_a_deepddf_of_other_instances_is_refused_with_both_counts(deepddf_checkpoint, tmp_path, fast):
+    module = TransPoserModule(deepddf_checkpoint, **fast)
     other = TrajectoryDataModule(num_procedural=30, image_size=32, views_per_trajectory=3, batch_size=2)
     with pytest.raises(ValueError, match=rf"holds {len(module.gt_latents)} latents.*has {other.num_latents} DeepDDF"):
         trainer(tmp_path, 1).fit(module, other)
+
+
+def test_a_checkpoint_tests_and_predicts_without_its_deepddf_file(deepddf_checkpoint, tmp_path, small_data, fast):
+    """The frozen DeepDDF and its latents travel in the TransPoser checkpoint: once fit has started, the
+    DeepDDF run folder may go (the config still names the missing file)."""
+    import shutil
+
+    copy = tmp_path / "deepddf_run" / "last.ckpt"
+    copy.parent.mkdir()
+    shutil.copy(deepddf_checkpoint, copy)
+    original = TransPoserModule(copy, **fast)
+    run = tmp_path / "run"
+    args = ["--config", "configs/transposer_tiny.yaml", f"--model.init_args.deepddf_checkpoint={copy}",
+            f"--trainer.default_root_dir={run}", "--trainer.max_epochs=1", "--trainer.limit_val_batches=0", *SMALL_RUN]
+    cli.main(["fit", *args])
+    shutil.rmtree(copy.parent)
+    last = run / "checkpoints" / "last.ckpt"
+    loaded = TransPoserModule.load_from_checkpoint(last)
+    for name, value in original.deepddf.state_dict().items():
+        torch.testing.assert_close(loaded.deepddf.state_dict()[name], value)
+    torch.testing.assert_close(loaded.gt_latents, original.gt_latents)
+    cli.main(["test", *args, f"--ckpt_path={last}"])
+    assert json.loads((run / "summary" / "test_errors.json").read_text())["per_iteration"]["T"]
+    cli.main(["predict", *args, f"--ckpt_path={last}"])
+    assert (run / "predictions" / "estimates_rank0.jsonl").read_text().strip()
+    with pytest.raises(FileNotFoundError, match="deepddf_checkpoint .*no such file"):  # a new fit needs it
+        TransPoserModule(copy, **fast)

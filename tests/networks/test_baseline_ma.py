@@ -7,8 +7,9 @@ from torch import nn
 
 from geometry.rotations import random_rotations
 from networks.baseline_ma import PAPER_BASELINE_MA, TINY_BASELINE_MA, BaselineMA, BaselineMAConfig
+from networks.estimate import Estimate, apply_update
 from networks.resnet import ResNet18
-from networks.transposer import Estimate, TransPoser, apply_update
+from networks.transposer import TransPoser
 
 SMALL = BaselineMAConfig(latent_dim=8, backbone_width=4, head_hidden=16)
 SIZE = 32
@@ -40,7 +41,7 @@ def test_structure_is_backbone_plus_heads_only():
     feature = 3 * 512
     linear = lambda i, o: i * o + o  # noqa: E731
     heads = sum(linear(feature + n, 256) + linear(256, n) for n in (3, 3, 3, 3, 256))
-    assert count(model.heads) == heads
+    assert count(model.update_heads) == heads
     assert count(model) == count(ResNet18(4, 64)) + heads
     assert not any(isinstance(m, (nn.MultiheadAttention, nn.LayerNorm)) for m in model.modules())
     assert not any(word in name for name, _ in model.named_parameters()

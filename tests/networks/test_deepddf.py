@@ -7,7 +7,8 @@ import torch
 from geometry.cameras import intrinsics_from_fov, look_at, pixel_rays
 from geometry.sphere import ray_sphere_intersection
 from geometry.transforms import sim3_matrix
-from networks.deepddf import DeepDDF, DeepDDFConfig
+from networks.deepddf import DeepDDF
+from networks.deepddf_config import DeepDDFConfig
 from networks.deepddf_rendering import (
     NORMAL_OFFSET_RADIANS,
     neighbour_directions,

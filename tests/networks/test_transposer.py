@@ -8,24 +8,18 @@ import pytest
 import torch
 from torch import nn
 
+from geometry.crops import mask_box
 from geometry.rotations import random_rotations
 from geometry.transforms import invert_affine, sim3_matrix, transform_points
+from geometry.view_condition import view_condition
+from networks.estimate import Estimate, Update, apply_update
 from networks.resnet import ResNet18
-from networks.transposer import (
-    PAPER_TRANSPOSER,
-    TINY_TRANSPOSER,
-    Estimate,
-    TransPoser,
-    TransPoserConfig,
-    Update,
-    apply_update,
-    mask_box,
-    view_attention,
-    view_condition,
-)
+from networks.transposer import TransPoser, view_attention
+from networks.transposer_config import PAPER_TRANSPOSER, TINY_TRANSPOSER, TransPoserConfig
+from networks.transposer_layers import tfixup_scales
 
 # small enough for the CPU, dropout off so train-mode outputs are deterministic
-SMALL = TransPoserConfig(latent_dim=8, d_model=32, d_ff=64, heads=4, encoder_layers=2, decoder_layers=2,
+SMALL = TransPoserConfig(latent_dim=8, d_model=32, d_ff=64, attention_heads=4, encoder_layers=2, decoder_layers=2,
                          backbone_width=4, head_hidden=16, dropout=0.0)
 SIZE = 32  # image side: the ResNet's last stage is 1x1
 
@@ -61,7 +55,7 @@ def model_of(config=SMALL, seed=0):
     torch.manual_seed(seed)
     model = TransPoser(config)
     with torch.no_grad():
-        for head in model.heads.heads.values():
+        for head in model.update_heads.mlps.values():
             torch.nn.init.normal_(head[-1].weight, std=0.1)
     return model
 
@@ -92,7 +86,7 @@ def take(inputs, rows, views):
 
 def test_paper_defaults_and_sizes():
     c = PAPER_TRANSPOSER
-    assert (c.latent_dim, c.d_model, c.d_ff, c.heads, c.dropout) == (256, 256, 1024, 8, 0.1)
+    assert (c.latent_dim, c.d_model, c.d_ff, c.attention_heads, c.dropout) == (256, 256, 1024, 8, 0.1)
     assert (c.encoder_layers, c.decoder_layers, c.backbone_width, c.head_hidden) == (3, 3, 64, 256)
     assert c.use_decoder and c.use_nocs and c.use_camera_pe and c.use_current_view_token
     model = TransPoser(c)
@@ -107,11 +101,12 @@ def test_paper_defaults_and_sizes():
     for projection in (model.encoder_token_proj, model.decoder_token_proj, model.current_view_proj):
         assert count(projection) == feature * d + d
     assert model.camera_pe.weight.shape == (d, 7) and model.camera_pe.bias is None  # W_PE (7 x 256), transposed
-    head_inputs = {name: head[0].in_features for name, head in model.heads.heads.items()}
+    head_inputs = {name: head[0].in_features for name, head in model.update_heads.mlps.items()}
     assert head_inputs == {"p": d + 3, "d_g": d + 3, "d_r": d + 3, "s": d + 3, "z": d + 256}
-    head_outputs = {name: head[-1].out_features for name, head in model.heads.heads.items()}
+    head_outputs = {name: head[-1].out_features for name, head in model.update_heads.mlps.items()}
     assert head_outputs == {"p": 3, "d_g": 3, "d_r": 3, "s": 3, "z": 256}
-    assert all(head[0].out_features == 256 and isinstance(head[1], nn.LeakyReLU) for head in model.heads.heads.values())
+    mlps = model.update_heads.mlps.values()
+    assert all(head[0].out_features == 256 and isinstance(head[1], nn.LeakyReLU) for head in mlps)
     assert not any(isinstance(m, nn.LayerNorm) for m in model.modules())
     assert not any(isinstance(m, (nn.LayerNorm, nn.GroupNorm, nn.InstanceNorm1d)) for m in TransPoser(SMALL).modules())
     assert TINY_TRANSPOSER.latent_dim == 64  # TINY_DEEPDDF's latent size
@@ -151,7 +146,7 @@ def test_config_round_trips_through_a_weights_only_checkpoint():
 
 def test_invalid_configs_are_rejected():
     with pytest.raises(ValueError, match="divisible"):
-        TransPoserConfig(d_model=30, heads=4)
+        TransPoserConfig(d_model=30, attention_heads=4)
     with pytest.raises(ValueError):
         TransPoserConfig(decoder_layers=0)
     TransPoserConfig(decoder_layers=0, use_decoder=False)  # no decoder: fine
@@ -180,7 +175,7 @@ def check_normal(weight, std, rel):
 def test_tfixup_scales_follow_the_formulas(layers):
     n, m = layers
     d, ff = 256, 1024
-    config = TransPoserConfig(latent_dim=16, d_model=d, d_ff=ff, heads=8, encoder_layers=n, decoder_layers=m,
+    config = TransPoserConfig(latent_dim=16, d_model=d, d_ff=ff, attention_heads=8, encoder_layers=n, decoder_layers=m,
                               backbone_width=4, head_hidden=16)
     torch.manual_seed(0)
     model = TransPoser(config)
@@ -214,9 +209,9 @@ def test_tfixup_scales_follow_the_formulas(layers):
         assert (projection.bias == 0).all()
     # the backbone keeps ResNet's init, the heads theirs (Delta s = Softplus(log(e - 1)) = 1 for zero input)
     assert all((bn.weight == 1).all() for bn in model.modules() if isinstance(bn, nn.BatchNorm2d))
-    s_bias = model.heads.heads["s"][-1].bias
+    s_bias = model.update_heads.mlps["s"][-1].bias
     torch.testing.assert_close(nn.functional.softplus(s_bias), torch.ones(3))
-    assert tuple(round(x, 12) for x in model.tfixup_scales()) == (round(encoder_factor, 12), round(decoder_factor, 12))
+    assert tuple(round(x, 12) for x in tfixup_scales(n, m)) == (round(encoder_factor, 12), round(decoder_factor, 12))
 
 
 # ------------------------------------------------------------------------------------------ update rules
@@ -326,7 +321,8 @@ def test_shapes_for_one_to_five_views_and_fast_backward():
                                           previous, previous_mask)
         assert [t.shape for t in update.as_tuple()] == [(2, 3)] * 4 + [(2, z)]
         assert (update.s > 0).all()
-        assert tokens.shape == (2, views, 3 * 8 * TINY_TRANSPOSER.backbone_width + 7) == (2, views, model.token_dim)
+        width = 3 * 8 * TINY_TRANSPOSER.backbone_width + 7
+        assert tokens.shape == (2, views, width) == (2, views, model.query_input_dim)
         queries = views if previous is None else previous.shape[1] + 1  # + the current-view token
         assert attention.shape == (2, queries, views)
         new = apply_update(estimate, update)
@@ -344,7 +340,7 @@ def test_attention_rows_are_distributions_over_valid_views():
     model = model_of().eval()
     observed, predicted, difference, condition = make_inputs(2, 4)
     mask = torch.tensor([[True, True, True, False], [True, True, True, True]])
-    previous = torch.randn(2, 3, model.token_dim)
+    previous = torch.randn(2, 3, model.query_input_dim)
     previous_mask = torch.tensor([[True, True, False], [True, True, True]])
     with torch.no_grad():
         _, _, attention = model(observed, predicted, difference, condition, mask, make_estimate(2),
@@ -363,7 +359,7 @@ def test_current_view_token_is_the_newest_view_projection():
     model = model_of().eval()
     observed, predicted, difference, condition = make_inputs(2, 3)
     mask = torch.tensor([[True, True, False], [True, True, True]])
-    previous = torch.randn(2, 2, model.token_dim)
+    previous = torch.randn(2, 2, model.query_input_dim)
     previous_mask = torch.tensor([[True, False], [True, True]])  # sample 0: 2 > 1 views; sample 1: 3 > 2
     with torch.no_grad():
         features = model.features(observed, predicted, difference, mask)
@@ -420,7 +416,7 @@ def test_padded_views_do_not_change_the_output(train):
     model = model_of().train(train)
     observed, predicted, difference, condition = make_inputs(2, 5)
     estimate = make_estimate(2)
-    previous = torch.randn(2, 5, model.token_dim)
+    previous = torch.randn(2, 5, model.query_input_dim)
     mask = torch.tensor([[True, True, True, False, False], [True] * 5])
     previous_mask = torch.tensor([[True, True, False, False, False], [True] * 5])  # sample 0 just added a view
     for tensor in (observed, predicted, difference, condition):
@@ -435,8 +431,8 @@ def test_padded_views_do_not_change_the_output(train):
     padded = run([0], slice(None), slice(None))  # batch of one, padded
     alone = run([0], slice(0, 3), slice(0, 2))  # the same sample, unpadded
     assert_updates_close(padded.update, alone.update, atol=1e-5, rtol=1e-5)
-    torch.testing.assert_close(padded.tokens[:, :3], alone.tokens, atol=1e-5, rtol=1e-5)
-    assert torch.isfinite(padded.tokens).all() and (padded.tokens[:, 3:] == 0).all()
+    torch.testing.assert_close(padded.query_inputs[:, :3], alone.query_inputs, atol=1e-5, rtol=1e-5)
+    assert torch.isfinite(padded.query_inputs).all() and (padded.query_inputs[:, 3:] == 0).all()
     # attention: queries (2 previous, 3 padded, 1 current) vs (2 previous, 1 current)
     torch.testing.assert_close(padded.attention[:, [0, 1, 5]][..., :3], alone.attention, atol=1e-5, rtol=1e-5)
     if not train:  # in eval mode BatchNorm does not mix the samples: batch the padded one with another
@@ -455,7 +451,7 @@ def test_encoder_only_variant_is_invariant_to_the_order_of_views():
     with torch.no_grad():
         update, tokens, attention = model(*inputs, mask, estimate)
         permuted = model(*(x[:, order] for x in inputs), mask, estimate)
-    assert tokens is None and permuted.tokens is None
+    assert tokens is None and permuted.query_inputs is None
     assert_updates_close(update, permuted.update, atol=1e-5, rtol=1e-5)
     assert attention.shape == (2, 4, 4)  # the last encoder self-attention
     torch.testing.assert_close(permuted.attention, attention[:, order][:, :, order], atol=1e-6, rtol=1e-5)
@@ -474,7 +470,7 @@ def test_full_model_first_step_is_invariant_to_the_order_of_views():
         update, tokens, _ = model(*inputs, mask, make_estimate(1))
         permuted = model(*(x[:, order] for x in inputs), mask, make_estimate(1))
     assert_updates_close(update, permuted.update, atol=1e-5, rtol=1e-5)
-    torch.testing.assert_close(permuted.tokens, tokens[:, order], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(permuted.query_inputs, tokens[:, order], atol=1e-5, rtol=1e-5)
 
 
 def test_viewing_condition_and_previous_tokens_matter_only_when_built():
@@ -484,7 +480,7 @@ def test_viewing_condition_and_previous_tokens_matter_only_when_built():
     changed = inputs[:3] + [inputs[3] + 1.0]
     with torch.no_grad():
         full = model_of().eval()
-        previous = torch.randn(1, 2, full.token_dim)
+        previous = torch.randn(1, 2, full.query_input_dim)
         assert not torch.allclose(full(*inputs, mask, estimate).update.p, full(*changed, mask, estimate).update.p)
         a = full(*inputs, mask, estimate, previous).update.p
         assert not torch.allclose(a, full(*inputs, mask, estimate, previous + 1.0).update.p)  # momentum input
@@ -527,19 +523,19 @@ def test_bad_input_gets_a_clear_error():
         model(observed, predicted, difference, condition, mask.float(), estimate)
     with pytest.raises(ValueError, match="latent_dim"):
         model(observed, predicted, difference, condition, mask, make_estimate(2, latent_dim=5))
-    with pytest.raises(ValueError, match="previous_tokens"):
+    with pytest.raises(ValueError, match="previous_query_inputs"):
         model(observed, predicted, difference, condition, mask, estimate, torch.randn(2, 2, 7))
-    broken_tokens = torch.zeros(2, 2, model.token_dim)
+    broken_tokens = torch.zeros(2, 2, model.query_input_dim)
     broken_tokens[0, 1, 5] = float("nan")
-    with pytest.raises(ValueError, match="previous_tokens contain NaN"):
+    with pytest.raises(ValueError, match="previous_query_inputs contain NaN"):
         model(observed, predicted, difference, condition, mask, estimate, broken_tokens)
     no_token = model_of(replace(SMALL, use_current_view_token=False)).eval()
     with pytest.raises(ValueError, match="no valid previous token"):
-        no_token(observed, predicted, difference, condition, mask, estimate, torch.randn(2, 2, model.token_dim),
+        no_token(observed, predicted, difference, condition, mask, estimate, torch.randn(2, 2, model.query_input_dim),
                  torch.tensor([[True, True], [False, False]]))
 
 
 def test_forward_signature_is_documented_order():
     parameters = list(inspect.signature(TransPoser.forward).parameters)
     assert parameters == ["self", "observed", "predicted", "difference", "view_condition", "view_mask", "estimate",
-                          "previous_tokens", "previous_mask"]
+                          "previous_query_inputs", "previous_mask"]

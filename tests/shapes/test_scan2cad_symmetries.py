@@ -1,4 +1,4 @@
-"""Scan2CAD symmetry labels from a hand-made ``full_annotations.json`` in the real layout (FORMATS.md)."""
+"""Scan2CAD symmetry labels from a hand-made ``full_annotations.json`` in the real layout (docs/data_formats.md)."""
 
 import json
 

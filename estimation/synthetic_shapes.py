@@ -21,9 +21,9 @@ from dataclasses import replace
 
 import torch
 
-from lightning_modules.estimation_loop import Views, render_views
+from estimation.loop import Views, render_views
 from networks.deepddf import DeepDDF
-from networks.transposer import Estimate
+from networks.estimate import Estimate
 
 
 def mix_latents(latent: torch.Tensor, table: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:

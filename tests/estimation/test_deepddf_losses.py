@@ -3,8 +3,8 @@ import math
 import pytest
 import torch
 
+from estimation.deepddf_losses import SampledRays, deepddf_loss, inverse_ray_distance, sample_view_rays
 from geometry.cameras import intrinsics_from_fov
-from lightning_modules.deepddf_losses import SampledRays, deepddf_loss, inverse_ray_distance, sample_view_rays
 
 
 def plane_view(size=20, depth=2.0):

@@ -18,9 +18,9 @@ import numpy as np
 import torch
 import trimesh
 
+from estimation.deepddf_losses import inverse_ray_distance
 from geometry.cameras import intrinsics_from_fov, look_at, pixel_rays
 from geometry.transforms import transform_points
-from lightning_modules.deepddf_losses import inverse_ray_distance
 from networks.deepddf import DeepDDF
 from networks.deepddf_rendering import query_camera_rays, render_depth
 

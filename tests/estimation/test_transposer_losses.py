@@ -5,8 +5,8 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from estimation.transposer_losses import LossWeights, transposer_loss
 from geometry.rotations import SYMMETRY_LABELS
-from lightning_modules.transposer_losses import LossWeights, transposer_loss
 
 
 def targets(labels, seed=0):

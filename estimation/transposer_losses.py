@@ -4,7 +4,7 @@
         + λ_z MSE(z, z_gt)
 
 with λ_p = 10 and the others 1 (λ_r = 0.1 for tables). For objects with a Scan2CAD symmetry about their
-up axis the red axis is ambiguous (FS-Net-style handling, DESIGN.md):
+up axis the red axis is ambiguous (FS-Net-style handling, as in the authors' public code; docs/paper_map.md):
 
 - ``__SYM_ROTATE_UP_2/4``: the red-axis term is the minimum over the ground truth turned by the symmetry
   rotations ``R_gt · R_y(2πk/m)``; for a quarter turn (k odd, m = 4) the object's x and z scales swap, so

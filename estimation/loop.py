@@ -5,10 +5,15 @@ At iteration t the first ``min(1 + t // views_every, K)`` views are used (a view
 iterations: 10 iterations, 5 views in the paper). Each view's observed depth and DeepDDF's depth at the
 current estimate become surface maps in the estimated object frame (divided by the estimated scale), their
 difference carries the XOR of the two masks; all three are cropped to the observed object's 2-D box and
-resampled to ``crop_size``² (DESIGN.md, "TransPoser inputs"), and the 7-D viewing condition records the
+resampled to ``crop_size``² (:mod:`geometry.crops`), and the 7-D viewing condition records the
 crop. The network returns an update; the new estimate is handed to ``on_iteration`` (training computes its
-loss and steps the optimiser there) and continues detached, with this step's decoder tokens as the next
+loss and steps the optimiser there) and continues detached, with this step's decoder-query inputs as the next
 step's queries (the learned momentum).
+
+Sections: the optional ``sections`` argument of :func:`estimate_shape_and_pose` (and of :func:`prepare_step`
+and :func:`render_views`) is a context-manager factory, called with a name from :data:`SECTIONS` and
+entered around that part of each iteration, e.g. ``torch.profiler.record_function`` (named ranges in a
+profile) or a timer (``benchmarks.transposer_speed``). Without it the loop enters nothing.
 
 Shapes: B trajectories, K views, H W pixels, h = w = crop_size, Z latent size. Frames: world = the first
 camera of each trajectory; ``cam_to_world`` (B, K, 4, 4) OpenCV.
@@ -17,22 +22,37 @@ camera of each trajectory; ``cam_to_world`` (B, K, 4, 4) OpenCV.
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, replace
 
 import torch
-from kornia.geometry.transform import crop_and_resize
 
+from geometry.crops import crop_to_boxes, mask_box
 from geometry.surface_maps import surface_map, surface_map_difference
 from geometry.transforms import invert_affine, sim3_matrix
+from geometry.view_condition import view_condition
 from networks.deepddf import DeepDDF
 from networks.deepddf_rendering import DepthImage, render_depth
-from networks.transposer import Estimate, apply_update, mask_box, view_condition
+from networks.estimate import Estimate, apply_update
 
 SCALE_LIMITS = (0.05, 20.0)
 """Guard on the estimated scale (canonical units per world unit): an untrained or diverging network can
 drive ``s ← s ⊙ Δs`` towards 0 or ∞ within a few iterations, where surface maps (divided by ``s``) and the
 rendering overflow. True scales are ~1 (synthetic data: 0.8–1.2), so the limits never bind on sane
 estimates."""
+
+SECTIONS = ("rendering", "network")
+"""The names a ``sections`` factory is called with, each entered once per iteration: ``"rendering"`` around
+DeepDDF's rendering of the active views (the :func:`~networks.deepddf_rendering.render_depth` call in
+:func:`render_views`, made by :func:`prepare_step`), ``"network"`` around the network's forward call."""
+
+Sections = Callable[[str], AbstractContextManager]
+"""A ``sections`` factory: ``name`` (one of :data:`SECTIONS`) → a context manager entered around that part."""
+
+
+def no_sections(name: str) -> AbstractContextManager:
+    """The default ``sections``: enters nothing."""
+    return nullcontext()
 
 
 def guarded(estimate: Estimate, iteration: int) -> Estimate:
@@ -76,39 +96,33 @@ def object_to_world(estimate: Estimate) -> torch.Tensor:
     return sim3_matrix(estimate.rotation(), estimate.s, estimate.p)
 
 
-def _crop(images: torch.Tensor, boxes: torch.Tensor, size: int) -> torch.Tensor:
-    """(N, C, H, W) images cropped to (N, 4) ``(u0, v0, u1, v1)`` boxes and resampled to (N, C, size, size)."""
-    u0, v0, u1, v1 = boxes.unbind(-1)
-    corners = torch.stack([torch.stack([u0, v0], -1), torch.stack([u1, v0], -1),
-                           torch.stack([u1, v1], -1), torch.stack([u0, v1], -1)], dim=1)
-    return crop_and_resize(images, corners, (size, size), mode="bilinear", align_corners=True)
-
-
-def render_views(deepddf: DeepDDF, estimate: Estimate, views: Views,
-                 selected: torch.Tensor) -> tuple[DepthImage, torch.Tensor]:
+def render_views(deepddf: DeepDDF, estimate: Estimate, views: Views, selected: torch.Tensor,
+                 sections: Sections = no_sections) -> tuple[DepthImage, torch.Tensor]:
     """DeepDDF's depth at the estimate for the (B, K) ``selected`` views, flattened in (b, k) order:
     a :class:`DepthImage` of N = ``selected.sum()`` (N, H, W) images and their (N, 4, 4) camera → object
-    transforms (no gradient: DeepDDF is frozen and the renderer is not differentiated through)."""
+    transforms (no gradient: DeepDDF is frozen and the renderer is not differentiated through). The
+    :func:`render_depth` call runs inside ``sections("rendering")``."""
     batch, count, height, width = views.depth.shape
     flat = selected.reshape(-1)
     cam_to_obj = (invert_affine(object_to_world(estimate))[:, None] @ views.cam_to_world).reshape(-1, 4, 4)[flat]
     per_view = torch.arange(batch, device=selected.device).repeat_interleave(count)[flat]
-    with torch.no_grad():
+    with torch.no_grad(), sections("rendering"):
         rendered = render_depth(deepddf, estimate.z[per_view], views.intrinsics.reshape(-1, 3, 3)[flat], cam_to_obj,
                                 height, width)
     return rendered, cam_to_obj
 
 
 def prepare_step(deepddf: DeepDDF, estimate: Estimate, views: Views, active: torch.Tensor, crop_size: int,
-                 use_nocs: bool = True) -> StepInputs:
+                 use_nocs: bool = True, sections: Sections = no_sections) -> StepInputs:
     """Render DeepDDF at the estimate for the active views and build the network inputs.
 
     Inactive views get zero images (the network masks them out). With ``use_nocs=False`` (the "w/o NOCS"
-    ablation) the images are z-depth + mask instead of surface map + mask (C = 2).
+    ablation) the images are z-depth + mask instead of surface map + mask (C = 2). ``sections``: see
+    :func:`render_views`.
     """
     batch, count, height, width = views.depth.shape
     flat_active = active.reshape(-1)
-    rendered, cam_to_obj = render_views(deepddf, estimate, views, active)
+    rendered, cam_to_obj = render_views(deepddf, estimate, views, active, sections)
     intrinsics = views.intrinsics.reshape(-1, 3, 3)[flat_active]
     per_view = torch.arange(batch, device=active.device).repeat_interleave(count)[flat_active]
     observed_depth = views.depth.reshape(-1, height, width)[flat_active]
@@ -128,7 +142,7 @@ def prepare_step(deepddf: DeepDDF, estimate: Estimate, views: Views, active: tor
     images = []
     for values, valid in channels_last:
         image = torch.cat([values, valid[..., None].to(values.dtype)], dim=-1).permute(0, 3, 1, 2)
-        cropped = _crop(image, boxes, crop_size)
+        cropped = crop_to_boxes(image, boxes, crop_size)
         full = cropped.new_zeros(batch * count, *cropped.shape[1:])
         full[flat_active] = cropped
         images.append(full.reshape(batch, count, *cropped.shape[1:]))
@@ -149,7 +163,8 @@ class EstimationResult:
 
 def estimate_shape_and_pose(network: torch.nn.Module, deepddf: DeepDDF, views: Views, initial: Estimate,
                             iterations: int = 10, views_every: int = 2, crop_size: int = 128,
-                            on_iteration: Callable[[int, Estimate], None] | None = None) -> EstimationResult:
+                            on_iteration: Callable[[int, Estimate], None] | None = None,
+                            sections: Sections = no_sections) -> EstimationResult:
     """Run TransPoser (or the baseline) for ``iterations`` steps from ``initial``.
 
     Args:
@@ -159,22 +174,25 @@ def estimate_shape_and_pose(network: torch.nn.Module, deepddf: DeepDDF, views: V
         initial: the (B, ·) starting estimate.
         on_iteration: called with ``(t, estimate_after_step_t)`` before it is detached (training: loss,
             backward, optimiser step).
+        sections: a context-manager factory entered around each iteration's parts, called with the names
+            in :data:`SECTIONS` (module docstring); the default enters nothing.
     """
-    use_nocs = getattr(network.config, "use_nocs", True)
+    use_nocs = network.config.use_nocs
     positions = torch.arange(views.depth.shape[1], device=views.depth.device)
-    estimate, tokens, token_mask = initial.detach(), None, None
+    estimate, query_inputs, query_mask = initial.detach(), None, None
     estimates, attentions, inputs = [estimate], [], None
     for t in range(iterations):
         active = (positions[None, :] < 1 + t // views_every) & views.valid
-        inputs = prepare_step(deepddf, estimate, views, active, crop_size, use_nocs)
-        output = network(inputs.observed, inputs.predicted, inputs.difference, inputs.condition, active, estimate,
-                         previous_tokens=tokens, previous_mask=token_mask)
+        inputs = prepare_step(deepddf, estimate, views, active, crop_size, use_nocs, sections)
+        with sections("network"):
+            output = network(inputs.observed, inputs.predicted, inputs.difference, inputs.condition, active,
+                             estimate, previous_query_inputs=query_inputs, previous_mask=query_mask)
         updated = guarded(apply_update(estimate, output.update), t)
         if on_iteration is not None:
             on_iteration(t, updated)
         estimate = updated.detach()
-        tokens = None if output.tokens is None else output.tokens.detach()
-        token_mask = active
+        query_inputs = None if output.query_inputs is None else output.query_inputs.detach()
+        query_mask = active
         estimates.append(estimate)
         attentions.append(None if output.attention is None else output.attention.detach())
     return EstimationResult(estimates, attentions, inputs)

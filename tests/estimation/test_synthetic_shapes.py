@@ -9,12 +9,13 @@ import torch
 from torch.utils.data import default_collate
 
 from datamodules.trajectories import TrajectoryDataModule
+from estimation.loop import Views
+from estimation.synthetic_shapes import mix_latents, synthetic_shape_views
 from geometry.transforms import invert_affine, sim3_matrix
-from lightning_modules.estimation_loop import Views
-from lightning_modules.synthetic_shapes import mix_latents, synthetic_shape_views
-from networks.deepddf import DeepDDF, DeepDDFConfig
+from networks.deepddf import DeepDDF
+from networks.deepddf_config import DeepDDFConfig
 from networks.deepddf_rendering import render_depth
-from networks.transposer import Estimate
+from networks.estimate import Estimate
 
 CONFIG = DeepDDFConfig(latent_dim=4, decoder_fc_dim=16, num_upsamplings=1, samples_per_ray=4, first_dim=8,
                        hidden_dim=16, num_layers=3, skip_layer=3, use_voxel_grid=False, hit_threshold=0.0)

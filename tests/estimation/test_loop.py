@@ -7,9 +7,9 @@ from scipy.spatial import cKDTree
 from torch.utils.data import default_collate
 
 from datamodules.trajectories import TrajectoryDataModule
+from estimation.loop import SCALE_LIMITS, guarded
 from geometry.surface_maps import surface_map
-from lightning_modules.estimation_loop import SCALE_LIMITS, guarded
-from networks.transposer import Estimate
+from networks.estimate import Estimate
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,75 @@
+"""What the LightningModules need from their DataModules, as typed Protocols.
+
+The modules read nothing else of a datamodule; a datamodule for new data (ShapeNet, Scan2CAD scenes, a
+user's own recordings) implements the matching Protocol and the modules work with it unchanged. The
+modules check the contract in ``setup`` (:func:`check_contract`) and name the missing attribute.
+"""
+
+from __future__ import annotations
+
+import inspect
+from typing import Protocol, runtime_checkable
+
+import trimesh
+
+
+@runtime_checkable
+class ShapeViewsData(Protocol):
+    """DeepDDF's data (:class:`datamodules.deepddf_views.DeepDDFDataModule`).
+
+    Attributes:
+        num_train_instances: the number of training shapes, i.e. latent codes; items' ``instance`` indexes them.
+    """
+
+    @property
+    def num_train_instances(self) -> int: ...
+
+    def test_mesh(self, instance: int) -> trimesh.Trimesh:
+        """The canonical-frame mesh of test item ``instance`` (its ``instance`` field), for the Chamfer distance."""
+
+    def test_key(self, instance: int) -> str:
+        """The instance key of test item ``instance`` (reports name instances by it)."""
+
+
+@runtime_checkable
+class TrajectoryData(Protocol):
+    """TransPoser's data (:class:`datamodules.trajectories.TrajectoryDataModule`).
+
+    Attributes:
+        category: the object category (reports name it).
+        num_latents: rows of the DeepDDF latent table that items' ``latent_index`` points into (-1: none).
+        training_latent_rows: the latent rows of TransPoser's training shapes (synthetic shapes mix only
+            these, so validation shapes never leak into training).
+    """
+
+    @property
+    def category(self) -> str: ...
+
+    @property
+    def num_latents(self) -> int: ...
+
+    @property
+    def training_latent_rows(self) -> list[int]: ...
+
+    def test_mesh(self, instance: int) -> trimesh.Trimesh:
+        """The canonical-frame mesh of test item ``instance`` (its ``instance`` field), for the Chamfer distance."""
+
+
+def check_contract(datamodule, protocol: type, module: str) -> None:
+    """Raise ``TypeError`` naming the missing members when ``datamodule`` does not implement ``protocol``.
+
+    Looks the members up statically (``inspect.getattr_static``): a property is not evaluated, so checking
+    has no side effects (some properties set the datamodule up)."""
+    members = [name for name in vars(protocol) if not name.startswith("_")]
+    missing = members if datamodule is None else [name for name in members if not _has_static(datamodule, name)]
+    if missing:
+        raise TypeError(f"{module} needs a datamodule implementing datamodules.contracts.{protocol.__name__}; "
+                        f"{type(datamodule).__name__} lacks {', '.join(missing)}")
+
+
+def _has_static(obj, name: str) -> bool:
+    try:
+        inspect.getattr_static(obj, name)
+    except AttributeError:
+        return False
+    return True

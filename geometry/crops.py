@@ -1,0 +1,51 @@
+"""2-D boxes of masks and crops to them: TransPoser's inputs are cropped to the observed object's box.
+
+Pixel centres are at integer coordinates (docs/conventions.md): a mask covering columns ``u0 … u1`` spans
+``[u0 − 0.5, u1 + 0.5]``; the full image is ``[-0.5, W − 0.5] × [-0.5, H − 0.5]``.
+"""
+
+from __future__ import annotations
+
+import torch
+from kornia.geometry.transform import crop_and_resize
+
+
+def mask_box(mask: torch.Tensor) -> torch.Tensor:
+    """The tight 2-D box of a mask in the convention :func:`view_condition` expects.
+
+    Pixel centres are at integer coordinates (docs/conventions.md), so a mask covering columns
+    ``u0 … u1`` spans ``[u0 − 0.5, u1 + 0.5]``; the full image is ``[-0.5, W − 0.5] × [-0.5, H − 0.5]``.
+
+    Args:
+        mask: (..., H, W) bool.
+
+    Returns:
+        (..., 4) ``(u_min, v_min, u_max, v_max)`` in pixels.
+
+    Raises:
+        ValueError: if any mask is empty (its box is undefined).
+    """
+    columns, rows = mask.any(dim=-2), mask.any(dim=-1)  # (..., W), (..., H)
+    if not columns.any(dim=-1).all():
+        raise ValueError("mask_box: an empty mask has no bounding box")
+
+    def first_last(occupied: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        size = occupied.shape[-1]
+        first = occupied.to(torch.uint8).argmax(dim=-1)
+        last = size - 1 - occupied.flip(-1).to(torch.uint8).argmax(dim=-1)
+        return first, last
+
+    u0, u1 = first_last(columns)
+    v0, v1 = first_last(rows)
+    box = torch.stack([u0, v0, u1, v1], dim=-1).to(torch.get_default_dtype())
+    return box + box.new_tensor([-0.5, -0.5, 0.5, 0.5])
+
+
+def crop_to_boxes(images: torch.Tensor, boxes: torch.Tensor, size: int) -> torch.Tensor:
+    """(N, C, H, W) images cropped to (N, 4) ``(u_min, v_min, u_max, v_max)`` boxes (:func:`mask_box`'s
+    convention) and resampled bilinearly to (N, C, size, size); the box corners map to the output's corner
+    pixel centres (kornia's ``crop_and_resize`` with ``align_corners=True``)."""
+    u0, v0, u1, v1 = boxes.unbind(-1)
+    corners = torch.stack([torch.stack([u0, v0], -1), torch.stack([u1, v0], -1),
+                           torch.stack([u1, v1], -1), torch.stack([u0, v1], -1)], dim=1)
+    return crop_and_resize(images, corners, (size, size), mode="bilinear", align_corners=True)

@@ -1,0 +1,127 @@
+"""TransPoser's evaluation metrics, per iteration t = 0 … T (0 = the initial estimate), in the paper's units.
+
+T = translation MSE (×10⁻²), R = symmetry-aware Riemannian distance (×10⁻¹ rad), S = squared Chamfer
+distance of the estimated shape to the true mesh in the canonical frame (×10⁻³); the latent error is the
+mean squared error of the estimated latent to the true one (raw units), for items that have one. Every
+table is a :class:`metrics.per_iteration.PerIteration` of the project's metrics, synced across processes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+from torchmetrics import MeanMetric
+
+from geometry.rotations import SYMMETRY_LABELS
+from metrics.per_iteration import PerIteration
+from metrics.rotation import RotationError
+from metrics.translation import TranslationError
+from networks.estimate import Estimate
+from networks.transposer import view_attention
+
+METRIC_SCALES = {"T": 1e-2, "R": 1e-1, "S": 1e-3}
+"""The paper's reporting units: values are divided by these (T ×10⁻², R ×10⁻¹, S ×10⁻³)."""
+
+
+def _pose_updates(errors: nn.ModuleDict, estimates: list[Estimate], batch: dict[str, torch.Tensor]) -> None:
+    labels = [SYMMETRY_LABELS[int(code)] for code in batch["symmetry"]]
+    for t, estimate in enumerate(estimates):
+        errors["T"].update(t, estimate.p, batch["translation"])
+        errors["R"].update(t, estimate.rotation(), batch["rotation"], labels)
+
+
+def _latent_updates(latent_error: PerIteration, estimates: list[Estimate], latent: torch.Tensor,
+                    known: torch.Tensor) -> None:
+    for t, estimate in enumerate(estimates):
+        latent_error.update(t, (estimate.z - latent)[known].pow(2).mean(-1))
+
+
+def curves(errors: nn.ModuleDict) -> dict[str, list[float]]:
+    """``{name: per-iteration values}`` in the paper's units (:data:`METRIC_SCALES`)."""
+    return {name: (metric.compute() / METRIC_SCALES[name]).tolist() for name, metric in errors.items()}
+
+
+class TransPoserEvaluation(nn.Module):
+    """The validation and test metrics of :class:`lightning_modules.transposer_module.TransPoserModule`.
+
+    Args:
+        iterations: T. views_every: a view is added every this many iterations (so at most
+            ``1 + (T − 1) // views_every`` views are used, the attention table's width).
+    """
+
+    def __init__(self, iterations: int, views_every: int):
+        super().__init__()
+        steps = iterations + 1
+        self.max_views = 1 + (iterations - 1) // views_every
+        self.val_errors = nn.ModuleDict({"T": PerIteration(TranslationError, steps),
+                                         "R": PerIteration(RotationError, steps)})
+        self.val_loss = MeanMetric()
+        self.val_latent_error = PerIteration(MeanMetric, steps)
+        self.test_errors = nn.ModuleDict({"T": PerIteration(TranslationError, steps),
+                                          "R": PerIteration(RotationError, steps),
+                                          "S": PerIteration(MeanMetric, steps)})
+        self.test_attention = PerIteration(lambda: PerIteration(MeanMetric, self.max_views), iterations)
+        self.test_shape_floor = MeanMetric()  # S of the true latents, for test items that have one
+        self.test_latent_error = PerIteration(MeanMetric, steps)
+        self.attention_example: tuple[np.ndarray, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------------------------ validation
+
+    def update_validation(self, estimates: list[Estimate], batch: dict[str, torch.Tensor], latent: torch.Tensor,
+                          loss: torch.Tensor) -> None:
+        """One batch: the T + 1 estimates, the batch, the (B, Z) true latents and the summed loss."""
+        self.val_loss.update(loss)
+        _pose_updates(self.val_errors, estimates, batch)
+        _latent_updates(self.val_latent_error, estimates, latent, torch.ones(len(latent), dtype=torch.bool,
+                                                                               device=latent.device))
+
+    def validation_summary(self) -> dict:
+        """``{"loss", "per_iteration": {"T", "R"}, "latent_mse_per_iteration"}``, then reset."""
+        summary = {"loss": float(self.val_loss.compute()), "per_iteration": curves(self.val_errors),
+                   "latent_mse_per_iteration": self.val_latent_error.compute().tolist()}
+        for metric in (self.val_loss, *self.val_errors.values(), self.val_latent_error):
+            metric.reset()
+        return summary
+
+    # ------------------------------------------------------------------------------------ test
+
+    def update_test(self, estimates: list[Estimate], shape_errors: list[torch.Tensor], batch: dict[str, torch.Tensor],
+                    target: dict[str, torch.Tensor], floor: torch.Tensor | None) -> None:
+        """One batch: the T + 1 estimates, their (B,) shape errors (NaN: no surface; dropped), the target and
+        the (B,) S of the true latents (None when no item has one)."""
+        _pose_updates(self.test_errors, estimates, batch)
+        for t, errors in enumerate(shape_errors):
+            self.test_errors["S"].update(t, errors[torch.isfinite(errors)])
+        known = target["has_latent"]
+        if floor is not None:  # the floor of S (DeepDDF's own shape for the true latent) and the latent's error
+            self.test_shape_floor.update(floor[known & torch.isfinite(floor)])
+            _latent_updates(self.test_latent_error, estimates, target["latent"], known)
+
+    def update_attention(self, attention: list[torch.Tensor | None], valid: torch.Tensor, depth: torch.Tensor) -> None:
+        """Accumulate the per-view attention of every iteration (``valid`` (B, K) views); keep the first
+        trajectory (its (B, K, H, W) ``depth``) as the figure's example."""
+        if attention[0] is None:  # the baseline has no attention
+            return
+        per_view = torch.stack([view_attention(a) for a in attention], dim=1)  # (B, T, K)
+        views = min(per_view.shape[2], self.max_views)
+        for t in range(per_view.shape[1]):
+            for k in range(views):
+                self.test_attention.update(t, k, per_view[valid[:, k], t, k])
+        if self.attention_example is None:
+            self.attention_example = (depth[0, :views].float().cpu().numpy(),
+                                      per_view[0, :, :views].float().cpu().numpy())
+
+    def test_summary(self) -> dict:
+        """``{"per_iteration": {"T", "R", "S"}}`` plus, when measured, ``S_true_latent``,
+        ``latent_mse_per_iteration`` and ``attention_per_iteration``; then reset."""
+        summary = {"per_iteration": curves(self.test_errors)}
+        if self.test_shape_floor.update_called:
+            summary["S_true_latent"] = float(self.test_shape_floor.compute()) / METRIC_SCALES["S"]
+            summary["latent_mse_per_iteration"] = self.test_latent_error.compute().tolist()
+        if self.attention_example is not None:
+            views = self.attention_example[0].shape[0]
+            summary["attention_per_iteration"] = self.test_attention.compute()[:, :views].tolist()
+        for metric in (*self.test_errors.values(), self.test_attention, self.test_shape_floor, self.test_latent_error):
+            metric.reset()
+        return summary

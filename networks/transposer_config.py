@@ -1,0 +1,77 @@
+"""TransPoser's sizes and ablation switches (:class:`TransPoserConfig`): the one place each of them is set."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class TransPoserConfig:
+    """TransPoser's sizes and ablation switches. Defaults are the paper's (supplement B "Details of Network
+    Architecture"); :data:`TINY_TRANSPOSER` is a CPU-sized variant for tests and quick runs.
+
+    Attributes:
+        latent_dim: Z, DeepDDF's latent size (256 in the paper); None (the default) until it is known:
+            :class:`lightning_modules.transposer_module.TransPoserModule` sets it to its DeepDDF's.
+        d_model: token size (256). d_ff: feed-forward width (1024). attention_heads: attention heads (8).
+        dropout: P_drop (0.1) on the attention weights, the residual branches and inside the feed-forward.
+        encoder_layers: N (3). decoder_layers: M (3).
+        backbone_width: ResNet-18's first-stage width (64 → 512-d features per image, 1536 per view).
+        head_hidden: the MLP heads' hidden width (256). negative_slope: their leaky ReLU slope.
+        use_decoder: False is Table 3's "w/o Dec.": no decoder layers, no decoder or current-view token
+            projections; the encoder outputs are pooled instead and no tokens are returned.
+        use_nocs: False is Table A.3's "w/o NOCS": the backbone sees depth images instead of surface maps,
+            2-channel images (depth + mask): observed depth + mask, predicted depth + mask, their
+            difference (observed − predicted) + XOR mask. A 2-channel first convolution rather than the
+            depth repeated into 3 channels: repetition adds no information, only weights.
+        use_camera_pe: False is "w/o camera PE": no ``W_PE``; the viewing condition is not used.
+        use_current_view_token: False is "w/o m^t_{K^t}": no current-view projection; the decoder queries
+            are the previous step's tokens only. Without the decoder there is no such token either way.
+    """
+
+    latent_dim: int | None = None
+    d_model: int = 256
+    d_ff: int = 1024
+    attention_heads: int = 8
+    dropout: float = 0.1
+    encoder_layers: int = 3
+    decoder_layers: int = 3
+    backbone_width: int = 64
+    head_hidden: int = 256
+    negative_slope: float = 0.01
+    use_decoder: bool = True
+    use_nocs: bool = True
+    use_camera_pe: bool = True
+    use_current_view_token: bool = True
+
+    def __post_init__(self):
+        if self.d_model % self.attention_heads:
+            raise ValueError(f"d_model {self.d_model} must be divisible by attention_heads {self.attention_heads}")
+        if self.encoder_layers < 1 or (self.use_decoder and self.decoder_layers < 1):
+            raise ValueError(f"need at least one encoder layer and, with use_decoder, one decoder layer; got "
+                             f"{self.encoder_layers} and {self.decoder_layers}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
+
+    @property
+    def image_channels(self) -> int:
+        """C of each backbone input: 4 (surface map + mask) or, with ``use_nocs=False``, 2 (depth + mask)."""
+        return 4 if self.use_nocs else 2
+
+    @property
+    def builds_current_view_token(self) -> bool:
+        """Whether the current-view token (and its projection) exists: it needs the decoder."""
+        return self.use_decoder and self.use_current_view_token
+
+
+# checkpoints store the config in their hyper-parameters; allow it under torch.load(weights_only=True)
+torch.serialization.add_safe_globals([TransPoserConfig])
+
+PAPER_TRANSPOSER = TransPoserConfig(latent_dim=256)
+"""The paper's network (supplement B): 3 + 3 layers of 256-d, 8 heads, ResNet-18 of width 64."""
+
+TINY_TRANSPOSER = TransPoserConfig(latent_dim=64, d_model=64, d_ff=128, attention_heads=4, encoder_layers=2,
+                                   decoder_layers=2, backbone_width=8, head_hidden=64)
+"""CPU-sized TransPoser for TINY_DEEPDDF (Z = 64): 2 + 2 layers of 64-d, 4 heads, ResNet-18 of width 8."""

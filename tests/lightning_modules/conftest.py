@@ -1,0 +1,45 @@
+"""Shared fixtures of the LightningModule tests: a tiny untrained DeepDDF checkpoint and small data."""
+
+import lightning
+import pytest
+import torch
+
+from datamodules.trajectories import TrajectoryDataModule
+from lightning_modules.deepddf_module import DeepDDFModule
+from networks.deepddf_config import TINY_DEEPDDF
+from networks.transposer_config import TINY_TRANSPOSER
+
+FAST = dict(network=TINY_TRANSPOSER, iterations=4, warmup_iterations=2, warmup_epochs=1, crop_size=32,
+            fusion_views_size=16, chamfer_points=300)
+
+
+def small_data(**kwargs):
+    return TrajectoryDataModule(num_procedural=24, image_size=32, views_per_trajectory=3,
+                                val_trajectories_per_instance=1, test_trajectories_per_instance=1, batch_size=2,
+                                **kwargs)
+
+
+@pytest.fixture(scope="session")
+def deepddf_checkpoint(tmp_path_factory):
+    """A tiny DeepDDF checkpoint with one latent per DeepDDF training instance (weights untrained)."""
+    data = small_data()
+    data.setup("fit")
+    module = DeepDDFModule(network=TINY_DEEPDDF, num_instances=data.num_latents)
+    path = tmp_path_factory.mktemp("deepddf") / "tiny.ckpt"
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+                "pytorch-lightning_version": lightning.__version__}, path)
+    return path
+
+
+
+
+@pytest.fixture(scope="session")
+def fast():
+    """TransPoserModule arguments for quick runs (tiny network, 4 iterations, small crops and shape evaluation)."""
+    return dict(FAST)
+
+
+@pytest.fixture(name="small_data", scope="session")
+def small_data_factory():
+    """:func:`small_data`: the trajectory datamodule matching the ``deepddf_checkpoint`` fixture's latents."""
+    return small_data
