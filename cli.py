@@ -1,7 +1,7 @@
 """Command-line entry point.
 
     python cli.py demo --out outputs/demo        # the main job: contact sheet, tiny DeepDDF, tiny TransPoser
-    python cli.py ablation_sweep --config configs/transposer_tiny.yaml   # the paper's Table 3 for one category
+    python cli.py ablation_sweep --config configs/transposer_tiny.yaml   # Table 3 and the B.6 ablations, one category
     python cli.py fit --config configs/....yaml  # LightningCLI subcommands: fit, validate, test, predict
 
 Extra subcommands (``demo``, ``ablation_sweep``) are plain functions whose signatures jsonargparse turns into

@@ -1,4 +1,4 @@
-"""TransPoser's synthetic data (supplement B.3): trajectories of 5 rendered depth views per instance.
+"""TransPoser's synthetic data (supplement B.4): trajectories of 5 rendered depth views per instance.
 
 - **train**: one fresh trajectory per TransPoser-training instance per epoch
   (:class:`~datamodules.trajectory_dataset.EpochTrajectorySampler` carries the epoch to the workers).
@@ -6,7 +6,7 @@
 - **test**: 16 fixed, seeded trajectories per DeepDDF *test* instance; their shape error is the Chamfer
   distance to the true mesh (:meth:`TrajectoryDataModule.test_mesh` of ``item["instance"]``).
 
-Splits (B.3): TransPoser needs ground-truth DeepDDF latents, which exist only for DeepDDF's *training*
+Splits (B.4): TransPoser needs ground-truth DeepDDF latents, which exist only for DeepDDF's *training*
 instances, so its training and validation instances are both drawn from DeepDDF's training split —
 ``ProceduralSource(category, num_procedural, seed, split="train")`` (or the ShapeNet equivalent),
 exactly the source :class:`~datamodules.deepddf_views.DeepDDFDataModule` trains on. Each of those goes to
@@ -54,17 +54,17 @@ def transposer_split(keys, val_fraction: float = 0.5) -> tuple[list[int], list[i
 
 
 class TrajectoryDataModule(LightningDataModule):
-    """Synthetic trajectories of one category for TransPoser (supplement B.3).
+    """Synthetic trajectories of one category for TransPoser (supplement B.4).
 
     Args:
         category: ``chair``, ``table``, ``cabinet`` or ``display``.
         shapenet_root: a ShapeNetCore v2 folder; None uses the embedded procedural dataset.
         num_procedural: procedural instances generated before DeepDDF's train/val/test split (the
             same value as the DeepDDF run). seed: dataset seed (the same as DeepDDF's) and trajectory seed.
-        image_size: 128. fov_degrees: 50 (horizontal). views_per_trajectory: 5 (B.3).
-        val_trajectories_per_instance: 8. test_trajectories_per_instance: 16 (B.3).
+        image_size: 128. fov_degrees: 50 (horizontal). views_per_trajectory: 5 (B.4).
+        val_trajectories_per_instance: 8. test_trajectories_per_instance: 16 (B.4).
         val_fraction: share of DeepDDF's training instances used for TransPoser validation.
-        scale_range: ground-truth per-axis scale factors U[0.8, 1.2] (B.3).
+        scale_range: ground-truth per-axis scale factors U[0.8, 1.2] (B.4).
         batch_size: trajectories per batch (the paper gives none). num_workers: rendering workers (spawned).
         scan2cad_annotations: Scan2CAD's ``full_annotations.json`` for the symmetry labels of ShapeNet
             models (the symmetry-aware loss and rotation error); models it does not align are taken as

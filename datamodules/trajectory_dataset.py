@@ -1,4 +1,4 @@
-"""The synthetic TransPoser trajectory dataset (supplement B.3): K = 5 rendered depth views of a scaled instance.
+"""The synthetic TransPoser trajectory dataset (supplement B.4): K = 5 rendered depth views of a scaled instance.
 
 Per trajectory (deterministic in ``(seed, instance, trajectory[, epoch])``):
 
@@ -66,11 +66,11 @@ class TrajectoryDataset(Dataset):
 
     Args:
         source: a mesh source (:mod:`shapes.sources`): ``len``, ``mesh(i)``, ``keys``, ``symmetries``.
-        trajectories_per_instance: T (1 for training, 8 validation, 16 test — supplement B.3).
+        trajectories_per_instance: T (1 for training, 8 validation, 16 test — supplement B.4).
         views_per_trajectory: K (5). image_size: square image side (128). fov_degrees: horizontal (50).
-        radius, grid_step, max_move, min_object_fraction: 1.5, 0.3, 2, 0.02 (B.3;
+        radius, grid_step, max_move, min_object_fraction: 1.5, 0.3, 2, 0.02 (B.4;
             :func:`~datamodules.trajectory_sampler.sample_camera_path`).
-        scale_range: per-axis ground-truth scale factors U[0.8, 1.2] (B.3).
+        scale_range: per-axis ground-truth scale factors U[0.8, 1.2] (B.4).
         seed: trajectory seed.
         fresh_each_epoch: draw a new trajectory every epoch (training) or keep them fixed.
         instances: indices into ``source`` to use (default all); seeds use the source index, so an

@@ -1,4 +1,4 @@
-"""Camera paths of the synthetic TransPoser trajectories (supplement B.3, "Data Preparation").
+"""Camera paths of the synthetic TransPoser trajectories (supplement B.4, "Data Preparation").
 
 The paper: "camera trajectories by randomly sampling points on a regular grid inside the upper hemisphere
 around the object. The center of the sphere coincides with that of the object instance's bounding box,
@@ -127,8 +127,8 @@ def sample_camera_path(
         box_min, box_max: (3,) the scaled object's bounding box in the object-centred frame.
         num_views: K ≥ 1. intrinsics: (3, 3) ``K``. image_size: ``(H, W)``.
         radius, grid_step, max_move: hemisphere radius (1.5), grid interval (0.3), largest move per
-            axis in grid steps (2) — supplement B.3.
-        min_object_fraction: at least this fraction of the pixels on the object (0.02, B.3).
+            axis in grid steps (2) — supplement B.4.
+        min_object_fraction: at least this fraction of the pixels on the object (0.02, B.4).
         clearance: minimum gap between a camera and the bounding box. max_roll_degrees: roll range.
         accept: ``accept(view, T_objframe_cam) -> bool``, the final visibility check (e.g. a rendered
             mask); None keeps every view that passes the projected-box bound.

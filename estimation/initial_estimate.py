@@ -1,4 +1,4 @@
-"""Supplement B.3's initial estimates for the synthetic trajectories.
+"""Supplement B.4's initial estimates for the synthetic trajectories.
 
 translation = the true one + U[−noise, noise] per axis (0.3), scale U[low, high] per axis ([0.7, 1.3]), a
 uniformly random rotation and the mean training latent. Frames: world = the trajectory's first camera.

@@ -9,7 +9,7 @@ fraction of each training batch gets a new shape: the latent
 ``z = z_a + α (z_b − z_a)``, α ~ U[0, 1], between the trajectory's own true latent ``z_a`` and another
 training instance's ``z_b``, observed as DeepDDF's rendering of ``z`` at the true pose through the
 trajectory's cameras, so the target latent is exact. A trajectory keeps its real views when any rendered
-view covers less than ``min_object_fraction`` of the image (the sampler's 2 % rule, supplement B.3).
+view covers less than ``min_object_fraction`` of the image (the sampler's 2 % rule, supplement B.4).
 
 Not in the paper, which trains on thousands of ShapeNet shapes; off (fraction 0) in the paper's configs.
 Shapes: B trajectories, K views, H W pixels, Z latent size, N latent-table rows.

@@ -29,7 +29,7 @@ INF_CODE = SYMMETRY_LABELS.index("__SYM_ROTATE_UP_INF")
 
 @dataclass(frozen=True)
 class LossWeights:
-    """λ_p, λ_g, λ_r, λ_s, λ_z (supplement B.3; use ``r=0.1`` for tables)."""
+    """λ_p, λ_g, λ_r, λ_s, λ_z (supplement B.1; use ``r=0.1`` for tables)."""
 
     p: float = 10.0
     g: float = 1.0

@@ -5,7 +5,7 @@ own checkpoint from then on) renders the current estimate; the loss
 is taken after **every** iteration and the network is updated after each one (manual optimisation, the
 estimate detached between iterations); Adam 1e-4; 5 iterations for the first 80 epochs, then 10 (the
 schedule is a function of the epoch, which a checkpoint restores, so a resumed run follows it). Initial
-estimates (B.3): translation = truth + U[−0.3, 0.3] per axis, scale U[0.7, 1.3] per axis, a uniformly random
+estimates (B.4): translation = truth + U[−0.3, 0.3] per axis, scale U[0.7, 1.3] per axis, a uniformly random
 rotation, the mean training latent. Ground-truth latents are the DeepDDF embedding's rows.
 
 Validation and test report, per iteration t = 0 … T (0 = the initial estimate), the paper's metrics:
@@ -199,7 +199,7 @@ class TransPoserModule(LightningModule):
                 "latent": latent, "symmetry": batch["symmetry"], "has_latent": index >= 0}
 
     def initial_estimate(self, batch: dict[str, torch.Tensor], fixed: bool) -> Estimate:
-        """Supplement B.3's initialisation (:func:`estimation.initial_estimate.initial_estimate`); ``fixed``
+        """Supplement B.4's initialisation (:func:`estimation.initial_estimate.initial_estimate`); ``fixed``
         seeds it by (seed, instance, trajectory)."""
         h = self.hparams
         seeds = None

@@ -22,10 +22,10 @@ class TransPoserConfig:
         head_hidden: the MLP heads' hidden width (256). negative_slope: their leaky ReLU slope.
         use_decoder: False is Table 3's "w/o Dec.": no decoder layers, no decoder or current-view token
             projections; the encoder outputs are pooled instead and no tokens are returned.
-        use_nocs: False is Table A.3's "w/o NOCS": the backbone sees depth images instead of surface maps,
-            2-channel images (depth + mask): observed depth + mask, predicted depth + mask, their
-            difference (observed − predicted) + XOR mask. A 2-channel first convolution rather than the
-            depth repeated into 3 channels: repetition adds no information, only weights.
+        use_nocs: False is "w/o NOCS" (supplement B.6's ablation table): the backbone sees depth images
+            instead of surface maps, 2-channel images (depth + mask): observed depth + mask, predicted
+            depth + mask, their difference (observed − predicted) + XOR mask. A 2-channel first convolution
+            rather than the depth repeated into 3 channels: repetition adds no information, only weights.
         use_camera_pe: False is "w/o camera PE": no ``W_PE``; the viewing condition is not used.
         use_current_view_token: False is "w/o m^t_{K^t}": no current-view projection; the decoder queries
             are the previous step's tokens only. Without the decoder there is no such token either way.

@@ -1,0 +1,31 @@
+"""The datamodules implement the Protocols the modules consume, and a missing member is named."""
+
+import pytest
+
+from datamodules.contracts import ShapeViewsData, TrajectoryData, check_contract
+from datamodules.deepddf_views import DeepDDFDataModule
+from datamodules.trajectories import TrajectoryDataModule
+
+
+def test_the_datamodules_implement_their_contracts():
+    check_contract(DeepDDFDataModule(num_procedural=8), ShapeViewsData, "DeepDDFModule")
+    trajectories = TrajectoryDataModule(num_procedural=24)
+    check_contract(trajectories, TrajectoryData, "TransPoserModule")
+    assert trajectories.category == "chair"
+    assert sorted(trajectories.training_latent_rows) == sorted(trajectories.train_set.instances)
+    assert trajectories.num_latents == len(trajectories.train_set.source)
+
+
+def test_a_missing_member_is_named():
+    class Partial:
+        category = "chair"
+
+        @property
+        def num_latents(self):
+            raise AssertionError("checking must not evaluate properties")
+
+    with pytest.raises(TypeError, match="TransPoserModule needs .*TrajectoryData; Partial lacks "
+                                        "training_latent_rows, test_mesh"):
+        check_contract(Partial(), TrajectoryData, "TransPoserModule")
+    with pytest.raises(TypeError, match="NoneType lacks num_train_instances, test_mesh, test_key"):
+        check_contract(None, ShapeViewsData, "DeepDDFModule")
