@@ -39,7 +39,8 @@ def _latent_updates(latent_error: PerIteration, estimates: list[Estimate], laten
 
 def curves(errors: nn.ModuleDict) -> dict[str, list[float]]:
     """``{name: per-iteration values}`` in the paper's units (:data:`METRIC_SCALES`)."""
-    return {name: (metric.compute() / METRIC_SCALES[name]).tolist() for name, metric in errors.items()}
+    return {name: [value / METRIC_SCALES[name] for value in metric.compute().tolist()]
+            for name, metric in errors.items()}
 
 
 class TransPoserEvaluation(nn.Module):
