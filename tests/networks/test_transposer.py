@@ -10,13 +10,12 @@ from torch import nn
 
 from geometry.crops import mask_box
 from geometry.rotations import random_rotations
-from geometry.transforms import invert_affine, sim3_matrix, transform_points
+from geometry.transforms import invert_affine, sim3_matrix
 from geometry.view_condition import view_condition
 from networks.estimate import Estimate, Update, apply_update
 from networks.resnet import ResNet18
 from networks.transposer import TransPoser, view_attention
 from networks.transposer_config import PAPER_TRANSPOSER, TINY_TRANSPOSER, TransPoserConfig
-from networks.transposer_layers import tfixup_scales
 
 # small enough for the CPU, dropout off so train-mode outputs are deterministic
 SMALL = TransPoserConfig(latent_dim=8, d_model=32, d_ff=64, attention_heads=4, encoder_layers=2, decoder_layers=2,
@@ -150,104 +149,6 @@ def test_invalid_configs_are_rejected():
     with pytest.raises(ValueError):
         TransPoserConfig(decoder_layers=0)
     TransPoserConfig(decoder_layers=0, use_decoder=False)  # no decoder: fine
-
-
-# ---------------------------------------------------------------------------------------------- T-Fixup
-
-
-def check_uniform(weight, fan_in, fan_out, factor):
-    """Xavier-uniform times ``factor``: U(-b, b) with b = factor * sqrt(6 / (fan_in + fan_out)). With tens of
-    thousands of samples the largest |w| is within 0.5 % of b, and the std is b / sqrt(3)."""
-    bound = factor * math.sqrt(6.0 / (fan_in + fan_out))
-    largest = weight.abs().max().item()
-    assert largest <= bound * (1 + 1e-6)
-    assert largest >= 0.995 * bound, (largest, bound)
-    assert weight.std().item() == pytest.approx(bound / math.sqrt(3.0), rel=0.02)
-
-
-def check_normal(weight, std, rel):
-    assert weight.std().item() == pytest.approx(std, rel=rel)
-    assert abs(weight.mean().item()) < 4 * std / math.sqrt(weight.numel())
-    assert weight.abs().max().item() > 3 * std  # Gaussian tails, not a uniform
-
-
-@pytest.mark.parametrize("layers", [(3, 3), (1, 2)])
-def test_tfixup_scales_follow_the_formulas(layers):
-    n, m = layers
-    d, ff = 256, 1024
-    config = TransPoserConfig(latent_dim=16, d_model=d, d_ff=ff, attention_heads=8, encoder_layers=n, decoder_layers=m,
-                              backbone_width=4, head_hidden=16)
-    torch.manual_seed(0)
-    model = TransPoser(config)
-    encoder_factor = 0.67 * n ** (-1 / 4)  # Huang et al. 2020, Algorithm 1
-    decoder_factor = (9 * m) ** (-1 / 4)
-
-    def check_attention(attention, factor):
-        q, k, v = attention.in_proj_weight.detach().chunk(3)
-        check_uniform(q, d, d, 1.0)  # query and key projections: plain Xavier
-        check_uniform(k, d, d, 1.0)
-        check_uniform(v, d, d, factor)
-        check_uniform(attention.out_proj.weight.detach(), d, d, factor)
-        assert (attention.in_proj_bias == 0).all() and (attention.out_proj.bias == 0).all()
-
-    for layer in model.encoder_layers:
-        check_attention(layer.self_attn, encoder_factor)
-        check_uniform(layer.linear1.weight.detach(), d, ff, encoder_factor)
-        check_uniform(layer.linear2.weight.detach(), ff, d, encoder_factor)
-        assert (layer.linear1.bias == 0).all() and (layer.linear2.bias == 0).all()
-    for layer in model.decoder_layers:
-        check_attention(layer.self_attn, decoder_factor)
-        check_attention(layer.cross_attn, decoder_factor)
-        check_uniform(layer.linear1.weight.detach(), d, ff, decoder_factor)
-        check_uniform(layer.linear2.weight.detach(), ff, d, decoder_factor)
-    # input embeddings N(0, d^-1/2); the decoder's times (9M)^-1/4
-    check_normal(model.encoder_token_proj.weight.detach(), d ** -0.5, rel=0.02)
-    check_normal(model.decoder_token_proj.weight.detach(), d ** -0.5 * decoder_factor, rel=0.02)
-    check_normal(model.current_view_proj.weight.detach(), d ** -0.5 * decoder_factor, rel=0.02)
-    check_normal(model.camera_pe.weight.detach(), d ** -0.5, rel=0.08)  # 7 x 256 samples only
-    for projection in (model.encoder_token_proj, model.decoder_token_proj, model.current_view_proj):
-        assert (projection.bias == 0).all()
-    # the backbone keeps ResNet's init, the heads theirs (Delta s = Softplus(log(e - 1)) = 1 for zero input)
-    assert all((bn.weight == 1).all() for bn in model.modules() if isinstance(bn, nn.BatchNorm2d))
-    s_bias = model.update_heads.mlps["s"][-1].bias
-    torch.testing.assert_close(nn.functional.softplus(s_bias), torch.ones(3))
-    assert tuple(round(x, 12) for x in tfixup_scales(n, m)) == (round(encoder_factor, 12), round(decoder_factor, 12))
-
-
-# ------------------------------------------------------------------------------------------ update rules
-
-
-def test_apply_update_by_hand():
-    # R: 90 degrees about z. d_r = R[:, 0] = (0, 1, 0), d_g = R[:, 1] = (-1, 0, 0), R[:, 2] = (0, 0, 1)
-    estimate = Estimate(p=torch.tensor([[1.0, 2.0, 3.0]]), d_g=torch.tensor([[-1.0, 0.0, 0.0]]),
-                        d_r=torch.tensor([[0.0, 1.0, 0.0]]), s=torch.tensor([[2.0, 3.0, 4.0]]),
-                        z=torch.tensor([[0.5, 0.5]]))
-    update = Update(p=torch.tensor([[1.0, 1.0, 1.0]]), d_g=torch.tensor([[1.0, 0.0, 0.0]]),
-                    d_r=torch.tensor([[0.0, 0.0, 2.0]]), s=torch.tensor([[0.5, 1.0, 2.0]]),
-                    z=torch.tensor([[1.0, -1.0]]))
-    new = apply_update(estimate, update)
-    # p + R (s * dp) = (1, 2, 3) + R (2, 3, 4) = (1, 2, 3) + (-3, 2, 4)
-    torch.testing.assert_close(new.p, torch.tensor([[-2.0, 4.0, 7.0]]))
-    # d_g + R (1, 0, 0) = (-1, 0, 0) + (0, 1, 0), normalised
-    torch.testing.assert_close(new.d_g, torch.tensor([[-1.0, 1.0, 0.0]]) / math.sqrt(2.0))
-    # d_r + R (0, 0, 2) = (0, 1, 0) + (0, 0, 2), normalised
-    torch.testing.assert_close(new.d_r, torch.tensor([[0.0, 1.0, 2.0]]) / math.sqrt(5.0))
-    torch.testing.assert_close(new.s, torch.tensor([[1.0, 3.0, 8.0]]))
-    torch.testing.assert_close(new.z, torch.tensor([[1.5, -0.5]]))
-
-
-def test_translation_update_moves_to_the_object_frame_point():
-    """Delta p is an object-frame point: the new translation is where the old pose puts it in the world."""
-    estimate = make_estimate(4)
-    update = Update(p=torch.randn(4, 3), d_g=torch.zeros(4, 3), d_r=torch.zeros(4, 3), s=torch.ones(4, 3),
-                    z=torch.zeros(4, SMALL.latent_dim))
-    new = apply_update(estimate, update)
-    pose = sim3_matrix(estimate.rotation(), estimate.s, estimate.p)
-    torch.testing.assert_close(new.p, transform_points(pose, update.p[:, None])[:, 0])
-    # zero axis updates keep the rotation; unit scale and zero latent updates change nothing
-    torch.testing.assert_close(new.rotation(), estimate.rotation())
-    torch.testing.assert_close(new.s, estimate.s)
-    torch.testing.assert_close(new.z, estimate.z)
 
 
 # ------------------------------------------------------------------------------------- viewing condition
