@@ -55,18 +55,16 @@ import inspect
 import json
 import math
 import os
-import platform
-import resource
 import statistics
 import subprocess
 import sys
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 
 import torch
 from torch.nn import functional as F
 
+from benchmarks.timing import CLOCKS, machine_description, now, peak_memory_growth, set_clock, square_gemm_rate, timed
 from geometry.cameras import intrinsics_from_fov, look_at, pixel_rays
 from networks.deepddf import DeepDDF
 from networks.deepddf_config import PAPER_DEEPDDF, TINY_DEEPDDF, DeepDDFConfig
@@ -160,23 +158,6 @@ def autocast_for(dtype: torch.dtype) -> contextlib.AbstractContextManager:
     return torch.autocast("cpu", dtype=dtype)
 
 
-CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
-_clock = CLOCKS["wall"]
-
-
-def set_clock(name: str) -> None:
-    """``wall`` (default) or ``cpu``: this process's CPU time, robust to other processes' load, but
-    meaningful only with one thread (idle OpenMP threads spin and count)."""
-    global _clock
-    _clock = CLOCKS[name]
-
-
-def timed(function: Callable[[], object]) -> float:
-    start = _clock()
-    function()
-    return _clock() - start
-
-
 def gemm_benchmark(shapes: list[tuple[int, int]], rows: int, dtype: torch.dtype) -> Callable[[], float]:
     """A callable that runs ``F.linear`` (with bias) once over ``shapes`` (in, out) with ``rows`` rows, in
     ``dtype``, and returns its GFLOP/s (after a first, warm-up call)."""
@@ -195,17 +176,6 @@ def gemm_benchmark(shapes: list[tuple[int, int]], rows: int, dtype: torch.dtype)
     return lambda: flops / timed(run) / 1e9
 
 
-def square_gemm_rate(dtype: torch.dtype, size: int = 1024, repeats: int = 3) -> float:
-    """GFLOP/s of one ``size³`` matrix product ``x @ w.T`` in ``dtype`` (median of ``repeats``)."""
-    generator = torch.Generator().manual_seed(0)
-    x = torch.randn(size, size, generator=generator).to(dtype)
-    w = torch.randn(size, size, generator=generator).to(dtype)
-    with torch.inference_mode():
-        x @ w.T
-        seconds = statistics.median([timed(lambda: x @ w.T) for _ in range(repeats)])
-    return 2 * size**3 / seconds / 1e9
-
-
 class StageTimers:
     """Wall-clock time spent in f_d, the trilinear sampling and f_mlp of one model, accumulated while
     active. Wraps the bound methods through instance attributes, so ``render_depth`` runs unchanged."""
@@ -218,11 +188,11 @@ class StageTimers:
 
     def _wrap(self, stage: str, function: Callable) -> Callable:
         def wrapper(*args, **kwargs):
-            start = _clock()
+            start = now()
             try:
                 return function(*args, **kwargs)
             finally:
-                self.seconds[stage] += _clock() - start
+                self.seconds[stage] += now() - start
         return wrapper
 
     @contextlib.contextmanager
@@ -236,40 +206,6 @@ class StageTimers:
         finally:
             for owner, name, _ in targets:
                 delattr(owner, name)  # back to the class's method
-
-
-def _rss_bytes() -> int:
-    with open("/proc/self/statm") as statm:
-        return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-
-
-def _reset_peak_rss() -> bool:
-    """Reset the kernel's peak-RSS counter (VmHWM) of this process; False where not allowed."""
-    try:
-        with open("/proc/self/clear_refs", "w") as clear_refs:
-            clear_refs.write("5")
-        return True
-    except OSError:
-        return False
-
-
-def _peak_rss_bytes() -> int:
-    with open("/proc/self/status") as status:
-        for line in status:
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) * 1024
-    raise RuntimeError("no VmHWM in /proc/self/status")
-
-
-def peak_memory_growth(function: Callable[[], object]) -> tuple[int, str]:
-    """Bytes by which the resident set's peak during ``function()`` exceeds the RSS before it, and how
-    that was measured."""
-    before = _rss_bytes()
-    if _reset_peak_rss():
-        function()
-        return _peak_rss_bytes() - before, "VmHWM reset"
-    function()
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - before, "ru_maxrss"
 
 
 @dataclass
@@ -377,23 +313,6 @@ def bf16_agreement(model: DeepDDF, latent: torch.Tensor, intrinsics: torch.Tenso
 
 
 # ----------------------------------------------------------------------------------------- report
-
-
-def machine_description() -> str:
-    flags: set[str] = set()
-    model_name = platform.processor() or "unknown CPU"
-    with contextlib.suppress(OSError), open("/proc/cpuinfo") as cpuinfo:
-        for line in cpuinfo:
-            if line.startswith("model name"):
-                model_name = line.split(":", 1)[1].strip()
-            elif line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-    relevant = sorted(f for f in flags if f.startswith(("avx512", "amx")) or f in {"avx2", "fma", "avx_vnni"})
-    bf16_units = bool(flags & {"avx512_bf16", "amx_bf16"})
-    return (f"{model_name}, {os.cpu_count()} CPUs, torch {torch.__version__} with {torch.get_num_threads()} "
-            f"threads, CPU capability {torch.backends.cpu.get_cpu_capability()}; flags: {' '.join(relevant)}; "
-            f"bf16 matrix units: {'yes' if bf16_units else 'no'} (oneDNN bf16 supported: "
-            f"{torch.ops.mkldnn._is_mkldnn_bf16_supported()})")
 
 
 def format_table(results: list[Result]) -> str:

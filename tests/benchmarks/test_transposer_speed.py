@@ -7,6 +7,7 @@ import time
 import pytest
 import torch
 
+from benchmarks import synthetic_scene
 from benchmarks import transposer_speed as speed
 from estimation import loop as estimation_loop
 
@@ -16,8 +17,8 @@ SIZE, VIEWS, ITERATIONS, CROP = 32, 3, 4, 32
 @pytest.fixture(scope="module")
 def tiny():
     """The tiny networks and a batch of two copies of the synthetic trajectory."""
-    network, deepddf = speed.build_networks("tiny", torch.device("cpu"))
-    return network, deepddf, speed.synthetic_scene(deepddf, VIEWS, SIZE, batch=2)
+    network, deepddf = synthetic_scene.build_networks("tiny", torch.device("cpu"))
+    return network, deepddf, synthetic_scene.synthetic_scene(deepddf, VIEWS, SIZE, batch=2)
 
 
 def measure(tiny, repeats=1):
@@ -34,7 +35,7 @@ def test_scene_frames_and_masks(tiny):
     # every camera looks at the object: its centre lies ~1.5 units ahead of the camera's optical axis
     truth_centre = views.cam_to_world[0].inverse() @ torch.cat([scene.initial.p[0] - 0.1, torch.ones(1)])
     assert truth_centre[:, :2].abs().max() < 1e-4
-    torch.testing.assert_close(truth_centre[:, 2], torch.full((VIEWS,), speed.CAMERA_DISTANCE))
+    torch.testing.assert_close(truth_centre[:, 2], torch.full((VIEWS,), synthetic_scene.CAMERA_DISTANCE))
     assert scene.initial.z.shape == (2, deepddf.config.latent_dim)
 
 
@@ -53,8 +54,8 @@ def hooks(*registrations):
 def test_loop_sections_enclose_rendering_and_the_network():
     """The loop's ``sections``: rendering then network, once per iteration, and DeepDDF is queried only
     inside "rendering", the backbone only inside "network" (seen by forward pre-hooks, not by names)."""
-    network, deepddf = speed.build_networks("tiny", torch.device("cpu"))
-    scene = speed.synthetic_scene(deepddf, VIEWS, SIZE, batch=1)
+    network, deepddf = synthetic_scene.build_networks("tiny", torch.device("cpu"))
+    scene = synthetic_scene.synthetic_scene(deepddf, VIEWS, SIZE, batch=1)
     entered, open_sections, deepddf_in, features_in = [], [], [], []
 
     @contextlib.contextmanager
