@@ -7,10 +7,12 @@ from typing import Any
 import torch
 
 from metrics._per_sample import PerSampleMetric
-from metrics.functional._common import Reduction
+from metrics.functional._common import Reduction, check_choice
 from metrics.functional.chamfer import (
     DEFAULT_CHUNK_SIZE,
+    SEARCHES,
     PointsInput,
+    Search,
     bidirectional_distances,
     chamfer_from_distances,
     f_score_from_distances,
@@ -22,14 +24,16 @@ class ChamferDistance(PerSampleMetric):
 
     The paper's shape metric (reported ×10⁻³): by default the sum over both directions of the mean
     squared nearest-neighbour distance, after dividing both clouds by the ground-truth cloud's bounding-box
-    diagonal. The exact definitions are in :mod:`metrics.functional.chamfer`. Memory is bounded by the
-    blockwise nearest-neighbour search (``chunk_size``² distances at a time).
+    diagonal. The exact definitions are in :mod:`metrics.functional.chamfer`, and so is the exact
+    nearest-neighbour search: a float64 k-d tree for CPU tensors (memory O(N + M)), blocks of at most
+    ``chunk_size`` × ``chunk_size`` float64 distances on other devices.
 
     Args:
         squared: squared distances (default, DeepSDF's and the paper's) or plain distances.
         normalize: divide by the ground truth's bbox diagonal (or by ``scale`` given to ``update``).
         f_score_threshold: also compute the F-score at this distance (normalised units).
-        chunk_size: block size of the nearest-neighbour search.
+        chunk_size: block size of the ``"blocks"`` search (bounded by the cloud sizes).
+        search: ``"auto"`` (k-d tree on the CPU, blocks elsewhere), ``"kdtree"`` or ``"blocks"``.
         reduction: ``"mean"`` (default), ``"median"`` or ``"none"`` (per-sample values, (N,)).
 
     Update:
@@ -59,14 +63,19 @@ class ChamferDistance(PerSampleMetric):
         f_score_threshold: float | None = None,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         reduction: Reduction = "mean",
+        search: Search = "auto",
         **kwargs: Any,
     ):
+        check_choice(search, SEARCHES, "search")
+        if chunk_size < 1:
+            raise ValueError(f"chunk_size must be positive, got {chunk_size}")
         quantities = {"chamfer": ()} if f_score_threshold is None else {"chamfer": (), "f_score": ()}
         super().__init__(quantities, reduction, **kwargs)
         self.squared = squared
         self.normalize = normalize
         self.f_score_threshold = f_score_threshold
         self.chunk_size = chunk_size
+        self.search = search
 
     def update(
         self,
@@ -85,6 +94,7 @@ class ChamferDistance(PerSampleMetric):
             scale=scale,
             normalize=self.normalize,
             chunk_size=self.chunk_size,
+            search=self.search,
         )
         values = {"chamfer": torch.stack([chamfer_from_distances(pair, self.squared) for pair in pairs])}
         if self.f_score_threshold is not None:

@@ -6,7 +6,8 @@
 What it computes (the reference script's behaviour, docs/data_formats.md):
 
 - Only scenes of the annotations with a ``DIR/<id_scan>.csv`` count (all their ground-truth models);
-  the others are ignored. CSVs of scenes not in the annotations are ignored with a warning.
+  the others are ignored. CSVs of scenes not in the annotations are ignored with a warning. Where this
+  departs from the reference (files it crashes on or scores 0), see the end of this docstring.
 - Rows are taken in file order. A row whose ``<catid>_<id_cad>`` has already been used as often as the
   scene's ``cad_appearances`` allow (0 if absent) is skipped; every row not skipped uses one appearance,
   whether it fits or not.
@@ -27,6 +28,23 @@ What it computes (the reference script's behaviour, docs/data_formats.md):
   is used, since that is the object the prediction claims to align. ``__SYM_NONE`` is never assumed.
 - Instance average = Σ fits / Σ ground truth; class average = mean of the per-class accuracies over
   the classes with ground truth, ``"other"`` included. The JSON holds fractions; the table percent.
+
+Where the reference script crashes or silently scores a file as 0, this module decides as follows
+(``docs/reliability_metrics.md``):
+
+- **A scene with prediction rows but no entry in ``cad_appearances.json``** is refused: ``ValueError``
+  naming the appearances file and the scenes (the command exits 2). The reference stops with a
+  ``KeyError`` there; scoring its ground truth as unmatched would give a number that no run of the
+  reference can give, and the likely cause is a pair of files from different releases. A scene whose CSV
+  has no rows needs no appearances and is scored (all its ground truth unmatched), as in the reference.
+- **Nothing to evaluate** (no CSV of an annotated scene in the folder, e.g. an empty folder, or only
+  scenes without ground truth) is refused: ``ValueError`` (exit 2) instead of null averages. The
+  reference divides by zero there.
+- **Whitespace around ``catid`` / ``id_cad``** (``03001627, chair_a, ...``): the fields are stripped and
+  the rows evaluated, with a warning that counts them and names the first, because the reference
+  compares the fields as written: for it such rows match no CAD model of ``cad_appearances`` and are
+  skipped, so it scores them as misses (a file padded throughout scores 0 %). Whitespace around the
+  numbers changes nothing (the reference's numpy conversion accepts it too).
 """
 
 from __future__ import annotations
@@ -199,31 +217,65 @@ def evaluate(
 ) -> BenchmarkResult:
     """Run the benchmark on a folder of ``<id_scan>.csv`` prediction files (module docstring).
 
+    Warns:
+        UserWarning: for CSVs of scenes that are not annotated (ignored), and for rows whose ``catid`` or
+            ``id_cad`` is padded with whitespace (evaluated stripped; the reference would skip them).
+
     Raises:
         FileNotFoundError: for a missing annotation file or prediction folder.
-        ValueError: naming the file, entry/row and field of malformed input.
+        ValueError: naming the file, entry/row and field of malformed input; when nothing can be
+            evaluated (no CSV of an annotated scene, or no ground truth in those scenes); when a scene
+            with prediction rows has no entry in the appearances.
     """
     predictions = Path(predictions)
     if not predictions.is_dir():
         raise FileNotFoundError(f"prediction folder {predictions} does not exist")
     scans = load_annotations(annotations)
     scene_appearances = load_appearances(appearances)
-    unknown = sorted(path.stem for path in predictions.glob("*.csv") if path.stem not in scans)
+    csv_files = sorted(predictions.glob("*.csv"))
+    unknown = [path.stem for path in csv_files if path.stem not in scans]
     if unknown:
         warnings.warn(
             f"{len(unknown)} CSV files in {predictions} have no scene in the annotations and are ignored: "
             f"{unknown[:5]}",
             stacklevel=2,
         )
+    scenes = [
+        (scan, read_predictions(predictions / f"{id_scan}.csv"))
+        for id_scan, scan in scans.items()
+        if (predictions / f"{id_scan}.csv").is_file()
+    ]
+    if not scenes:
+        raise ValueError(
+            f"nothing to evaluate: no CSV in {predictions} belongs to an annotated scene ({len(csv_files)} .csv "
+            f"files, {len(unknown)} of them of scenes not in {annotations}); the files must be named <id_scan>.csv"
+        )
+    missing = [scan.id_scan for scan, rows in scenes if rows and scan.id_scan not in scene_appearances]
+    if missing:
+        raise ValueError(
+            f"{appearances}: no entry for {len(missing)} scenes that have prediction rows: {missing[:5]}; the "
+            f"reference script stops there (KeyError), and without an entry every row would be skipped. Are "
+            f"{appearances} and {annotations} from the same release?"
+        )
+    padded = [(scan.id_scan, row.row) for scan, rows in scenes for row in rows if row.ids_padded]
+    if padded:
+        files = len({id_scan for id_scan, _ in padded})
+        warnings.warn(
+            f"{len(padded)} prediction rows in {files} CSV files have whitespace around catid or id_cad (first: "
+            f"{predictions / (padded[0][0] + '.csv')}, row {padded[0][1]}); they are evaluated stripped here, "
+            f"but the reference script compares these fields as written, finds no such CAD model and skips "
+            f"the rows, scoring them as misses. Write the CSVs without spaces for numbers it reproduces.",
+            stacklevel=2,
+        )
     good: Counter[str] = Counter()
     total: Counter[str] = Counter()
-    for id_scan, scan in scans.items():
-        path = predictions / f"{id_scan}.csv"
-        if not path.is_file():
-            continue
+    for scan, rows in scenes:
         total.update(scan2cad_class(model.catid) for model in scan.models)
-        good.update(
-            match_scene(scan, read_predictions(path), scene_appearances.get(id_scan, {}), use_center, thresholds)
+        good.update(match_scene(scan, rows, scene_appearances.get(scan.id_scan, {}), use_center, thresholds))
+    if not sum(total.values()):
+        raise ValueError(
+            f"nothing to evaluate: the {len(scenes)} annotated scenes with a CSV in {predictions} have no "
+            f"ground-truth alignments, so the accuracies are undefined"
         )
     return BenchmarkResult(
         good={name: good[name] for name in SCAN2CAD_CLASS_NAMES},

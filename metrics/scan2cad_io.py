@@ -6,7 +6,11 @@
 - ``cad_appearances.json``: ``{id_scan: {"<catid>_<id_cad>": count}}``.
 - Prediction CSVs ``<id_scan>.csv``: no header, one alignment a row,
   ``catid, id_cad, tx, ty, tz, qw, qx, qy, qz, sx, sy, sz`` in scan coordinates. Blank lines are skipped;
-  the quaternion is kept exactly as written (the benchmark does not normalise it).
+  the quaternion is kept exactly as written (the benchmark does not normalise it). Whitespace around a
+  field is stripped. For the numbers that is what the reference script does too (numpy reads ``" 0.5"``
+  as 0.5); for ``catid`` and ``id_cad`` it is not (the reference compares them as written, so a padded
+  row matches no CAD model and is skipped): such rows are flagged (``PredictedAlignment.ids_padded``)
+  and ``metrics.scan2cad_benchmark.evaluate`` warns about them.
 
 Synset ids are kept as strings; one that is not 8 digits is an error (a lost leading zero would
 otherwise silently never match).
@@ -58,7 +62,10 @@ class AnnotatedScan:
 
 @dataclass(frozen=True)
 class PredictedAlignment:
-    """One prediction row: translation (3,), quaternion (4,) as written, scale (3,); ``row`` is 1-based."""
+    """One prediction row: translation (3,), quaternion (4,) as written, scale (3,); ``row`` is 1-based.
+
+    ``catid`` and ``id_cad`` are stripped of surrounding whitespace; ``ids_padded`` says whether either
+    had some in the file (the reference script would not strip it: module docstring)."""
 
     catid: str
     id_cad: str
@@ -66,6 +73,7 @@ class PredictedAlignment:
     quaternion: torch.Tensor
     scale: torch.Tensor
     row: int
+    ids_padded: bool = False
 
     @property
     def key(self) -> str:
@@ -192,6 +200,7 @@ def _parse_row(fields: list[str], path: Path, row: int) -> PredictedAlignment:
         raise ValueError(
             f"{where}: expected {len(CSV_FIELDS)} fields ({', '.join(CSV_FIELDS)}), got {len(fields)}"
         )
+    ids_padded = any(field != field.strip() for field in fields[:2])
     fields = [field.strip() for field in fields]
     catid, id_cad = fields[0], fields[1]
     if not _SYNSET.fullmatch(catid):
@@ -211,11 +220,12 @@ def _parse_row(fields: list[str], path: Path, row: int) -> PredictedAlignment:
             raise ValueError(f"{where}: field {name!r} = {text!r} is not finite")
         values.append(value)
     pose = torch.tensor(values, dtype=torch.float64)
-    return PredictedAlignment(catid, id_cad, pose[:3], pose[3:7], pose[7:], row)
+    return PredictedAlignment(catid, id_cad, pose[:3], pose[3:7], pose[7:], row, ids_padded)
 
 
 def read_predictions(path: str | Path) -> list[PredictedAlignment]:
-    """The rows of one prediction CSV in file order (blank lines skipped; ``row`` = line number)."""
+    """The rows of one prediction CSV in file order (blank lines skipped; ``row`` = line number; fields
+    stripped, ``ids_padded`` set where ``catid`` or ``id_cad`` had surrounding whitespace)."""
     path = Path(path)
     with open(path, newline="") as file:
         reader = csv.reader(file)

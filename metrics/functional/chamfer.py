@@ -1,4 +1,4 @@
-"""Chamfer distance and F-score between point clouds, normalised by object scale, memory-bounded.
+"""Chamfer distance and F-score between point clouds, normalised by object scale, with an exact search.
 
 Definition (``squared=True``, the default, as DeepSDF and the paper report it): for a predicted cloud
 ``P`` and a ground-truth cloud ``G``, both first divided by the object scale ``σ``,
@@ -15,36 +15,134 @@ F-score at threshold ``τ`` (in the same normalised units): precision = fraction
 ``G``, recall = fraction of ``G`` within ``τ`` of ``P``, ``F = 2·precision·recall / (precision + recall)``
 (0 when both are 0).
 
-The nearest neighbours are searched block by block (``chunk_size`` × ``chunk_size`` distances at a
-time, with a running minimum), so memory stays bounded for any cloud size (100k × 100k points need
-about 30 MB more, where a dense distance matrix would need 40 GB). The search ranks candidates with
-``‖g‖² − 2⟨p, g⟩`` on clouds centred at the reference's bounding-box centre, then picks the neighbour
-``g*`` by exact distance within the best block; the returned distance ``‖p − g*‖`` is computed exactly
-and is differentiable in both clouds.
+**Nearest-neighbour search** (``search=``). Both searches are exact: they find the neighbour whose
+float64 distance, computed from coordinate differences, is smallest (among candidates at equal distance
+either may be returned, which does not change the distance):
+
+- ``"kdtree"`` (what ``"auto"`` picks for CPU tensors): ``scipy.spatial.cKDTree`` on float64 copies of the
+  clouds, ``torch.get_num_threads()`` query threads. Memory O(N + M); ``chunk_size`` is not used.
+- ``"blocks"`` (what ``"auto"`` picks on other devices, so that the clouds stay on the GPU): blocks of
+  ``min(chunk_size, N) × min(chunk_size, M)`` distances (float64; float32 on MPS, which has no float64)
+  computed from coordinate differences (``torch.cdist`` without its matrix-product shortcut), with a
+  running minimum. Extra memory: one block, ``8 · min(chunk_size, N) · min(chunk_size, M)`` bytes (8 MB at
+  the default 1024), whatever the cloud sizes.
+
+Why not the expansion ``‖p − g‖² = ‖p‖² − 2⟨p, g⟩ + ‖g‖²`` (a matrix product, which an earlier version
+used in float32 with an exact re-check inside the best block only): its rounding error is relative to
+the squared *coordinates*, not to the distance, so among near-duplicate points it picked wrong neighbours
+(Chamfer distances off by tens of percent); see ``benchmarks/chamfer_speed.py``, which keeps that
+algorithm as its timing baseline.
+
+The search itself runs without gradients; the returned distance ``‖p − g*‖`` to the neighbour ``g*`` it
+found is then computed in the input dtype with autograd, so it is differentiable in both clouds.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Literal
 
+import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
-from metrics.functional._common import Reduction, check_finite, reduce_values
+from metrics.functional._common import Reduction, check_choice, check_finite, reduce_values
 
 PointsInput = torch.Tensor | Sequence[torch.Tensor]
 """A list of B clouds (N_i, 3), or a padded (B, N, 3) tensor with optional lengths (B,)."""
 
+Search = Literal["auto", "kdtree", "blocks"]
+SEARCHES = ("auto", "kdtree", "blocks")
+
 DEFAULT_CHUNK_SIZE = 1024
 
 
+def block_shape(num_points: int, num_reference: int, chunk_size: int = DEFAULT_CHUNK_SIZE) -> tuple[int, int]:
+    """Rows × columns of one block of the ``"blocks"`` search: ``min(chunk_size, N) × min(chunk_size, M)``.
+
+    Example:
+        >>> block_shape(2910, 2910, chunk_size=10**6)
+        (2910, 2910)
+    """
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be positive, got {chunk_size}")
+    return max(1, min(chunk_size, num_points)), max(1, min(chunk_size, num_reference))
+
+
+def _resolve_search(search: Search, device: torch.device) -> str:
+    check_choice(search, SEARCHES, "search")
+    if search == "auto":
+        return "kdtree" if device.type == "cpu" else "blocks"
+    return search
+
+
+def _kdtree_indices(points: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """Exact nearest neighbours by a float64 k-d tree on the host."""
+    queries = points.detach().to("cpu", torch.float64).numpy()
+    candidates = reference.detach().to("cpu", torch.float64).numpy()
+    _, index = cKDTree(candidates).query(queries, k=1, workers=max(1, torch.get_num_threads()))
+    return torch.from_numpy(np.asarray(index, dtype=np.int64)).to(points.device)
+
+
+def _block_indices(points: torch.Tensor, reference: torch.Tensor, chunk_size: int) -> torch.Tensor:
+    """Exact nearest neighbours by blocks of direct-difference distances, on the clouds' device."""
+    rows, columns = block_shape(len(points), len(reference), chunk_size)
+    dtype = torch.float32 if points.device.type == "mps" else torch.float64
+    queries, candidates = points.detach().to(dtype), reference.detach().to(dtype)
+    nearest = torch.empty(len(points), dtype=torch.long, device=points.device)
+    for start in range(0, len(points), rows):
+        block = queries[start : start + rows]
+        best = torch.full((len(block),), torch.inf, dtype=dtype, device=points.device)
+        best_index = torch.zeros(len(block), dtype=torch.long, device=points.device)
+        for offset in range(0, len(reference), columns):
+            distances = torch.cdist(
+                block, candidates[offset : offset + columns], compute_mode="donot_use_mm_for_euclid_dist"
+            )
+            value, index = distances.min(1)
+            better = value < best
+            best = torch.where(better, value, best)
+            best_index = torch.where(better, index + offset, best_index)
+        nearest[start : start + rows] = best_index
+    return nearest
+
+
+def nearest_neighbor_indices(
+    points: torch.Tensor,
+    reference: torch.Tensor,
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+    search: Search = "auto",
+) -> torch.Tensor:
+    """Index into ``reference`` (M, 3) of the exact nearest neighbour of each of ``points`` (N, 3).
+
+    ``search``: ``"auto"`` (k-d tree for CPU tensors, blocks elsewhere), ``"kdtree"`` or ``"blocks"``
+    (module docstring); ``chunk_size`` bounds the blocks of the ``"blocks"`` search.
+
+    Returns:
+        (N,) long tensor on the points' device. No gradient.
+    """
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be positive, got {chunk_size}")
+    if len(reference) == 0:
+        raise ValueError("the reference cloud is empty: a nearest neighbour needs at least one point")
+    method = _resolve_search(search, points.device)
+    if len(points) == 0:
+        return torch.zeros(0, dtype=torch.long, device=points.device)
+    with torch.no_grad():
+        if method == "kdtree":
+            return _kdtree_indices(points, reference)
+        return _block_indices(points, reference, chunk_size)
+
+
 def nearest_neighbor_distance(
-    points: torch.Tensor, reference: torch.Tensor, chunk_size: int = DEFAULT_CHUNK_SIZE
+    points: torch.Tensor,
+    reference: torch.Tensor,
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+    search: Search = "auto",
 ) -> torch.Tensor:
     """Euclidean distance from each of ``points`` (N, 3) to its nearest neighbour in ``reference`` (M, 3).
 
-    Blocks of ``chunk_size`` points are compared with blocks of ``chunk_size`` reference points, keeping
-    for every point the block with the smallest ranking value; the nearest neighbour is then chosen
-    within that block by exact distance. Memory: O(chunk_size²) whatever N and M.
+    The neighbour is found exactly by :func:`nearest_neighbor_indices` (``search``, ``chunk_size``: see
+    there); the distance to it is then computed in the input dtype, differentiable in both clouds.
 
     Returns:
         (N,) distances, in the units of the input.
@@ -54,37 +152,7 @@ def nearest_neighbor_distance(
         ...                           torch.tensor([[0.0, 0.0, 1.0], [4.0, 0.0, 0.0]]))
         tensor([1., 1.])
     """
-    if chunk_size < 1:
-        raise ValueError(f"chunk_size must be positive, got {chunk_size}")
-    if len(reference) == 0:
-        raise ValueError("the reference cloud is empty: a nearest neighbour needs at least one point")
-    with torch.no_grad():
-        centre = (reference.amax(0) + reference.amin(0)) / 2
-        queries, candidates = points - centre, reference - centre
-        candidates_t = candidates.T.contiguous()
-        candidates_sq = candidates.pow(2).sum(-1)
-        buffer = points.new_empty(chunk_size * min(chunk_size, len(reference)))  # reused by every block
-        columns = torch.arange(chunk_size, device=points.device)
-        nearest = torch.empty(len(points), dtype=torch.long, device=points.device)
-        for start in range(0, len(points), chunk_size):
-            block = queries[start : start + chunk_size]
-            best = torch.full((len(block),), torch.inf, dtype=block.dtype, device=block.device)
-            best_block = torch.zeros(len(block), dtype=torch.long, device=block.device)
-            for number, offset in enumerate(range(0, len(reference), chunk_size)):
-                width = min(chunk_size, len(reference) - offset)
-                ranking = torch.addmm(
-                    candidates_sq[offset : offset + width],
-                    block,
-                    candidates_t[:, offset : offset + width],
-                    alpha=-2.0,
-                    out=buffer[: len(block) * width].view(len(block), width),
-                ).amin(1)
-                better = ranking < best
-                best = torch.where(better, ranking, best)
-                best_block = torch.where(better, number, best_block)
-            index = (best_block[:, None] * chunk_size + columns).clamp_max(len(reference) - 1)
-            exact = torch.linalg.vector_norm(points[start : start + chunk_size, None] - reference[index], dim=-1)
-            nearest[start : start + chunk_size] = index.gather(1, exact.argmin(1, keepdim=True))[:, 0]
+    nearest = nearest_neighbor_indices(points, reference, chunk_size, search)
     return torch.linalg.vector_norm(points - reference[nearest], dim=-1)
 
 
@@ -145,6 +213,7 @@ def bidirectional_distances(
     scale: torch.Tensor | None = None,
     normalize: bool = True,
     chunk_size: int = DEFAULT_CHUNK_SIZE,
+    search: Search = "auto",
 ) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Nearest-neighbour distances both ways between normalised cloud pairs.
 
@@ -153,7 +222,10 @@ def bidirectional_distances(
         preds_lengths, target_lengths: (B,) valid points per padded cloud (padded input only).
         scale: (B,) positive divisor per sample; by default (``normalize=True``) the ground-truth cloud's
             bounding-box diagonal. ``normalize=False`` keeps raw units.
-        chunk_size: block size of the nearest-neighbour search (memory ~ chunk_size² values).
+        chunk_size: block size of the ``"blocks"`` search (one block of ``min(chunk_size, N) ×
+            min(chunk_size, M)`` float64 distances at a time); not used by the k-d tree.
+        search: ``"auto"`` (k-d tree on the CPU, blocks elsewhere), ``"kdtree"`` or ``"blocks"``; both
+            exact (module docstring).
 
     Returns:
         Per sample ``(d_pred_to_target (N_i,), d_target_to_pred (M_i,))``, Euclidean, normalised units.
@@ -169,7 +241,9 @@ def bidirectional_distances(
     for p, g, sigma in zip(preds_list, target_list, _object_scales(target_list, scale, normalize), strict=True):
         if sigma is not None:
             p, g = p / sigma, g / sigma
-        pairs.append((nearest_neighbor_distance(p, g, chunk_size), nearest_neighbor_distance(g, p, chunk_size)))
+        pairs.append(
+            (nearest_neighbor_distance(p, g, chunk_size, search), nearest_neighbor_distance(g, p, chunk_size, search))
+        )
     return pairs
 
 
@@ -200,6 +274,7 @@ def chamfer_distance(
     scale: torch.Tensor | None = None,
     normalize: bool = True,
     chunk_size: int = DEFAULT_CHUNK_SIZE,
+    search: Search = "auto",
     reduction: Reduction = "mean",
 ) -> torch.Tensor:
     """Bidirectional Chamfer distance between predicted and ground-truth clouds (module docstring).
@@ -223,6 +298,7 @@ def chamfer_distance(
         scale=scale,
         normalize=normalize,
         chunk_size=chunk_size,
+        search=search,
     )
     return reduce_values(torch.stack([chamfer_from_distances(pair, squared) for pair in pairs]), reduction)
 
@@ -237,6 +313,7 @@ def f_score(
     scale: torch.Tensor | None = None,
     normalize: bool = True,
     chunk_size: int = DEFAULT_CHUNK_SIZE,
+    search: Search = "auto",
     reduction: Reduction = "mean",
 ) -> torch.Tensor:
     """F-score at ``threshold`` (normalised units) between predicted and ground-truth clouds.
@@ -257,5 +334,6 @@ def f_score(
         scale=scale,
         normalize=normalize,
         chunk_size=chunk_size,
+        search=search,
     )
     return reduce_values(torch.stack([f_score_from_distances(pair, threshold) for pair in pairs]), reduction)

@@ -12,6 +12,7 @@ import json
 import math
 import subprocess
 import sys
+import warnings
 from collections import defaultdict
 from pathlib import Path
 
@@ -405,3 +406,97 @@ def test_command_reports_errors_with_exit_status_2(fixture_files, tmp_path, caps
                    "--predictions", str(tmp_path / "nowhere")])
     assert status == 2
     assert "error: prediction folder" in capsys.readouterr().err
+
+
+# --- Files the reference script crashes on or scores 0 (decisions in the module docstring of
+# metrics/scan2cad_benchmark.py and in docs/reliability_metrics.md).
+
+
+def _arguments(annotations: Path, appearances: Path, predictions: Path) -> list[str]:
+    return ["--annotations", str(annotations), "--appearances", str(appearances), "--predictions", str(predictions)]
+
+
+def test_a_scene_with_rows_but_no_appearances_entry_is_refused(fixture_files, tmp_path, capsys):
+    """The reference stops with a KeyError on such a scene; before, it was scored 0 without a word."""
+    annotations, appearances, predictions = fixture_files
+    allowed = json.loads(appearances.read_text())
+    del allowed["scene0003_00"]  # its CSV has rows
+    appearances.write_text(json.dumps(allowed))
+    with pytest.raises(ValueError, match=r"cad_appearances.json: no entry for 1 scenes that have prediction rows: "
+                                         r"\['scene0003_00'\]"):
+        evaluate(annotations, appearances, predictions)
+    out = tmp_path / "result.json"
+    assert main([*_arguments(annotations, appearances, predictions), "--json", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert "error:" in captured.err and "scene0003_00" in captured.err and captured.out == ""
+    assert not out.exists()
+
+
+def test_a_scene_with_an_empty_csv_needs_no_appearances_entry(fixture_files):
+    """scene0004_00's CSV is empty: no row depends on the appearances; its chair counts as unmatched."""
+    annotations, appearances, predictions = fixture_files
+    allowed = json.loads(appearances.read_text())
+    del allowed["scene0004_00"]
+    appearances.write_text(json.dumps(allowed))
+    assert _counts(evaluate(annotations, appearances, predictions)) == EXPECTED_WITH_CENTER
+
+
+def test_nothing_to_evaluate_exits_non_zero(fixture_files, tmp_path, capsys):
+    """An empty folder (or one with CSVs of unknown scenes only) used to exit 0 with null averages."""
+    annotations, appearances, _ = fixture_files
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    out = tmp_path / "result.json"
+    assert main([*_arguments(annotations, appearances, empty), "--json", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert "error: nothing to evaluate: no CSV in" in captured.err and "(0 .csv files" in captured.err
+    assert captured.out == "" and not out.exists()
+
+    (empty / "scene9999_00.csv").write_text("03001627,chair_a,0,0,0,1,0,0,0,1,1,1\n")
+    with pytest.warns(UserWarning, match="scene9999_00"), pytest.raises(
+        ValueError, match=r"nothing to evaluate: .*\(1 .csv files, 1 of them of scenes not in"
+    ):
+        evaluate(annotations, appearances, empty)
+
+    bare = tmp_path / "bare.json"  # one annotated scene, with a CSV, but no ground truth
+    scene = _Scene("scene0100_00", _matrix([0, 0, 0], _about("x", -90.0), [1, 1, 1]))
+    bare.write_text(json.dumps([scene.json()]))
+    (empty / "scene0100_00.csv").write_text("")
+    with pytest.warns(UserWarning), pytest.raises(ValueError, match="have no ground-truth alignments"):
+        evaluate(bare, appearances, empty)
+
+
+def _rewrite_with_spaces(path: Path, ids: bool, numbers: bool) -> int:
+    """Rewrite a prediction CSV with a space after the commas before ids and/or numbers; returns the rows."""
+    with open(path, newline="") as file:
+        rows = [row for row in csv.reader(file) if row]
+    lines = []
+    for row in rows:
+        catid, id_cad = (f" {row[0]} ", f" {row[1]}") if ids else (row[0], row[1])
+        values = [f" {value}" if numbers else value for value in row[2:]]
+        lines.append(",".join([catid, id_cad, *values]))
+    path.write_text("\n".join(lines) + "\n")
+    return len(rows)
+
+
+def test_padded_ids_are_evaluated_stripped_with_a_warning_that_the_reference_skips_them(fixture_files):
+    annotations, appearances, predictions = fixture_files
+    padded_rows = sum(_rewrite_with_spaces(path, ids=True, numbers=True) for path in predictions.glob("*.csv"))
+    assert padded_rows == 17
+    # what the reference does with these files: the padded ids match no CAD model, every row is skipped
+    as_written = _reference_benchmark(annotations, appearances, predictions)
+    assert sum(good for good, _ in as_written.values()) == 0
+    with pytest.warns(UserWarning, match=r"17 prediction rows in 2 CSV files have whitespace around catid or "
+                                         r"id_cad \(first: .*scene0001_00.csv, row 1\).*reference script"):
+        result = evaluate(annotations, appearances, predictions)
+    assert _counts(result) == EXPECTED_WITH_CENTER
+
+
+def test_padded_numbers_alone_are_read_as_the_reference_reads_them(fixture_files):
+    annotations, appearances, predictions = fixture_files
+    for path in predictions.glob("*.csv"):
+        _rewrite_with_spaces(path, ids=False, numbers=True)
+    assert _reference_benchmark(annotations, appearances, predictions) == EXPECTED_WITH_CENTER
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert _counts(evaluate(annotations, appearances, predictions)) == EXPECTED_WITH_CENTER
