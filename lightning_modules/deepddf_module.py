@@ -137,19 +137,22 @@ class DeepDDFModule(LightningModule):
         mean_shape = self._render(self.mean_latent().expand(len(target), -1), batch)
         self.val_error.update((predicted.inverse_distance - target).abs().mean((-1, -2)))
         self.val_error_mean_shape.update((mean_shape.inverse_distance - target).abs().mean((-1, -2)))
-        if batch_idx == 0:
-            self._log_views(batch, predicted)
-
-    def _log_views(self, batch: dict[str, torch.Tensor], predicted) -> None:
-        count = min(self.hparams.logged_views, len(batch["depth"]))
-        latent = self.latents(batch["instance"][:count])
+        count = len(batch["depth"])
         directions = _pixel_directions(batch, count)
         with torch.no_grad():
-            normals, valid = normals_from_neighbours(self.network, latent, batch["cam_to_world"][:count], directions)
-        truth_normals = batch["normals"][:count].reshape(count, -1, 3)
-        both = valid & batch["mask"][:count].reshape(count, -1)
+            normals, valid = normals_from_neighbours(self.network, self.latents(batch["instance"]),
+                                                     batch["cam_to_world"], directions)
+        truth_normals = batch["normals"].reshape(count, -1, 3)
+        both = valid & batch["mask"].reshape(count, -1)
         cosine = (normals[both] * truth_normals[both]).sum(-1).clamp(-1.0, 1.0)
-        self.val_normal_error.update(torch.rad2deg(torch.acos(cosine)))
+        self.val_normal_error.update(torch.rad2deg(torch.acos(cosine)))  # every view of every batch and rank
+        if batch_idx == 0:
+            self._log_views(batch, predicted, normals, valid)
+
+    def _log_views(self, batch: dict[str, torch.Tensor], predicted, normals: torch.Tensor,
+                   valid: torch.Tensor) -> None:
+        """Truth vs DeepDDF depth and normal images of the first ``logged_views`` views (rank 0 writes them)."""
+        count = min(self.hparams.logged_views, len(batch["depth"]))
         images, captions = [], []
         for i in range(count):
             truth_depth, truth_mask = batch["depth"][i].cpu().numpy(), batch["mask"][i].cpu().numpy()
@@ -197,18 +200,20 @@ class DeepDDFModule(LightningModule):
         self.test_chamfer.update(clouds, truth)
         self.test_instances.update(batch["instance"].float())
         for cloud, instance in zip(clouds, batch["instance"].tolist(), strict=True):
-            if instance < h.export_ply and self.trainer.is_global_zero:
+            if instance < h.export_ply:  # each process its own instances
                 write_ply(cloud, summary_dir(self) / "reconstructions" / f"test_{instance:04d}.ply")
 
     def on_test_epoch_end(self) -> None:
         chamfer = self.test_chamfer.compute()
         instances = self.test_instances.compute().long()
-        self.log("test/chamfer", chamfer.mean())
         data = self.trainer.datamodule
+        # one value per instance: a distributed sampler repeats a few test views to even out the processes
         per_instance = {data.test_key(i): float(c) for i, c in zip(instances.tolist(), chamfer.tolist(), strict=True)}
+        mean = sum(per_instance.values()) / len(per_instance)
+        self.log("test/chamfer", mean)
         write_json(self, "test_chamfer.json", {
             "metric": "squared Chamfer distance, normalised by the true bbox diagonal (the paper's Table 2, x1e-3)",
-            "mean": float(chamfer.mean()),
+            "mean": mean,
             "per_instance": per_instance,
             "network": asdict(self.network.config),
         })

@@ -12,13 +12,22 @@ from pathlib import Path
 import numpy as np
 import torch
 from lightning.pytorch import LightningModule
-from lightning.pytorch.loggers import WandbLogger
+from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger, WandbLogger
 
 
 def summary_dir(module: LightningModule) -> Path:
-    """``<trainer.log_dir or default_root_dir>/summary``, created on first use."""
+    """``<log dir>/summary``, created on first use: the first logger's folder (``log_dir`` of TensorBoard/CSV
+    loggers, ``save_dir`` of others) or ``trainer.default_root_dir`` without a logger.
+
+    The folder is found without ``trainer.log_dir``, which is a broadcast that every process must join: the
+    writers here run on rank 0 only, and a collective reached by one rank hangs a multi-process run.
+    """
     trainer = module.trainer
-    folder = Path(trainer.log_dir or trainer.default_root_dir) / "summary"
+    folder = None
+    if trainer.loggers:
+        logger = trainer.loggers[0]
+        folder = logger.log_dir if isinstance(logger, (TensorBoardLogger, CSVLogger)) else logger.save_dir
+    folder = Path(folder or trainer.default_root_dir) / "summary"
     folder.mkdir(parents=True, exist_ok=True)
     return folder
 

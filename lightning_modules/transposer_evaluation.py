@@ -71,8 +71,10 @@ class TransPoserEvaluation(nn.Module):
 
     def update_validation(self, estimates: list[Estimate], batch: dict[str, torch.Tensor], latent: torch.Tensor,
                           loss: torch.Tensor) -> None:
-        """One batch: the T + 1 estimates, the batch, the (B, Z) true latents and the summed loss."""
-        self.val_loss.update(loss)
+        """One batch: the T + 1 estimates, the batch, the (B, Z) true latents and the summed loss (a mean over
+        the batch's trajectories, so weighted by B: the epoch's value does not depend on how the trajectories
+        were batched or split over processes)."""
+        self.val_loss.update(loss, weight=len(latent))
         _pose_updates(self.val_errors, estimates, batch)
         _latent_updates(self.val_latent_error, estimates, latent, torch.ones(len(latent), dtype=torch.bool,
                                                                                device=latent.device))

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import torch
 from lightning.pytorch import LightningModule
+from lightning.pytorch.strategies import DDPStrategy
 from torch import nn
 
 from datamodules.contracts import TrajectoryData, check_contract
@@ -141,6 +142,13 @@ class TransPoserModule(LightningModule):
         """Check the data contract and that the data's latent indices point into this DeepDDF's latent table
         (one row per DeepDDF training instance): a DeepDDF trained on other instances would give wrong or
         out-of-range targets. Synthetic shapes mix only the latents of TransPoser's training instances."""
+        strategy = self.trainer.strategy
+        if stage == "fit" and isinstance(strategy, DDPStrategy) and \
+                not getattr(strategy, "_ddp_kwargs", {}).get("find_unused_parameters", False):
+            raise ValueError("TransPoser steps the optimiser after every iteration, and the first iteration uses "
+                             "no decoder-token projection: train it with "
+                             "--trainer.strategy=ddp_find_unused_parameters_true (validate, test and predict run "
+                             "with plain ddp)")
         data = self.trainer.datamodule
         check_contract(data, TrajectoryData, "TransPoserModule")
         if data.num_latents != len(self.gt_latents):
