@@ -43,8 +43,10 @@ def mask_box(mask: torch.Tensor) -> torch.Tensor:
 
 def crop_to_boxes(images: torch.Tensor, boxes: torch.Tensor, size: int) -> torch.Tensor:
     """(N, C, H, W) images cropped to (N, 4) ``(u_min, v_min, u_max, v_max)`` boxes (:func:`mask_box`'s
-    convention) and resampled bilinearly to (N, C, size, size); the box corners map to the output's corner
-    pixel centres (kornia's ``crop_and_resize`` with ``align_corners=True``)."""
+    convention) and resampled bilinearly to (N, C, size, size): the box corners map to the output's corner
+    pixel centres (kornia's ``crop_and_resize``, which warps by the corners' homography; its ``align_corners``
+    flag does not change the result), so the border rows and columns sample the box edge, half a pixel
+    outside the mask, and outside the image the sampled values are 0."""
     u0, v0, u1, v1 = boxes.unbind(-1)
     corners = torch.stack([torch.stack([u0, v0], -1), torch.stack([u1, v0], -1),
                            torch.stack([u1, v1], -1), torch.stack([u0, v1], -1)], dim=1)

@@ -9,14 +9,14 @@ from estimation.transposer_losses import LossWeights, transposer_loss
 from geometry.rotations import SYMMETRY_LABELS
 
 
-def targets(labels, seed=0):
-    rotation = torch.from_numpy(Rotation.random(len(labels), random_state=seed).as_matrix()).float()
+def targets(labels, seed=0, dtype=torch.float32):
+    rotation = torch.from_numpy(Rotation.random(len(labels), random_state=seed).as_matrix()).to(dtype)
     generator = torch.Generator().manual_seed(seed)
     return {
         "rotation": rotation,
-        "translation": torch.randn(len(labels), 3, generator=generator),
-        "scale": torch.rand(len(labels), 3, generator=generator) * 0.4 + 0.8,
-        "latent": torch.randn(len(labels), 8, generator=generator),
+        "translation": torch.randn(len(labels), 3, generator=generator, dtype=dtype),
+        "scale": torch.rand(len(labels), 3, generator=generator, dtype=dtype) * 0.4 + 0.8,
+        "latent": torch.randn(len(labels), 8, generator=generator, dtype=dtype),
         "symmetry": torch.tensor([SYMMETRY_LABELS.index(label) for label in labels]),
     }
 
@@ -75,3 +75,23 @@ def test_weights_combine_the_terms():
     assert terms["s"].item() == pytest.approx(expected_s, rel=1e-5)
     total = 10 * terms["p"] + terms["g"] + 0.1 * terms["r"] + terms["s"] + terms["z"]
     assert terms["loss"].item() == pytest.approx(total.item())
+
+
+def test_the_270_degree_turn_of_a_four_fold_object_swaps_x_and_z_scales():
+    target = targets(["__SYM_ROTATE_UP_4"], seed=5)
+    rotation, scale = target["rotation"], target["scale"]
+    d_r = rotation[:, :, 2]  # R R_y(270°) has red axis +z of R
+    terms = transposer_loss(target["translation"], rotation[..., 1], d_r, scale[:, [2, 1, 0]], target["latent"], target)
+    assert terms["r"].item() == pytest.approx(0.0, abs=1e-6) and terms["s"].item() == pytest.approx(0.0, abs=1e-6)
+
+
+def test_float64_inputs_and_the_up_axis_term_per_sample():
+    labels = ["__SYM_NONE", "__SYM_ROTATE_UP_2", "__SYM_ROTATE_UP_4", "__SYM_NONE"]
+    target = targets(labels, seed=6, dtype=torch.float64)
+    noise = torch.randn(4, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    d_g = target["rotation"][..., 1] + noise
+    terms = transposer_loss(target["translation"], d_g, target["rotation"][..., 0], target["scale"], target["latent"],
+                            target)
+    expected = np.mean([1 - d_g[i].numpy() @ target["rotation"][i, :, 1].numpy() / np.linalg.norm(d_g[i].numpy())
+                        for i in range(4)])
+    assert terms["g"].dtype == torch.float64 and terms["g"].item() == pytest.approx(expected, rel=1e-10)
