@@ -7,6 +7,7 @@ modules check the contract in ``setup`` (:func:`check_contract`) and name the mi
 
 from __future__ import annotations
 
+import hashlib
 import inspect
 from typing import Protocol, runtime_checkable
 
@@ -18,11 +19,19 @@ class ShapeViewsData(Protocol):
     """DeepDDF's data (:class:`datamodules.deepddf_views.DeepDDFDataModule`).
 
     Attributes:
+        category: the object category.
         num_train_instances: the number of training shapes, i.e. latent codes; items' ``instance`` indexes them.
+        train_keys: the training shapes' keys in latent order (a checkpoint records their hash).
     """
 
     @property
+    def category(self) -> str: ...
+
+    @property
     def num_train_instances(self) -> int: ...
+
+    @property
+    def train_keys(self) -> list[str]: ...
 
     def test_mesh(self, instance: int) -> trimesh.Trimesh:
         """The canonical-frame mesh of test item ``instance`` (its ``instance`` field), for the Chamfer distance."""
@@ -38,6 +47,7 @@ class TrajectoryData(Protocol):
     Attributes:
         category: the object category (reports name it).
         num_latents: rows of the DeepDDF latent table that items' ``latent_index`` points into (-1: none).
+        latent_keys: the keys of those rows' shapes, in row order (DeepDDF's training shapes).
         training_latent_rows: the latent rows of TransPoser's training shapes (synthetic shapes mix only
             these, so validation shapes never leak into training).
     """
@@ -49,10 +59,20 @@ class TrajectoryData(Protocol):
     def num_latents(self) -> int: ...
 
     @property
+    def latent_keys(self) -> list[str]: ...
+
+    @property
     def training_latent_rows(self) -> list[int]: ...
 
     def test_mesh(self, instance: int) -> trimesh.Trimesh:
         """The canonical-frame mesh of test item ``instance`` (its ``instance`` field), for the Chamfer distance."""
+
+
+def latent_table_identity(category: str, keys: list[str]) -> dict:
+    """What a latent table was trained on: ``{"category", "instances", "keys_sha256"}`` (the hash of the keys
+    in row order: the same procedural seed and count, or the same ShapeNet models in the same order)."""
+    digest = hashlib.sha256("\n".join(keys).encode()).hexdigest()[:16]
+    return {"category": category, "instances": len(keys), "keys_sha256": digest}
 
 
 def check_contract(datamodule, protocol: type, module: str) -> None:

@@ -105,9 +105,18 @@ class DeepDDFDataModule(LightningDataModule):
     # ------------------------------------------------------------------ datamodules.contracts.ShapeViewsData
 
     @property
+    def category(self) -> str:
+        return self.hparams.category
+
+    @property
     def num_train_instances(self) -> int:
         self.setup("fit")
         return len(self.train_views.source)
+
+    @property
+    def train_keys(self) -> list[str]:
+        self.setup("fit")
+        return list(self.train_views.source.keys)
 
     def test_mesh(self, instance: int):
         """The canonical-frame mesh of test item ``instance``."""

@@ -156,6 +156,12 @@ class TrajectoryDataModule(LightningDataModule):
         return len(self.train_set.source)
 
     @property
+    def latent_keys(self) -> list[str]:
+        """The keys of DeepDDF's training shapes in latent-row order."""
+        self.setup("fit")
+        return list(self.train_set.source.keys)
+
+    @property
     def training_latent_rows(self) -> list[int]:
         """The latent rows of TransPoser's training instances (their index in DeepDDF's training source)."""
         self.setup("fit")

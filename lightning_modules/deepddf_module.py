@@ -25,10 +25,11 @@ from lightning.pytorch import LightningModule
 from torch import nn
 from torchmetrics import CatMetric, MeanMetric
 
-from datamodules.contracts import ShapeViewsData, check_contract
+from datamodules.contracts import ShapeViewsData, check_contract, latent_table_identity
 from estimation.deepddf_losses import deepddf_loss, inverse_ray_distance, sample_view_rays
 from estimation.shape_inference import fuse_point_cloud, infer_latent, sample_surface, write_ply
 from geometry.cameras import pixel_rays
+from lightning_modules.nonfinite_guard import NonFiniteGuard, check_finite_state, finite_gradients
 from lightning_modules.run_outputs import append_json_line, log_images, log_latent_pca, summary_dir, write_json
 from metrics.chamfer import ChamferDistance
 from networks.deepddf import DeepDDF
@@ -57,6 +58,10 @@ class DeepDDFModule(LightningModule):
         inference_steps, inference_lr, inference_lambda_depth, inference_lambda_latent: test-time latent
             inference (200, 1e-3, 10, 1). fusion_views_size: image size of the 6 fusion views.
         chamfer_points: points sampled on the true mesh. export_ply: reconstructions written as PLY.
+        max_nonfinite_steps: steps with a non-finite loss or gradient are skipped (and counted); this many in a
+            row stop the run (:mod:`lightning_modules.nonfinite_guard`).
+        data_identity: what the latents were trained on (category, instance count, hash of the keys), recorded
+            at fit and stored in the checkpoint; leave unset.
     """
 
     def __init__(self, network: DeepDDFConfig = PAPER_DEEPDDF, num_instances: int | None = None,
@@ -67,7 +72,7 @@ class DeepDDFModule(LightningModule):
                  inference_steps: int = 200,
                  inference_lr: float = 1e-3, inference_lambda_depth: float = 10.0,
                  inference_lambda_latent: float = 1.0, fusion_views_size: int = 128, chamfer_points: int = 30000,
-                 export_ply: int = 8):
+                 export_ply: int = 8, max_nonfinite_steps: int = 10, data_identity: dict | None = None):
         super().__init__()
         self.save_hyperparameters()
         self.network = DeepDDF(network)
@@ -79,6 +84,8 @@ class DeepDDFModule(LightningModule):
         self.val_normal_error = MeanMetric()
         self.test_chamfer = ChamferDistance(reduction="none")
         self.test_instances = CatMetric()
+        self.nonfinite = NonFiniteGuard(max_nonfinite_steps)
+        self._step_context: tuple[bool, str] = (True, "")
 
     def _make_latents(self, count: int) -> None:
         latent_dim = self.network.config.latent_dim
@@ -87,11 +94,21 @@ class DeepDDFModule(LightningModule):
         self.hparams.num_instances = count
 
     def setup(self, stage: str) -> None:
+        """Build the latent table for the data's training shapes and record what they are
+        (``hparams.data_identity``, :func:`datamodules.contracts.latent_table_identity`): a TransPoser run checks
+        its data against it, and fitting a checkpoint's latents to other shapes is refused."""
         datamodule = self.trainer.datamodule
-        if self.latents is None or stage == "test":
+        if self.latents is None or stage in ("fit", "test"):
             check_contract(datamodule, ShapeViewsData, "DeepDDFModule")
         if self.latents is None:
             self._make_latents(datamodule.num_train_instances)
+        if stage == "fit":
+            identity = latent_table_identity(datamodule.category, datamodule.train_keys)
+            recorded = self.hparams.data_identity
+            if recorded is not None and recorded != identity:
+                raise ValueError(f"this DeepDDF's latents belong to {recorded}, the data's training shapes are "
+                                 f"{identity}: fit it on the data it was trained on, or start a new run")
+            self.hparams.data_identity = identity
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         if self.latents is None:
@@ -125,7 +142,24 @@ class DeepDDFModule(LightningModule):
         self.log_dict({f"train/{name}": value for name, value in terms.items()}, prog_bar=False,
                       batch_size=latent.shape[0])
         self.log("train/loss_total", terms["loss"], prog_bar=True, batch_size=latent.shape[0])
+        self.log("train/skipped_steps", float(self.nonfinite.skipped), batch_size=latent.shape[0])
+        self._step_context = (bool(torch.isfinite(terms["loss"])), f"epoch {self.current_epoch}, batch {batch_idx}, "
+                                                                   f"instances {batch['instance'].tolist()}")
         return terms["loss"]
+
+    def on_before_optimizer_step(self, optimizer) -> None:
+        """Skip the step (no gradient: Adam leaves every parameter and its state alone) when the loss or a
+        gradient is not finite on any process (:mod:`lightning_modules.nonfinite_guard`)."""
+        loss_finite, where = self._step_context
+        finite = loss_finite and finite_gradients(self.parameters())
+        if self.trainer.strategy.reduce_boolean_decision(finite, all=True):
+            self.nonfinite.step_taken()
+            return
+        optimizer.zero_grad(set_to_none=True)
+        self.nonfinite.skip("loss" if not loss_finite else "gradient", where)
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        check_finite_state(checkpoint)
 
     def _render(self, latent: torch.Tensor, batch: dict[str, torch.Tensor]):
         height, width = batch["depth"].shape[-2:]

@@ -12,8 +12,10 @@ from networks.deepddf_config import DeepDDFConfig
 
 
 def load_frozen_deepddf(checkpoint: str | Path | None, expected_config: DeepDDFConfig | None = None,
-                        expected_latents: int | None = None) -> tuple[DeepDDF, torch.Tensor]:
-    """``(network, latents)``: a :class:`DeepDDFModule` checkpoint's DeepDDF and its (N, Z) latent table.
+                        expected_latents: int | None = None) -> tuple[DeepDDF, torch.Tensor, dict]:
+    """``(network, latents, identity)``: a :class:`DeepDDFModule` checkpoint's DeepDDF, its (N, Z) latent table
+    and what the latents were trained on (:func:`datamodules.contracts.latent_table_identity`; for checkpoints
+    written before it was recorded, the category of the checkpoint's datamodule and the latent count).
 
     Raises:
         FileNotFoundError: no ``checkpoint`` (None or missing): it is needed to start a fit.
@@ -31,4 +33,23 @@ def load_frozen_deepddf(checkpoint: str | Path | None, expected_config: DeepDDFC
                          f"expected {expected_config}")
     if expected_latents is not None and len(latents) != expected_latents:
         raise ValueError(f"deepddf_checkpoint {checkpoint}: {len(latents)} latents, expected {expected_latents}")
-    return module.network, latents
+    identity = module.hparams.get("data_identity")
+    if identity is None:
+        data = torch.load(checkpoint, map_location="cpu", weights_only=True).get("datamodule_hyper_parameters", {})
+        identity = {"category": data.get("category"), "instances": len(latents)}
+    return module.network, latents, dict(identity)
+
+
+def check_latent_data(recorded: dict | None, data: dict, checkpoint: str | Path | None) -> None:
+    """Refuse data whose DeepDDF latent rows are other shapes than the DeepDDF's latents were trained on,
+    naming both (``recorded``: the DeepDDF's identity, ``data``: the data's; keys absent from either side
+    are not compared, so checkpoints that predate the keys' hash are checked on what they have)."""
+    if recorded is None:
+        return
+    for field in ("category", "instances", "keys_sha256"):
+        mine, theirs = recorded.get(field), data.get(field)
+        if mine is not None and theirs is not None and mine != theirs:
+            raise ValueError(f"the DeepDDF ({checkpoint}) was trained on {field} {mine!r}, the data's latent rows "
+                             f"are {field} {theirs!r} (DeepDDF {recorded}, data {data}): use the DeepDDF of this "
+                             f"category and shape set, or the data settings (category, num_procedural, seed, "
+                             f"shapenet_root) of the DeepDDF run")

@@ -30,13 +30,14 @@ from lightning.pytorch import LightningModule
 from lightning.pytorch.strategies import DDPStrategy
 from torch import nn
 
-from datamodules.contracts import TrajectoryData, check_contract
+from datamodules.contracts import TrajectoryData, check_contract, latent_table_identity
 from estimation.initial_estimate import initial_estimate, sample_seed
 from estimation.loop import Views, estimate_shape_and_pose
 from estimation.shape_inference import fuse_point_cloud, sample_surface
 from estimation.synthetic_shapes import synthetic_shape_views
 from estimation.transposer_losses import LossWeights, transposer_loss
-from lightning_modules.frozen_deepddf import load_frozen_deepddf
+from lightning_modules.frozen_deepddf import check_latent_data, load_frozen_deepddf
+from lightning_modules.nonfinite_guard import NonFiniteGuard, check_finite_state, finite_gradients
 from lightning_modules.run_outputs import append_json_line, log_images, write_json
 from lightning_modules.transposer_evaluation import TransPoserEvaluation
 from lightning_modules.transposer_reports import input_panel, write_attention_report, write_convergence_report
@@ -94,9 +95,13 @@ class TransPoserModule(LightningModule):
         synthetic_shape_fraction: the fraction of training trajectories whose shape is a latent mix seen
             through DeepDDF (:mod:`estimation.synthetic_shapes`; not in the paper, 0 = off).
         seed: seeds the fixed initial estimates of validation and test.
-        deepddf_network, num_latents: the frozen DeepDDF's config and latent-table size. Filled in from
+        max_nonfinite_steps: optimiser steps with a non-finite loss or gradient are skipped (and counted); this
+            many in a row stop the run (:mod:`lightning_modules.nonfinite_guard`).
+        deepddf_network, num_latents, deepddf_data: the frozen DeepDDF's config, latent-table size and what its
+            latents were trained on (category, count, hash of the shapes' keys). Filled in from
             ``deepddf_checkpoint`` and stored in this module's checkpoint, so ``test``/``predict`` (and
-            ``load_from_checkpoint``) rebuild the DeepDDF from the TransPoser checkpoint alone; leave unset.
+            ``load_from_checkpoint``) rebuild the DeepDDF from the TransPoser checkpoint alone, and data of
+            another category or shape set is refused; leave unset.
     """
 
     def __init__(self, deepddf_checkpoint: str | Path | None = None, network: TransPoserConfig = PAPER_SIZES,
@@ -105,7 +110,8 @@ class TransPoserModule(LightningModule):
                  lambda_r: float = 1.0, lambda_s: float = 1.0, lambda_z: float = 1.0, crop_size: int = 128,
                  init_translation_noise: float = 0.3, init_scale_range: tuple[float, float] = (0.7, 1.3),
                  chamfer_points: int = 10000, fusion_views_size: int = 64, synthetic_shape_fraction: float = 0.0,
-                 seed: int = 0, deepddf_network: DeepDDFConfig | None = None, num_latents: int | None = None):
+                 seed: int = 0, deepddf_network: DeepDDFConfig | None = None, num_latents: int | None = None,
+                 deepddf_data: dict | None = None, max_nonfinite_steps: int = 10):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -119,7 +125,7 @@ class TransPoserModule(LightningModule):
             raise ValueError("deepddf_network and num_latents come together (from a TransPoser checkpoint)")
         self.deepddf_loaded = deepddf_network is None  # else the weights come from a checkpoint (or at start)
         if deepddf_network is None:
-            deepddf, latents = load_frozen_deepddf(deepddf_checkpoint)
+            deepddf, latents, self.hparams.deepddf_data = load_frozen_deepddf(deepddf_checkpoint)
             # a plain dict: jsonargparse serialises it into config.yaml when the CLI reads the checkpoint's
             self.hparams.deepddf_network, self.hparams.num_latents = asdict(deepddf.config), len(latents)
         else:
@@ -132,6 +138,7 @@ class TransPoserModule(LightningModule):
         self.net, self.config = build_network(mode, network, self.deepddf.config.latent_dim)
         self.weights = LossWeights(lambda_p, lambda_g, lambda_r, lambda_s, lambda_z)
         self.evaluation = TransPoserEvaluation(iterations, views_every)
+        self.nonfinite = NonFiniteGuard(max_nonfinite_steps)
 
     # ------------------------------------------------------------------------------------ set-up
 
@@ -156,14 +163,16 @@ class TransPoserModule(LightningModule):
                 f"the DeepDDF ({self.hparams.deepddf_checkpoint}) holds {len(self.gt_latents)} latents, but the "
                 f"data has {data.num_latents} DeepDDF training instances: data.num_procedural, data.seed and "
                 f"data.shapenet_root must be those of the DeepDDF run")
+        check_latent_data(self.hparams.deepddf_data, latent_table_identity(data.category, data.latent_keys),
+                          self.hparams.deepddf_checkpoint)
         self.training_rows = torch.as_tensor(data.training_latent_rows)
 
     def _require_deepddf(self) -> None:
         """Before a run: without a checkpoint to restore from, the frozen DeepDDF comes from ``deepddf_checkpoint``
         (only a config that was copied from a checkpoint's hyper-parameters gets here)."""
         if not self.deepddf_loaded:
-            deepddf, latents = load_frozen_deepddf(self.hparams.deepddf_checkpoint, self.deepddf.config,
-                                                   len(self.gt_latents))
+            deepddf, latents, _ = load_frozen_deepddf(self.hparams.deepddf_checkpoint, self.deepddf.config,
+                                                      len(self.gt_latents))
             self.deepddf.load_state_dict(deepddf.state_dict())
             self.gt_latents.copy_(latents)
             self.deepddf_loaded = True
@@ -244,19 +253,43 @@ class TransPoserModule(LightningModule):
         if self.hparams.synthetic_shape_fraction > 0:
             self.log("train/synthetic_shapes", replaced.float().mean(), batch_size=size)
         totals: dict[str, float] = {}
+        taken = [0]
+        good_buffers = [b.detach().clone() for b in self.net.buffers()]  # BatchNorm statistics before the batch
 
         def step(t: int, estimate: Estimate) -> None:
             terms = transposer_loss(*estimate.as_tuple(), target, self.weights)
             optimizer.zero_grad()
-            self.manual_backward(terms["loss"])
+            problem = None
+            if not self.trainer.strategy.reduce_boolean_decision(bool(torch.isfinite(terms["loss"])), all=True):
+                problem = "loss"
+            else:
+                self.manual_backward(terms["loss"])
+                if not self.trainer.strategy.reduce_boolean_decision(finite_gradients(self.net.parameters()),
+                                                                     all=True):
+                    problem = "gradient"
+            if problem is not None:  # no step; the forward's BatchNorm statistics are undone too
+                optimizer.zero_grad()
+                for buffer, good in zip(self.net.buffers(), good_buffers, strict=True):
+                    buffer.copy_(good)
+                self.nonfinite.skip(problem, f"epoch {self.current_epoch}, batch {batch_idx}, iteration {t}, "
+                                             f"instances {batch['instance'].tolist()}")
+                return
             optimizer.step()
+            self.nonfinite.step_taken()
+            taken[0] += 1
+            for buffer, good in zip(self.net.buffers(), good_buffers, strict=True):
+                good.copy_(buffer)
             for name, value in terms.items():
                 totals[name] = totals.get(name, 0.0) + float(value.detach())
 
         iterations = self.iterations_now()
         self.run(batch, fixed=False, iterations=iterations, on_iteration=step, views=views)
-        self.log_dict({f"train/{k}": v / iterations for k, v in totals.items()}, batch_size=size)
+        self.log_dict({f"train/{k}": v / max(taken[0], 1) for k, v in totals.items()}, batch_size=size)
         self.log("train/iterations", float(iterations), batch_size=size)
+        self.log("train/skipped_steps", float(self.nonfinite.skipped), batch_size=size)
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        check_finite_state(checkpoint)
 
     # ------------------------------------------------------------------------------------ evaluation
 

@@ -21,6 +21,9 @@ from networks.deepddf_config import TINY_DEEPDDF
 from networks.estimate import Estimate, apply_update
 from networks.transposer_config import TINY_TRANSPOSER
 
+SINGLE_PROCESS = SimpleNamespace(strategy=SimpleNamespace(reduce_boolean_decision=lambda decision, all=True: decision))
+"""What training_step reads of a trainer when a test calls it directly: one process."""
+
 
 def trainer(root, epochs, **kwargs):
     return Trainer(max_epochs=epochs, default_root_dir=root, logger=False, enable_progress_bar=False,
@@ -155,7 +158,7 @@ def test_training_step_updates_the_network_once_per_iteration(deepddf_checkpoint
     module.optimizers = lambda: optimizer
     module.manual_backward = lambda loss: loss.backward()
     module.log_dict = module.log = lambda *a, **k: None
-    module.trainer = None
+    module.trainer = SINGLE_PROCESS
     module.training_step(batch, 0)
     assert len(steps) == module.iterations_now()
 
@@ -215,7 +218,7 @@ def test_training_on_synthetic_shapes_uses_their_views_and_latents(deepddf_check
     module.manual_backward = lambda loss: loss.backward()
     module.log_dict = lambda *a, **k: None
     module.log = lambda name, value, **k: logged.__setitem__(name, float(value))
-    module.trainer = None
+    module.trainer = SINGLE_PROCESS
     module.training_step(batch, 0)
     assert calls == [0.5] and logged["train/synthetic_shapes"] == 0.5
     torch.testing.assert_close(seen_views[0].depth, batch["depth"] * 1.1)

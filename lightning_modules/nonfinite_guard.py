@@ -1,0 +1,81 @@
+"""No non-finite step, no non-finite checkpoint.
+
+Policy (both modules): a training step whose loss or gradients are not finite is skipped (no backward or no
+optimiser step), with a warning naming the batch's instances and the iteration, and counted
+(``train/skipped_steps``); after ``max_consecutive`` skipped steps in a row the run stops with a
+``FloatingPointError`` (a non-zero exit) that names the last one. A checkpoint whose state holds a non-finite
+tensor is refused before it is written (:func:`check_finite_state`), so the last good checkpoint stays intact.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+
+import torch
+
+logger = logging.getLogger(__name__)
+
+
+def finite_gradients(parameters: Iterable[torch.nn.Parameter]) -> bool:
+    """Whether every existing gradient is finite."""
+    gradients = [p.grad for p in parameters if p.grad is not None]
+    return all(bool(torch.isfinite(g).all()) for g in gradients)
+
+
+def nonfinite_tensors(state: dict) -> list[str]:
+    """The names of the non-finite floating-point tensors in a (nested) state dict or checkpoint."""
+    found = []
+
+    def visit(value, name: str) -> None:
+        if isinstance(value, torch.Tensor):
+            if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+                found.append(name)
+        elif isinstance(value, dict):
+            for key, item in value.items():
+                visit(item, f"{name}.{key}" if name else str(key))
+        elif isinstance(value, (list, tuple)):
+            for index, item in enumerate(value):
+                visit(item, f"{name}[{index}]")
+
+    visit(state, "")
+    return found
+
+
+def check_finite_state(checkpoint: dict) -> None:
+    """Raise ``FloatingPointError`` naming the tensors if the checkpoint's model or optimiser state holds a
+    non-finite value (call from ``on_save_checkpoint``: the file is then never written)."""
+    bad = nonfinite_tensors({"state_dict": checkpoint.get("state_dict", {}),
+                             "optimizer_states": checkpoint.get("optimizer_states", [])})
+    if bad:
+        raise FloatingPointError(f"refusing to save a checkpoint with non-finite tensors: {', '.join(bad[:8])}"
+                                 f"{' …' if len(bad) > 8 else ''} ({len(bad)} in all)")
+
+
+class NonFiniteGuard:
+    """Counts skipped steps and stops the run after ``max_consecutive`` in a row.
+
+    Args:
+        max_consecutive: skipped steps in a row that stop the run (≥ 1).
+    """
+
+    def __init__(self, max_consecutive: int = 10):
+        if max_consecutive < 1:
+            raise ValueError(f"max_consecutive must be at least 1, got {max_consecutive}")
+        self.max_consecutive = max_consecutive
+        self.consecutive = 0
+        self.skipped = 0
+
+    def step_taken(self) -> None:
+        self.consecutive = 0
+
+    def skip(self, what: str, where: str) -> None:
+        """Record a skipped step: ``what`` was not finite (``"loss"``, ``"gradient"``) at ``where`` (the batch's
+        instances, the iteration). Raises ``FloatingPointError`` after ``max_consecutive`` in a row."""
+        self.consecutive += 1
+        self.skipped += 1
+        message = f"non-finite {what} at {where}: step skipped ({self.consecutive} in a row, {self.skipped} in all)"
+        if self.consecutive >= self.max_consecutive:
+            raise FloatingPointError(f"{message}; stopping after {self.max_consecutive} skipped steps in a row "
+                                     f"(the last checkpoint holds the last good state)")
+        logger.warning(message)
