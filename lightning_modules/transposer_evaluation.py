@@ -8,10 +8,12 @@ table is a :class:`metrics.per_iteration.PerIteration` of the project's metrics,
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from torch import nn
-from torchmetrics import MeanMetric
+from torchmetrics import MeanMetric, SumMetric
 
 from geometry.rotations import SYMMETRY_LABELS
 from metrics.per_iteration import PerIteration
@@ -63,6 +65,7 @@ class TransPoserEvaluation(nn.Module):
                                           "R": PerIteration(RotationError, steps),
                                           "S": PerIteration(MeanMetric, steps)})
         self.test_attention = PerIteration(lambda: PerIteration(MeanMetric, self.max_views), iterations)
+        self.test_shape_missing = PerIteration(SumMetric, steps)  # S values dropped: DeepDDF drew no surface
         self.test_shape_floor = MeanMetric()  # S of the true latents, for test items that have one
         self.test_latent_error = PerIteration(MeanMetric, steps)
         self.attention_example: tuple[np.ndarray, np.ndarray] | None = None
@@ -95,7 +98,9 @@ class TransPoserEvaluation(nn.Module):
         the (B,) S of the true latents (None when no item has one)."""
         _pose_updates(self.test_errors, estimates, batch)
         for t, errors in enumerate(shape_errors):
-            self.test_errors["S"].update(t, errors[torch.isfinite(errors)])
+            finite = torch.isfinite(errors)
+            self.test_errors["S"].update(t, errors[finite])
+            self.test_shape_missing.update(t, (~finite).sum())
         known = target["has_latent"]
         if floor is not None:  # the floor of S (DeepDDF's own shape for the true latent) and the latent's error
             self.test_shape_floor.update(floor[known & torch.isfinite(floor)])
@@ -116,15 +121,19 @@ class TransPoserEvaluation(nn.Module):
                                       per_view[0, :, :views].float().cpu().numpy())
 
     def test_summary(self) -> dict:
-        """``{"per_iteration": {"T", "R", "S"}}`` plus, when measured, ``S_true_latent``,
+        """``{"per_iteration": {"T", "R", "S"}, "S_missing_per_iteration"}`` (trajectories left out of S because
+        DeepDDF drew no surface for their latent: counted, not hidden) plus, when measured, ``S_true_latent``,
         ``latent_mse_per_iteration`` and ``attention_per_iteration``; then reset."""
-        summary = {"per_iteration": curves(self.test_errors)}
+        summary = {"per_iteration": curves(self.test_errors),
+                   "S_missing_per_iteration": [0 if math.isnan(n) else int(n)
+                                               for n in self.test_shape_missing.compute().tolist()]}
         if self.test_shape_floor.update_called:
             summary["S_true_latent"] = float(self.test_shape_floor.compute()) / METRIC_SCALES["S"]
             summary["latent_mse_per_iteration"] = self.test_latent_error.compute().tolist()
         if self.attention_example is not None:
             views = self.attention_example[0].shape[0]
             summary["attention_per_iteration"] = self.test_attention.compute()[:, :views].tolist()
-        for metric in (*self.test_errors.values(), self.test_attention, self.test_shape_floor, self.test_latent_error):
+        for metric in (*self.test_errors.values(), self.test_attention, self.test_shape_missing, self.test_shape_floor,
+                       self.test_latent_error):
             metric.reset()
         return summary
