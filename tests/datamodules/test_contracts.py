@@ -25,7 +25,8 @@ def test_a_missing_member_is_named():
             raise AssertionError("checking must not evaluate properties")
 
     with pytest.raises(TypeError, match="TransPoserModule needs .*TrajectoryData; Partial lacks "
-                                        "training_latent_rows, test_mesh"):
+                                        "latent_keys, training_latent_rows, test_mesh$"):
         check_contract(Partial(), TrajectoryData, "TransPoserModule")
-    with pytest.raises(TypeError, match="NoneType lacks num_train_instances, test_mesh, test_key"):
+    with pytest.raises(TypeError, match="NoneType lacks category, num_train_instances, train_keys, test_mesh, "
+                                        "test_key"):
         check_contract(None, ShapeViewsData, "DeepDDFModule")
