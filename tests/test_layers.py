@@ -47,6 +47,7 @@ def test_imports_point_down_the_layers(package):
 
 def test_the_checker_finds_an_upward_import_and_lightning(tmp_path):
     (tmp_path / "estimation").mkdir()
-    (tmp_path / "estimation" / "bad.py").write_text("import torch\nfrom lightning_modules import x\nimport lightning\n")
-    assert violations("estimation", tmp_path) == ["estimation/bad.py:2 imports lightning_modules",
-                                                  "estimation/bad.py:3 imports lightning"]
+    source = "import torch\nfrom lightning_modules import x\nimport lightning\n"
+    (tmp_path / "estimation" / "upward.py").write_text(source)
+    bad = "/".join(["estimation", "upward.py"])  # a path of the temporary tree, not of the repository
+    assert violations("estimation", tmp_path) == [f"{bad}:2 imports lightning_modules", f"{bad}:3 imports lightning"]

@@ -109,3 +109,12 @@ def test_crop_of_the_mask_box_covers_the_mask():
     torch.testing.assert_close(crop[0, 1:-1], torch.full((5,), 0.5, dtype=torch.float64))  # pixel edges
     torch.testing.assert_close(crop[1:-1, 0], torch.full((5,), 0.5, dtype=torch.float64))
     assert float(crop[0, 0]) == pytest.approx(0.25)
+
+
+def test_mask_box_by_hand():
+    mask = torch.zeros(2, 6, 8, dtype=torch.bool)
+    mask[0, 2:5, 3:7] = True  # rows 2..4, columns 3..6
+    mask[1] = True
+    torch.testing.assert_close(mask_box(mask), torch.tensor([[2.5, 1.5, 6.5, 4.5], [-0.5, -0.5, 7.5, 5.5]]))
+    with pytest.raises(ValueError, match="empty mask"):
+        mask_box(torch.zeros(1, 4, 4, dtype=torch.bool))

@@ -8,6 +8,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from geometry.rotations import random_rotations
 from geometry.transforms import invert_affine, invert_rigid, sim3_matrix
 from geometry.view_condition import VIEW_CONDITION_DIM, view_condition
 
@@ -152,3 +153,47 @@ def test_invert_rigid_matches_numpy():
     single = invert_rigid(torch.from_numpy(matrices[0, 0]).float())
     assert single.shape == (4, 4) and single.dtype == torch.float32
     torch.testing.assert_close(single, torch.from_numpy(np.linalg.inv(matrices[0, 0])).float())
+
+
+def test_view_condition_by_hand():
+    intrinsics = torch.tensor([[100.0, 0.0, 49.5], [0.0, 100.0, 39.5], [0.0, 0.0, 1.0]])
+    cam_to_obj = torch.eye(4)
+    cam_to_obj[:3, 3] = torch.tensor([0.1, 0.2, -2.0])
+    boxes = torch.tensor([[39.5, 19.5, 59.5, 59.5],  # centred on the principal point, 20 x 40 pixels
+                          [139.5, 29.5, 159.5, 49.5]])  # centre (149.5, 39.5): 100 px right = 45 degrees
+    condition = view_condition(intrinsics, cam_to_obj, (80, 100), boxes)
+    assert condition.shape == (2, 7)
+    torch.testing.assert_close(condition[:, :3], torch.tensor([[0.1, 0.2, -2.0]] * 2))
+    torch.testing.assert_close(condition[0, 3:6], torch.tensor([0.0, 0.0, 1.0]))
+    torch.testing.assert_close(condition[1, 3:6], torch.tensor([1.0, 0.0, 1.0]) / math.sqrt(2.0))
+    torch.testing.assert_close(condition[:, 6], torch.tensor([math.hypot(100, 80) / math.hypot(20, 40),
+                                                              math.hypot(100, 80) / math.hypot(20, 20)]))
+    # in the object frame: the camera rotated by 90 degrees about y maps camera +z to object +x
+    rotated = cam_to_obj.clone()
+    rotated[:3, :3] = torch.tensor([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    in_object = view_condition(intrinsics, rotated, (80, 100), boxes[0], direction_frame="object")
+    torch.testing.assert_close(in_object[3:6], torch.tensor([1.0, 0.0, 0.0]))
+
+
+def test_view_condition_of_a_real_camera_and_estimate():
+    """The camera centre in the estimated object frame is diag(1/s) R^T (c - p)."""
+    g = torch.Generator().manual_seed(3)
+    rotation, scale, translation = random_rotations(1, generator=g)[0], torch.tensor([0.8, 1.1, 1.3]), torch.randn(3)
+    cam_to_world = torch.eye(4)
+    cam_to_world[:3, :3] = random_rotations(1, generator=g)[0]
+    cam_to_world[:3, 3] = torch.randn(3)
+    cam_to_obj = invert_affine(sim3_matrix(rotation, scale, translation)) @ cam_to_world
+    intrinsics = torch.tensor([[60.0, 0.0, 63.5], [0.0, 60.0, 63.5], [0.0, 0.0, 1.0]])
+    full = torch.tensor([-0.5, -0.5, 127.5, 127.5])
+    condition = view_condition(intrinsics, cam_to_obj, (128, 128), full)
+    expected_centre = rotation.T @ (cam_to_world[:3, 3] - translation) / scale
+    torch.testing.assert_close(condition[:3], expected_centre)
+    torch.testing.assert_close(condition[3:], torch.tensor([0.0, 0.0, 1.0, 1.0]))  # whole image: ratio 1
+
+
+def test_view_condition_refuses_an_empty_or_non_finite_box():
+    intrinsics = torch.eye(3)
+    with pytest.raises(ValueError, match="box"):
+        view_condition(intrinsics, torch.eye(4), (4, 4), torch.tensor([1.0, 1.0, 1.0, 2.0]))
+    with pytest.raises(ValueError, match="box"):
+        view_condition(intrinsics, torch.eye(4), (4, 4), torch.tensor([0.0, float("nan"), 1.0, 2.0]))
