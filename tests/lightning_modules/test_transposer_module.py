@@ -21,7 +21,8 @@ from networks.deepddf_config import TINY_DEEPDDF
 from networks.estimate import Estimate, apply_update
 from networks.transposer_config import TINY_TRANSPOSER
 
-SINGLE_PROCESS = SimpleNamespace(strategy=SimpleNamespace(reduce_boolean_decision=lambda decision, all=True: decision))
+SINGLE_PROCESS = SimpleNamespace(current_epoch=0,
+                                 strategy=SimpleNamespace(reduce_boolean_decision=lambda decision, all=True: decision))
 """What training_step reads of a trainer when a test calls it directly: one process."""
 
 
@@ -234,7 +235,7 @@ def test_synthetic_shapes_mix_only_transposer_training_latents(deepddf_checkpoin
     data.setup("fit")
     module = TransPoserModule(deepddf_checkpoint, **fast, synthetic_shape_fraction=0.5)
     torch.testing.assert_close(module.mixing_latents(), module.gt_latents)  # not set up: every row
-    module.trainer = SimpleNamespace(datamodule=data)  # what setup reads of the trainer
+    module.trainer = SimpleNamespace(datamodule=data, strategy=None)  # what setup reads of the trainer
     module.setup("fit")
     train_rows = {int(data.train_set[i]["latent_index"]) for i in range(len(data.train_set))}
     val_rows = {int(data.val_set[i]["latent_index"]) for i in range(len(data.val_set))}
