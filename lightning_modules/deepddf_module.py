@@ -27,6 +27,7 @@ from torchmetrics import CatMetric, MeanMetric
 
 from datamodules.contracts import ShapeViewsData, check_contract, latent_table_identity
 from estimation.deepddf_losses import deepddf_loss, inverse_ray_distance, sample_view_rays
+from estimation.observation_checks import ObservationPolicy, check_batch
 from estimation.shape_inference import fuse_point_cloud, infer_latent, sample_surface, write_ply
 from geometry.cameras import pixel_rays
 from lightning_modules.nonfinite_guard import NonFiniteGuard, check_finite_state, finite_gradients
@@ -126,6 +127,7 @@ class DeepDDFModule(LightningModule):
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         h = self.hparams
+        batch = self.checked(batch, "train")
         rays = sample_view_rays(batch, h.rays_per_view, h.inside_probability, h.outside_probability, h.mask_dilation)
         latent = self.latents(batch["instance"])
         grid = self.network.voxel_grid(latent) if self.network.config.use_voxel_grid else None
@@ -165,7 +167,16 @@ class DeepDDFModule(LightningModule):
         height, width = batch["depth"].shape[-2:]
         return render_depth(self.network, latent, batch["intrinsics"], batch["cam_to_world"], height, width)
 
+    def checked(self, batch: dict[str, torch.Tensor], stage: str) -> dict[str, torch.Tensor]:
+        """The batch's views checked where they enter (:func:`estimation.observation_checks.check_batch`; empty
+        masks allowed: a view may miss the object), counts logged as ``<stage>/inputs/*``."""
+        batch, report = check_batch(batch, ObservationPolicy(require_mask=False))
+        self.log_dict({f"{stage}/inputs/{k}": float(v) for k, v in report.as_dict().items()},
+                      batch_size=len(batch["depth"]), reduce_fx="sum")
+        return batch
+
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        batch = self.checked(batch, "val")
         target = inverse_ray_distance(batch["depth"], batch["mask"], batch["intrinsics"])
         predicted = self._render(self.latents(batch["instance"]), batch)
         mean_shape = self._render(self.mean_latent().expand(len(target), -1), batch)
@@ -217,6 +228,7 @@ class DeepDDFModule(LightningModule):
         log_latent_pca(self, self.latents.weight)
 
     def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        batch = self.checked(batch, "test")
         h = self.hparams
         start = self.mean_latent().expand(len(batch["depth"]), -1)
         views = {key: batch[key][:, None] for key in ("depth", "mask", "intrinsics", "cam_to_world")}

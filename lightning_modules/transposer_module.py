@@ -33,6 +33,7 @@ from torch import nn
 from datamodules.contracts import TrajectoryData, check_contract, latent_table_identity
 from estimation.initial_estimate import initial_estimate, sample_seed
 from estimation.loop import Views, estimate_shape_and_pose
+from estimation.observation_checks import check_observations, sample_labels
 from estimation.shape_inference import fuse_point_cloud, sample_surface
 from estimation.synthetic_shapes import synthetic_shape_views
 from estimation.transposer_losses import LossWeights, transposer_loss
@@ -203,11 +204,19 @@ class TransPoserModule(LightningModule):
         h = self.hparams
         return h.warmup_iterations if self.current_epoch < h.warmup_epochs else h.iterations
 
-    @staticmethod
-    def views(batch: dict[str, torch.Tensor]) -> Views:
+    def views(self, batch: dict[str, torch.Tensor], stage: str | None = None) -> Views:
+        """The batch's observations, checked where they enter (:mod:`estimation.observation_checks`: bad depth in
+        a mask cleaned and counted, bad cameras or empty masks refused, naming sample, view and field); with
+        ``stage`` the counts are logged as ``<stage>/inputs/*``."""
         valid = batch.get("view_valid", torch.ones(batch["depth"].shape[:2], dtype=torch.bool,
                                                    device=batch["depth"].device))
-        return Views(batch["depth"], batch["mask"], batch["intrinsics"], batch["cam_to_world"], valid)
+        views, report = check_observations(
+            Views(batch["depth"], batch["mask"], batch["intrinsics"], batch["cam_to_world"], valid),
+            sample_labels(batch))
+        if stage is not None:
+            self.log_dict({f"{stage}/inputs/{k}": float(v) for k, v in report.as_dict().items()},
+                          batch_size=len(batch["depth"]), reduce_fx="sum")
+        return views
 
     def target(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         index = batch["latent_index"]
@@ -238,7 +247,7 @@ class TransPoserModule(LightningModule):
     def training_inputs(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], Views, torch.Tensor]:
         """``(target, views, replaced)`` of a training batch: with ``synthetic_shape_fraction`` > 0 some
         trajectories' views and target latents are synthetic shapes (the (B,) bool ``replaced``)."""
-        target, views = self.target(batch), self.views(batch)
+        target, views = self.target(batch), self.views(batch, "train")
         replaced = torch.zeros(len(target["latent"]), dtype=torch.bool, device=target["latent"].device)
         if self.hparams.synthetic_shape_fraction > 0:
             truth = Estimate.from_pose(target["rotation"], target["scale"], target["translation"], target["latent"])
@@ -295,7 +304,7 @@ class TransPoserModule(LightningModule):
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         target = self.target(batch)
-        result = self.run(batch, fixed=True, iterations=self.hparams.iterations)
+        result = self.run(batch, fixed=True, iterations=self.hparams.iterations, views=self.views(batch, "val"))
         loss = sum(transposer_loss(*e.as_tuple(), target, self.weights)["loss"] for e in result.estimates[1:])
         if batch_idx == 0 and not self.trainer.sanity_checking:
             inputs, active = result.inputs, result.inputs.view_mask[0]
@@ -327,7 +336,8 @@ class TransPoserModule(LightningModule):
         return torch.where(empty.to(errors.device), torch.full_like(errors, math.nan), errors)
 
     def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
-        result = self.run(batch, fixed=True, iterations=self.hparams.iterations)
+        views = self.views(batch, "test")
+        result = self.run(batch, fixed=True, iterations=self.hparams.iterations, views=views)
         data = self.trainer.datamodule
         truth = [sample_surface(data.test_mesh(int(i)), self.hparams.chamfer_points, seed=int(i))
                  for i in batch["instance"]]
@@ -335,7 +345,7 @@ class TransPoserModule(LightningModule):
         target = self.target(batch)
         floor = self.shape_error(target["latent"], truth) if target["has_latent"].any() else None
         self.evaluation.update_test(result.estimates, shape_errors, batch, target, floor)
-        self.evaluation.update_attention(result.attention, self.views(batch).valid, batch["depth"])
+        self.evaluation.update_attention(result.attention, views.valid, batch["depth"])
 
     def on_test_epoch_end(self) -> None:
         example = self.evaluation.attention_example
