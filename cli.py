@@ -23,7 +23,8 @@ TRANSPOSER_DEMO_CONFIG = CONFIG_DIR / "transposer_tiny.yaml"
 
 
 def demo(out: Path = Path("outputs/demo"), instances: int = 6, size: int = 160, seed: int = 0,
-         train: bool = True, deepddf_epochs: int | None = None, transposer_epochs: int | None = None) -> Path:
+         train: bool = True, deepddf_epochs: int | None = None, transposer_epochs: int | None = None,
+         overwrite: bool = False) -> Path:
     """The main job on the embedded data: the dataset's contact sheet, then the whole pipeline on the
     procedural chairs: the tiny DeepDDF trained and tested (shape inference + Chamfer), then the tiny
     TransPoser trained on its latents and tested (per-iteration errors and the convergence plot).
@@ -38,6 +39,8 @@ def demo(out: Path = Path("outputs/demo"), instances: int = 6, size: int = 160, 
         seed: dataset seed.
         train: False stops after the contact sheet.
         deepddf_epochs, transposer_epochs: override the tiny configs' ``max_epochs``.
+        overwrite: start over where ``deepddf_tiny/`` or ``transposer_tiny/`` holds an earlier run (deleting
+            its checkpoints and summary); without it such a demo is refused before anything runs.
 
     Returns:
         The path of the contact sheet.
@@ -46,6 +49,8 @@ def demo(out: Path = Path("outputs/demo"), instances: int = 6, size: int = 160, 
     from shapes.furniture import CATEGORIES, generate
 
     out = Path(out)
+    if train:
+        _check_run_folders([out / "deepddf_tiny", out / "transposer_tiny"], overwrite, "demo")
     out.mkdir(parents=True, exist_ok=True)
     rows, records = [], []
     for category in CATEGORIES:
@@ -57,21 +62,34 @@ def demo(out: Path = Path("outputs/demo"), instances: int = 6, size: int = 160, 
     (out / "instances.json").write_text(json.dumps(records, indent=1))
     print(f"wrote {sheet} and {out / 'instances.json'} ({len(records)} instances)")
     if train:
-        deepddf = _fit_and_test(DEEPDDF_DEMO_CONFIG, out / "deepddf_tiny", deepddf_epochs)
+        deepddf = _fit_and_test(DEEPDDF_DEMO_CONFIG, out / "deepddf_tiny", deepddf_epochs, overwrite=overwrite)
         print(f"DeepDDF: {deepddf}; images and test_chamfer.json in {out / 'deepddf_tiny' / 'summary'}")
         transposer = _fit_and_test(TRANSPOSER_DEMO_CONFIG, out / "transposer_tiny", transposer_epochs,
-                                   f"--model.init_args.deepddf_checkpoint={deepddf}")
+                                   f"--model.init_args.deepddf_checkpoint={deepddf}", overwrite=overwrite)
         print(f"TransPoser: {transposer}; per-iteration test errors (0 = the initial estimate):\n")
         print((out / "transposer_tiny" / "summary" / "test_convergence.md").read_text())
     return sheet
 
 
-def _fit_and_test(config: Path, run: Path, epochs: int | None, *overrides: str) -> Path:
+def _check_run_folders(runs: list[Path], overwrite: bool, command: str) -> None:
+    """Refuse (:class:`RunFolderInUse`) before anything runs when one of ``runs`` holds a run, unless
+    ``overwrite`` (then each fit clears its folder)."""
+    used = [run for run in runs if run_evidence(run, [run / "checkpoints"])]
+    if used and not overwrite:
+        raise RunFolderInUse(
+            f"{', '.join(map(str, used))} already hold{'s' if len(used) == 1 else ''} a run: pass --overwrite true "
+            f"to {command} to start over (deletes the checkpoints, summary/, predictions/ and config*.yaml there), "
+            f"or choose another --out")
+
+
+def _fit_and_test(config: Path, run: Path, epochs: int | None, *overrides: str, overwrite: bool = False) -> Path:
     """``fit`` then ``test`` of ``config`` in the run folder ``run``; returns the tested checkpoint: the one
     with the best validation score (the paper: "the one with the minimum validation loss";
-    ``best-epoch=N.ckpt``) or, when no validation ran, ``last.ckpt``."""
+    ``best-epoch=N.ckpt``) or, when no validation ran, ``last.ckpt``. ``overwrite``: the fit starts over
+    where ``run`` holds an earlier run."""
     common = ["--config", str(config), *overrides, f"--trainer.default_root_dir={run}"]
-    main(["fit", *common, *([f"--trainer.max_epochs={epochs}"] if epochs is not None else [])])
+    main(["fit", *common, *([f"--trainer.max_epochs={epochs}"] if epochs is not None else []),
+          *(["--overwrite=true"] if overwrite else [])])
     best = sorted((run / "checkpoints").glob("best-*.ckpt"), key=lambda path: path.stat().st_mtime)
     checkpoint = best[-1] if best else run / "checkpoints" / "last.ckpt"
     main(["test", *common, f"--ckpt_path={checkpoint}"])
@@ -96,7 +114,7 @@ ABLATIONS = tuple(ABLATION_NAMES)
 
 def ablation_sweep(config: Path = TRANSPOSER_DEMO_CONFIG, out: Path = Path("outputs/ablations"),
                    variants: tuple[str, ...] = ABLATIONS, epochs: int | None = None,
-                   overrides: tuple[str, ...] = ()) -> Path:
+                   overrides: tuple[str, ...] = (), overwrite: bool = False) -> Path:
     """Train and test every TransPoser variant on the same data, budget and seed; write the ablation table.
 
     Each variant is ``config`` plus ``configs/ablations/<variant>.yaml`` (none for ``transposer``), run in
@@ -109,17 +127,21 @@ def ablation_sweep(config: Path = TRANSPOSER_DEMO_CONFIG, out: Path = Path("outp
         config: the base TransPoser config (its trainer settings are every variant's budget).
         out: the sweep folder. variants: a subset of the ablations. epochs: override ``max_epochs``.
         overrides: more command-line arguments for every run, e.g. ``--model.init_args.deepddf_checkpoint=…``.
+        overwrite: start over in variant folders that hold an earlier run (deleting their checkpoints and
+            summaries); without it such a sweep is refused before the first variant runs.
     """
     out = Path(out)
     rows = []
     for variant in variants:
         if variant not in ABLATIONS:
             raise ValueError(f"unknown variant {variant!r}; expected some of {ABLATIONS}")
+    _check_run_folders([out / variant for variant in variants], overwrite, "ablation_sweep")
+    for variant in variants:
         ablation = [] if variant == "transposer" else [str(CONFIG_DIR / "ablations" / f"{variant}.yaml")]
         configs = [str(config), *ablation]
         run = out / variant
         checkpoint = _fit_and_test(Path(config), run, epochs, *[a for c in configs[1:] for a in ("--config", c)],
-                                   *overrides)
+                                   *overrides, overwrite=overwrite)
         report = json.loads((run / "summary" / "test_errors.json").read_text())
         wandb_runs = [path.name.rsplit("-", 1)[-1] for path in sorted((run / "wandb").glob("offline-run-*"))]
         rows.append((variant, report, configs, checkpoint.name, " / ".join(wandb_runs[-2:]) or "-"))
@@ -188,18 +210,204 @@ def _as_list(value) -> list:
     return list(value) if isinstance(value, list) else [value]
 
 
+# ---------------------------------------------------------------------------------------- run folders
+# A run folder holds one run: config.yaml describes the fit that wrote its checkpoints and summary/
+# (docs/reliability.md). A new fit into a folder that holds a run is refused unless it resumes one of
+# the folder's checkpoints (--ckpt_path) or starts over (--overwrite true, which clears the old run first).
+
+class UsageError(RuntimeError):
+    """A command that cannot run as given; the message says what to change (``cli.py`` prints it alone)."""
+
+
+class RunFolderInUse(UsageError):
+    """A ``fit`` (or ``demo``/``ablation_sweep``) would write into a folder that holds another run."""
+
+
+def check_data_source(data) -> None:
+    """The datamodule's ``source``/``shapenet_root`` checked before anything is built (the datamodule checks
+    them too, but an error raised while jsonargparse instantiates it arrives buried in a traceback)."""
+    init_args = getattr(data, "init_args", None)
+    if init_args is None or "source" not in init_args or "shapenet_root" not in init_args:
+        return
+    import os
+
+    from datamodules.deepddf_views import data_source
+
+    root = init_args["shapenet_root"]
+    if root is not None and str(root) == "." and os.environ.get("SHAPENET_ROOT") == "":
+        root = None  # SHAPENET_ROOT= (set, empty) reaches the config as the working directory
+    try:
+        data_source(init_args["source"], root)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+
+
+RESUME_NAMES = ("last", "best", "hpc", "registry")
+"""``--ckpt_path`` values that Lightning resolves to a checkpoint of the run's own callbacks."""
+RUN_FILES = ("config.yaml", "summary/val_history.jsonl")
+"""Files that show a folder holds a run, besides checkpoints."""
+CLEARED = ("summary", "predictions")
+"""Folders of a run that ``--overwrite true`` deletes (with the checkpoints and ``config*.yaml``); logger
+folders (``wandb/``, ``lightning_logs/``) stay: they name each run apart."""
+
+
+def run_evidence(folder: Path | None, checkpoint_dirs: list[Path]) -> list[Path]:
+    """What shows that a run lives here: ``config.yaml`` and ``summary/val_history.jsonl`` of ``folder``
+    (the run's log folder; None for versioned loggers, a folder per run) and the ``*.ckpt`` files of
+    ``checkpoint_dirs``."""
+    found = [Path(folder) / name for name in RUN_FILES if (Path(folder) / name).is_file()] if folder else []
+    for directory in map(Path, checkpoint_dirs):
+        found += sorted(directory.glob("*.ckpt")) if directory.is_dir() else []
+    return found
+
+
+def clear_run(folder: Path | None, checkpoint_dirs: list[Path]) -> list[Path]:
+    """Delete a run: the ``*.ckpt`` files of ``checkpoint_dirs`` (nothing else there), and ``summary/``,
+    ``predictions/`` and ``config*.yaml`` of ``folder``. Returns what went."""
+    import shutil
+
+    removed = []
+    for directory in map(Path, checkpoint_dirs):
+        for checkpoint in sorted(directory.glob("*.ckpt")) if directory.is_dir() else []:
+            checkpoint.unlink()
+            removed.append(checkpoint)
+    if folder is not None:
+        folder = Path(folder)
+        for name in CLEARED:
+            if (folder / name).is_dir():
+                shutil.rmtree(folder / name)
+                removed.append(folder / name)
+        for config in sorted(folder.glob("config*.yaml")):
+            config.unlink()
+            removed.append(config)
+    return removed
+
+
+def _in_use_message(root: Path, evidence: list[Path], checkpoint_dirs: list[Path], ckpt_path) -> str:
+    shown = ", ".join(str(path.relative_to(root)) if path.is_relative_to(root) else str(path)
+                      for path in evidence[:4]) + (", …" if len(evidence) > 4 else "")
+    checkpoints = [path for path in evidence if path.suffix == ".ckpt"]
+    last = next((path for path in checkpoints if path.name == "last.ckpt"), None)
+    last = last or (max(checkpoints, key=lambda path: path.stat().st_mtime) if checkpoints else None)
+    other = f"--ckpt_path {ckpt_path} is not one of its checkpoints, so this would not resume it; " \
+        if ckpt_path else ""
+    resume = f"  to resume it:      add --ckpt_path {last}\n" if last else \
+        f"  (it has no checkpoint in {', '.join(map(str, checkpoint_dirs))} to resume from)\n"
+    return (f"{root} already holds a run ({shown}): {other}a new fit there would mix its checkpoints and "
+            f"history with the old run's.\n{resume}"
+            f"  to start over:     add --overwrite true (deletes its checkpoints, summary/, predictions/ and "
+            f"config*.yaml)\n"
+            f"  to keep both:      choose another --trainer.default_root_dir")
+
+
+def _checkpoint_step(path: Path) -> int | None:
+    """The ``global_step`` stored in a Lightning checkpoint, read without loading its tensors."""
+    import torch
+
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
+    except (RuntimeError, OSError, ValueError):
+        return None
+    return checkpoint.get("global_step")
+
+
+def trim_history(path: Path, step: int) -> int:
+    """Drop the records of the JSON-lines history ``path`` whose ``step`` lies beyond ``step`` (validations
+    of a run's future that a resume from an earlier checkpoint replays); returns how many went."""
+    from lightning_modules.run_outputs import write_text_atomic
+
+    if not path.is_file():
+        return 0
+    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    kept = []
+    for line in lines:
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:  # a torn last line of an interrupted append: not a record
+            continue
+        if not isinstance(record.get("step"), int) or record["step"] <= step:
+            kept.append(line)
+    if len(kept) < len(lines):
+        write_text_atomic(path, "".join(line + "\n" for line in kept))
+    return len(lines) - len(kept)
+
+
+def _is_rank_zero() -> bool:
+    """Whether this process is the first of its run (Lightning's DDP children re-run the command with
+    ``LOCAL_RANK`` set; other launchers set ``RANK``, ``SLURM_PROCID`` or ``NODE_RANK``)."""
+    import os
+
+    return all(os.environ.get(name, "0") in ("0", "") for name in ("RANK", "LOCAL_RANK", "SLURM_PROCID",
+                                                                    "NODE_RANK"))
+
+
+def _log_folder(trainer: dict, root: Path) -> Path | None:
+    """Where ``config.yaml`` and ``summary/`` of a run go (``trainer.log_dir``): the first logger's
+    ``save_dir``, ``root`` without a logger, None for versioned loggers (TensorBoard, CSV: a folder per run)."""
+    logger = trainer.get("logger")
+    if logger is False:
+        return root
+    loggers = _as_list(logger)
+    if not loggers or loggers[0].class_path.endswith(("TensorBoardLogger", "CSVLogger")):
+        return None
+    save_dir = (getattr(loggers[0], "init_args", None) or {}).get("save_dir")
+    return Path(save_dir) if save_dir else root
+
+
+def prepare_run_folder(trainer: dict, ckpt_path, overwrite: bool) -> None:
+    """Before a ``fit``: refuse a folder that holds another run (:class:`RunFolderInUse`), clear it when
+    ``overwrite``, or, when resuming one of its checkpoints, drop the history that lies past it."""
+    root = Path(trainer["default_root_dir"] or ".")
+    checkpoint_dirs = [Path(callback.init_args["dirpath"]) for callback in _as_list(trainer.get("callbacks"))
+                       if callback.class_path.endswith("ModelCheckpoint") and callback.init_args.get("dirpath")]
+    checkpoint_dirs = list(dict.fromkeys(checkpoint_dirs)) or [root / "checkpoints"]
+    folder = _log_folder(trainer, root)
+    evidence = run_evidence(folder, checkpoint_dirs)
+    own_dirs = {directory.resolve() for directory in checkpoint_dirs}
+    if ckpt_path is None and list(root.glob("hpc_ckpt_*.ckpt")):
+        ckpt_path = "hpc"  # Lightning resumes a requeued SLURM job from it
+    resumes = ckpt_path is not None and (str(ckpt_path).split(":")[0] in RESUME_NAMES
+                                         or Path(ckpt_path).resolve().parent in own_dirs)
+    if resumes and overwrite:
+        raise RunFolderInUse(f"--overwrite true would delete the checkpoint that --ckpt_path {ckpt_path} resumes "
+                             f"from: resume without --overwrite, or start over without --ckpt_path")
+    if resumes:
+        step = _checkpoint_step(Path(ckpt_path)) if Path(ckpt_path).is_file() else None
+        if step is not None and folder is not None:
+            history = folder / "summary" / "val_history.jsonl"
+            dropped = trim_history(history, step)
+            if dropped:
+                print(f"resuming from step {step}: dropped {dropped} later record(s) of {history}", file=sys.stderr)
+        return
+    if not evidence:
+        return
+    if not overwrite:
+        raise RunFolderInUse(_in_use_message(root, evidence, checkpoint_dirs, ckpt_path))
+    removed = clear_run(folder, checkpoint_dirs)
+    print(f"--overwrite true: removed {len(removed)} item(s) of the previous run in {root}", file=sys.stderr)
+
+
 def _cli_class():
     from lightning.pytorch.cli import LightningCLI
 
     class _TransPoserCLI(LightningCLI):
         """LightningCLI whose loggers and checkpoints go under ``trainer.default_root_dir`` unless a config
         says otherwise (``save_dir`` of loggers, ``dirpath`` of ModelCheckpoint: ``<root>/checkpoints``), and
-        which may rewrite its ``config.yaml`` when a run folder is reused (fit, then test)."""
+        whose run folders hold one run each (:func:`prepare_run_folder`; ``--overwrite true`` starts over).
+        ``config.yaml`` is the fit's config; ``test``/``validate``/``predict`` save theirs beside it as
+        ``config_<subcommand>.yaml`` (rewritten by each run), so a run folder can be fit then tested."""
 
         def __init__(self, *args, **kwargs):
             omegaconf = {"parser_mode": "omegaconf"}  # ${...} interpolation and resolvers such as oc.env
             kwargs.setdefault("parser_kwargs", {**omegaconf, **{name: omegaconf for name in self.subcommands()}})
             super().__init__(*args, save_config_kwargs={"overwrite": True}, **kwargs)
+
+        def add_arguments_to_parser(self, parser) -> None:
+            parser.add_argument(
+                "--overwrite", type=bool, default=False,
+                help="fit only: start over in a trainer.default_root_dir that holds another run, deleting its "
+                     "checkpoints, summary/, predictions/ and config*.yaml (without it such a fit is refused; "
+                     "--ckpt_path <root>/checkpoints/last.ckpt resumes instead). Saved as false in config.yaml.")
 
         def parse_arguments(self, parser, args) -> None:
             """The ablation switches' aliases resolved (:func:`resolve_aliases`) before LightningCLI parses."""
@@ -224,6 +432,16 @@ def _cli_class():
                 init_args = getattr(callback, "init_args", None)
                 if callback.class_path.endswith("ModelCheckpoint") and init_args.get("dirpath") is None:
                     init_args["dirpath"] = str(root / "checkpoints")
+            check_data_source(config.get("data"))
+            overwrite = bool(config.get("overwrite", False))
+            config["overwrite"] = False  # never saved as true: a saved config re-run must not delete anything
+            if overwrite and self.subcommand != "fit":
+                raise UsageError(f"--overwrite applies to fit only (got it with {self.subcommand or 'no subcommand'})")
+            if self.subcommand not in (None, "fit"):
+                self.save_config_kwargs = {**self.save_config_kwargs,
+                                           "config_filename": f"config_{self.subcommand}.yaml"}
+            if self.subcommand == "fit" and _is_rank_zero():
+                prepare_run_folder(trainer, config.get("ckpt_path"), overwrite)
 
     return _TransPoserCLI
 
@@ -243,4 +461,7 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except UsageError as error:
+        sys.exit(f"error: {error}")

@@ -1,6 +1,7 @@
 # DeepDDF for the chair category with the paper's settings (main text + supplement A.2).
 # Data: ShapeNetCore v2 at $SHAPENET_ROOT (<root>/<synset>/<model_id>/models/model_normalized.obj);
-# without it, the embedded procedural chairs are used (the data module logs which).
+# without it, fit stops with an error; --data.init_args.source=procedural trains on the embedded
+# procedural chairs instead (1,000 of them at 512²).
 #   SHAPENET_ROOT=/data/ShapeNetCore.v2 python cli.py fit --config configs/deepddf_chair.yaml
 seed_everything: 0
 trainer:
@@ -44,6 +45,7 @@ data:
   class_path: datamodules.deepddf_views.DeepDDFDataModule
   init_args:
     category: chair
+    source: shapenet   # `procedural`: the embedded furniture (then leave SHAPENET_ROOT unset)
     shapenet_root: ${oc.env:SHAPENET_ROOT,null}
     views_per_instance: 200
     image_size: 512

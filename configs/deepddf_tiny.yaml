@@ -49,6 +49,7 @@ data:
   class_path: datamodules.deepddf_views.DeepDDFDataModule
   init_args:
     category: chair
+    source: procedural   # the embedded furniture generator (never ShapeNet, whatever $SHAPENET_ROOT says)
     num_procedural: 48
     views_per_instance: 200
     image_size: 64

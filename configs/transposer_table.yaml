@@ -1,7 +1,8 @@
 # TransPoser for the table category with the paper's settings (supplement B). Needs the category's DeepDDF:
 #   python cli.py fit --config configs/deepddf_table.yaml   (writes outputs/deepddf_table/checkpoints/last.ckpt)
 #   python cli.py fit --config configs/transposer_table.yaml [--config configs/ablations/no_decoder.yaml]
-# ShapeNet via $SHAPENET_ROOT as for DeepDDF (the same instances and split).
+# ShapeNet via $SHAPENET_ROOT as for DeepDDF (the same instances and split); without it, an error
+# (--data.init_args.source=procedural: the embedded furniture, as the DeepDDF run must have used).
 seed_everything: 0
 trainer:
   max_epochs: 512
@@ -46,6 +47,7 @@ data:
   class_path: datamodules.trajectories.TrajectoryDataModule
   init_args:
     category: table
+    source: shapenet   # `procedural`: the embedded furniture (then leave SHAPENET_ROOT unset)
     shapenet_root: ${oc.env:SHAPENET_ROOT,null}
     scan2cad_annotations: ${oc.env:SCAN2CAD_ANNOTATIONS,null}  # symmetry labels of the ShapeNet models
     image_size: 128

@@ -55,6 +55,7 @@ data:
   class_path: datamodules.trajectories.TrajectoryDataModule
   init_args:
     category: chair
+    source: procedural   # the embedded furniture generator (never ShapeNet, whatever $SHAPENET_ROOT says)
     num_procedural: 48
     image_size: 64
     views_per_trajectory: 3

@@ -8,9 +8,11 @@
 - **test**: one fixed view per *test* instance at ``test_image_size`` (256² in the paper's Table 2), for
   shape inference from a single depth image (supplement A.4).
 
-Instances come from the embedded procedural generator by default, or from a ShapeNetCore v2 folder
-(``shapenet_root``). Views are rendered on the fly: at 128² the renderer makes ~300 images/s on one core,
-far faster than a training step consumes them (docs/benchmarks.md), so nothing is cached on disk.
+Instances come from a ShapeNetCore v2 folder (``source="shapenet"``, ``shapenet_root``) or from the embedded
+procedural generator (``source="procedural"``); a config names its source, and ``shapenet`` without a
+folder is an error (:func:`data_source`), never a silent switch to the procedural shapes. Views are
+rendered on the fly: at 128² the renderer makes ~300 images/s on one core, far faster than a training
+step consumes them (docs/benchmarks.md), so nothing is cached on disk.
 Worker processes are started with ``spawn`` (EGL contexts do not survive ``fork``, docs/rendering.md).
 """
 
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from lightning.pytorch import LightningDataModule
@@ -29,6 +32,37 @@ from shapes.furniture import SYNSET_IDS
 from shapes.sources import ProceduralSource, ShapeNetSource
 
 logger = logging.getLogger(__name__)
+
+SOURCES = ("shapenet", "procedural")
+
+
+def data_source(source: str | None, shapenet_root: Path | str | None) -> str:
+    """Which instances a datamodule reads: ``"shapenet"`` (from ``shapenet_root``) or ``"procedural"``.
+
+    ``source=None`` (the Python default) is ShapeNet when a folder is given, else the procedural furniture;
+    every config names its source (the paper configs ``shapenet``, the tiny ones ``procedural``).
+
+    Raises:
+        ValueError: an unknown ``source``; ``"shapenet"`` without a folder (the paper configs read it from
+            ``$SHAPENET_ROOT``: the message names both ways on); ``"procedural"`` beside a ShapeNet folder.
+    """
+    root = None if shapenet_root is None or str(shapenet_root) == "" else shapenet_root
+    if source is None:
+        return "procedural" if root is None else "shapenet"
+    if source not in SOURCES:
+        raise ValueError(f"data.init_args.source must be 'shapenet' or 'procedural', got {source!r}")
+    if source == "shapenet" and root is None:
+        raise ValueError(
+            "data.init_args.source is 'shapenet' but no ShapeNetCore v2 folder is given "
+            "(data.init_args.shapenet_root, which the paper configs read from $SHAPENET_ROOT, is unset). Either "
+            "point at ShapeNet: SHAPENET_ROOT=/path/to/ShapeNetCore.v2 python cli.py fit --config …, or train on "
+            "the embedded procedural furniture instead: --data.init_args.source=procedural")
+    if source == "procedural" and root is not None:
+        raise ValueError(
+            f"data.init_args.source is 'procedural' but data.init_args.shapenet_root is set ({root}; the paper "
+            "configs read $SHAPENET_ROOT): unset SHAPENET_ROOT or pass --data.init_args.shapenet_root=null for "
+            "the procedural furniture, or --data.init_args.source=shapenet for ShapeNet")
+    return source
 
 
 class OneViewPerInstanceSampler(Sampler[int]):
@@ -59,7 +93,9 @@ class DeepDDFDataModule(LightningDataModule):
 
     Args:
         category: ``chair``, ``table``, ``cabinet`` or ``display``.
-        shapenet_root: a ShapeNetCore v2 folder; None uses the embedded procedural dataset.
+        shapenet_root: a ShapeNetCore v2 folder (``source="shapenet"``).
+        source: ``"shapenet"`` or ``"procedural"`` (the embedded generator); None: ShapeNet when
+            ``shapenet_root`` is given, else procedural (:func:`data_source`).
         num_procedural: procedural instances generated before the train/val/test split.
         seed: dataset and viewpoint seed.
         views_per_instance: training views per instance (200).
@@ -72,16 +108,17 @@ class DeepDDFDataModule(LightningDataModule):
     def __init__(self, category: str = "chair", shapenet_root: Path | None = None, num_procedural: int = 1000,
                  seed: int = 0, views_per_instance: int = 200, image_size: int = 512, fov_degrees: float = 60.0,
                  val_views_per_instance: int = 2, test_image_size: int = 256, batch_size: int = 15,
-                 num_workers: int = 0):
+                 num_workers: int = 0, source: Literal["shapenet", "procedural"] | None = None):
         super().__init__()
         if category not in SYNSET_IDS:
             raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
+        self.source = data_source(source, shapenet_root)
         self.save_hyperparameters()
         self.train_views = self.val_views = self.test_views = None
 
     def _source(self, split: str):
         h = self.hparams
-        if h.shapenet_root is None:
+        if self.source == "procedural":
             return ProceduralSource(h.category, h.num_procedural, seed=h.seed, split=split)
         return ShapeNetSource(h.shapenet_root, SYNSET_IDS[h.category], split=split)
 
@@ -90,7 +127,7 @@ class DeepDDFDataModule(LightningDataModule):
         if self.train_views is None:
             train = self._source("train")
             logger.info("DeepDDF data: %d training %s instances from %s", len(train), h.category,
-                        h.shapenet_root or f"the procedural generator (seed {h.seed})")
+                        h.shapenet_root if self.source == "shapenet" else f"the procedural generator (seed {h.seed})")
             if len(train) == 0:
                 raise ValueError(f"no training instances for {h.category!r} (shapenet_root={h.shapenet_root})")
             self.train_views = RenderedViewsDataset(train, h.views_per_instance, h.image_size, h.image_size,
@@ -98,7 +135,7 @@ class DeepDDFDataModule(LightningDataModule):
             # other viewpoints of the same instances: a different viewpoint seed
             self.val_views = RenderedViewsDataset(train, h.val_views_per_instance, h.image_size, h.image_size,
                                                   h.fov_degrees, seed=h.seed + 1)
-        if stage in ("test", "predict", None) and self.test_views is None:
+        if self.test_views is None:  # at fit too: a bad test mesh is refused before training, not after
             self.test_views = RenderedViewsDataset(self._source("test"), 1, h.test_image_size, h.test_image_size,
                                                    h.fov_degrees, seed=h.seed + 2)
 

@@ -25,10 +25,12 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Literal
 
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader
 
+from datamodules.deepddf_views import data_source
 from datamodules.loaders import rendering_loader
 from datamodules.trajectory_dataset import EpochTrajectorySampler, TrajectoryDataset
 from datamodules.trajectory_sampler import CameraPath, sample_camera_path
@@ -58,7 +60,9 @@ class TrajectoryDataModule(LightningDataModule):
 
     Args:
         category: ``chair``, ``table``, ``cabinet`` or ``display``.
-        shapenet_root: a ShapeNetCore v2 folder; None uses the embedded procedural dataset.
+        shapenet_root: a ShapeNetCore v2 folder (``source="shapenet"``).
+        source: ``"shapenet"`` or ``"procedural"`` (the embedded generator); None: ShapeNet when
+            ``shapenet_root`` is given, else procedural (:func:`datamodules.deepddf_views.data_source`).
         num_procedural: procedural instances generated before DeepDDF's train/val/test split (the
             same value as the DeepDDF run). seed: dataset seed (the same as DeepDDF's) and trajectory seed.
         image_size: 128. fov_degrees: 50 (horizontal). views_per_trajectory: 5 (B.4).
@@ -81,10 +85,12 @@ class TrajectoryDataModule(LightningDataModule):
                  seed: int = 0, image_size: int = 128, fov_degrees: float = 50.0, views_per_trajectory: int = 5,
                  val_trajectories_per_instance: int = 8, test_trajectories_per_instance: int = 16,
                  val_fraction: float = 0.5, scale_range: tuple[float, float] = (0.8, 1.2), batch_size: int = 16,
-                 num_workers: int = 0, scan2cad_annotations: Path | None = None, test_instances: str = "test"):
+                 num_workers: int = 0, scan2cad_annotations: Path | None = None, test_instances: str = "test",
+                 source: Literal["shapenet", "procedural"] | None = None):
         super().__init__()
         if category not in SYNSET_IDS:
             raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
+        self.source = data_source(source, shapenet_root)
         if not 0.0 <= val_fraction < 1.0:
             raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
         if test_instances not in ("test", "val", "train"):
@@ -95,7 +101,7 @@ class TrajectoryDataModule(LightningDataModule):
 
     def _source(self, split: str):
         h = self.hparams
-        if h.shapenet_root is None:
+        if self.source == "procedural":
             return ProceduralSource(h.category, h.num_procedural, seed=h.seed, split=split)
         return ShapeNetSource(h.shapenet_root, SYNSET_IDS[h.category], split=split, symmetries=self._symmetry_labels())
 
@@ -126,7 +132,7 @@ class TrajectoryDataModule(LightningDataModule):
             train, val = transposer_split(deepddf_train.keys, h.val_fraction)
             logger.info("TransPoser data: %d training / %d validation %s instances (of %d DeepDDF training "
                         "instances) from %s", len(train), len(val), h.category, len(deepddf_train),
-                        h.shapenet_root or f"the procedural generator (seed {h.seed})")
+                        h.shapenet_root if self.source == "shapenet" else f"the procedural generator (seed {h.seed})")
             if not train:
                 raise ValueError(f"no TransPoser training instances for {h.category!r} "
                                  f"({len(deepddf_train)} DeepDDF training instances, shapenet_root={h.shapenet_root})")
@@ -134,7 +140,7 @@ class TrajectoryDataModule(LightningDataModule):
                 logger.warning("no TransPoser validation instances for %r: validation is empty", h.category)
             self.train_set = self._dataset(deepddf_train, 1, h.seed, True, train, True)
             self.val_set = self._dataset(deepddf_train, h.val_trajectories_per_instance, h.seed + 1, False, val, True)
-        if stage in ("test", "predict", None) and self.test_set is None:
+        if self.test_set is None:  # at fit too: a bad test mesh is refused before training, not after
             if h.test_instances == "test":
                 source, instances, has_latents = self._source("test"), None, False
             else:  # DeepDDF knows these (they have latents); TransPoser trains on "train", not on "val"

@@ -12,11 +12,18 @@ line::
 ``per_iteration`` has T + 1 entries, the first the initial estimate. Poses are ``T_world_obj`` in the
 world frame of the trajectory (its first camera, OpenCV axes): ``x_world = R (s ⊙ x_obj) + t``, with
 scalar-first quaternions (Scan2CAD's order).
+
+The lines go to ``estimates_rank<r>.jsonl.partial`` while ``predict`` runs; the file is renamed to
+``estimates_rank<r>.jsonl`` when ``predict`` ends. So ``estimates_rank<r>.jsonl`` is always one complete
+run's output (a previous run's stays until the next run completes), and a run that was killed or failed
+leaves what it had written in ``estimates_rank<r>.jsonl.partial`` (replaced by the next run's).
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import os
 from pathlib import Path
 
 from lightning.pytorch import LightningModule, Trainer
@@ -24,9 +31,13 @@ from lightning.pytorch.callbacks import BasePredictionWriter
 
 from geometry.rotations import matrix_to_quaternion
 
+logger = logging.getLogger(__name__)
+PARTIAL_SUFFIX = ".partial"
+
 
 class EstimateWriter(BasePredictionWriter):
-    """Appends each predict batch's estimates to ``estimates_rank<r>.jsonl`` (see the module docstring).
+    """Appends each predict batch's estimates to ``estimates_rank<r>.jsonl.partial``, renamed to
+    ``estimates_rank<r>.jsonl`` at the end of ``predict`` (see the module docstring).
 
     Args:
         output_dir: the folder; None is ``<trainer.default_root_dir>/predictions``.
@@ -37,18 +48,36 @@ class EstimateWriter(BasePredictionWriter):
         self.output_dir = None if output_dir is None else Path(output_dir)
 
     def path(self, trainer: Trainer) -> Path:
+        """The complete output: ``<folder>/estimates_rank<r>.jsonl``."""
         folder = self.output_dir or Path(trainer.default_root_dir) / "predictions"
         return folder / f"estimates_rank{trainer.global_rank}.jsonl"
 
-    def on_predict_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+    def partial_path(self, trainer: Trainer) -> Path:
+        """Where a running ``predict`` writes: ``estimates_rank<r>.jsonl.partial``."""
         path = self.path(trainer)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text("")  # one predict run per file
+        return path.with_name(path.name + PARTIAL_SUFFIX)
+
+    def on_predict_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        partial = self.partial_path(trainer)
+        partial.parent.mkdir(parents=True, exist_ok=True)
+        partial.write_text("")  # one predict run per file; the complete file of an earlier run stays
+
+    def on_predict_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        partial = self.partial_path(trainer)
+        with partial.open("rb") as stream:
+            os.fsync(stream.fileno())
+        os.replace(partial, self.path(trainer))
+
+    def on_exception(self, trainer: Trainer, pl_module: LightningModule, exception: BaseException) -> None:
+        partial = self.partial_path(trainer)
+        if trainer.predicting and partial.is_file():
+            logger.warning("predict stopped (%s): its estimates so far are in %s; %s is unchanged",
+                           type(exception).__name__, partial, self.path(trainer))
 
     def write_on_batch_end(self, trainer: Trainer, pl_module: LightningModule, prediction: dict, batch_indices,
                            batch, batch_idx: int, dataloader_idx: int = 0) -> None:
         quaternions = matrix_to_quaternion(prediction["rotation"].float())  # (B, T+1, 4)
-        with self.path(trainer).open("a") as stream:
+        with self.partial_path(trainer).open("a") as stream:
             for i, key in enumerate(prediction["key"]):
                 steps = [{"translation": prediction["translation"][i, t].tolist(),
                           "quaternion": quaternions[i, t].tolist(), "scale": prediction["scale"][i, t].tolist()}

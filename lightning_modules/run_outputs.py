@@ -2,17 +2,64 @@
 
 Every image and plot is written as a PNG under ``<run folder>/summary/`` whatever the logger, and also
 sent to Weights & Biases when the run logs there (offline by default: ``wandb sync`` uploads later).
+
+Every file here is written whole or not at all (:func:`atomic_file`): to ``<name>.tmp`` beside it, then
+renamed over ``<name>``, so a run killed while writing leaves the previous complete file (and at most a
+stale ``<name>.tmp``); :func:`append_json_line` rewrites the history the same way instead of appending
+in place.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import torch
 from lightning.pytorch import LightningModule
 from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger, WandbLogger
+
+
+@contextlib.contextmanager
+def atomic_file(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path`` (``<name>.tmp``) to write; on success it replaces ``path``
+    (one rename, after an fsync), on an exception it is removed and ``path`` is left as it was."""
+    path = Path(path)
+    temporary = path.with_name(path.name + ".tmp")
+    try:
+        yield temporary
+        with temporary.open("rb") as stream:
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """``Path(path).write_text(text)``, whole or not at all (:func:`atomic_file`)."""
+    with atomic_file(path) as temporary:
+        temporary.write_text(text)
+    return Path(path)
+
+
+def save_figure_atomic(figure, path: str | Path, **kwargs) -> Path:
+    """``figure.savefig(path, **kwargs)`` as a PNG, whole or not at all (:func:`atomic_file`)."""
+    with atomic_file(path) as temporary:
+        figure.savefig(temporary, format="png", **kwargs)
+    return Path(path)
+
+
+def summary_folder(trainer) -> Path:
+    """``<log dir>/summary`` of ``trainer`` (not created): see :func:`summary_dir`."""
+    folder = None
+    if trainer.loggers:
+        logger = trainer.loggers[0]
+        folder = logger.log_dir if isinstance(logger, (TensorBoardLogger, CSVLogger)) else logger.save_dir
+    return Path(folder or trainer.default_root_dir) / "summary"
 
 
 def summary_dir(module: LightningModule) -> Path:
@@ -22,12 +69,7 @@ def summary_dir(module: LightningModule) -> Path:
     The folder is found without ``trainer.log_dir``, which is a broadcast that every process must join: the
     writers here run on rank 0 only, and a collective reached by one rank hangs a multi-process run.
     """
-    trainer = module.trainer
-    folder = None
-    if trainer.loggers:
-        logger = trainer.loggers[0]
-        folder = logger.log_dir if isinstance(logger, (TensorBoardLogger, CSVLogger)) else logger.save_dir
-    folder = Path(folder or trainer.default_root_dir) / "summary"
+    folder = summary_folder(module.trainer)
     folder.mkdir(parents=True, exist_ok=True)
     return folder
 
@@ -42,7 +84,8 @@ def log_images(module: LightningModule, key: str, images: list[np.ndarray], capt
     paths = []
     for index, image in enumerate(images):
         path = folder / f"{key.replace('/', '_')}_{index}.png"
-        plt.imsave(path, np.clip(image, 0.0, 1.0))
+        with atomic_file(path) as temporary:
+            plt.imsave(temporary, np.clip(image, 0.0, 1.0), format="png")
         paths.append(path)
     if isinstance(module.logger, WandbLogger):
         module.logger.log_image(key=key, images=[str(p) for p in paths], caption=captions, step=module.global_step)
@@ -71,27 +114,33 @@ def log_latent_pca(module: LightningModule, latents: torch.Tensor, key: str = "l
     axis.set_title(f"latent codes, epoch {module.current_epoch}")
     figure.tight_layout()
     path = summary_dir(module) / f"{key}.png"
-    figure.savefig(path, dpi=100)
-    plt.close(figure)
+    try:
+        save_figure_atomic(figure, path, dpi=100)
+    finally:
+        plt.close(figure)
     if isinstance(module.logger, WandbLogger):
         module.logger.log_image(key=key, images=[str(path)], step=module.global_step)
     return path
 
 
 def write_json(module: LightningModule, name: str, content: dict) -> Path | None:
-    """Write ``content`` to ``summary/<name>`` (rank 0 only)."""
+    """Write ``content`` to ``summary/<name>`` (rank 0 only), whole or not at all."""
     if not module.trainer.is_global_zero:
         return None
-    path = summary_dir(module) / name
-    path.write_text(json.dumps(content, indent=2))
-    return path
+    return write_text_atomic(summary_dir(module) / name, json.dumps(content, indent=2))
 
 
 def append_json_line(module: LightningModule, name: str, record: dict) -> Path | None:
-    """Append ``record`` as one JSON line to ``summary/<name>`` (rank 0 only): a run's history as a file."""
+    """Append ``record`` as one JSON line to ``summary/<name>`` (rank 0 only): a run's history as a file.
+
+    The file is rewritten with the new line and renamed into place (a history holds one short line per
+    validation), so an interrupted append leaves the previous lines, never a torn last line. A new fit
+    starts a new history and a resumed one continues its own: ``cli.py`` sees to both (a run folder holds
+    one run, docs/reliability.md)."""
     if not module.trainer.is_global_zero:
         return None
     path = summary_dir(module) / name
-    with path.open("a") as stream:
-        stream.write(json.dumps(record) + "\n")
-    return path
+    previous = path.read_text() if path.is_file() else ""
+    if previous and not previous.endswith("\n"):
+        previous += "\n"
+    return write_text_atomic(path, previous + json.dumps(record) + "\n")

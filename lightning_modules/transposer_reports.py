@@ -1,5 +1,8 @@
 """TransPoser's test report: the per-iteration errors as a table and the paper's convergence plot, and the
-attention over views per iteration (the paper's attended-views figure)."""
+attention over views per iteration (the paper's attended-views figure).
+
+Each file is written whole or not at all (:func:`lightning_modules.run_outputs.atomic_file`): a test run
+killed while writing its report leaves the previous complete one."""
 
 from __future__ import annotations
 
@@ -9,7 +12,7 @@ import numpy as np
 from lightning.pytorch import LightningModule
 from lightning.pytorch.loggers import WandbLogger
 
-from lightning_modules.run_outputs import summary_dir
+from lightning_modules.run_outputs import save_figure_atomic, summary_dir, write_text_atomic
 
 LABELS = {"T": "translation MSE (×10⁻²)", "R": "rotation, Riemannian (×10⁻¹ rad)", "S": "shape, Chamfer (×10⁻³)"}
 
@@ -33,7 +36,7 @@ def write_convergence_report(module: LightningModule, curves: dict[str, list[flo
     if not module.trainer.is_global_zero:
         return None
     folder = summary_dir(module)
-    (folder / "test_convergence.md").write_text(f"# {title}\n\n" + convergence_table(curves))
+    write_text_atomic(folder / "test_convergence.md", f"# {title}\n\n" + convergence_table(curves))
     figure, axes = plt.subplots(1, len(curves), figsize=(4 * len(curves), 3.2))
     for axis, (name, values) in zip(axes, curves.items(), strict=True):
         axis.plot(range(len(values)), values, marker="o")
@@ -43,8 +46,10 @@ def write_convergence_report(module: LightningModule, curves: dict[str, list[flo
     figure.suptitle(title)
     figure.tight_layout()
     path = folder / "test_convergence.png"
-    figure.savefig(path, dpi=100)
-    plt.close(figure)
+    try:
+        save_figure_atomic(figure, path, dpi=100)
+    finally:
+        plt.close(figure)
     if isinstance(module.logger, WandbLogger):
         module.logger.log_image(key="test/convergence", images=[str(path)], step=module.global_step)
     return path
@@ -89,8 +94,10 @@ def write_attention_report(module: LightningModule, attention: list[list[float]]
     figure.suptitle(title)
     figure.tight_layout()
     path = summary_dir(module) / "test_attended_views.png"
-    figure.savefig(path, dpi=100)
-    plt.close(figure)
+    try:
+        save_figure_atomic(figure, path, dpi=100)
+    finally:
+        plt.close(figure)
     if isinstance(module.logger, WandbLogger):
         module.logger.log_image(key="test/attended_views", images=[str(path)], step=module.global_step)
     return path

@@ -1,0 +1,76 @@
+"""Which instances a datamodule reads is named, never guessed: the paper configs read ShapeNet and stop
+without ``$SHAPENET_ROOT`` (they used to train on 1,000 procedural chairs at 512² instead); the tiny configs
+read the procedural furniture."""
+
+import pytest
+
+import cli
+from datamodules.deepddf_views import DeepDDFDataModule, data_source
+from datamodules.trajectories import TrajectoryDataModule
+
+PAPER_CONFIGS = [f"configs/{model}_{category}.yaml" for model in ("deepddf", "transposer")
+                 for category in ("chair", "table", "cabinet", "display")]
+
+
+def build(config: str, *extra: str):
+    return cli._cli_class()(args=["--config", config, "--trainer.logger=false", *extra], run=False)
+
+
+@pytest.mark.parametrize("config", PAPER_CONFIGS)
+def test_a_paper_config_without_shapenet_root_stops_with_both_ways_on(config, monkeypatch):
+    monkeypatch.delenv("SHAPENET_ROOT", raising=False)
+    with pytest.raises(cli.UsageError) as error:
+        build(config)
+    message = str(error.value)
+    assert "SHAPENET_ROOT=/path/to/ShapeNetCore.v2" in message and "--data.init_args.source=procedural" in message
+    monkeypatch.setenv("SHAPENET_ROOT", "")  # set but empty: reaches the config as ".", the working directory
+    with pytest.raises(cli.UsageError, match="no ShapeNetCore v2 folder is given"):
+        build(config)
+
+
+def test_the_procedural_data_is_chosen_explicitly_for_a_paper_config(monkeypatch):
+    monkeypatch.delenv("SHAPENET_ROOT", raising=False)
+    built = build("configs/deepddf_chair.yaml", "--data.init_args.source=procedural")
+    assert built.datamodule.source == "procedural" and built.datamodule.hparams.image_size == 512
+    monkeypatch.setenv("SHAPENET_ROOT", "/data/ShapeNetCore.v2")  # both at once: which one was meant?
+    with pytest.raises(cli.UsageError, match=r"shapenet_root is set \(/data/ShapeNetCore.v2.*shapenet_root=null"):
+        build("configs/deepddf_chair.yaml", "--data.init_args.source=procedural")
+    built = build("configs/deepddf_chair.yaml", "--data.init_args.source=procedural",
+                  "--data.init_args.shapenet_root=null")
+    assert built.datamodule.source == "procedural"
+
+
+def test_a_paper_config_with_shapenet_root_reads_that_folder(tmp_path, monkeypatch):
+    chair = tmp_path / "03001627" / "m1" / "models"
+    chair.mkdir(parents=True)
+    chair.joinpath("model_normalized.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\n"
+                                                      "f 2 3 4\n")
+    monkeypatch.setenv("SHAPENET_ROOT", str(tmp_path))
+    data = build("configs/deepddf_chair.yaml").datamodule
+    assert data.source == "shapenet" and str(data.hparams.shapenet_root) == str(tmp_path)
+    assert data._source(None).model_ids == ["m1"]
+
+
+@pytest.mark.parametrize("config", ["configs/deepddf_tiny.yaml", "configs/transposer_tiny.yaml"])
+def test_the_tiny_configs_read_the_procedural_furniture_whatever_shapenet_root_says(config, tmp_path, monkeypatch):
+    monkeypatch.setenv("SHAPENET_ROOT", str(tmp_path))
+    if config.startswith("configs/transposer"):  # only the data is wanted: the datamodule from the parsed config
+        from omegaconf import OmegaConf
+
+        init_args = OmegaConf.to_container(OmegaConf.load(config).data.init_args, resolve=True)
+        data = TrajectoryDataModule(**init_args)
+    else:
+        data = build(config).datamodule
+    assert data.source == "procedural" and data.hparams.shapenet_root is None
+    source = data._source("train")
+    assert len(source) > 0 and all(key.startswith("procedural/chair/") for key in source.keys)
+
+
+def test_the_python_default_follows_shapenet_root_and_bad_values_are_refused(tmp_path):
+    assert DeepDDFDataModule().source == TrajectoryDataModule().source == "procedural"
+    assert DeepDDFDataModule(shapenet_root=tmp_path).source == "shapenet"
+    assert data_source(None, "") == "procedural"  # SHAPENET_ROOT= (set but empty) is no folder
+    with pytest.raises(ValueError, match="source must be 'shapenet' or 'procedural', got 'shapnet'"):
+        TrajectoryDataModule(source="shapnet")
+    with pytest.raises(ValueError, match="source is 'shapenet' but no ShapeNetCore v2 folder"):
+        TrajectoryDataModule(source="shapenet")
