@@ -30,7 +30,7 @@ What it computes (the reference script's behaviour, docs/data_formats.md):
   the classes with ground truth, ``"other"`` included. The JSON holds fractions; the table percent.
 
 Where the reference script crashes or silently scores a file as 0, this module decides as follows
-(``docs/reliability_metrics.md``):
+(``docs/reliability.md``):
 
 - **A scene with prediction rows but no entry in ``cad_appearances.json``** is refused: ``ValueError``
   naming the appearances file and the scenes (the command exits 2). The reference stops with a

@@ -409,7 +409,7 @@ def test_command_reports_errors_with_exit_status_2(fixture_files, tmp_path, caps
 
 
 # --- Files the reference script crashes on or scores 0 (decisions in the module docstring of
-# metrics/scan2cad_benchmark.py and in docs/reliability_metrics.md).
+# metrics/scan2cad_benchmark.py and in docs/reliability.md).
 
 
 def _arguments(annotations: Path, appearances: Path, predictions: Path) -> list[str]:
