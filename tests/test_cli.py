@@ -34,3 +34,13 @@ def test_demo_runs_the_whole_pipeline(tmp_path):
     assert set(report["per_iteration"]) == {"T", "R", "S"}
     config = (tmp_path / "transposer_tiny" / "config.yaml").read_text()
     assert str(tmp_path / "deepddf_tiny" / "checkpoints") in config  # the DeepDDF it just trained
+
+
+def test_a_batch_count_on_the_command_line_stays_a_count(tmp_path):
+    """``--trainer.limit_train_batches=1`` is one batch, not 100 %: without ``rich`` installed, this stack parsed
+    it as the float 1.0 (a fresh environment trained whole epochs where a run asked for one batch)."""
+    built = cli._cli_class()(args=["--config", "configs/deepddf_tiny.yaml", "--trainer.logger=false",
+                                   "--trainer.limit_train_batches=1", "--trainer.limit_val_batches=0.5",
+                                   f"--trainer.default_root_dir={tmp_path}"], run=False)
+    assert built.trainer.limit_train_batches == 1 and isinstance(built.trainer.limit_train_batches, int)
+    assert built.trainer.limit_val_batches == 0.5
