@@ -152,6 +152,44 @@ def prepare_step(deepddf: DeepDDF, estimate: Estimate, views: Views, active: tor
 
 
 @dataclass
+class LoopState:
+    """What one iteration hands to the next: the detached (B, ·) estimate and this step's decoder-query inputs
+    (B, K', query_input_dim) with their (B, K') mask (the learned momentum; None before the first step and
+    for networks without a decoder)."""
+
+    estimate: Estimate
+    query_inputs: torch.Tensor | None = None
+    query_mask: torch.Tensor | None = None
+
+
+@dataclass
+class StepResult:
+    """One iteration: ``updated`` (the new estimate, still attached to the graph: training takes its loss),
+    the ``state`` for the next iteration, the (B, Q, K) ``attention`` (detached, or None) and the ``inputs``."""
+
+    updated: Estimate
+    state: LoopState
+    attention: torch.Tensor | None
+    inputs: StepInputs
+
+
+def estimation_step(network: torch.nn.Module, deepddf: DeepDDF, views: Views, state: LoopState,
+                    active: torch.Tensor, iteration: int, crop_size: int = 128,
+                    sections: Sections = no_sections) -> StepResult:
+    """One iteration of the loop on the (B, K) ``active`` views: render, build the inputs, run the network,
+    apply its update (scale guarded, non-finite values named with ``iteration``). The batch loop
+    (:func:`estimate_shape_and_pose`) and the online estimator (:mod:`estimation.online`) both step with it."""
+    inputs = prepare_step(deepddf, state.estimate, views, active, crop_size, network.config.use_nocs, sections)
+    with sections("network"):
+        output = network(inputs.observed, inputs.predicted, inputs.difference, inputs.condition, active,
+                         state.estimate, previous_query_inputs=state.query_inputs, previous_mask=state.query_mask)
+    updated = guarded(apply_update(state.estimate, output.update), iteration)
+    query_inputs = None if output.query_inputs is None else output.query_inputs.detach()
+    attention = None if output.attention is None else output.attention.detach()
+    return StepResult(updated, LoopState(updated.detach(), query_inputs, active), attention, inputs)
+
+
+@dataclass
 class EstimationResult:
     """``estimates``: the T + 1 estimates (the initial one first), detached; ``attention``: per iteration
     the (B, Q, K) map of the last attention layer (or None); ``inputs``: the last iteration's inputs."""
@@ -159,6 +197,12 @@ class EstimationResult:
     estimates: list[Estimate]
     attention: list[torch.Tensor | None]
     inputs: StepInputs
+
+
+def active_views(views: Views, iteration: int, views_every: int) -> torch.Tensor:
+    """(B, K) the views used at ``iteration``: the first ``1 + iteration // views_every`` valid ones."""
+    positions = torch.arange(views.depth.shape[1], device=views.depth.device)
+    return (positions[None, :] < 1 + iteration // views_every) & views.valid
 
 
 def estimate_shape_and_pose(network: torch.nn.Module, deepddf: DeepDDF, views: Views, initial: Estimate,
@@ -177,22 +221,14 @@ def estimate_shape_and_pose(network: torch.nn.Module, deepddf: DeepDDF, views: V
         sections: a context-manager factory entered around each iteration's parts, called with the names
             in :data:`SECTIONS` (module docstring); the default enters nothing.
     """
-    use_nocs = network.config.use_nocs
-    positions = torch.arange(views.depth.shape[1], device=views.depth.device)
-    estimate, query_inputs, query_mask = initial.detach(), None, None
-    estimates, attentions, inputs = [estimate], [], None
+    state = LoopState(initial.detach())
+    estimates, attentions, inputs = [state.estimate], [], None
     for t in range(iterations):
-        active = (positions[None, :] < 1 + t // views_every) & views.valid
-        inputs = prepare_step(deepddf, estimate, views, active, crop_size, use_nocs, sections)
-        with sections("network"):
-            output = network(inputs.observed, inputs.predicted, inputs.difference, inputs.condition, active,
-                             estimate, previous_query_inputs=query_inputs, previous_mask=query_mask)
-        updated = guarded(apply_update(estimate, output.update), t)
+        step = estimation_step(network, deepddf, views, state, active_views(views, t, views_every), t, crop_size,
+                               sections)
         if on_iteration is not None:
-            on_iteration(t, updated)
-        estimate = updated.detach()
-        query_inputs = None if output.query_inputs is None else output.query_inputs.detach()
-        query_mask = active
-        estimates.append(estimate)
-        attentions.append(None if output.attention is None else output.attention.detach())
+            on_iteration(t, step.updated)
+        state, inputs = step.state, step.inputs
+        estimates.append(state.estimate)
+        attentions.append(step.attention)
     return EstimationResult(estimates, attentions, inputs)

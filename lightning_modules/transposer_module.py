@@ -34,6 +34,7 @@ from datamodules.contracts import TrajectoryData, check_contract, latent_table_i
 from estimation.initial_estimate import initial_estimate, sample_seed
 from estimation.loop import Views, estimate_shape_and_pose
 from estimation.observation_checks import check_observations, sample_labels
+from estimation.online import OnlineEstimator
 from estimation.shape_inference import fuse_point_cloud, sample_surface
 from estimation.synthetic_shapes import synthetic_shape_views
 from estimation.transposer_losses import LossWeights, transposer_loss
@@ -189,6 +190,13 @@ class TransPoserModule(LightningModule):
 
     def on_predict_start(self) -> None:
         self._require_deepddf()
+
+    def online_estimator(self, iterations_per_frame: int | None = None, initial_scale: float = 1.0) -> OnlineEstimator:
+        """An :class:`estimation.online.OnlineEstimator` with this module's network, frozen DeepDDF, mean latent
+        and crop size; ``iterations_per_frame`` defaults to ``views_every`` (the training curriculum's view
+        interval). E.g. ``TransPoserModule.load_from_checkpoint(path).online_estimator()``."""
+        return OnlineEstimator(self.net, self.deepddf, self.gt_latents.mean(0),
+                               iterations_per_frame or self.hparams.views_every, self.hparams.crop_size, initial_scale)
 
     def mixing_latents(self) -> torch.Tensor:
         """(N, Z) the partners of synthetic shapes: the TransPoser-training instances' latents (all rows when

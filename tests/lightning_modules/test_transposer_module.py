@@ -366,6 +366,14 @@ def test_a_checkpoint_tests_and_predicts_without_its_deepddf_file(deepddf_checkp
     for name, value in original.deepddf.state_dict().items():
         torch.testing.assert_close(loaded.deepddf.state_dict()[name], value)
     torch.testing.assert_close(loaded.gt_latents, original.gt_latents)
+    estimator = loaded.online_estimator()  # the online API from the checkpoint alone
+    data = small_data()
+    data.setup("test")
+    item = data.test_set[0]
+    for k in range(2):
+        result = estimator.add_frame(item["depth"][k], item["mask"][k], item["intrinsics"][k], item["cam_to_world"][k])
+    assert (result.frames, result.iterations) == (2, 2 * loaded.hparams.views_every)
+    assert result.latent.shape == (TINY_DEEPDDF.latent_dim,) and bool(torch.isfinite(result.translation).all())
     cli.main(["test", *args, f"--ckpt_path={last}"])
     assert json.loads((run / "summary" / "test_errors.json").read_text())["per_iteration"]["T"]
     cli.main(["predict", *args, f"--ckpt_path={last}"])
