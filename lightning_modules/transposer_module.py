@@ -221,7 +221,7 @@ class TransPoserModule(LightningModule):
         views, report = check_observations(
             Views(batch["depth"], batch["mask"], batch["intrinsics"], batch["cam_to_world"], valid),
             sample_labels(batch))
-        if stage is not None:
+        if stage is not None and self._trainer is not None:  # benchmarks call it without a trainer
             self.log_dict({f"{stage}/inputs/{k}": float(v) for k, v in report.as_dict().items()},
                           batch_size=len(batch["depth"]), reduce_fx="sum")
         return views
