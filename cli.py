@@ -2,10 +2,11 @@
 
     python cli.py demo --out outputs/demo        # the main job: contact sheet, tiny DeepDDF, tiny TransPoser
     python cli.py ablation_sweep --config configs/transposer_tiny.yaml   # Table 3 and the B.6 ablations, one category
+    python cli.py predict_folder --checkpoint C --folder F --out O   # one object from a folder of depth frames
     python cli.py fit --config configs/....yaml  # LightningCLI subcommands: fit, validate, test, predict
 
-Extra subcommands (``demo``, ``ablation_sweep``) are plain functions whose signatures jsonargparse turns into
-options; every other command goes to LightningCLI with OmegaConf interpolation in configs.
+Extra subcommands (``demo``, ``ablation_sweep``, ``predict_folder``) are plain functions whose signatures
+jsonargparse turns into options; every other command goes to LightningCLI with OmegaConf interpolation in configs.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import sys
 from pathlib import Path
 
 import shapes.rendering  # noqa: F401  (selects the EGL platform before anything imports PyOpenGL)
+from lightning_modules.folder_prediction import predict_folder
 from lightning_modules.run_folders import (
     RunFolderInUse,
     UsageError,
@@ -171,7 +173,7 @@ def ablation_sweep(config: Path = TRANSPOSER_DEMO_CONFIG, out: Path = Path("outp
     return table
 
 
-EXTRA_COMMANDS = {"demo": demo, "ablation_sweep": ablation_sweep}
+EXTRA_COMMANDS = {"demo": demo, "ablation_sweep": ablation_sweep, "predict_folder": predict_folder}
 
 ABLATION_SWITCHES = ("use_decoder", "use_nocs", "use_camera_pe", "use_current_view_token")
 """TransPoser's ablation switches: set in ``model.init_args.network`` (:class:`TransPoserConfig`), the one

@@ -1,0 +1,76 @@
+"""predict_folder on a folder written from a rendered trajectory: its files against the online API run directly."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from PIL import Image
+
+import cli
+from estimation.depth_folder import write_depth_folder
+from estimation.shape_inference import fuse_point_cloud
+from lightning_modules.folder_prediction import overlay_size
+from lightning_modules.transposer_module import TransPoserModule
+from tests.lightning_modules.test_transposer_module import SMALL_RUN
+
+FUSION_SIZE = 16
+
+
+@pytest.fixture(scope="module")
+def checkpoint(deepddf_checkpoint, tmp_path_factory):
+    """A tiny TransPoser checkpoint from one short CLI fit."""
+    run = tmp_path_factory.mktemp("transposer")
+    cli.main(["fit", "--config", "configs/transposer_tiny.yaml",
+              f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}", f"--trainer.default_root_dir={run}",
+              "--trainer.max_epochs=1", "--trainer.limit_val_batches=0", *SMALL_RUN])
+    return run / "checkpoints" / "last.ckpt"
+
+
+def test_predict_folder_writes_the_online_estimates_the_cloud_and_overlays(checkpoint, small_data, tmp_path):
+    data = small_data()
+    data.setup("test")
+    item = data.test_set[0]
+    views = item["depth"].shape[0]
+    depth_mm = torch.round(item["depth"] * 1000).to(torch.int32).float() / 1000  # what the folder holds
+    frames = [(depth_mm[k], item["mask"][k], item["intrinsics"][k], item["cam_to_world"][k]) for k in range(views)]
+    folder = write_depth_folder(tmp_path / "frames", [(item["depth"][k], *frame[1:]) for k, frame in enumerate(frames)])
+    out = tmp_path / "out"
+    cli.main(["predict_folder", "--checkpoint", str(checkpoint), "--folder", str(folder), "--out", str(out),
+              "--fusion_size", str(FUSION_SIZE)])
+
+    estimator = TransPoserModule.load_from_checkpoint(checkpoint, map_location="cpu").online_estimator()
+    report = json.loads((out / "estimates.json").read_text())
+    assert report["iterations_per_frame"] == estimator.iterations_per_frame
+    assert "metres" in report["conventions"]["translation"] and "x_world" in report["conventions"]["pose"]
+    records = report["estimates"]
+    assert [r["frame"] for r in records] == [f"{k:06d}" for k in range(views)]
+    for k, (frame, record) in enumerate(zip(frames, records, strict=True)):
+        expected = estimator.add_frame(*frame)
+        assert (record["frames"], record["iterations"]) == (k + 1, expected.iterations)
+        for field in ("translation", "rotation", "scale", "latent", "silhouette_mismatch"):
+            torch.testing.assert_close(torch.tensor(record[field]), getattr(expected, field), rtol=1e-5, atol=1e-6)
+
+    rotation, scale, translation = expected.rotation, expected.scale, expected.translation
+    cloud = fuse_point_cloud(estimator.deepddf, expected.latent[None], FUSION_SIZE)[0]
+    world = (rotation @ (scale * cloud).T).T + translation  # x_world = R (s ⊙ x_obj) + p
+    points = torch.from_numpy(np.asarray(trimesh.load(out / "shape.ply").vertices, dtype=np.float32))
+    assert len(points) > 0
+    torch.testing.assert_close(points, world, rtol=1e-5, atol=1e-5)
+
+    overlays = sorted((out / "overlays").iterdir())
+    assert [p.name for p in overlays] == [f"{k:06d}.png" for k in range(views)]
+    height, width = item["depth"].shape[1:]
+    for path in overlays:
+        with Image.open(path) as image:
+            assert image.size[::-1] == overlay_size(height, width)
+            assert np.asarray(image.convert("L")).std() > 10  # not blank
+    assert not list(out.rglob("*.tmp"))
+
+    shutil.rmtree(folder / "pose")  # a broken folder is refused before anything is written
+    with pytest.raises(FileNotFoundError, match="pose"):
+        cli.main(["predict_folder", "--checkpoint", str(checkpoint), "--folder", str(folder),
+                  "--out", str(tmp_path / "other")])
+    assert not (tmp_path / "other").exists()
