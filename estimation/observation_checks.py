@@ -141,8 +141,9 @@ def sample_labels(batch: Mapping[str, object]) -> list[str]:
     return labels
 
 
-class _LazyLabels(Sequence):
-    """:func:`sample_labels` of a batch, built at the first look-up (only errors and warnings look)."""
+class LazySampleLabels(Sequence):
+    """:func:`sample_labels` of a batch, built at the first look-up (only errors and warnings look): pass it
+    on the hot path, where building the names every batch would read the batch's tensors back each time."""
 
     def __init__(self, batch: Mapping[str, object]):
         self.batch, self.labels = batch, None
@@ -177,7 +178,7 @@ def check_batch(batch: Mapping[str, object], policy: ObservationPolicy = DEFAULT
         valid = torch.ones(depth.shape[:1] if single else depth.shape[:2], dtype=torch.bool, device=depth.device)
     views = Views(lift(depth), lift(batch["mask"]), lift(batch["intrinsics"]), lift(batch["cam_to_world"]),
                   lift(valid))
-    checked, report = check_observations(views, _LazyLabels(batch), policy)
+    checked, report = check_observations(views, LazySampleLabels(batch), policy)
     if checked is views:
         return batch, report
     cleaned = dict(batch)

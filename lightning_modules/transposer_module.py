@@ -33,7 +33,7 @@ from torch import nn
 from datamodules.contracts import TrajectoryData, check_contract, latent_table_identity
 from estimation.initial_estimate import initial_estimate, sample_seed
 from estimation.loop import Views, estimate_shape_and_pose
-from estimation.observation_checks import check_observations, sample_labels
+from estimation.observation_checks import LazySampleLabels, check_observations
 from estimation.online import OnlineEstimator
 from estimation.shape_inference import fuse_point_cloud, sample_surface
 from estimation.synthetic_shapes import synthetic_shape_views
@@ -220,7 +220,7 @@ class TransPoserModule(LightningModule):
                                                    device=batch["depth"].device))
         views, report = check_observations(
             Views(batch["depth"], batch["mask"], batch["intrinsics"], batch["cam_to_world"], valid),
-            sample_labels(batch))
+            LazySampleLabels(batch))
         if stage is not None and self._trainer is not None:  # benchmarks call it without a trainer
             self.log_dict({f"{stage}/inputs/{k}": float(v) for k, v in report.as_dict().items()},
                           batch_size=len(batch["depth"]), reduce_fx="sum")
