@@ -111,9 +111,16 @@ def sample_surface(mesh: trimesh.Trimesh, count: int, seed: int = 0) -> torch.Te
     return torch.from_numpy(np.asarray(points, dtype=np.float32))
 
 
+EMPTY_PLY = (b"ply\nformat binary_little_endian 1.0\nelement vertex 0\n"
+             b"property float x\nproperty float y\nproperty float z\nend_header\n")
+"""A valid PLY point cloud of no points (trimesh cannot export an empty one)."""
+
+
 def write_ply(points: torch.Tensor, path: str | Path) -> Path:
-    """Write (N, 3) points as a PLY point cloud (opens in MeshLab, Blender, CloudCompare)."""
+    """Write (N, 3) points as a float32 PLY point cloud (opens in MeshLab, Blender, CloudCompare); N may be 0.
+    The format does not depend on ``path``'s suffix, so a temporary name can be written and renamed."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    trimesh.PointCloud(points.detach().cpu().numpy()).export(path)
+    points = points.detach().cpu().numpy().astype(np.float32)
+    path.write_bytes(trimesh.PointCloud(points).export(file_type="ply") if len(points) else EMPTY_PLY)
     return path

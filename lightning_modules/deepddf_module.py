@@ -28,10 +28,17 @@ from torchmetrics import CatMetric, MeanMetric
 from datamodules.contracts import ShapeViewsData, check_contract, latent_table_identity
 from estimation.deepddf_losses import deepddf_loss, inverse_ray_distance, sample_view_rays
 from estimation.observation_checks import ObservationPolicy, check_batch
-from estimation.shape_inference import fuse_point_cloud, infer_latent, sample_surface, write_ply
+from estimation.shape_inference import fuse_point_cloud, infer_latent, sample_surface
 from geometry.cameras import pixel_rays
 from lightning_modules.nonfinite_guard import NonFiniteGuard, check_finite_state, finite_gradients
-from lightning_modules.run_outputs import append_json_line, log_images, log_latent_pca, summary_dir, write_json
+from lightning_modules.run_outputs import (
+    append_json_line,
+    log_images,
+    log_latent_pca,
+    summary_dir,
+    write_json,
+    write_ply_atomic,
+)
 from metrics.chamfer import ChamferDistance
 from networks.deepddf import DeepDDF
 from networks.deepddf_config import PAPER_DEEPDDF, DeepDDFConfig
@@ -247,7 +254,7 @@ class DeepDDFModule(LightningModule):
         self.test_instances.update(batch["instance"].float())
         for cloud, instance in zip(clouds, batch["instance"].tolist(), strict=True):
             if instance < h.export_ply:  # each process its own instances
-                write_ply(cloud, summary_dir(self) / "reconstructions" / f"test_{instance:04d}.ply")
+                write_ply_atomic(cloud, summary_dir(self) / "reconstructions" / f"test_{instance:04d}.ply")
 
     def on_test_epoch_end(self) -> None:
         chamfer = self.test_chamfer.compute()

@@ -22,13 +22,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import trimesh
 
 from estimation.depth_folder import frame_names, read_depth_folder
 from estimation.online import OnlineEstimate
 from estimation.shape_inference import fuse_point_cloud
 from geometry.transforms import invert_affine, sim3_matrix, transform_points
-from lightning_modules.run_outputs import atomic_file, save_figure_atomic, write_text_atomic
+from lightning_modules.run_outputs import save_figure_atomic, write_ply_atomic, write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule
 from networks.deepddf import DeepDDF
 from networks.deepddf_rendering import render_depth
@@ -115,15 +114,7 @@ def world_cloud(deepddf: DeepDDF, estimate: OnlineEstimate, fusion_size: int = 6
 
 def write_world_cloud(path: Path, deepddf: DeepDDF, estimate: OnlineEstimate, fusion_size: int = 64) -> Path:
     """:func:`world_cloud` as a PLY point cloud at ``path`` (atomically; a latent with no surface gives 0 points)."""
-    points = world_cloud(deepddf, estimate, fusion_size).detach().cpu().numpy().astype(np.float32)
-    if len(points):
-        data = trimesh.PointCloud(points).export(file_type="ply")
-    else:
-        data = (b"ply\nformat binary_little_endian 1.0\nelement vertex 0\n"
-                b"property float x\nproperty float y\nproperty float z\nend_header\n")
-    with atomic_file(path) as temporary:
-        temporary.write_bytes(data)
-    return Path(path)
+    return write_ply_atomic(world_cloud(deepddf, estimate, fusion_size), path)
 
 
 def render_estimate(deepddf: DeepDDF, estimate: OnlineEstimate, intrinsics: torch.Tensor,

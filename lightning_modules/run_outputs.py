@@ -22,6 +22,8 @@ import torch
 from lightning.pytorch import LightningModule
 from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger, WandbLogger
 
+from estimation.shape_inference import write_ply
+
 
 @contextlib.contextmanager
 def atomic_file(path: str | Path) -> Iterator[Path]:
@@ -43,6 +45,13 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
     """``Path(path).write_text(text)``, whole or not at all (:func:`atomic_file`)."""
     with atomic_file(path) as temporary:
         temporary.write_text(text)
+    return Path(path)
+
+
+def write_ply_atomic(points: torch.Tensor, path: str | Path) -> Path:
+    """:func:`estimation.shape_inference.write_ply`, whole or not at all (:func:`atomic_file`)."""
+    with atomic_file(path) as temporary:
+        write_ply(points, temporary)
     return Path(path)
 
 
