@@ -6,6 +6,7 @@ import pytest
 import torch
 from torch.nn import functional as F
 
+from benchmarks import deepddf_flops as flops
 from benchmarks import deepddf_speed as speed
 from networks.deepddf import DeepDDF
 from networks.deepddf_config import DeepDDFConfig
@@ -39,7 +40,7 @@ def _tiny_networks(monkeypatch):
 def test_flop_count_matches_an_independent_count(name):
     config = speed.NETWORKS[name]
     model = DeepDDF(config)
-    assert speed.flops_per_image(model, 12, 10) == independent_flops(config, 120)
+    assert flops.flops_per_image(model, 12, 10) == independent_flops(config, 120)
 
 
 def naive_entering_rays(intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, size: int) -> int:
@@ -59,9 +60,9 @@ def naive_entering_rays(intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, size
 def test_flop_count_agrees_with_flop_counter_mode():
     model = speed.build_model("small")
     _, intrinsics, cam_to_obj = speed.views(model, 1)
-    rays = speed.entering_rays(intrinsics(16), cam_to_obj, 16)
+    rays = flops.entering_rays(intrinsics(16), cam_to_obj, 16)
     assert rays == naive_entering_rays(intrinsics(16), cam_to_obj, 16) < 16 * 16  # some rays are skipped
-    analytical = speed.flops_per_image(model, 16, 16, rays)
+    analytical = flops.flops_per_image(model, 16, 16, rays)
     counted = speed.counted_flops(model, 16, chunk_rays=100)
     # FlopCounterMode also counts the 3×3 ray-geometry products, nothing else
     assert analytical <= counted <= analytical * 1.01
