@@ -30,7 +30,7 @@ trainer:
 model:
   class_path: lightning_modules.deepddf_module.DeepDDFModule
   init_args:
-    network: {}            # the paper's network (networks.deepddf.DeepDDFConfig defaults)
+    network: {}            # the paper's network (networks.deepddf_config.DeepDDFConfig defaults)
     lr_network: 1.0e-4
     lr_latents: 5.0e-4
     lambda_normal: 1.0e-2

@@ -31,7 +31,7 @@ model:
   class_path: lightning_modules.transposer_module.TransPoserModule
   init_args:
     deepddf_checkpoint: ${oc.env:DEEPDDF_CHECKPOINT,outputs/deepddf_display/checkpoints/last.ckpt}
-    network: {}              # the paper's sizes (networks.transposer.TransPoserConfig)
+    network: {}              # the paper's sizes (networks.transposer_config.TransPoserConfig)
     lr: 1.0e-4
     iterations: 10
     views_every: 2

@@ -270,10 +270,11 @@ class TransPoserModule(LightningModule):
         if self.hparams.synthetic_shape_fraction > 0:
             self.log("train/synthetic_shapes", replaced.float().mean(), batch_size=size)
         totals: dict[str, float] = {}
-        taken = [0]
+        taken = 0  # optimiser steps taken in this batch
         good_buffers = [b.detach().clone() for b in self.net.buffers()]  # BatchNorm statistics before the batch
 
         def step(t: int, estimate: Estimate) -> None:
+            nonlocal taken
             terms = transposer_loss(*estimate.as_tuple(), target, self.weights)
             optimizer.zero_grad()
             problem = None
@@ -293,7 +294,7 @@ class TransPoserModule(LightningModule):
                 return
             optimizer.step()
             self.nonfinite.step_taken()
-            taken[0] += 1
+            taken += 1
             for buffer, good in zip(self.net.buffers(), good_buffers, strict=True):
                 good.copy_(buffer)
             for name, value in terms.items():
@@ -301,7 +302,7 @@ class TransPoserModule(LightningModule):
 
         iterations = self.iterations_now()
         self.run(batch, fixed=False, iterations=iterations, on_iteration=step, views=views)
-        self.log_dict({f"train/{k}": v / max(taken[0], 1) for k, v in totals.items()}, batch_size=size)
+        self.log_dict({f"train/{k}": v / max(taken, 1) for k, v in totals.items()}, batch_size=size)
         self.log("train/iterations", float(iterations), batch_size=size)
         self.log("train/skipped_steps", float(self.nonfinite.skipped), batch_size=size)
 

@@ -3,8 +3,8 @@
 Main text "TransPoser" experiments: "a baseline model composed of a backbone network and an MLP head …
 [it] inputs each feature e_k^t from the backbone network to the MLP head, calculates the updated value
 Δx_k^t for each viewpoint k independently, and then takes their average as Δx^t". So: TransPoser's
-tokenizer CNN (:class:`networks.transposer.ViewFeatures`, one shared ResNet-18 on the observed, predicted
-and difference images), the same five MLP heads (:class:`networks.transposer.UpdateHeads`, each fed the
+tokenizer CNN (:class:`networks.view_features.ViewFeatures`, one shared ResNet-18 on the observed, predicted
+and difference images), the same five MLP heads (:class:`networks.update_heads.UpdateHeads`, each fed the
 matching current parameter) applied per view, and the per-view updates averaged over the valid views.
 No attention, no viewing-condition encoding (it "does not exploit the relative postures of the multiple
 viewpoints"), no momentum (no tokens carried between steps). Like Ma et al.'s solver but with one network
@@ -13,7 +13,7 @@ shared by all iterations, as TransPoser is trained.
 The heads read the 1536-d backbone feature directly: a linear token projection in front of the heads'
 first linear layer would only be a rank constraint on it.
 
-Same :class:`~networks.transposer.Estimate` / :func:`~networks.transposer.apply_update` and the same
+Same :class:`~networks.estimate.Estimate` / :func:`~networks.estimate.apply_update` and the same
 forward signature as :class:`~networks.transposer.TransPoser`, so a training loop can swap it in.
 """
 
