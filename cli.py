@@ -34,7 +34,7 @@ from lightning_modules.run_folders import (
     prepare_run_folder,
     run_evidence,
 )
-from lightning_modules.sweep_outputs import write_ablation_table, write_slurm_array
+from lightning_modules.sweep_outputs import KNOWN_SHAPES, write_ablation_table, write_slurm_array
 
 CONFIG_DIR = Path(__file__).resolve().with_name("configs")
 """The configs shipped with the package (found from here, not from the working directory)."""
@@ -149,30 +149,63 @@ def _train_demo_models(runs: dict[str, Path], deepddf_epochs: int | None, transp
 
 def _check_run_folders(runs: list[Path], overwrite: bool, command: str) -> None:
     """Refuse (:class:`RunFolderInUse`) before anything runs when one of ``runs`` holds a run, unless
-    ``overwrite`` (then each fit clears its folder)."""
+    ``overwrite`` (then each fit clears its folder); the sweep's message also names ``--resume true``."""
     used = [run for run in runs if run_evidence(run, [run / "checkpoints"])]
     if used and not overwrite:
         raise RunFolderInUse(
             f"{', '.join(map(str, used))} already hold{'s' if len(used) == 1 else ''} a run: pass --overwrite true "
             f"to {command} to start over (deletes the checkpoints, summary/, predictions/ and config*.yaml there), "
-            f"or choose another --out")
+            f"{', --resume true to continue it' if command == 'ablation_sweep' else ''}, or choose another --out")
 
 
 def _fit_and_test(config: Path, run: Path, epochs: int | None, *overrides: str, overwrite: bool = False,
-                  run_name: str | None = None, run_group: str | None = None) -> Path:
-    """``fit`` then ``test`` of ``config`` in the run folder ``run``; returns the tested checkpoint: the one
-    with the best validation score (the paper: "the one with the minimum validation loss";
-    ``best-epoch=N.ckpt``) or, when no validation ran, ``last.ckpt``. ``overwrite``: the fit starts over
-    where ``run`` holds an earlier run. ``run_name``/``run_group``: the wandb runs are ``<run_name>-fit`` and
-    ``<run_name>-test`` in ``run_group`` (``--run_name``, ``--run_group``)."""
-    naming = [*([f"--run_name={run_name}"] if run_name else []), *([f"--run_group={run_group}"] if run_group else [])]
-    common = ["--config", str(config), *overrides, f"--trainer.default_root_dir={run}", *naming]
+                  run_name: str | None = None, run_group: str | None = None, resume: bool = False) -> Path:
+    """``fit`` then ``test`` of ``config`` in the run folder ``run``; returns the tested checkpoint
+    (:func:`best_checkpoint`). ``overwrite``: the fit starts over where ``run`` holds an earlier run; ``resume``:
+    the fit continues from ``run/checkpoints/last.ckpt`` where there is one. ``run_name``/``run_group``: the wandb
+    runs are ``<run_name>-fit`` and ``<run_name>-test`` in ``run_group`` (``--run_name``, ``--run_group``)."""
+    common = ["--config", str(config), *overrides, f"--trainer.default_root_dir={run}",
+              *_wandb_naming(run_name, run_group)]
+    last = run / "checkpoints" / "last.ckpt"
+    continued = [f"--ckpt_path={last}"] if resume and last.is_file() else []
     main(["fit", *common, *([f"--trainer.max_epochs={epochs}"] if epochs is not None else []),
-          *(["--overwrite=true"] if overwrite else [])])
-    best = sorted((run / "checkpoints").glob("best-*.ckpt"), key=lambda path: path.stat().st_mtime)
-    checkpoint = best[-1] if best else run / "checkpoints" / "last.ckpt"
+          *(["--overwrite=true"] if overwrite else []), *continued])
+    checkpoint = best_checkpoint(run)
     main(["test", *common, f"--ckpt_path={checkpoint}"])
     return checkpoint
+
+
+def _wandb_naming(run_name: str | None, run_group: str | None) -> list[str]:
+    return [*([f"--run_name={run_name}"] if run_name else []), *([f"--run_group={run_group}"] if run_group else [])]
+
+
+def best_checkpoint(run: Path) -> Path:
+    """The checkpoint a run is tested with: the one with the best validation score (the paper: "the one with the
+    minimum validation loss"; the newest ``best-epoch=N.ckpt``) or, when no validation ran, ``last.ckpt``."""
+    best = sorted((run / "checkpoints").glob("best-*.ckpt"), key=lambda path: path.stat().st_mtime)
+    return best[-1] if best else run / "checkpoints" / "last.ckpt"
+
+
+def _sweep_run(config: Path, run: Path, epochs: int | None, overrides: list[str], overwrite: bool, resume: bool,
+               known_shapes: bool, run_name: str, run_group: str) -> None:
+    """One (variant, seed) of :func:`ablation_sweep`: fit + test, then with ``known_shapes`` a second test of the
+    same checkpoint on the validation chairs (``test_instances=val``: DeepDDF training shapes TransPoser never
+    trained on) in ``run/known_shapes/``. With ``resume``, what has already been written is kept: a run with its
+    test report is not fitted again, and one with its known-shape report too is skipped."""
+    unseen = run / "summary" / "test_errors.json"
+    known = run / KNOWN_SHAPES / "summary" / "test_errors.json"
+    if resume and unseen.is_file() and (known.is_file() or not known_shapes):
+        print(f"{run}: finished earlier (its test reports exist), kept")
+        return
+    if resume and unseen.is_file():
+        checkpoint = best_checkpoint(run)
+    else:
+        checkpoint = _fit_and_test(config, run, epochs, *overrides, overwrite=overwrite, run_name=run_name,
+                                   run_group=run_group, resume=resume)
+    if known_shapes:
+        main(["test", "--config", str(config), *overrides, f"--trainer.default_root_dir={run / KNOWN_SHAPES}",
+              "--data.init_args.test_instances=val", f"--ckpt_path={checkpoint}",
+              *_wandb_naming(f"{run_name}-{KNOWN_SHAPES}", run_group)])
 
 
 def ablation_names(folder: Path = CONFIG_DIR / "ablations") -> dict[str, str]:
@@ -193,8 +226,8 @@ ABLATIONS = tuple(ABLATION_NAMES)
 
 def ablation_sweep(config: Path = TRANSPOSER_DEMO_CONFIG, out: Path = Path("outputs/ablations"),
                    variants: tuple[str, ...] = ABLATIONS, seeds: tuple[int, ...] = (0,), epochs: int | None = None,
-                   overrides: tuple[str, ...] = (), overwrite: bool = False,
-                   launcher: Literal["local", "slurm", "collect"] = "local") -> Path:
+                   overrides: tuple[str, ...] = (), overwrite: bool = False, resume: bool = False,
+                   known_shapes: bool = False, launcher: Literal["local", "slurm", "collect"] = "local") -> Path:
     """Train and test every (variant, seed) of TransPoser on the same data and budget; write the ablation table.
 
     Each variant is ``config`` plus ``configs/ablations/<variant>.yaml`` (none for ``transposer``), run with
@@ -212,7 +245,12 @@ def ablation_sweep(config: Path = TRANSPOSER_DEMO_CONFIG, out: Path = Path("outp
             ``max_epochs``.
         overrides: more command-line arguments for every run, e.g. ``--model.init_args.deepddf_checkpoint=…``.
         overwrite: start over in run folders that hold an earlier run (deleting their checkpoints and
-            summaries); without it such a sweep is refused before the first run.
+            summaries); without it (and without ``resume``) such a sweep is refused before the first run.
+        resume: continue an interrupted sweep: runs whose test reports exist are kept, a run with
+            ``checkpoints/last.ckpt`` continues its fit from there, the others start.
+        known_shapes: also test each run on the validation chairs (DeepDDF training shapes, unseen by
+            TransPoser), in ``<run>/known_shapes/``; the table then has a second part with the true latents'
+            S (the floor), the part of the gap to it that the last iteration closes, and the latent error.
         launcher: ``local`` runs everything here, one run after another, then writes the table; ``slurm``
             runs nothing and writes ``out/sweep.sbatch``, a SLURM job array with one (variant, seed) per task
             (each task runs this command for its pair), to submit with ``sbatch``; ``collect`` writes the table
@@ -222,19 +260,24 @@ def ablation_sweep(config: Path = TRANSPOSER_DEMO_CONFIG, out: Path = Path("outp
     for variant in variants:
         if variant not in ABLATIONS:
             raise ValueError(f"unknown variant {variant!r}; expected some of {ABLATIONS}")
+    if overwrite and resume:
+        raise UsageError("ablation_sweep: --overwrite true starts the runs over, --resume true continues them: "
+                         "pass one of them")
     runs = [(variant, seed, out / variant / f"seed{seed}") for variant in variants for seed in seeds]
     if launcher == "slurm":
-        return write_slurm_array(Path(__file__).resolve(), config, out, runs, epochs, overrides, overwrite)
+        return write_slurm_array(Path(__file__).resolve(), config, out, runs, epochs, overrides, overwrite, resume,
+                                 known_shapes)
     if launcher == "local":
-        _check_run_folders([run for _, _, run in runs], overwrite, "ablation_sweep")
+        if not resume:
+            _check_run_folders([run for _, _, run in runs], overwrite, "ablation_sweep")
         for variant, seed, run in runs:
             ablation = [] if variant == "transposer" else [str(CONFIG_DIR / "ablations" / f"{variant}.yaml")]
-            _fit_and_test(Path(config), run, epochs, *[a for c in ablation for a in ("--config", c)],
-                          f"--seed_everything={seed}", *overrides, overwrite=overwrite,
-                          run_name=f"{variant}-seed{seed}", run_group=out.name)
+            _sweep_run(Path(config), run, epochs, [*[a for c in ablation for a in ("--config", c)],
+                                                   f"--seed_everything={seed}", *overrides],
+                       overwrite, resume, known_shapes, run_name=f"{variant}-seed{seed}", run_group=out.name)
     elif launcher != "collect":
         raise ValueError(f"launcher must be local, slurm or collect, got {launcher!r}")
-    return write_ablation_table(config, out, variants, runs, ABLATION_NAMES)
+    return write_ablation_table(config, out, variants, runs, ABLATION_NAMES, known_shapes)
 
 
 EXTRA_COMMANDS = {"demo": demo, "ablation_sweep": ablation_sweep, "predict_folder": predict_folder}

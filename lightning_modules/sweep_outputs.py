@@ -9,18 +9,23 @@ from pathlib import Path
 
 import yaml
 
+KNOWN_SHAPES = "known_shapes"
+"""The sub-folder of a sweep run where its known-shape test (the validation chairs) writes its reports."""
+
 
 def write_slurm_array(cli_path: Path, config: Path, out: Path, runs: list[tuple[str, int, Path]],
-                      epochs: int | None, overrides: tuple[str, ...], overwrite: bool) -> Path:
+                      epochs: int | None, overrides: tuple[str, ...], overwrite: bool, resume: bool = False,
+                      known_shapes: bool = False) -> Path:
     """``out/sweep.sbatch``: a job array whose task i runs ``python <cli_path> ablation_sweep`` for the i-th
-    (variant, seed)."""
+    (variant, seed), with the sweep's ``overwrite``, ``resume`` and ``known_shapes``."""
     tasks = []
     for variant, seed, _ in runs:
         arguments = ["python", str(cli_path), "ablation_sweep", f"--config={config}", f"--out={out}",
                      f"--variants=[{variant}]", f"--seeds=[{seed}]",
                      *([f"--epochs={epochs}"] if epochs is not None else []),
                      *([f"--overrides=[{', '.join(json.dumps(o) for o in overrides)}]"] if overrides else []),
-                     f"--overwrite={str(overwrite).lower()}"]
+                     f"--overwrite={str(overwrite).lower()}", f"--resume={str(resume).lower()}",
+                     f"--known_shapes={str(known_shapes).lower()}"]
         tasks.append(" ".join(shlex.quote(a) for a in arguments))
     script = "\n".join([
         "#!/bin/bash",
@@ -28,7 +33,7 @@ def write_slurm_array(cli_path: Path, config: Path, out: Path, runs: list[tuple[
         f"#SBATCH --output={out.resolve()}/slurm-%A_%a.out",
         "# one (variant, seed) per task; add your cluster's --partition/--gres/--time lines here.",
         f"# when all tasks have finished: python cli.py ablation_sweep --config={config} --out={out} "
-        "--launcher=collect (with the same --variants/--seeds)",
+        f"--known_shapes={str(known_shapes).lower()} --launcher=collect (with the same --variants/--seeds)",
         "set -euo pipefail", f"cd {shlex.quote(str(cli_path.parent))}",
         "TASKS=(", *[f"  {shlex.quote(task)}" for task in tasks], ")",
         'eval "${TASKS[$SLURM_ARRAY_TASK_ID]}"', ""])
@@ -45,51 +50,104 @@ def tested_checkpoint(run: Path) -> str:
     return str((yaml.safe_load(path.read_text()) or {}).get("ckpt_path") or "-") if path.is_file() else "-"
 
 
-def mean_std(values: list[float]) -> str:
+def mean_std(values: list[float], factor: float = 1.0, digits: int = 2) -> str:
+    """``mean ± sample std`` of ``values`` × ``factor`` with ``digits`` decimals (the mean alone for one value)."""
+    values = [v * factor for v in values]
     mean = sum(values) / len(values)
     if len(values) == 1:
-        return f"{mean:.2f}"
+        return f"{mean:.{digits}f}"
     std = (sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5
-    return f"{mean:.2f} ± {std:.2f}"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def read_reports(runs: list[tuple[str, int, Path]], folder: str = "") -> dict[str, list[dict]]:
+    """``{variant: [test_errors.json of each seed]}`` from ``<run>/<folder>/summary/`` (a missing one is an error
+    naming it)."""
+    reports: dict[str, list[dict]] = {}
+    for variant, seed, run in runs:
+        path = run / folder / "summary" / "test_errors.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: the run {variant} seed {seed} has not finished (no test report)")
+        reports.setdefault(variant, []).append(json.loads(path.read_text()))
+    return reports
+
+
+METRICS = ("T", "R", "S")
+
+
+def seed_curves(reports: list[dict]) -> dict[str, list[list[float]]]:
+    """``{metric: [[value of each seed] per iteration]}`` (iteration 0 = the initial estimate)."""
+    return {m: [[r["per_iteration"][m][t] for r in reports] for t in range(len(reports[0]["per_iteration"][m]))]
+            for m in METRICS}
+
+
+def per_iteration_lines(title: str, curves: dict[str, list[list[float]]], names: dict[str, str],
+                        digits: int = 2) -> list[str]:
+    """A markdown table of ``curves`` (``{variant: [[value of each seed] per iteration]}``): mean ± std per
+    iteration (``digits`` decimals), one row per variant, after a ``title`` line."""
+    steps = len(next(iter(curves.values())))
+    return ["", title, "", "| Model | " + " | ".join(str(t) for t in range(steps)) + " |", "|---" * (steps + 1) + "|",
+            *[f"| {names[variant]} | " + " | ".join(mean_std(values, digits=digits) for values in curve) + " |"
+              for variant, curve in curves.items()]]
+
+
+def known_shape_lines(reports: dict[str, list[dict]], names: dict[str, str]) -> tuple[list[str], dict]:
+    """The known-shape part of the table: per variant S initial → last against the true latents' S (the floor),
+    the gap closed ``(S₀ − S_T) / (S₀ − S_true)`` and the latent MSE initial → last (mean ± std over the
+    seeds), then the latent MSE per iteration."""
+    lines = ["", "Known shapes (the validation chairs: DeepDDF training shapes, unseen by TransPoser; S_true = S of "
+             "the true latents, the floor DeepDDF sets; gap closed = (S_0 - S_T) / (S_0 - S_true)):", "",
+             "| Model | T | R | S_0 → S_T | S_true | gap closed | latent MSE 0 → T | seeds |", "|---" * 8 + "|"]
+    numbers = {}
+    for variant, runs in reports.items():
+        s_curve = [r["per_iteration"]["S"] for r in runs]
+        floor = [r["S_true_latent"] for r in runs]
+        gap = [(s[0] - s[-1]) / (s[0] - f) for s, f in zip(s_curve, floor, strict=True)]
+        latent = [r["latent_mse_per_iteration"] for r in runs]
+        numbers[variant] = {"last": {m: [r["per_iteration"][m][-1] for r in runs] for m in METRICS},
+                            "S_true_latent": floor, "gap_closed": gap,
+                            "latent_mse_per_iteration": [[c[t] for c in latent] for t in range(len(latent[0]))]}
+        lines.append(f"| {names[variant]} | {mean_std(numbers[variant]['last']['T'])} | "
+                     f"{mean_std(numbers[variant]['last']['R'])} | {mean_std([s[0] for s in s_curve])} → "
+                     f"{mean_std([s[-1] for s in s_curve])} | {mean_std(floor)} | {mean_std(gap, 100)} % | "
+                     f"{mean_std([c[0] for c in latent], digits=4)} → {mean_std([c[-1] for c in latent], digits=4)} "
+                     f"| {len(runs)} |")
+    lines += per_iteration_lines("Known shapes: latent MSE per iteration (raw units; mean ± std over the seeds):",
+                                 {v: n["latent_mse_per_iteration"] for v, n in numbers.items()},
+                                 names, digits=4)
+    return lines, numbers
 
 
 def write_ablation_table(config: Path, out: Path, variants: tuple[str, ...], runs: list[tuple[str, int, Path]],
-                         names: dict[str, str]) -> Path:
+                         names: dict[str, str], known_shapes: bool = False) -> Path:
     """The sweep's table (``out/ablation_table.md`` and ``.json``) from the runs' ``summary/test_errors.json`` (a
-    missing one is an error naming it); ``names``: each variant's table name."""
-    reports: dict[str, list[dict]] = {variant: [] for variant in variants}
+    missing one is an error naming it) and, with ``known_shapes``, ``known_shapes/summary/test_errors.json``;
+    ``names``: each variant's table name."""
+    reports = read_reports(runs)
     details: dict[str, list[str]] = {variant: [] for variant in variants}
     for variant, seed, run in runs:
-        path = run / "summary" / "test_errors.json"
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: the run {variant} seed {seed} has not finished (no test report)")
-        reports[variant].append(json.loads(path.read_text()))
-        tested = tested_checkpoint(run)
         wandb_runs = [p.name.rsplit("-", 1)[-1] for p in sorted((run / "wandb").glob("offline-run-*"))]
-        details[variant].append(f"seed {seed}: {Path(tested).name} {' / '.join(wandb_runs[-2:]) or '-'}")
+        details[variant].append(f"seed {seed}: {Path(tested_checkpoint(run)).name} "
+                                f"{' / '.join(wandb_runs[-2:]) or '-'}")
     category = next(iter(reports.values()))[0]["category"] if runs else "?"
-    metrics = ("T", "R", "S")
     lines = [f"| Model | {category} T | {category} R | {category} S | seeds | configs | checkpoint, wandb runs "
              f"(fit / test) |", "|---" * 7 + "|"]
     summary = {}
-    for variant in variants:
-        last = {m: [r["per_iteration"][m][-1] for r in reports[variant]] for m in metrics}
-        curves = {m: [[r["per_iteration"][m][t] for r in reports[variant]]
-                      for t in range(len(reports[variant][0]["per_iteration"][m]))] for m in metrics}
-        summary[variant] = {"last": last, "per_iteration": curves}
+    for variant in reports:
+        curves = seed_curves(reports[variant])
+        summary[variant] = {"last": {m: curves[m][-1] for m in METRICS}, "per_iteration": curves}
         configs = [str(config)] + ([] if variant == "transposer" else [f"configs/ablations/{variant}.yaml"])
-        lines.append(f"| {names[variant]} | " + " | ".join(mean_std(last[m]) for m in metrics) +
+        lines.append(f"| {names[variant]} | " + " | ".join(mean_std(curves[m][-1]) for m in METRICS) +
                      f" | {len(reports[variant])} | {' + '.join(configs)} | {'; '.join(details[variant])} |")
     if runs:
         first = reports[variants[0]][0]["per_iteration"]
         lines.append(f"| (initial estimate) | {first['T'][0]:.2f} | {first['R'][0]:.2f} | {first['S'][0]:.2f} | | | |")
-        for metric in metrics:
-            steps = len(summary[variants[0]]["per_iteration"][metric])
-            lines += ["", f"{metric} per iteration (0 = the initial estimate; mean ± std over the seeds):", "",
-                      "| Model | " + " | ".join(str(t) for t in range(steps)) + " |", "|---" * (steps + 1) + "|"]
-            for variant in variants:
-                lines.append(f"| {names[variant]} | " + " | ".join(
-                    mean_std(values) for values in summary[variant]["per_iteration"][metric]) + " |")
+        for metric in METRICS:
+            lines += per_iteration_lines(f"{metric} per iteration (0 = the initial estimate; mean ± std over the "
+                                         f"seeds):", {v: summary[v]["per_iteration"][metric] for v in summary}, names)
+    if known_shapes and runs:
+        known_lines, summary["known_shapes"] = known_shape_lines(read_reports(runs, KNOWN_SHAPES), names)
+        lines += known_lines
     out.mkdir(parents=True, exist_ok=True)
     (out / "ablation_table.json").write_text(json.dumps(summary, indent=1))
     table = out / "ablation_table.md"

@@ -3,6 +3,8 @@
 import json
 import subprocess
 
+import pytest
+
 import cli
 
 
@@ -71,3 +73,54 @@ def test_two_commands_in_one_process_log_to_two_wandb_runs(tmp_path, monkeypatch
     runs = {name: sorted((tmp_path / name / "wandb").glob("offline-run-*")) for name in ("a", "b")}
     assert [len(found) for found in runs.values()] == [1, 1]  # b did not log into a's run
     assert runs["a"][0].name.rsplit("-", 1)[-1] != runs["b"][0].name.rsplit("-", 1)[-1]
+
+
+def write_known_report(run, s_values, floor, latent_mse):
+    (run / "known_shapes" / "summary").mkdir(parents=True)
+    report = {"category": "chair", "per_iteration": {"T": [3.0, 1.0], "R": [20.0, 10.0], "S": s_values},
+              "S_true_latent": floor, "latent_mse_per_iteration": latent_mse}
+    (run / "known_shapes" / "summary" / "test_errors.json").write_text(json.dumps(report))
+
+
+def test_known_shapes_part_reports_the_gap_to_the_true_latents(tmp_path):
+    for seed, (s_last, latent_last) in enumerate([(12.0, 0.30), (10.0, 0.20)]):
+        run = tmp_path / "transposer" / f"seed{seed}"
+        write_report(run, [5.0, 1.0], [9.0, 3.0], [16.0, 14.0])
+        write_known_report(run, [16.0, s_last], 8.0, [0.40, latent_last])
+    text = cli.ablation_sweep(out=tmp_path, variants=("transposer",), seeds=(0, 1), known_shapes=True,
+                              launcher="collect").read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| TransPoser | 1.00 ± 0.00 | 10.00"))
+    # gap closed: (16 - 12) / (16 - 8) = 50 %, (16 - 10) / 8 = 75 %
+    assert "| 16.00 ± 0.00 → 11.00 ± 1.41 | 8.00 ± 0.00 | 62.50 ± 17.68 % | 0.4000 ± 0.0000 → 0.2500 ± 0.0707 |" in row
+    assert "| TransPoser | 0.4000 ± 0.0000 | 0.2500 ± 0.0707 |" in text  # the latent MSE per iteration
+    numbers = json.loads((tmp_path / "ablation_table.json").read_text())["known_shapes"]["transposer"]
+    assert numbers["gap_closed"] == [0.5, 0.75] and numbers["latent_mse_per_iteration"][1] == [0.30, 0.20]
+
+
+def test_resume_keeps_finished_runs_and_continues_interrupted_ones(tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(cli, "main", lambda argv: calls.append(argv))
+    finished, interrupted, fresh = (tmp_path / "transposer" / f"seed{s}" for s in (0, 1, 2))
+    write_report(finished, [5.0, 1.0], [9.0, 3.0], [12.0, 10.0])
+    write_known_report(finished, [16.0, 12.0], 8.0, [0.4, 0.3])
+    (interrupted / "checkpoints").mkdir(parents=True)
+    (interrupted / "checkpoints" / "last.ckpt").write_bytes(b"")
+    with pytest.raises(cli.RunFolderInUse, match="--resume true"):
+        cli.ablation_sweep(out=tmp_path, variants=("transposer",), seeds=(0, 1, 2), known_shapes=True)
+    assert calls == []
+    with pytest.raises(FileNotFoundError, match="seed1"):  # the table needs the runs' reports, faked here
+        cli.ablation_sweep(out=tmp_path, variants=("transposer",), seeds=(0, 1, 2), known_shapes=True, resume=True)
+    commands = [(argv[0], next((a for a in argv if a.startswith("--trainer.default_root_dir=")), ""),
+                 next((a for a in argv if a.startswith("--ckpt_path=")), None)) for argv in calls]
+    assert commands == [
+        ("fit", f"--trainer.default_root_dir={interrupted}", f"--ckpt_path={interrupted}/checkpoints/last.ckpt"),
+        ("test", f"--trainer.default_root_dir={interrupted}", f"--ckpt_path={interrupted}/checkpoints/last.ckpt"),
+        ("test", f"--trainer.default_root_dir={interrupted}/known_shapes",
+         f"--ckpt_path={interrupted}/checkpoints/last.ckpt"),
+        ("fit", f"--trainer.default_root_dir={fresh}", None),
+        ("test", f"--trainer.default_root_dir={fresh}", f"--ckpt_path={fresh}/checkpoints/last.ckpt"),
+        ("test", f"--trainer.default_root_dir={fresh}/known_shapes", f"--ckpt_path={fresh}/checkpoints/last.ckpt")]
+    assert "--data.init_args.test_instances=val" in calls[2] and "--run_name=transposer-seed1-known_shapes" in calls[2]
+    assert "--seed_everything=2" in calls[3]
+    with pytest.raises(cli.UsageError, match="pass one of them"):
+        cli.ablation_sweep(out=tmp_path, variants=("transposer",), overwrite=True, resume=True)
