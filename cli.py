@@ -282,9 +282,10 @@ def ablation_sweep(config: Path = TRANSPOSER_DEMO_CONFIG, out: Path = Path("outp
 
 EXTRA_COMMANDS = {"demo": demo, "ablation_sweep": ablation_sweep, "predict_folder": predict_folder}
 
-ABLATION_SWITCHES = ("use_decoder", "use_nocs", "use_camera_pe", "use_current_view_token")
-"""TransPoser's ablation switches: set in ``model.init_args.network`` (:class:`TransPoserConfig`), the one
-place they live; ``--model.<switch>`` and ``--model.init_args.<switch>`` are accepted as aliases."""
+ABLATION_SWITCHES = ("use_decoder", "use_nocs", "use_camera_pe", "use_current_view_token", "latent_gradient_step")
+"""TransPoser's ablation switches (and the gradient-informed latent step's length, not in the paper): set in
+``model.init_args.network`` (:class:`TransPoserConfig`), the one place they live; ``--model.<switch>`` and
+``--model.init_args.<switch>`` are accepted as aliases."""
 
 
 def resolve_aliases(argv: list[str]) -> list[str]:
@@ -308,7 +309,7 @@ def resolve_aliases(argv: list[str]) -> list[str]:
             continue
         if not has_value:
             if index + 1 >= len(argv):
-                raise ValueError(f"{key} needs a value (true or false)")
+                raise ValueError(f"{key} needs a value")
             value, index = argv[index + 1], index + 1
         target = canonical[key]
         normalised = value.strip().lower()

@@ -27,6 +27,7 @@ from dataclasses import dataclass, replace
 
 import torch
 
+from estimation.latent_gradient import latent_descent_direction
 from geometry.crops import crop_to_boxes, mask_box
 from geometry.surface_maps import surface_map, surface_map_difference
 from geometry.transforms import invert_affine, sim3_matrix
@@ -41,10 +42,12 @@ drive ``s ← s ⊙ Δs`` towards 0 or ∞ within a few iterations, where surfac
 rendering overflow. True scales are ~1 (synthetic data: 0.8–1.2), so the limits never bind on sane
 estimates."""
 
-SECTIONS = ("rendering", "network")
+SECTIONS = ("rendering", "network", "latent_gradient")
 """The names a ``sections`` factory is called with, each entered once per iteration: ``"rendering"`` around
 DeepDDF's rendering of the active views (the :func:`~networks.deepddf_rendering.render_depth` call in
-:func:`render_views`, made by :func:`prepare_step`), ``"network"`` around the network's forward call."""
+:func:`render_views`, made by :func:`prepare_step`), ``"network"`` around the network's forward call, and —
+only for a network with the gradient-informed latent step — ``"latent_gradient"`` around
+:func:`~estimation.latent_gradient.latent_descent_direction`."""
 
 Sections = Callable[[str], AbstractContextManager]
 """A ``sections`` factory: ``name`` (one of :data:`SECTIONS`) → a context manager entered around that part."""
@@ -176,13 +179,20 @@ class StepResult:
 def estimation_step(network: torch.nn.Module, deepddf: DeepDDF, views: Views, state: LoopState,
                     active: torch.Tensor, iteration: int, crop_size: int = 128,
                     sections: Sections = no_sections) -> StepResult:
-    """One iteration of the loop on the (B, K) ``active`` views: render, build the inputs, run the network,
-    apply its update (scale guarded, non-finite values named with ``iteration``). The batch loop
-    (:func:`estimate_shape_and_pose`) and the online estimator (:mod:`estimation.online`) both step with it."""
+    """One iteration of the loop on the (B, K) ``active`` views: render, build the inputs (and, for a network
+    with ``config.latent_gradient_step`` > 0, the latent descent direction), run the network, apply its update
+    (scale guarded, non-finite values named with ``iteration``). The batch loop (:func:`estimate_shape_and_pose`)
+    and the online estimator (:mod:`estimation.online`) both step with it."""
     inputs = prepare_step(deepddf, state.estimate, views, active, crop_size, network.config.use_nocs, sections)
+    direction = None
+    if getattr(network.config, "latent_gradient_step", 0.0) > 0:
+        with sections("latent_gradient"):
+            direction = latent_descent_direction(deepddf, state.estimate, views.depth, views.mask, views.intrinsics,
+                                                 views.cam_to_world, active)
     with sections("network"):
         output = network(inputs.observed, inputs.predicted, inputs.difference, inputs.condition, active,
-                         state.estimate, previous_query_inputs=state.query_inputs, previous_mask=state.query_mask)
+                         state.estimate, previous_query_inputs=state.query_inputs, previous_mask=state.query_mask,
+                         latent_direction=direction)
     updated = guarded(apply_update(state.estimate, output.update), iteration)
     query_inputs = None if output.query_inputs is None else output.query_inputs.detach()
     attention = None if output.attention is None else output.attention.detach()

@@ -75,7 +75,7 @@ def build_network(mode: str, network: TransPoserConfig, latent_dim: int) -> tupl
                          f"network.{switched_off[0]}=false applies to TransPoser only")
     config = BaselineMAConfig(latent_dim=latent_dim, backbone_width=network.backbone_width,
                               head_hidden=network.head_hidden, negative_slope=network.negative_slope,
-                              use_nocs=network.use_nocs)
+                              use_nocs=network.use_nocs, latent_gradient_step=network.latent_gradient_step)
     return BaselineMA(config), config
 
 

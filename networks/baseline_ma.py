@@ -40,6 +40,8 @@ class BaselineMAConfig:
         latent_dim: Z (256). backbone_width: ResNet-18 width (64 → 1536-d per view).
         head_hidden: the MLP heads' width (256). negative_slope: their leaky ReLU slope (0.01).
         use_nocs: False feeds 2-channel depth + mask images instead of surface maps (as TransPoser's).
+        latent_gradient_step: the gradient-informed latent step's initial length (0, off; as TransPoser's,
+            :class:`networks.transposer_config.TransPoserConfig`).
     """
 
     latent_dim: int = 256
@@ -47,6 +49,7 @@ class BaselineMAConfig:
     head_hidden: int = 256
     negative_slope: float = 0.01
     use_nocs: bool = True
+    latent_gradient_step: float = 0.0
 
     @property
     def image_channels(self) -> int:
@@ -74,18 +77,20 @@ class BaselineMA(nn.Module):
         super().__init__()
         c = self.config = config or BaselineMAConfig()
         self.features = ViewFeatures(c.image_channels, c.backbone_width)
-        self.update_heads = UpdateHeads(self.features.feature_dim, c.latent_dim, c.head_hidden, c.negative_slope)
+        self.update_heads = UpdateHeads(self.features.feature_dim, c.latent_dim, c.head_hidden, c.negative_slope,
+                                         c.latent_gradient_step)
 
     def forward(self, observed: torch.Tensor, predicted: torch.Tensor, difference: torch.Tensor,
                 view_condition: torch.Tensor | None, view_mask: torch.Tensor, estimate: Estimate,
-                previous_query_inputs: torch.Tensor | None = None,
-                previous_mask: torch.Tensor | None = None) -> TransPoserOutput:
+                previous_query_inputs: torch.Tensor | None = None, previous_mask: torch.Tensor | None = None,
+                latent_direction: torch.Tensor | None = None) -> TransPoserOutput:
         """One step, with :meth:`networks.transposer.TransPoser.forward`'s signature.
 
         Args:
             observed, predicted, difference: (B, K, C, H, W) as for TransPoser.
             view_condition: ignored (may be None). previous_query_inputs, previous_mask: ignored.
             view_mask: (B, K) bool valid views. estimate: the current (B, ·) estimate.
+            latent_direction: (B, Z), as for TransPoser (each view's gate scales it; the steps are averaged).
 
         Returns:
             ``TransPoserOutput(update, None, None)``: the mean over valid views of the per-view updates
@@ -95,6 +100,6 @@ class BaselineMA(nn.Module):
         if estimate.z.shape[-1] != self.config.latent_dim:
             raise ValueError(f"estimate.z has {estimate.z.shape[-1]} entries, latent_dim is {self.config.latent_dim}")
         features = self.features(observed, predicted, difference, view_mask)  # (B, K, F)
-        per_view = self.update_heads(features, estimate)  # each (B, K, ·)
+        per_view = self.update_heads(features, estimate, latent_direction)  # each (B, K, ·)
         update = Update(*(masked_mean(value, view_mask) for value in per_view.as_tuple()))
         return TransPoserOutput(update, None, None)

@@ -114,7 +114,8 @@ class TransPoser(nn.Module):
             self.decoder_token_proj, self.decoder_layers = None, None
         self.current_view_proj = nn.Linear(feature_dim, c.d_model) if c.builds_current_view_token else None
         self.query_input_dim = feature_dim + (VIEW_CONDITION_DIM if c.use_camera_pe else 0)
-        self.update_heads = UpdateHeads(c.d_model, c.latent_dim, c.head_hidden, c.negative_slope)
+        self.update_heads = UpdateHeads(c.d_model, c.latent_dim, c.head_hidden, c.negative_slope,
+                                         c.latent_gradient_step)
         self.reset_transformer_parameters()
 
     def reset_transformer_parameters(self) -> None:
@@ -132,8 +133,8 @@ class TransPoser(nn.Module):
 
     def forward(self, observed: torch.Tensor, predicted: torch.Tensor, difference: torch.Tensor,
                 view_condition: torch.Tensor | None, view_mask: torch.Tensor, estimate: Estimate,
-                previous_query_inputs: torch.Tensor | None = None,
-                previous_mask: torch.Tensor | None = None) -> TransPoserOutput:
+                previous_query_inputs: torch.Tensor | None = None, previous_mask: torch.Tensor | None = None,
+                latent_direction: torch.Tensor | None = None) -> TransPoserOutput:
         """One optimisation step.
 
         Views are in acquisition order; the newest is the last valid one of each sample. The decoder
@@ -157,6 +158,9 @@ class TransPoser(nn.Module):
             previous_query_inputs: (B, K', query_input_dim), the previous step's
                 :attr:`TransPoserOutput.query_inputs`, or None. previous_mask: (B, K') bool or None (all
                 valid). Ignored without a decoder. Padded entries are never read.
+            latent_direction: (B, Z) the normalised descent direction of the observation objective
+                (:func:`estimation.latent_gradient.latent_descent_direction`); needed with
+                ``latent_gradient_step`` > 0, ignored otherwise.
 
         Returns:
             :class:`TransPoserOutput` ``(update, query_inputs (B, K, query_input_dim) | None,
@@ -194,7 +198,7 @@ class TransPoser(nn.Module):
                 x, weights = layer(x, memory, query_padding, memory_padding, need_weights=last)
             pooled = masked_mean(x, query_mask)
         attention = torch.where(query_mask[..., None], weights, torch.zeros_like(weights))
-        return TransPoserOutput(self.update_heads(pooled, estimate), query_inputs, attention)
+        return TransPoserOutput(self.update_heads(pooled, estimate, latent_direction), query_inputs, attention)
 
     def _decoder_tokens(self, query_inputs: torch.Tensor, mask: torch.Tensor,
                         projection: nn.Linear | None = None) -> torch.Tensor:

@@ -29,6 +29,10 @@ class TransPoserConfig:
         use_camera_pe: False is "w/o camera PE": no ``W_PE``; the viewing condition is not used.
         use_current_view_token: False is "w/o m^t_{K^t}": no current-view projection; the decoder queries
             are the previous step's tokens only. Without the decoder there is no such token either way.
+        latent_gradient_step: not in the paper (0, off): the initial step length η of the gradient-informed
+            latent step, ``Δz ← Δz + η · direction`` with the normalised descent direction of the observation
+            objective at the current pose and η learned from the features
+            (:class:`networks.update_heads.UpdateHeads`, docs/latent_update.md).
     """
 
     latent_dim: int | None = None
@@ -45,6 +49,7 @@ class TransPoserConfig:
     use_nocs: bool = True
     use_camera_pe: bool = True
     use_current_view_token: bool = True
+    latent_gradient_step: float = 0.0
 
     def __post_init__(self):
         if self.d_model % self.attention_heads:
@@ -54,6 +59,8 @@ class TransPoserConfig:
                              f"{self.encoder_layers} and {self.decoder_layers}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
+        if self.latent_gradient_step < 0:
+            raise ValueError(f"latent_gradient_step must be >= 0 (0 = off), got {self.latent_gradient_step}")
 
     @property
     def image_channels(self) -> int:

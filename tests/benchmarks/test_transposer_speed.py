@@ -52,8 +52,9 @@ def hooks(*registrations):
 
 
 def test_loop_sections_enclose_rendering_and_the_network():
-    """The loop's ``sections``: rendering then network, once per iteration, and DeepDDF is queried only
-    inside "rendering", the backbone only inside "network" (seen by forward pre-hooks, not by names)."""
+    """The loop's ``sections``: rendering then network, once per iteration (no latent gradient for the paper's
+    network), and DeepDDF is queried only inside "rendering", the backbone only inside "network" (seen by forward
+    pre-hooks, not by names)."""
     network, deepddf = synthetic_scene.build_networks("tiny", torch.device("cpu"))
     scene = synthetic_scene.synthetic_scene(deepddf, VIEWS, SIZE, batch=1)
     entered, open_sections, deepddf_in, features_in = [], [], [], []
@@ -72,7 +73,7 @@ def test_loop_sections_enclose_rendering_and_the_network():
                 lambda m, i: features_in.append(tuple(open_sections)))), torch.inference_mode():
         estimation_loop.estimate_shape_and_pose(network, deepddf, scene.views, scene.initial, iterations=ITERATIONS,
                                                 crop_size=CROP, sections=sections)
-    assert set(estimation_loop.SECTIONS) == {"rendering", "network"}
+    assert set(estimation_loop.SECTIONS) == {"rendering", "network", "latent_gradient"}  # the last: not here
     assert entered == ["rendering", "network"] * ITERATIONS
     assert deepddf_in and set(deepddf_in) == {("rendering",)}
     assert features_in == [("network",)] * ITERATIONS

@@ -48,6 +48,9 @@ def test_flags_change_what_is_built(deepddf_checkpoint, fast):
     assert not any("camera_pe" in n for n in built(use_camera_pe=False))
     assert not any("current_view" in n for n in built(use_current_view_token=False))
     assert not any("encoder" in n for n in built(mode="baseline_ma"))
+    assert not any("latent_step_gate" in n for n in full)  # the paper's Δz alone by default
+    for mode in ("transposer", "baseline_ma"):
+        assert "update_heads.latent_step_gate.weight" in built(mode, latent_gradient_step=0.1)
     first_conv = "features.backbone.conv1.weight"
     module = TransPoserModule(deepddf_checkpoint, **{**fast, "network": replace(fast["network"], use_nocs=False)})
     assert module.net.get_parameter(first_conv).shape[1] == 2  # depth + mask instead of surface map + mask
@@ -286,6 +289,8 @@ def test_alias_resolution_of_the_ablation_switches():
         cli.resolve_aliases(["--model.use_decoder=false", "--model.init_args.use_decoder=true"])
     with pytest.raises(ValueError, match="needs a value"):
         cli.resolve_aliases(["--model.use_decoder"])
+    assert cli.resolve_aliases(["--model.latent_gradient_step", "0.1"]) == [
+        "--model.init_args.network.latent_gradient_step=0.1"]
 
 
 def test_config_checkpoints_every_epoch_for_resuming(deepddf_checkpoint, tmp_path):

@@ -382,4 +382,4 @@ def test_bad_input_gets_a_clear_error():
 def test_forward_signature_is_documented_order():
     parameters = list(inspect.signature(TransPoser.forward).parameters)
     assert parameters == ["self", "observed", "predicted", "difference", "view_condition", "view_mask", "estimate",
-                          "previous_query_inputs", "previous_mask"]
+                          "previous_query_inputs", "previous_mask", "latent_direction"]
