@@ -3,8 +3,11 @@
 Input of the gradient-informed latent step (``TransPoserConfig.latent_gradient_step``; not in the paper, see
 docs/latent_update.md): per trajectory, the gradient of supplement A.4's objective (the one
 :func:`estimation.shape_inference.infer_latent` minimises: mean |DeepDDF's inverse ray distance − the
-observed one| over every pixel of the active views, plus ``λ_r ‖z‖``) with respect to the latent ``z``, with
-the camera → object transforms of the current pose estimate held fixed. It is negated and divided by its
+observed one| over the pixels of the active views, plus ``λ_r ‖z‖``) with respect to the latent ``z``, with
+the camera → object transforms of the current pose estimate held fixed, and without the regulariser by
+default (``lambda_latent`` 0): ``∇‖z‖`` is a unit vector towards z = 0, not towards the mean latent, as long as
+the data term's gradient, and with it the latent error after 6 steps at the true pose stayed at 0.36 instead
+of falling from 0.37 to 0.27 (docs/latent_update.md). It is negated and divided by its
 root mean square, so that one unit of step moves every latent entry by about 1 whatever the objective's
 scale; the network then decides how far to go along it.
 
@@ -27,16 +30,17 @@ from networks.estimate import Estimate
 
 def latent_descent_direction(deepddf: DeepDDF, estimate: Estimate, depth: torch.Tensor, mask: torch.Tensor,
                              intrinsics: torch.Tensor, cam_to_world: torch.Tensor, active: torch.Tensor,
-                             lambda_depth: float = 10.0, lambda_latent: float = 1.0,
+                             lambda_depth: float = 10.0, lambda_latent: float = 0.0,
                              ray_stride: int = 2) -> torch.Tensor:
-    """(B, Z) ``−∇_z objective / rms(∇_z objective)`` per trajectory (0 where the gradient is 0: with
-    ``lambda_latent`` 0 and no ray of its active views reaching the object's sphere); no gradient flows out of it.
+    """(B, Z) ``−∇_z objective / rms(∇_z objective)`` per trajectory (0 where the gradient is 0: no ray of its
+    active views reaching the object's sphere, with ``lambda_latent`` 0); no gradient flows out of it.
 
     Args:
         deepddf: the frozen shape model. estimate: the current (B, ·) estimate (its pose and latent).
         depth: (B, K, H, W) observed z-depth; mask: (B, K, H, W) bool; intrinsics (B, K, 3, 3); cam_to_world
             (B, K, 4, 4). active: (B, K) bool, the views that count (this iteration's).
-        lambda_depth, lambda_latent: A.4's weights (10, 1).
+        lambda_depth, lambda_latent: the objective's weights (A.4's are 10 and 1; see the module docstring for
+            the 0).
         ray_stride: the objective is taken on every ``ray_stride``-th pixel of each row and column (2: a quarter
             of the rays; the gradient is a mean over pixels, and a backward pass through every ray of every view
             costs ~3 renders).

@@ -35,9 +35,9 @@ def setting():
     return deepddf, estimate, batch, active
 
 
-def reference_objective(deepddf, estimate, batch, active, latent, stride=1):
+def reference_objective(deepddf, estimate, batch, active, latent, stride=1, lambda_latent=0.0):
     """A.4's objective per trajectory, view by view: 10 · mean over its active views of the mean |predicted −
-    observed| inverse ray distance over the pixels (every ``stride``-th of each row and column), + ‖z‖
+    observed| inverse ray distance over the pixels (every ``stride``-th of each row and column), + λ_r ‖z‖
     (camera → object by a plain matrix inverse)."""
     height, width = batch["depth"].shape[-2:]
     pixels = torch.zeros(height, width, dtype=torch.bool)
@@ -58,23 +58,24 @@ def reference_objective(deepddf, estimate, batch, active, latent, stride=1):
             observed = torch.where(mask, 1.0 / torch.where(mask, observed_distance, 1.0), 0.0)
             predicted = query_camera_rays(deepddf, latent[b][None], cam_to_obj[None], directions).inverse[0]
             errors.append((predicted - observed).abs().mean())
-        totals.append(10.0 * torch.stack(errors).mean() + latent[b].norm())
+        totals.append(10.0 * torch.stack(errors).mean() + lambda_latent * latent[b].norm())
     return torch.stack(totals)
 
 
-@pytest.mark.parametrize("stride", [1, 2, 3])
-def test_the_direction_is_the_normalised_negative_gradient_of_the_objective(setting, stride):
+@pytest.mark.parametrize(("stride", "lambda_latent"), [(1, 0.0), (2, 0.0), (3, 0.0), (2, 1.0)])
+def test_the_direction_is_the_normalised_negative_gradient_of_the_objective(setting, stride, lambda_latent):
     deepddf, estimate, batch, active = setting
     direction = latent_descent_direction(deepddf, estimate, batch["depth"], batch["mask"], batch["intrinsics"],
-                                         batch["cam_to_world"], active, ray_stride=stride)
+                                         batch["cam_to_world"], active, lambda_latent=lambda_latent, ray_stride=stride)
     latent = estimate.z.clone().requires_grad_(True)
-    objective = reference_objective(deepddf, estimate, batch, active, latent, stride)
+    objective = reference_objective(deepddf, estimate, batch, active, latent, stride, lambda_latent)
     gradient, = torch.autograd.grad(objective.sum(), latent)
     expected = -gradient / gradient.square().mean(-1, keepdim=True).sqrt()
     torch.testing.assert_close(direction, expected, rtol=1e-9, atol=1e-9)
     with torch.no_grad():  # a small step along it lowers every trajectory's objective
-        before = reference_objective(deepddf, estimate, batch, active, estimate.z)
-        after = reference_objective(deepddf, estimate, batch, active, estimate.z + 1e-4 * direction)
+        before = reference_objective(deepddf, estimate, batch, active, estimate.z, stride, lambda_latent)
+        after = reference_objective(deepddf, estimate, batch, active, estimate.z + 1e-4 * direction, stride,
+                                    lambda_latent)
     assert (after < before).all()
 
 
@@ -98,8 +99,11 @@ def test_no_signal_gives_no_direction(setting):
     behind = replace(estimate, p=estimate.p - 100.0 * batch["cam_to_world"][:, 0, :3, 2])  # far behind camera 0
     only_first = torch.tensor([[True, False, False]] * 2)
     direction = latent_descent_direction(deepddf, behind, batch["depth"], batch["mask"], batch["intrinsics"],
-                                         batch["cam_to_world"], only_first, lambda_latent=0.0)
+                                         batch["cam_to_world"], only_first)
     assert torch.equal(direction, torch.zeros_like(direction))
+    regularised = latent_descent_direction(deepddf, behind, batch["depth"], batch["mask"], batch["intrinsics"],
+                                           batch["cam_to_world"], only_first, lambda_latent=1.0)
+    torch.testing.assert_close(regularised, -behind.z / behind.z.square().mean(-1, keepdim=True).sqrt())
 
 
 def test_the_loop_moves_an_untrained_network_s_latent_by_the_step_along_the_direction(setting):

@@ -1,0 +1,133 @@
+"""How far does the gradient-informed latent step move the shape before any training?
+
+    python -m benchmarks.latent_step_probe [--checkpoint weights/tiny/transposer_tiny.ckpt] [--num-procedural 128]
+        [--instances val] [--steps 0,0.03,0.1,0.3] [--trajectories 16] [--json OUT]
+
+On the first ``--trajectories`` test trajectories of the checkpoint's data (``--instances val``: the validation
+chairs, DeepDDF training shapes whose true latents are known; ``test``: unseen chairs, no latent error), for
+each step length η of ``--steps``, the checkpoint's iterations and view curriculum:
+
+* **true pose**: the pose held at the truth, the latent stepped by ``z ← z + η · d`` with ``d`` the normalised
+  descent direction of the observation objective (:func:`estimation.latent_gradient.latent_descent_direction`)
+  on the active views: what the gradient alone does when the pose is right;
+* **network pose**: the checkpoint's trained network with the gradient step added, its gate untrained (η
+  fixed): what the same step does at the poses the network reaches (η = 0 is the network as trained).
+
+It prints, per setting and η, the latent MSE to the true latents after every iteration (raw units), the
+translation error T (×10⁻²) and S (squared Chamfer ×10⁻³) after iterations 0, half-way and last, and the S of
+the true latents (the floor). 1 thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+
+import torch
+from torch.utils.data import default_collate
+
+from datamodules.trajectories import TrajectoryDataModule
+from estimation.latent_gradient import latent_descent_direction
+from estimation.loop import active_views
+from estimation.shape_inference import sample_surface
+from lightning_modules.transposer_module import TransPoserModule, build_network
+from networks.estimate import Estimate
+
+
+def probe_data(module: TransPoserModule, num_procedural: int, instances: str,
+               trajectories: int) -> tuple[dict, list[torch.Tensor]]:
+    """The first ``trajectories`` test trajectories (one per chair) of the tiny config's data with
+    ``num_procedural`` chairs, and the points on their true meshes (as the module's test samples them)."""
+    data = TrajectoryDataModule(category="chair", num_procedural=num_procedural, image_size=64,
+                                views_per_trajectory=3, val_fraction=0.25, val_trajectories_per_instance=1,
+                                test_trajectories_per_instance=1, test_instances=instances)
+    data.setup("test")
+    if data.num_latents != len(module.gt_latents):
+        raise ValueError(f"--num-procedural {num_procedural} gives {data.num_latents} DeepDDF training chairs, the "
+                         f"checkpoint's DeepDDF has {len(module.gt_latents)} latents")
+    batch = default_collate([data.test_set[i] for i in range(min(trajectories, len(data.test_set)))])
+    truth = [sample_surface(data.test_mesh(int(i)), module.hparams.chamfer_points, seed=int(i))
+             for i in batch["instance"]]
+    return batch, truth
+
+
+def with_gradient_step(module: TransPoserModule, step: float) -> torch.nn.Module:
+    """The module's trained network with the gradient step of length ``step`` added (gate untrained)."""
+    network, _ = build_network(module.hparams.mode, replace(module.config, latent_gradient_step=step),
+                               module.deepddf.config.latent_dim)
+    missing, unexpected = network.load_state_dict(module.net.state_dict(), strict=False)
+    if unexpected or any("latent_step_gate" not in name for name in missing):
+        raise RuntimeError(f"the checkpoint's network does not match: missing {missing}, unexpected {unexpected}")
+    return network.eval()
+
+
+def true_pose_steps(module: TransPoserModule, batch: dict, step: float) -> list[Estimate]:
+    """The estimates of ``z ← z + step · d`` at the true pose, from the mean latent, per iteration."""
+    views = module.views(batch)
+    estimate = Estimate.from_pose(batch["rotation"], batch["scale"], batch["translation"],
+                                  module.gt_latents.mean(0).expand(len(batch["scale"]), -1))
+    estimates = [estimate]
+    for t in range(module.hparams.iterations):
+        active = active_views(views, t, module.hparams.views_every)
+        direction = latent_descent_direction(module.deepddf, estimate, views.depth, views.mask, views.intrinsics,
+                                             views.cam_to_world, active)
+        estimate = replace(estimate, z=estimate.z + step * direction)
+        estimates.append(estimate)
+    return estimates
+
+
+def summarise(module: TransPoserModule, estimates: list[Estimate], batch: dict, truth: list[torch.Tensor]) -> dict:
+    last = len(estimates) - 1
+    reported = sorted({0, last // 2, last})
+    target = module.target(batch)["latent"]
+    with torch.no_grad():
+        return {"latent_mse": [round(float((e.z - target).pow(2).mean()), 4) for e in estimates],
+                "T": {t: round(float((estimates[t].p - batch["translation"]).pow(2).sum(-1).mean()) * 100, 3)
+                      for t in reported},
+                "S": {t: round(float(module.shape_error(estimates[t].z, truth).nanmean()) * 1e3, 2) for t in reported}}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--checkpoint", default="weights/tiny/transposer_tiny.ckpt")
+    parser.add_argument("--num-procedural", type=int, default=128, help="the checkpoint's data.num_procedural")
+    parser.add_argument("--instances", choices=("val", "test"), default="val")
+    parser.add_argument("--steps", default="0,0.03,0.1,0.3", help="comma-separated step lengths η")
+    parser.add_argument("--trajectories", type=int, default=16)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    module = TransPoserModule.load_from_checkpoint(args.checkpoint, map_location="cpu").eval()
+    batch, truth = probe_data(module, args.num_procedural, args.instances, args.trajectories)
+    report = {"checkpoint": args.checkpoint, "instances": args.instances, "trajectories": len(truth)}
+    if args.instances == "val":
+        with torch.no_grad():
+            report["S_true_latent"] = round(float(module.shape_error(module.target(batch)["latent"], truth).nanmean())
+                                            * 1e3, 2)
+    for step in (float(s) for s in args.steps.split(",")):
+        with torch.no_grad():
+            network_estimates = estimate_with(module, with_gradient_step(module, step) if step > 0 else module.net,
+                                              batch)
+        for setting, estimates in (("true pose", true_pose_steps(module, batch, step)),
+                                   ("network pose", network_estimates)):
+            report[f"{setting}, eta {step}"] = summarise(module, estimates, batch, truth)
+            print(f"{setting}, eta {step}: {report[f'{setting}, eta {step}']}", flush=True)
+    if args.json:
+        with open(args.json, "w") as file:
+            json.dump(report, file, indent=1)
+    print(json.dumps(report, indent=1))
+    return report
+
+
+def estimate_with(module: TransPoserModule, network: torch.nn.Module, batch: dict) -> list[Estimate]:
+    """The module's fixed-initial-estimate test run with ``network`` in place of its own."""
+    trained, module.net = module.net, network
+    try:
+        return module.run(batch, fixed=True, iterations=module.hparams.iterations).estimates
+    finally:
+        module.net = trained
+
+
+if __name__ == "__main__":
+    main()
