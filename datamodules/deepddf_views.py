@@ -74,6 +74,17 @@ def category_source(category: str, source: str, shapenet_root: Path | str | None
     return ShapeNetSource(shapenet_root, SYNSET_IDS[category], split=split)
 
 
+def training_source(model: str, category: str, source: str, shapenet_root: Path | str | None, num_procedural: int,
+                    seed: int) -> ProceduralSource | ShapeNetSource:
+    """The training split of :func:`category_source`, logged (``model``: whose data it is) and refused when empty."""
+    train = category_source(category, source, shapenet_root, num_procedural, seed, "train")
+    logger.info("%s data: %d training %s instances from %s", model, len(train), category,
+                shapenet_root if source == "shapenet" else f"the procedural generator (seed {seed})")
+    if len(train) == 0:
+        raise ValueError(f"no training instances for {category!r} (shapenet_root={shapenet_root})")
+    return train
+
+
 class ViewsPerInstanceSampler(Sampler[int]):
     """Each epoch: ``views_per_epoch`` passes over the instances (the supplement: 1), each pass every
     instance once, in a new random order, with a random view of it.
@@ -144,11 +155,7 @@ class DeepDDFDataModule(LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         h = self.hparams
         if self.train_views is None:
-            train = self._source("train")
-            logger.info("DeepDDF data: %d training %s instances from %s", len(train), h.category,
-                        h.shapenet_root if self.source == "shapenet" else f"the procedural generator (seed {h.seed})")
-            if len(train) == 0:
-                raise ValueError(f"no training instances for {h.category!r} (shapenet_root={h.shapenet_root})")
+            train = training_source("DeepDDF", h.category, self.source, h.shapenet_root, h.num_procedural, h.seed)
             self.train_views = RenderedViewsDataset(train, h.views_per_instance, h.image_size, h.image_size,
                                                     h.fov_degrees, seed=h.seed)
             # other viewpoints of the same instances: a different viewpoint seed

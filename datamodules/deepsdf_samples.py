@@ -23,7 +23,6 @@ they have computed, so a worker count multiplies that.
 
 from __future__ import annotations
 
-import logging
 import zlib
 from pathlib import Path
 from typing import Literal
@@ -33,12 +32,10 @@ import torch
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset
 
-from datamodules.deepddf_views import ViewsPerInstanceSampler, category_source, data_source
+from datamodules.deepddf_views import ViewsPerInstanceSampler, category_source, data_source, training_source
 from shapes.furniture import SYNSET_IDS
 from shapes.sdf_samples import SURFACE_SAMPLES, SDFSamples, mesh_sdf_samples, primitive_sdf_samples
 from shapes.sources import ProceduralSource, ShapeNetSource
-
-logger = logging.getLogger(__name__)
 
 SUBSETS_PER_INSTANCE = 1 << 20
 """Training dataset index ``instance · SUBSETS_PER_INSTANCE + subset``: each epoch draws one of this many fixed
@@ -150,11 +147,7 @@ class DeepSDFDataModule(LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         h = self.hparams
         if self.train_samples is None:
-            train = self._source("train")
-            logger.info("DeepSDF data: %d training %s instances from %s", len(train), h.category,
-                        h.shapenet_root if self.source == "shapenet" else f"the procedural generator (seed {h.seed})")
-            if len(train) == 0:
-                raise ValueError(f"no training instances for {h.category!r} (shapenet_root={h.shapenet_root})")
+            train = training_source("DeepSDF", h.category, self.source, h.shapenet_root, h.num_procedural, h.seed)
             self.train_samples = InstanceSDFSamples(train, h.samples_per_instance, h.seed, TRAIN_STREAM,
                                                     h.surface_samples)
             self.val_samples = InstanceSDFSamples(train, h.val_samples_per_instance, h.seed, VAL_STREAM,
