@@ -62,8 +62,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
-import math
 import shlex
 import sys
 import time
@@ -77,16 +75,17 @@ from torch.utils.data import Subset
 
 import cli
 import shapes.rendering  # noqa: F401  (selects the EGL platform before anything imports PyOpenGL)
+from benchmarks.time_to_accuracy_report import comparison_table, curves_table, summary_table, write_json, write_plot
 from benchmarks.timing import machine_description, now, synchronizer
 from datamodules.loaders import rendering_loader
 from datamodules.trajectories import TrajectoryDataModule
 from estimation.classical import ClassicalSettings, optimise_shape_and_pose
 from estimation.loop import Views, estimate_shape_and_pose
 from estimation.shape_inference import sample_surface
-from lightning_modules.demo_report import AXIS_LABELS, METRICS
 from lightning_modules.demo_stages import shipped_weights, stored_data_settings
 from lightning_modules.frozen_deepddf import load_frozen_deepddf
-from lightning_modules.run_outputs import save_figure_atomic, write_text_atomic
+from lightning_modules.metric_figures import METRICS
+from lightning_modules.run_outputs import write_text_atomic
 from lightning_modules.transposer_evaluation import TransPoserEvaluation
 from lightning_modules.transposer_module import TransPoserModule
 from networks.deepddf import DeepDDF
@@ -151,22 +150,6 @@ def compare(learned: str, classical: str, curves: dict[str, dict[str, list[float
                          "level": level, "learned_seconds": times[learned], "classical_seconds": times[classical],
                          "ratio": ratio})
     return rows
-
-
-def seconds_text(seconds: float | None) -> str:
-    """``not reached``, ``0 s (initial estimate)`` or the seconds to 3 significant digits."""
-    if seconds is None:
-        return "not reached"
-    return "0 s (initial estimate)" if seconds == 0 else f"{seconds:.3g} s"
-
-
-def ratio_text(row: dict) -> str:
-    """The ratio to 3 significant digits followed by ×, or why there is none."""
-    if row["ratio"] is not None:
-        return f"{row['ratio']:.3g}×"
-    if row["learned_seconds"] is None or row["classical_seconds"] is None:
-        return "—"
-    return "— (already at the initial estimate)"
 
 
 # ------------------------------------------------------------------------------------ models and data
@@ -297,89 +280,6 @@ def evaluate(estimates: dict[str, list[list[Estimate]]], reference: TransPoserMo
             summary = evaluation.test_summary()
             results[name] = {**summary["per_iteration"], "S_missing": summary["S_missing_per_iteration"]}
     return results
-
-
-# ------------------------------------------------------------------------------------ outputs
-
-
-def write_plot(path: Path, curves: dict[str, dict], title: str) -> Path:
-    """Three panels, T, R and S against seconds per trajectory, one line per method: a marker per iteration and
-    steps (an iteration's error holds until the next iteration ends: :func:`time_to_reach`'s rule), the time axis
-    symmetric-log (linear below the earliest first-iteration time, so t = 0 shows), an error axis logarithmic
-    where its errors span more than 3× (a diverging method does not flatten the others' curves)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import matplotlib.ticker
-
-    threshold = min(values["seconds"][1] for values in curves.values())
-    longest = max(values["seconds"][-1] for values in curves.values())
-    ticks = [0.0] + [10.0**k for k in range(math.ceil(math.log10(threshold)), math.ceil(math.log10(longest)) + 1)]
-    figure, axes = plt.subplots(1, len(METRICS), figsize=(14, 4))
-    try:
-        for axis, metric in zip(axes, METRICS, strict=True):
-            for (method, values), marker in zip(curves.items(), "osd^v", strict=False):
-                axis.plot(values["seconds"], values[metric], marker=marker, markersize=3, drawstyle="steps-post",
-                          label=method)
-            axis.set_xscale("symlog", linthresh=threshold)
-            axis.set_xticks(ticks)
-            axis.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:g}"))
-            axis.set_xlim(left=0)
-            errors = [e for values in curves.values() for e in values[metric] if math.isfinite(e)]
-            if max(errors) > 3 * min(errors) > 0:  # e.g. a diverging method: the others' curves stay readable
-                axis.set_yscale("log")
-                axis.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda y, _: f"{y:g}"))
-                axis.yaxis.set_minor_formatter(matplotlib.ticker.FuncFormatter(
-                    lambda y, _: f"{y:g}" if f"{y:g}"[0] in "25" else ""))
-            axis.set_xlabel(f"seconds per trajectory (symlog, linear below {threshold:.2g} s)")
-            axis.set_ylabel(AXIS_LABELS[metric])
-            axis.grid(alpha=0.3)
-        axes[0].legend(fontsize=8)
-        figure.suptitle(title)
-        figure.tight_layout()
-        return save_figure_atomic(figure, path, dpi=100)
-    finally:
-        plt.close(figure)
-
-
-def summary_table(curves: dict[str, dict]) -> str:
-    """Markdown: per method its iterations, total seconds per trajectory (wall clock), CPU time over wall time and
-    T, R, S initial → final."""
-    lines = ["| method | iterations | s per trajectory | s per iteration | CPU / wall | T | R | S |", "|---" * 8 + "|"]
-    for method, values in curves.items():
-        iterations, total = len(values["seconds"]) - 1, values["seconds"][-1]
-        errors = [f"{values[m][0]:.3g} → **{values[m][-1]:.3g}**" for m in METRICS]
-        lines.append(f"| {method} | {iterations} | {total:.3g} | {total / iterations:.3g} | "
-                     f"{values['cpu_seconds'][-1] / total:.2f} | " + " | ".join(errors) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def comparison_table(comparisons: list[dict]) -> str:
-    """Markdown: one row per comparison (:func:`compare`)."""
-    lines = ["| learned | classical | metric | accuracy level | learned reaches it | classical reaches it | "
-             "classical / learned |", "|---" * 7 + "|"]
-    for row in comparisons:
-        level = f"{row['level_of']}'s final, {row['level']:.3g}"
-        lines.append(f"| {row['learned']} | {row['classical']} | {row['metric']} | {level} | "
-                     f"{seconds_text(row['learned_seconds'])} | {seconds_text(row['classical_seconds'])} | "
-                     f"{ratio_text(row)} |")
-    return "\n".join(lines) + "\n"
-
-
-def curves_table(curves: dict[str, dict]) -> str:
-    """Markdown: a row per method and iteration, its cumulative seconds per trajectory and T, R, S."""
-    lines = ["| method | iteration | s per trajectory | T | R | S |", "|---" * 6 + "|"]
-    for method, values in curves.items():
-        for t, seconds in enumerate(values["seconds"]):
-            errors = " | ".join(f"{values[m][t]:.3g}" for m in METRICS)
-            lines.append(f"| {method} | {t} | {seconds:.3g} | {errors} |")
-    return "\n".join(lines) + "\n"
-
-
-def write_json(path: Path, content: dict) -> Path:
-    """``content`` as indented JSON (UTF-8 kept), whole or not at all."""
-    return write_text_atomic(path, json.dumps(content, indent=1, ensure_ascii=False) + "\n")
 
 
 # ------------------------------------------------------------------------------------ command line

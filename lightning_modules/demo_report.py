@@ -27,13 +27,9 @@ from estimation.loop import active_views, prepare_step
 from estimation.online import OnlineEstimate
 from geometry.rotations import geodesic_angle
 from lightning_modules.folder_prediction import render_estimate, write_overlay
-from lightning_modules.run_outputs import atomic_file, save_figure_atomic, write_text_atomic
+from lightning_modules.metric_figures import METRICS, write_metric_panels
+from lightning_modules.run_outputs import atomic_file, write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule
-from lightning_modules.transposer_reports import LABELS
-
-METRICS = ("T", "R", "S")
-AXIS_LABELS = {**LABELS, "T": "translation MSE (×10⁻² m²)"}
-"""Axis labels of the convergence plot: the test report's, with the translation error's unit."""
 
 
 def _vector(values: torch.Tensor) -> str:
@@ -126,28 +122,15 @@ def read_test_errors(run: Path) -> dict:
 def write_convergence_comparison(path: Path, curves: dict[str, dict[str, list[float]]], title: str) -> Path:
     """Three panels, T, R and S against the iteration (0 = the initial estimate), one line per method.
     ``curves``: ``{method: {"T": [...], "R": [...], "S": [...]}}`` in the test report's units."""
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    def draw(axis, metric: str) -> None:
+        for (method, values), marker in zip(curves.items(), "osd^v", strict=False):
+            axis.plot(range(len(values[metric])), values[metric], marker=marker, label=method)
+        axis.set_xticks(range(max(len(values[metric]) for values in curves.values())))
+        axis.set_xlabel("iteration (0 = initial estimate)")
+        axis.ticklabel_format(axis="y", useOffset=False)
 
-    figure, axes = plt.subplots(1, len(METRICS), figsize=(13, 3.6))
-    try:
-        for axis, metric in zip(axes, METRICS, strict=True):
-            for (method, values), marker in zip(curves.items(), "osd^v", strict=False):
-                axis.plot(range(len(values[metric])), values[metric], marker=marker, label=method)
-            steps = max(len(values[metric]) for values in curves.values())
-            axis.set_xticks(range(steps))
-            axis.set_xlabel("iteration (0 = initial estimate)")
-            axis.set_ylabel(AXIS_LABELS[metric])
-            axis.ticklabel_format(axis="y", useOffset=False)
-            axis.grid(alpha=0.3)
-        axes[0].legend(fontsize=8)
-        figure.suptitle(title)
-        figure.tight_layout()
-        return save_figure_atomic(figure, path, dpi=100)
-    finally:
-        plt.close(figure)
+    return write_metric_panels(path, title, (13, 3.6), draw)
 
 
 def comparison_table(curves: dict[str, dict[str, list[float]]]) -> str:

@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from benchmarks import time_to_accuracy as tta
-from benchmarks.time_to_accuracy import Method, compare, comparison_table, time_to_reach, timed_run
+from benchmarks.time_to_accuracy import Method, compare, time_to_reach, timed_run
+from benchmarks.time_to_accuracy_report import comparison_table
 
 # ------------------------------------------------------------------------------------ the rule, closed form
 
