@@ -28,13 +28,15 @@ ARC_DEGREES = 90.0
 ELEVATION_DEGREES = 20.0
 PERTURBATION = {"rotation_degrees": 30.0, "scale": 1.1, "translation": 0.1}
 
-def build_networks(name: str, device: torch.device, seed: int = 0) -> tuple[TransPoser, DeepDDF]:
+def build_networks(name: str, device: torch.device, seed: int = 0,
+                   latent_gradient_step: float = 0.0) -> tuple[TransPoser, DeepDDF]:
     """Untrained TransPoser and DeepDDF of the named sizes, eval mode, on ``device``; the TransPoser's
-    ``latent_dim`` is set to DeepDDF's."""
+    ``latent_dim`` is set to DeepDDF's, and its ``latent_gradient_step`` to the argument (0: the paper's)."""
     transposer_config, deepddf_config = NETWORKS[name]
     torch.manual_seed(seed)
     deepddf = DeepDDF(deepddf_config)
-    network = TransPoser(replace(transposer_config, latent_dim=deepddf_config.latent_dim))
+    network = TransPoser(replace(transposer_config, latent_dim=deepddf_config.latent_dim,
+                                 latent_gradient_step=latent_gradient_step))
     return network.to(device).eval(), deepddf.to(device).eval()
 
 

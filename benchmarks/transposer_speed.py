@@ -2,7 +2,8 @@
 
     python -m benchmarks.transposer_speed [--networks paper tiny] [--size 128] [--views 5] [--iterations 10]
                                           [--batch 1] [--repeats 3] [--device cpu|cuda|auto] [--threads T]
-                                          [--crop-size 128] [--clock wall|cpu] [--square-gemm N] [--json OUT]
+                                          [--crop-size 128] [--clock wall|cpu] [--square-gemm N]
+                                          [--latent-gradient-steps 0 [0.1]] [--json OUT]
 
 The paper's figure is 0.06 s per iteration on an RTX 2080 Ti (5 views, 128² images, 10 iterations).
 
@@ -39,7 +40,11 @@ What is timed (``--clock wall`` by default; ``cpu``: this process's CPU time, me
 * **transformer+heads**: the loop's ``"network"`` sections (the network's forward call) minus the
   backbone: input checks, token projections and ``W_PE``, encoder, decoder queries and layers, pooling
   and the five heads.
-* **rest**: total minus the three: the surface maps (observed and predicted), their difference, the
+* **latent gradient**: with ``--latent-gradient-steps`` above 0 (not in the paper, docs/latent_update.md), the
+  loop's ``"latent_gradient"`` sections: :func:`estimation.latent_gradient.latent_descent_direction` (a
+  backward pass through DeepDDF on a quarter of the active views' rays); 0 s for the paper's network. Each
+  network is measured once per listed step length, so the row with 0 is the baseline of the same run.
+* **rest**: total minus the four: the surface maps (observed and predicted), their difference, the
   crops, the box and viewing condition, ``apply_update`` and ``guarded`` and the loop's bookkeeping.
 
 One warm-up estimate, then ``--repeats`` timed ones. **s/estimate** is the total of the repeat with the
@@ -78,9 +83,9 @@ from networks.transposer import TransPoser
 VIEWS_EVERY = inspect.signature(estimate_shape_and_pose).parameters["views_every"].default  # 2
 PAPER_GPU_SECONDS_PER_ITERATION = 0.06
 """The paper's figure for one iteration on an RTX 2080 Ti."""
-PARTS = ("rendering", "backbone", "transformer_heads", "rest")
+PARTS = ("rendering", "backbone", "transformer_heads", "latent_gradient", "rest")
 PART_TITLES = {"rendering": "DeepDDF rendering", "backbone": "backbone", "transformer_heads": "transformer+heads",
-               "rest": "rest"}
+               "latent_gradient": "latent gradient", "rest": "rest"}
 
 
 # ------------------------------------------------------------------------------------------ timing
@@ -96,8 +101,8 @@ class PartTimers:
     region starts and ends with ``torch.cuda.synchronize()``.
     """
 
-    CALLS = ("rendering", "backbone", "network")
-    SECTIONS = ("rendering", "network")
+    CALLS = ("rendering", "backbone", "network", "latent_gradient")
+    SECTIONS = ("rendering", "network", "latent_gradient")
     """The loop's sections that are timed; :data:`estimation.loop.SECTIONS` must name them."""
 
     def __init__(self, network: TransPoser, device: torch.device):
@@ -143,16 +148,20 @@ class PartTimers:
 
     def check(self, iterations: int) -> None:
         """Raises RuntimeError unless every part was timed once per iteration (a section the loop no longer
-        enters, or a backbone the network no longer calls, would otherwise read as 0 s)."""
+        enters, or a backbone the network no longer calls, would otherwise read as 0 s); the latent gradient
+        only for a network with the gradient step, never otherwise."""
         counts = {name: len(seconds) for name, seconds in self.seconds.items()}
-        if any(count != iterations for count in counts.values()):
-            raise RuntimeError(f"timed calls per part {counts}, expected {iterations} each")
+        expected = {name: iterations for name in self.CALLS}
+        if self.network.config.latent_gradient_step == 0:
+            expected["latent_gradient"] = 0
+        if counts != expected:
+            raise RuntimeError(f"timed calls per part {counts}, expected {expected}")
 
     def split(self, total: float) -> dict[str, float]:
         """Seconds of each of :data:`PARTS` within an estimate that took ``total`` seconds."""
-        rendering, backbone, network = (sum(self.seconds[name]) for name in self.CALLS)
+        rendering, backbone, network, gradient = (sum(self.seconds[name]) for name in self.CALLS)
         return {"rendering": rendering, "backbone": backbone, "transformer_heads": max(network - backbone, 0.0),
-                "rest": max(total - rendering - network, 0.0)}
+                "latent_gradient": gradient, "rest": max(total - rendering - network - gradient, 0.0)}
 
 
 def run_estimate(network: TransPoser, deepddf: DeepDDF, scene: Scene, iterations: int, crop_size: int,
@@ -270,11 +279,14 @@ def measure(name: str, network: TransPoser, deepddf: DeepDDF, scene: Scene, iter
 
 
 def benchmark(name: str, size: int = 128, views: int = 5, iterations: int = 10, batch: int = 1, repeats: int = 3,
-              crop_size: int = 128, device: str = "cpu", square_gemm: int = 1024, clock: str = "wall") -> Result:
-    """Build the named networks and the synthetic scene on ``device`` and :func:`measure` them."""
-    network, deepddf = build_networks(name, torch.device(device))
+              crop_size: int = 128, device: str = "cpu", square_gemm: int = 1024, clock: str = "wall",
+              latent_gradient_step: float = 0.0) -> Result:
+    """Build the named networks (with ``latent_gradient_step``) and the synthetic scene on ``device`` and
+    :func:`measure` them; the result is named ``<name>`` or ``<name> + latent step <η>``."""
+    network, deepddf = build_networks(name, torch.device(device), latent_gradient_step=latent_gradient_step)
     scene = synthetic_scene(deepddf, views, size, batch)
-    return measure(name, network, deepddf, scene, iterations, crop_size, repeats, square_gemm, clock)
+    label = name if latent_gradient_step == 0 else f"{name} + latent step {latent_gradient_step:g}"
+    return measure(label, network, deepddf, scene, iterations, crop_size, repeats, square_gemm, clock)
 
 
 # ----------------------------------------------------------------------------------------- report
@@ -322,6 +334,8 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
                         help="cpu: process CPU time instead of wall time (CPU with --threads 1 only)")
     parser.add_argument("--square-gemm", type=int, default=None,
                         help="size of the reference fp32 GEMM (default 1024 on the CPU, 4096 on CUDA)")
+    parser.add_argument("--latent-gradient-steps", type=float, nargs="+", default=[0.0],
+                        help="measure each network with each gradient-informed latent step length (0: the paper's)")
     parser.add_argument("--json", help="also write the results to this file")
     args = parser.parse_args(argv)
     args.device = resolve_device(args.device)
@@ -344,16 +358,17 @@ def main(argv: list[str] | None = None) -> None:
           f"{args.clock} clock; reference GEMM {args.square_gemm}³ fp32; paper: "
           f"{PAPER_GPU_SECONDS_PER_ITERATION} s per iteration on an RTX 2080 Ti\n")
     results = []
-    for name in args.networks:
+    for name, step in ((name, step) for name in args.networks for step in args.latent_gradient_steps):
         result = benchmark(name, args.size, args.views, args.iterations, args.batch, args.repeats, args.crop_size,
-                           args.device, args.square_gemm, args.clock)
+                           args.device, args.square_gemm, args.clock, step)
         results.append(result)
-        print(f"  {name}: {result.seconds_per_iteration:.3g} s/iteration (estimates: "
+        print(f"  {result.network}: {result.seconds_per_iteration:.3g} s/iteration (estimates: "
               f"{', '.join(f'{s:.3g} s' for s in result.all_seconds)})", flush=True)
     print()
     print(format_table(results))
     print("\nShares of the median estimate's time (module docstring: rendering = render_depth, backbone = "
-          "network.features, transformer+heads = the rest of network.forward, rest = surface maps, crops, "
+          "network.features, transformer+heads = the rest of network.forward, latent gradient = the "
+          "gradient-informed latent step's direction, rest = surface maps, crops, "
           "viewing condition, update). GEMM GFLOP/s: a square fp32 product right before and after each "
           "estimate. Per-call milliseconds of the median estimate:")
     for result in results:

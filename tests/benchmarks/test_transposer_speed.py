@@ -96,7 +96,8 @@ def test_split_sums_to_one_and_counts_every_call(tiny):
     assert rendered == [2 * k for k in schedule] * estimates
     assert backbone_images == [3 * 2 * k for k in schedule] * estimates  # 3 images per active view
     # the sections: one rendering and one network section per iteration, one backbone call in each
-    assert result.calls == {"rendering": ITERATIONS, "backbone": ITERATIONS, "network": ITERATIONS}
+    assert result.calls == {"rendering": ITERATIONS, "backbone": ITERATIONS, "network": ITERATIONS,
+                            "latent_gradient": 0}  # the paper's network takes no gradient step
     assert all(seconds > 0 for calls in result.call_seconds.values() for seconds in calls)
     assert result.active_views == schedule
 
@@ -122,7 +123,26 @@ def test_a_part_the_loop_no_longer_times_is_an_error(tiny):
     with timers.active():
         speed.run_estimate(network, deepddf, scene, ITERATIONS, CROP)  # sections not passed
     assert timers.seconds["rendering"] == [] and len(timers.seconds["backbone"]) == ITERATIONS
-    with pytest.raises(RuntimeError, match="expected 4 each"):
+    with pytest.raises(RuntimeError, match="'rendering': 0.*expected.*'rendering': 4"):
+        timers.check(ITERATIONS)
+
+
+def test_the_latent_gradient_is_its_own_part():
+    """With the gradient-informed latent step, DeepDDF also runs (with a gradient) once per iteration inside the
+    "latent_gradient" section, which the split charges to its own part."""
+    network, deepddf = synthetic_scene.build_networks("tiny", torch.device("cpu"), latent_gradient_step=0.1)
+    scene = synthetic_scene.synthetic_scene(deepddf, VIEWS, SIZE, batch=2)
+    inside = []
+    timers = speed.PartTimers(network, torch.device("cpu"))
+    with hooks((deepddf, "register_forward_pre_hook", lambda m, inputs: inside.append(torch.is_grad_enabled()))):
+        result = speed.measure("tiny", network, deepddf, scene, ITERATIONS, CROP, 1, square_gemm=64)
+    assert inside == [False, True] * ITERATIONS * 2  # rendering, then the direction; warm-up + 1 repeat
+    assert result.calls["latent_gradient"] == ITERATIONS and result.fractions["latent_gradient"] > 0
+    assert sum(result.fractions.values()) == pytest.approx(1.0, abs=1e-6)
+    with timers.active():
+        speed.run_estimate(network, deepddf, scene, ITERATIONS, CROP, timers.section)
+    timers.seconds["latent_gradient"].pop()
+    with pytest.raises(RuntimeError, match="'latent_gradient': 3"):
         timers.check(ITERATIONS)
 
 
