@@ -307,7 +307,8 @@ def format_table(results: list[Result]) -> str:
 
 def format_details(result: Result) -> str:
     """Per-iteration seconds of each timed call of one result (the growth with the active views)."""
-    calls = " ".join(f"{k}: {', '.join(f'{s * 1e3:.3g}' for s in v)} ms;" for k, v in result.call_seconds.items())
+    calls = " ".join(f"{k}: {', '.join(f'{s * 1e3:.3g}' for s in v)} ms;" for k, v in result.call_seconds.items()
+                     if v)
     return (f"  {result.network} {result.size}², active views per iteration {result.active_views} "
             f"(× batch {result.batch}); {calls} GEMM-GFLOP per iteration {result.gemm_gflop_per_iteration:.3g}")
 
