@@ -3,6 +3,8 @@
 # chairs? About 9 minutes on one H100 (the two fits are bounded by --trainer.max_time).
 #   bash benchmarks/gpu/latent_learning.sh [OUT]          (default OUT: outputs/gpu/latent_learning)
 #   SMOKE=1 bash benchmarks/gpu/latent_learning.sh OUT    the same steps on the CPU at toy sizes (a dry run)
+#   LATENT_STEP=0.1 bash benchmarks/gpu/latent_learning.sh OUT   TransPoser with the gradient-informed latent step
+#                                                                  (not in the paper: docs/latent_update.md)
 # 1. DeepDDF, paper sizes (configs/deepddf_chair.yaml) on 300 procedural chairs at 128², 4 views per chair
 #    per epoch, ~4 min; then whether its latents carry shape (benchmarks/deepddf_latents.py: the true latents'
 #    S against the mean latent's).
@@ -21,6 +23,7 @@ if [ "${SMOKE:-0}" = 1 ]; then
 else
   CHAIRS=300; SIZE=128; TIME=00:00:04:00; DDF_NET=(); TP_NET=(); WORKERS=8; SHAPES=40
 fi
+STEP=(--model.init_args.network.latent_gradient_step=${LATENT_STEP:-0})
 DATA=(--data.init_args.source=procedural --data.init_args.shapenet_root=null --data.init_args.num_procedural=$CHAIRS
       --data.init_args.num_workers=$WORKERS)
 $PY cli.py fit --config configs/deepddf_chair.yaml "${DDF_NET[@]}" "${DATA[@]}" --data.init_args.image_size=$SIZE \
@@ -29,7 +32,7 @@ $PY cli.py fit --config configs/deepddf_chair.yaml "${DDF_NET[@]}" "${DATA[@]}" 
   --trainer.default_root_dir="$OUT/deepddf"
 $PY -m benchmarks.deepddf_latents --checkpoint "$OUT/deepddf/checkpoints/last.ckpt" --shapes $SHAPES \
   --json "$OUT/deepddf_latents.json"
-$PY cli.py fit --config configs/transposer_chair.yaml "${TP_NET[@]}" "${DATA[@]}" \
+$PY cli.py fit --config configs/transposer_chair.yaml "${TP_NET[@]}" "${DATA[@]}" "${STEP[@]}" \
   --model.init_args.deepddf_checkpoint="$OUT/deepddf/checkpoints/last.ckpt" --trainer.max_epochs=100000 \
   --trainer.max_time=$TIME --trainer.check_val_every_n_epoch=1 --trainer.logger=false \
   --trainer.default_root_dir="$OUT/transposer"
