@@ -184,15 +184,15 @@ def estimation_step(network: torch.nn.Module, deepddf: DeepDDF, views: Views, st
     (scale guarded, non-finite values named with ``iteration``). The batch loop (:func:`estimate_shape_and_pose`)
     and the online estimator (:mod:`estimation.online`) both step with it."""
     inputs = prepare_step(deepddf, state.estimate, views, active, crop_size, network.config.use_nocs, sections)
-    direction = None
+    gradient_step = {}  # a network without the step is called without the argument
     if getattr(network.config, "latent_gradient_step", 0.0) > 0:
         with sections("latent_gradient"):
-            direction = latent_descent_direction(deepddf, state.estimate, views.depth, views.mask, views.intrinsics,
-                                                 views.cam_to_world, active)
+            gradient_step["latent_direction"] = latent_descent_direction(
+                deepddf, state.estimate, views.depth, views.mask, views.intrinsics, views.cam_to_world, active)
     with sections("network"):
         output = network(inputs.observed, inputs.predicted, inputs.difference, inputs.condition, active,
                          state.estimate, previous_query_inputs=state.query_inputs, previous_mask=state.query_mask,
-                         latent_direction=direction)
+                         **gradient_step)
     updated = guarded(apply_update(state.estimate, output.update), iteration)
     query_inputs = None if output.query_inputs is None else output.query_inputs.detach()
     attention = None if output.attention is None else output.attention.detach()
