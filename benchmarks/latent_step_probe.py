@@ -1,7 +1,7 @@
 """How far does the gradient-informed latent step move the shape before any training?
 
     python -m benchmarks.latent_step_probe [--checkpoint weights/tiny/transposer_tiny.ckpt] [--num-procedural 128]
-        [--instances val] [--steps 0,0.03,0.1,0.3] [--trajectories 16] [--json OUT]
+        [--instances val] [--steps 0,0.03,0.1,0.3] [--rotation-errors 0] [--trajectories 16] [--json OUT]
 
 On the first ``--trajectories`` test trajectories of the checkpoint's data (``--instances val``: the validation
 chairs, DeepDDF training shapes whose true latents are known; ``test``: unseen chairs, no latent error), for
@@ -9,7 +9,9 @@ each step length η of ``--steps``, the checkpoint's iterations and view curricu
 
 * **true pose**: the pose held at the truth, the latent stepped by ``z ← z + η · d`` with ``d`` the normalised
   descent direction of the observation objective (:func:`estimation.latent_gradient.latent_descent_direction`)
-  on the active views: what the gradient alone does when the pose is right;
+  on the active views: what the gradient alone does when the pose is right; with ``--rotation-errors`` (degrees)
+  the same at the true pose turned by that angle about a random axis (one per trajectory, seeded), to see how
+  the rotation error limits it;
 * **network pose**: the checkpoint's trained network with the gradient step added, its gate untrained (η
   fixed): what the same step does at the poses the network reaches (η = 0 is the network as trained).
 
@@ -22,9 +24,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from dataclasses import replace
 
 import torch
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from torch.utils.data import default_collate
 
 from datamodules.trajectories import TrajectoryDataModule
@@ -62,10 +66,18 @@ def with_gradient_step(module: TransPoserModule, step: float) -> torch.nn.Module
     return network.eval()
 
 
-def true_pose_steps(module: TransPoserModule, batch: dict, step: float) -> list[Estimate]:
-    """The estimates of ``z ← z + step · d`` at the true pose, from the mean latent, per iteration."""
+def turned(rotation: torch.Tensor, degrees: float, seed: int = 0) -> torch.Tensor:
+    """(B, 3, 3) ``rotation`` turned by ``degrees`` about a random axis per trajectory (in the object frame)."""
+    axes = torch.nn.functional.normalize(torch.randn(len(rotation), 3, generator=torch.Generator().manual_seed(seed)),
+                                         dim=-1)
+    return rotation @ axis_angle_to_rotation_matrix(axes * math.radians(degrees)).to(rotation)
+
+
+def true_pose_steps(module: TransPoserModule, batch: dict, step: float, rotation_error: float = 0.0) -> list[Estimate]:
+    """The estimates of ``z ← z + step · d`` at the true pose (its rotation turned by ``rotation_error``
+    degrees), from the mean latent, per iteration."""
     views = module.views(batch)
-    estimate = Estimate.from_pose(batch["rotation"], batch["scale"], batch["translation"],
+    estimate = Estimate.from_pose(turned(batch["rotation"], rotation_error), batch["scale"], batch["translation"],
                                   module.gt_latents.mean(0).expand(len(batch["scale"]), -1))
     estimates = [estimate]
     for t in range(module.hparams.iterations):
@@ -94,6 +106,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--num-procedural", type=int, default=128, help="the checkpoint's data.num_procedural")
     parser.add_argument("--instances", choices=("val", "test"), default="val")
     parser.add_argument("--steps", default="0,0.03,0.1,0.3", help="comma-separated step lengths η")
+    parser.add_argument("--rotation-errors", default="0", help="comma-separated rotation errors (degrees) of the "
+                        "true-pose setting")
     parser.add_argument("--trajectories", type=int, default=16)
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
@@ -109,8 +123,9 @@ def main(argv: list[str] | None = None) -> dict:
         with torch.no_grad():
             network_estimates = estimate_with(module, with_gradient_step(module, step) if step > 0 else module.net,
                                               batch)
-        for setting, estimates in (("true pose", true_pose_steps(module, batch, step)),
-                                   ("network pose", network_estimates)):
+        settings = [(f"true pose{f' turned {float(angle):g} deg' if float(angle) else ''}",
+                     true_pose_steps(module, batch, step, float(angle))) for angle in args.rotation_errors.split(",")]
+        for setting, estimates in (*settings, ("network pose", network_estimates)):
             report[f"{setting}, eta {step}"] = summarise(module, estimates, batch, truth)
             print(f"{setting}, eta {step}: {report[f'{setting}, eta {step}']}", flush=True)
     if args.json:

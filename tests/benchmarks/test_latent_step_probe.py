@@ -1,12 +1,15 @@
 """The latent-step probe's parts on a tiny untrained DeepDDF and TransPoser: the trained weights kept and only
 the gate added, steps of exactly η along the unit-rms direction at the true pose, mismatched data refused."""
 
+import math
+
 import pytest
 import torch
 
 from benchmarks import latent_step_probe
 from estimation.latent_gradient import latent_descent_direction
 from estimation.loop import active_views
+from geometry.rotations import geodesic_angle
 from lightning_modules.transposer_module import TransPoserModule
 from networks.transposer_config import TINY_TRANSPOSER
 from tests.benchmarks.test_latent_learning import small_data, untrained_deepddf
@@ -53,6 +56,13 @@ def test_true_pose_steps_move_the_latent_by_eta_and_keep_the_pose(module):
         rms = (after.z - before.z).square().mean(-1).sqrt()
         torch.testing.assert_close(rms, torch.full_like(rms, 0.05))
         torch.testing.assert_close(after.p, batch["translation"])
+
+
+def test_a_rotation_error_turns_the_true_pose_by_that_angle(module):
+    batch, _ = latent_step_probe.probe_data(module, 12, "val", 2)
+    estimates = latent_step_probe.true_pose_steps(module, batch, 0.05, rotation_error=30.0)
+    angle = geodesic_angle(estimates[-1].rotation(), batch["rotation"])
+    torch.testing.assert_close(angle, torch.full_like(angle, math.radians(30.0)), rtol=0, atol=1e-4)
 
 
 def test_data_of_another_deepddf_is_refused(module):
