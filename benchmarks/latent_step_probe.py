@@ -1,7 +1,8 @@
 """How far does the gradient-informed latent step move the shape before any training?
 
     python -m benchmarks.latent_step_probe [--checkpoint weights/tiny/transposer_tiny.ckpt] [--num-procedural 128]
-        [--instances val] [--steps 0,0.03,0.1,0.3] [--rotation-errors 0] [--trajectories 16] [--json OUT]
+        [--instances val] [--steps 0,0.03,0.1,0.3] [--rotation-errors 0] [--trajectories 16] [--per-chair 1]
+        [--json OUT]
 
 On the first ``--trajectories`` test trajectories of the checkpoint's data (``--instances val``: the validation
 chairs, DeepDDF training shapes whose true latents are known; ``test``: unseen chairs, no latent error), for
@@ -16,8 +17,9 @@ each step length η of ``--steps``, the checkpoint's iterations and view curricu
   fixed): what the same step does at the poses the network reaches (η = 0 is the network as trained).
 
 It prints, per setting and η, the latent MSE to the true latents after every iteration (raw units), the
-translation error T (×10⁻²) and S (squared Chamfer ×10⁻³) after iterations 0, half-way and last, and the S of
-the true latents (the floor). 1 thread.
+translation error T (×10⁻²) and S (squared Chamfer ×10⁻³) after iterations 0, half-way and last, the latent
+MSE first and last of the trajectories grouped by their final rotation error, and the S of the true latents
+(the floor). 1 thread.
 """
 
 from __future__ import annotations
@@ -35,17 +37,18 @@ from datamodules.trajectories import TrajectoryDataModule
 from estimation.latent_gradient import latent_descent_direction
 from estimation.loop import active_views
 from estimation.shape_inference import sample_surface
+from geometry.rotations import geodesic_angle
 from lightning_modules.transposer_module import TransPoserModule, build_network
 from networks.estimate import Estimate
 
 
-def probe_data(module: TransPoserModule, num_procedural: int, instances: str,
-               trajectories: int) -> tuple[dict, list[torch.Tensor]]:
-    """The first ``trajectories`` test trajectories (one per chair) of the tiny config's data with
+def probe_data(module: TransPoserModule, num_procedural: int, instances: str, trajectories: int,
+               per_chair: int = 1) -> tuple[dict, list[torch.Tensor]]:
+    """The first ``trajectories`` test trajectories (``per_chair`` per chair) of the tiny config's data with
     ``num_procedural`` chairs, and the points on their true meshes (as the module's test samples them)."""
     data = TrajectoryDataModule(category="chair", num_procedural=num_procedural, image_size=64,
                                 views_per_trajectory=3, val_fraction=0.25, val_trajectories_per_instance=1,
-                                test_trajectories_per_instance=1, test_instances=instances)
+                                test_trajectories_per_instance=per_chair, test_instances=instances)
     data.setup("test")
     if data.num_latents != len(module.gt_latents):
         raise ValueError(f"--num-procedural {num_procedural} gives {data.num_latents} DeepDDF training chairs, the "
@@ -89,15 +92,34 @@ def true_pose_steps(module: TransPoserModule, batch: dict, step: float, rotation
     return estimates
 
 
+ROTATION_BINS = (20.0, 60.0)
+"""Final rotation errors (degrees) that split the trajectories in :func:`summarise`'s ``by_final_rotation``."""
+
+
 def summarise(module: TransPoserModule, estimates: list[Estimate], batch: dict, truth: list[torch.Tensor]) -> dict:
+    """Latent MSE per iteration, T and S at the first, middle and last iteration, and ``by_final_rotation``: the
+    trajectories grouped by their last rotation error (below 20°, 20–60°, above; plain geodesic angle), each
+    group's count and latent MSE at the first and last iteration."""
     last = len(estimates) - 1
     reported = sorted({0, last // 2, last})
     target = module.target(batch)["latent"]
     with torch.no_grad():
-        return {"latent_mse": [round(float((e.z - target).pow(2).mean()), 4) for e in estimates],
+        errors = [(e.z - target).pow(2).mean(-1) for e in estimates]
+        angles = torch.rad2deg(geodesic_angle(estimates[-1].rotation(), batch["rotation"]))
+        edges = (0.0, *ROTATION_BINS, 180.01)
+        groups = {}
+        for low, high in zip(edges[:-1], edges[1:], strict=True):
+            inside = (angles >= low) & (angles < high)
+            if inside.any():
+                groups[f"{low:g}-{min(high, 180):g} deg"] = {
+                    "trajectories": int(inside.sum()),
+                    "latent_mse_first_last": [round(float(errors[0][inside].mean()), 4),
+                                              round(float(errors[-1][inside].mean()), 4)]}
+        return {"latent_mse": [round(float(e.mean()), 4) for e in errors],
                 "T": {t: round(float((estimates[t].p - batch["translation"]).pow(2).sum(-1).mean()) * 100, 3)
                       for t in reported},
-                "S": {t: round(float(module.shape_error(estimates[t].z, truth).nanmean()) * 1e3, 2) for t in reported}}
+                "S": {t: round(float(module.shape_error(estimates[t].z, truth).nanmean()) * 1e3, 2) for t in reported},
+                "by_final_rotation": groups}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -109,11 +131,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--rotation-errors", default="0", help="comma-separated rotation errors (degrees) of the "
                         "true-pose setting")
     parser.add_argument("--trajectories", type=int, default=16)
+    parser.add_argument("--per-chair", type=int, default=1, help="test trajectories per chair")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     module = TransPoserModule.load_from_checkpoint(args.checkpoint, map_location="cpu").eval()
-    batch, truth = probe_data(module, args.num_procedural, args.instances, args.trajectories)
+    batch, truth = probe_data(module, args.num_procedural, args.instances, args.trajectories, args.per_chair)
     report = {"checkpoint": args.checkpoint, "instances": args.instances, "trajectories": len(truth)}
     if args.instances == "val":
         with torch.no_grad():

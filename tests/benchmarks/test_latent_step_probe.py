@@ -2,6 +2,7 @@
 the gate added, steps of exactly η along the unit-rms direction at the true pose, mismatched data refused."""
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -63,6 +64,11 @@ def test_a_rotation_error_turns_the_true_pose_by_that_angle(module):
     estimates = latent_step_probe.true_pose_steps(module, batch, 0.05, rotation_error=30.0)
     angle = geodesic_angle(estimates[-1].rotation(), batch["rotation"])
     torch.testing.assert_close(angle, torch.full_like(angle, math.radians(30.0)), rtol=0, atol=1e-4)
+    estimates[-1] = replace(estimates[-1], z=module.target(batch)["latent"].clone())
+    estimates[-1].z[1] += 1.0  # the second trajectory's latent off by 1 in every entry
+    groups = latent_step_probe.summarise(module, estimates, batch, [torch.rand(50, 3)] * 2)["by_final_rotation"]
+    assert list(groups) == ["20-60 deg"] and groups["20-60 deg"]["trajectories"] == 2
+    assert groups["20-60 deg"]["latent_mse_first_last"][1] == pytest.approx(0.5)
 
 
 def test_data_of_another_deepddf_is_refused(module):
