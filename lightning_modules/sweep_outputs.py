@@ -44,6 +44,12 @@ def write_slurm_array(cli_path: Path, config: Path, out: Path, runs: list[tuple[
     return path
 
 
+def shown_path(path: Path) -> str:
+    """``path`` relative to the working directory when it lies inside it (as a user would type it), else as is."""
+    resolved = Path(path).resolve()
+    return str(resolved.relative_to(Path.cwd())) if resolved.is_relative_to(Path.cwd()) else str(path)
+
+
 def tested_checkpoint(run: Path) -> str:
     """The ``ckpt_path`` the run's test used (from ``config_test.yaml``), or ``-``."""
     path = run / "config_test.yaml"
@@ -136,7 +142,7 @@ def write_ablation_table(config: Path, out: Path, variants: tuple[str, ...], run
     for variant in reports:
         curves = seed_curves(reports[variant])
         summary[variant] = {"last": {m: curves[m][-1] for m in METRICS}, "per_iteration": curves}
-        configs = [str(config)] + ([] if variant == "transposer" else [f"configs/ablations/{variant}.yaml"])
+        configs = [shown_path(config)] + ([] if variant == "transposer" else [f"configs/ablations/{variant}.yaml"])
         lines.append(f"| {names[variant]} | " + " | ".join(mean_std(curves[m][-1]) for m in METRICS) +
                      f" | {len(reports[variant])} | {' + '.join(configs)} | {'; '.join(details[variant])} |")
     if runs:

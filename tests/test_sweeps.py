@@ -60,6 +60,7 @@ def test_collect_averages_the_seeds_per_iteration(tmp_path):
     numbers = json.loads((tmp_path / "ablation_table.json").read_text())
     assert numbers["transposer"]["per_iteration"]["S"] == [[12.0, 12.0], [10.0, 8.0]]
     assert "| TransPoser | 12.00 ± 0.00 | 9.00 ± 1.41 |" in table.read_text()  # S per iteration
+    assert rows[1][5] == "configs/transposer_tiny.yaml + configs/ablations/no_decoder.yaml"  # as typed (from the repo)
 
 
 def test_two_commands_in_one_process_log_to_two_wandb_runs(tmp_path, monkeypatch):
