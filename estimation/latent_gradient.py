@@ -5,11 +5,11 @@ docs/latent_update.md): per trajectory, the gradient of supplement A.4's objecti
 :func:`estimation.shape_inference.infer_latent` minimises: mean |DeepDDF's inverse ray distance − the
 observed one| over the pixels of the active views, plus ``λ_r ‖z‖``) with respect to the latent ``z``, with
 the camera → object transforms of the current pose estimate held fixed, and without the regulariser by
-default (``lambda_latent`` 0): ``∇‖z‖`` is a unit vector towards z = 0, not towards the mean latent, as long as
-the data term's gradient, and with it the latent error after 6 steps at the true pose stayed at 0.36 instead
-of falling from 0.37 to 0.27 (docs/latent_update.md). It is negated and divided by its
-root mean square, so that one unit of step moves every latent entry by about 1 whatever the objective's
-scale; the network then decides how far to go along it.
+default (``lambda_latent`` 0): the regulariser's descent direction is a unit vector towards z = 0 (not towards
+the mean latent), as large as the data term's gradient, and with it the latent error after 6 steps at the true
+pose stayed at 0.36 instead of falling from 0.37 to 0.27 (docs/latent_update.md). The gradient is negated and
+divided by its root mean square, so that one unit of step moves every latent entry by about 1 whatever the
+objective's scale; the network then decides how far to go along it.
 
 Shapes: B trajectories, K views, H W pixels, Z latent size. Frames: world = the first camera;
 ``cam_to_world`` (B, K, 4, 4) OpenCV.
