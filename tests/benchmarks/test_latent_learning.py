@@ -38,6 +38,9 @@ def count_adam_steps(monkeypatch) -> list:
 def test_iteration_0_is_the_mean_latent_and_the_report_is_written(tmp_path, monkeypatch):
     data = small_data()
     checkpoint = tmp_path / "deepddf.ckpt"
+    # a seeded init: some random untrained DeepDDFs render every mixed shape below the 2 % object-size rule, and then
+    # every trajectory keeps its real views and the synthetic row below equals the real one (failed 1 run in 4)
+    torch.manual_seed(0)
     deepddf = untrained_deepddf(checkpoint, data)
     report = tmp_path / "latent.json"
     calls = count_adam_steps(monkeypatch)
