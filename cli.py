@@ -147,15 +147,15 @@ def _train_demo_models(runs: dict[str, Path], deepddf_epochs: int | None, transp
     return checkpoints
 
 
-def _check_run_folders(runs: list[Path], overwrite: bool, command: str) -> None:
+def _check_run_folders(runs: list[Path], overwrite: bool, command: str, alternative: str = "") -> None:
     """Refuse (:class:`RunFolderInUse`) before anything runs when one of ``runs`` holds a run, unless
-    ``overwrite`` (then each fit clears its folder); the sweep's message also names ``--resume true``."""
+    ``overwrite`` (then each fit clears its folder); ``alternative``: another way out the message names."""
     used = [run for run in runs if run_evidence(run, [run / "checkpoints"])]
     if used and not overwrite:
         raise RunFolderInUse(
             f"{', '.join(map(str, used))} already hold{'s' if len(used) == 1 else ''} a run: pass --overwrite true "
             f"to {command} to start over (deletes the checkpoints, summary/, predictions/ and config*.yaml there), "
-            f"{', --resume true to continue it' if command == 'ablation_sweep' else ''}, or choose another --out")
+            f"{alternative}, or choose another --out")
 
 
 def _fit_and_test(config: Path, run: Path, epochs: int | None, *overrides: str, overwrite: bool = False,
@@ -269,7 +269,8 @@ def ablation_sweep(config: Path = TRANSPOSER_DEMO_CONFIG, out: Path = Path("outp
                                  known_shapes)
     if launcher == "local":
         if not resume:
-            _check_run_folders([run for _, _, run in runs], overwrite, "ablation_sweep")
+            _check_run_folders([run for _, _, run in runs], overwrite, "ablation_sweep",
+                               ", --resume true to continue it")
         for variant, seed, run in runs:
             ablation = [] if variant == "transposer" else [str(CONFIG_DIR / "ablations" / f"{variant}.yaml")]
             _sweep_run(Path(config), run, epochs, [*[a for c in ablation for a in ("--config", c)],

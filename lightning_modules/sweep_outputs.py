@@ -9,6 +9,8 @@ from pathlib import Path
 
 import yaml
 
+from lightning_modules.metric_figures import METRICS
+
 KNOWN_SHAPES = "known_shapes"
 """The sub-folder of a sweep run where its known-shape test (the validation chairs) writes its reports."""
 
@@ -78,13 +80,14 @@ def read_reports(runs: list[tuple[str, int, Path]], folder: str = "") -> dict[st
     return reports
 
 
-METRICS = ("T", "R", "S")
+def by_iteration(series: list[list[float]]) -> list[list[float]]:
+    """Per-seed curves ``[[value per iteration] of each seed]`` → ``[[value of each seed] per iteration]``."""
+    return [list(values) for values in zip(*series, strict=True)]
 
 
 def seed_curves(reports: list[dict]) -> dict[str, list[list[float]]]:
     """``{metric: [[value of each seed] per iteration]}`` (iteration 0 = the initial estimate)."""
-    return {m: [[r["per_iteration"][m][t] for r in reports] for t in range(len(reports[0]["per_iteration"][m]))]
-            for m in METRICS}
+    return {m: by_iteration([r["per_iteration"][m] for r in reports]) for m in METRICS}
 
 
 def per_iteration_lines(title: str, curves: dict[str, list[list[float]]], names: dict[str, str],
@@ -106,17 +109,16 @@ def known_shape_lines(reports: dict[str, list[dict]], names: dict[str, str]) -> 
              "| Model | T | R | S_0 → S_T | S_true | gap closed | latent MSE 0 → T | seeds |", "|---" * 8 + "|"]
     numbers = {}
     for variant, runs in reports.items():
-        s_curve = [r["per_iteration"]["S"] for r in runs]
+        curves = seed_curves(runs)
         floor = [r["S_true_latent"] for r in runs]
-        gap = [(s[0] - s[-1]) / (s[0] - f) for s, f in zip(s_curve, floor, strict=True)]
-        latent = [r["latent_mse_per_iteration"] for r in runs]
-        numbers[variant] = {"last": {m: [r["per_iteration"][m][-1] for r in runs] for m in METRICS},
-                            "S_true_latent": floor, "gap_closed": gap,
-                            "latent_mse_per_iteration": [[c[t] for c in latent] for t in range(len(latent[0]))]}
-        lines.append(f"| {names[variant]} | {mean_std(numbers[variant]['last']['T'])} | "
-                     f"{mean_std(numbers[variant]['last']['R'])} | {mean_std([s[0] for s in s_curve])} → "
-                     f"{mean_std([s[-1] for s in s_curve])} | {mean_std(floor)} | {mean_std(gap, 100)} % | "
-                     f"{mean_std([c[0] for c in latent], digits=4)} → {mean_std([c[-1] for c in latent], digits=4)} "
+        gap = [(first - last) / (first - f) for first, last, f in zip(curves["S"][0], curves["S"][-1], floor,
+                                                                        strict=True)]
+        latent = by_iteration([r["latent_mse_per_iteration"] for r in runs])
+        numbers[variant] = {"last": {m: curves[m][-1] for m in METRICS}, "S_true_latent": floor, "gap_closed": gap,
+                            "latent_mse_per_iteration": latent}
+        lines.append(f"| {names[variant]} | {mean_std(curves['T'][-1])} | {mean_std(curves['R'][-1])} | "
+                     f"{mean_std(curves['S'][0])} → {mean_std(curves['S'][-1])} | {mean_std(floor)} | "
+                     f"{mean_std(gap, 100)} % | {mean_std(latent[0], digits=4)} → {mean_std(latent[-1], digits=4)} "
                      f"| {len(runs)} |")
     lines += per_iteration_lines("Known shapes: latent MSE per iteration (raw units; mean ± std over the seeds):",
                                  {v: n["latent_mse_per_iteration"] for v, n in numbers.items()},
