@@ -19,7 +19,7 @@ distance. Both methods minimise supplement A.4's Eq. 6 over the active views,
 **Parameters.** An increment ``δ = (δp, δω, δlog s, δz)`` of P = 9 + Z numbers moves an estimate by
 :func:`retract`: ``p + δp`` (world frame), ``R · Exp(δω)`` (a rotation about the object's own axes, so(3) by
 kornia's ``axis_angle_to_rotation_matrix``), ``s · exp(δlog s)`` (the scale stays positive; its logarithm is
-clamped to :data:`estimation.loop.SCALE_LIMITS`, the learned loop's guard) and ``z + δz``.
+clamped to :data:`estimation.guards.SCALE_LIMITS`, the learned loop's guard) and ``z + δz``.
 
 - **Adam** optimises one ``δ`` from the initial estimate: ``steps_per_iteration`` steps per iteration, one Adam
   state over the run, so ``iterations × steps_per_iteration`` steps in all (the authors' 50 steps = 10
@@ -51,7 +51,8 @@ from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from torch.func import jacfwd, vmap
 
 from estimation.deepddf_losses import inverse_ray_distance
-from estimation.loop import SCALE_LIMITS, Views, active_views, guarded, object_to_world
+from estimation.guards import SCALE_LIMITS, guarded, observed_bounds
+from estimation.loop import Views, active_views, object_to_world
 from estimation.shape_inference import inverse_distance_objective
 from geometry.cameras import pixel_rays
 from geometry.transforms import invert_affine
@@ -279,8 +280,10 @@ def optimise_shape_and_pose(deepddf: DeepDDF, views: Views, initial: Estimate, i
         estimates, seconds = [estimate], []
         for t in range(iterations):
             started = _clock(views.depth.device)
-            estimate = step(estimate, views, sample, active_views(views, t, views_every))
-            estimate = guarded(estimate.detach(), t)
+            active = active_views(views, t, views_every)
+            estimate = step(estimate, views, sample, active)
+            bounds = observed_bounds(views.depth, views.mask, views.intrinsics, views.cam_to_world, active)
+            estimate = guarded(estimate.detach(), t, bounds)
             seconds.append(_clock(views.depth.device) - started)
             if on_iteration is not None:
                 on_iteration(t, estimate)
@@ -293,11 +296,15 @@ Step = Callable[[Estimate, Views, PixelSample, torch.Tensor], Estimate]
 
 
 def _adam(deepddf: DeepDDF, initial: Estimate, settings: ClassicalSettings) -> Step:
-    """Adam on one increment δ from ``initial``, its state kept over the iterations."""
+    """Adam on one increment δ from ``initial``, its state kept over the iterations; each iteration starts from the
+    guarded estimate's translation (a projection: δp ← p − p_initial, which the guard alone would not feed back)."""
     delta = initial.p.new_zeros(len(initial.p), POSE_DIMS + initial.z.shape[1], requires_grad=True)
     optimiser = torch.optim.Adam([delta], lr=settings.lr)
 
     def step(estimate: Estimate, views: Views, sample: PixelSample, active: torch.Tensor) -> Estimate:
+        with torch.no_grad():  # only where the guard moved p, so that an unguarded run is Adam's, bit for bit
+            moved = estimate.p != initial.p + delta[:, :3]
+            delta[:, :3] = torch.where(moved, estimate.p - initial.p, delta[:, :3])
         for _ in range(settings.steps_per_iteration):
             value = objective(deepddf, retract(initial, delta), views, sample, active, settings).sum()
             delta.grad, = torch.autograd.grad(value, [delta])

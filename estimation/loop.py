@@ -23,10 +23,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import torch
 
+from estimation.guards import guarded, observed_bounds
 from estimation.latent_gradient import latent_descent_direction
 from geometry.crops import crop_to_boxes, mask_box
 from geometry.surface_maps import surface_map, surface_map_difference
@@ -35,12 +36,6 @@ from geometry.view_condition import view_condition
 from networks.deepddf import DeepDDF
 from networks.deepddf_rendering import DepthImage, render_depth
 from networks.estimate import Estimate, apply_update
-
-SCALE_LIMITS = (0.05, 20.0)
-"""Guard on the estimated scale (canonical units per world unit): an untrained or diverging network can
-drive ``s ← s ⊙ Δs`` towards 0 or ∞ within a few iterations, where surface maps (divided by ``s``) and the
-rendering overflow. True scales are ~1 (synthetic data: 0.8–1.2), so the limits never bind on sane
-estimates."""
 
 SECTIONS = ("rendering", "network", "latent_gradient")
 """The names a ``sections`` factory is called with, each entered once per iteration: ``"rendering"`` around
@@ -56,18 +51,6 @@ Sections = Callable[[str], AbstractContextManager]
 def no_sections(name: str) -> AbstractContextManager:
     """The default ``sections``: enters nothing."""
     return nullcontext()
-
-
-def guarded(estimate: Estimate, iteration: int) -> Estimate:
-    """The estimate with its scale clamped to :data:`SCALE_LIMITS`.
-
-    Raises:
-        FloatingPointError: naming the iteration and the parameter, if any value is NaN or inf.
-    """
-    for name, value in zip(("p", "d_g", "d_r", "s", "z"), estimate.as_tuple(), strict=True):
-        if not torch.isfinite(value).all():
-            raise FloatingPointError(f"iteration {iteration}: the estimate's {name} is not finite")
-    return replace(estimate, s=estimate.s.clamp(*SCALE_LIMITS))
 
 
 @dataclass
@@ -181,8 +164,9 @@ def estimation_step(network: torch.nn.Module, deepddf: DeepDDF, views: Views, st
                     sections: Sections = no_sections) -> StepResult:
     """One iteration of the loop on the (B, K) ``active`` views: render, build the inputs (and, for a network
     with ``config.latent_gradient_step`` > 0, the latent descent direction), run the network, apply its update
-    (scale guarded, non-finite values named with ``iteration``). The batch loop (:func:`estimate_shape_and_pose`)
-    and the online estimator (:mod:`estimation.online`) both step with it."""
+    (scale and translation clamped by :mod:`estimation.guards` to the active views' observations, non-finite values
+    named with ``iteration``). The batch loop (:func:`estimate_shape_and_pose`) and the online estimator
+    (:mod:`estimation.online`) both step with it."""
     inputs = prepare_step(deepddf, state.estimate, views, active, crop_size, network.config.use_nocs, sections)
     gradient_step = {}  # a network without the step is called without the argument
     if getattr(network.config, "latent_gradient_step", 0.0) > 0:
@@ -193,7 +177,8 @@ def estimation_step(network: torch.nn.Module, deepddf: DeepDDF, views: Views, st
         output = network(inputs.observed, inputs.predicted, inputs.difference, inputs.condition, active,
                          state.estimate, previous_query_inputs=state.query_inputs, previous_mask=state.query_mask,
                          **gradient_step)
-    updated = guarded(apply_update(state.estimate, output.update), iteration)
+    bounds = observed_bounds(views.depth, views.mask, views.intrinsics, views.cam_to_world, active)
+    updated = guarded(apply_update(state.estimate, output.update), iteration, bounds)
     query_inputs = None if output.query_inputs is None else output.query_inputs.detach()
     attention = None if output.attention is None else output.attention.detach()
     return StepResult(updated, LoopState(updated.detach(), query_inputs, active), attention, inputs)

@@ -17,7 +17,8 @@ from estimation.classical import (
     retract,
     sample_pixels,
 )
-from estimation.loop import SCALE_LIMITS, Views, active_views
+from estimation.guards import SCALE_LIMITS, observed_bounds
+from estimation.loop import Views, active_views
 from geometry.cameras import intrinsics_from_fov, look_at, pixel_rays
 from geometry.rotations import rotation_about_y
 from geometry.transforms import invert_affine, sim3_matrix
@@ -151,6 +152,22 @@ def test_the_scale_stays_positive_and_within_the_loops_limits():
     delta = torch.zeros(1, 13)
     delta[0, 6:9] = torch.tensor([-50.0, 0.0, 50.0])  # a linear step s + δs would turn the first scale negative
     assert retract(estimate, delta).s[0].tolist() == pytest.approx([SCALE_LIMITS[0], 1.0, SCALE_LIMITS[1]])
+
+
+def test_a_runaway_translation_is_kept_in_the_box_of_the_active_views(setting):
+    """Adam at lr 30 throws the estimate several object sizes per step: each reported p lies in the loop's guard
+    box of the views active at that iteration, and it reaches the box's wall."""
+    deepddf, views, truth = setting
+    settings = ClassicalSettings(method="adam", steps_per_iteration=3, pixels_per_view=64, lr=30.0)
+    estimates = optimise_shape_and_pose(deepddf, views, perturbed(truth), iterations=4, views_every=2,
+                                        settings=settings).estimates
+    at_the_wall = False
+    for t, estimate in enumerate(estimates[1:]):
+        lower, upper = observed_bounds(views.depth, views.mask, views.intrinsics, views.cam_to_world,
+                                       active_views(views, t, 2))[0]
+        assert bool(((estimate.p[0] >= lower) & (estimate.p[0] <= upper)).all())
+        at_the_wall |= bool(((estimate.p[0] == lower) | (estimate.p[0] == upper)).any())
+    assert at_the_wall
 
 
 @pytest.mark.parametrize("method", ["adam", "lm"])

@@ -1,15 +1,12 @@
-"""The shared estimation loop's frames and guards on real trajectories (procedural chairs)."""
+"""The shared estimation loop's frames on real trajectories (procedural chairs)."""
 
 import pytest
-import torch
 import trimesh
 from scipy.spatial import cKDTree
 from torch.utils.data import default_collate
 
 from datamodules.trajectories import TrajectoryDataModule
-from estimation.loop import SCALE_LIMITS, guarded
 from geometry.surface_maps import surface_map
-from networks.estimate import Estimate
 
 
 @pytest.fixture(scope="module")
@@ -37,13 +34,3 @@ def test_observed_surface_maps_at_the_true_pose_lie_on_the_canonical_shape(batch
             # canonical units (unit bbox diagonal); the dense samples lie ~2e-3 apart, a wrong frame is off by > 0.1
             assert distance.max() < 1.5e-2 and distance.mean() < 4e-3
 
-
-def test_guard_clamps_the_scale_and_names_non_finite_parameters():
-    estimate = Estimate(p=torch.zeros(2, 3), d_g=torch.tensor([[0.0, 1, 0]] * 2), d_r=torch.tensor([[1.0, 0, 0]] * 2),
-                        s=torch.tensor([[1e-4, 1.0, 1e4], [1.0, 1.0, 1.0]]), z=torch.zeros(2, 4))
-    clamped = guarded(estimate, 3)
-    assert clamped.s[0].tolist() == pytest.approx([SCALE_LIMITS[0], 1.0, SCALE_LIMITS[1]])
-    assert clamped.s[1].tolist() == [1.0] * 3
-    estimate.z[1, 2] = float("nan")
-    with pytest.raises(FloatingPointError, match="iteration 3: the estimate's z"):
-        guarded(estimate, 3)

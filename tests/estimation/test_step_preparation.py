@@ -17,7 +17,8 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from estimation.loop import SCALE_LIMITS, Views, estimate_shape_and_pose, guarded, prepare_step
+from estimation.guards import SCALE_LIMITS, guarded, observed_bounds
+from estimation.loop import Views, active_views, estimate_shape_and_pose, prepare_step
 from geometry.cameras import look_at
 from networks.deepddf import DeepDDF
 from networks.deepddf_config import DeepDDFConfig
@@ -396,6 +397,31 @@ def test_the_loop_applies_each_update_to_the_current_estimate(scene, stand_in, u
     assert result.inputs.view_mask.tolist() == expected_active[-1]
     assert result.inputs.observed.shape[2] == channels
     assert events == [("enter", "rendering"), ("exit", "rendering"), ("enter", "network"), ("exit", "network")] * 5
+
+
+def test_a_runaway_translation_is_kept_in_the_box_of_the_views_active_at_each_step(scene, stand_in):
+    """Δp of several object sizes per step: after every step p is the rules' p clamped into the widened box of
+    the views active at that step (one view, then two), and the rest of the estimate follows the rules."""
+    views, initial = torch_inputs(scene)
+    update = replace(loop_update(), p=torch.tensor([[3.0, -2.0, 5.0], [-4.0, 1.5, 2.0]], dtype=torch.float64))
+    result = estimate_shape_and_pose(StubNetwork(update), stand_in, views, initial, iterations=4, views_every=2,
+                                     crop_size=CROP)
+    states = [[value[b].numpy() for value in initial.as_tuple()] for b in range(2)]
+    every_view = observed_bounds(views.depth, views.mask, views.intrinsics, views.cam_to_world, views.valid).numpy()
+    bound_by_the_active_views = False
+    for t in range(4):
+        active = active_views(views, t, 2)
+        bounds = observed_bounds(views.depth, views.mask, views.intrinsics, views.cam_to_world, active).numpy()
+        for b in range(2):
+            p, *rest = naive_step(states[b], [value[b].numpy() for value in update.as_tuple()])
+            states[b] = [np.clip(p, *bounds[b]), *rest]
+            bound_by_the_active_views |= not np.allclose(np.clip(p, *bounds[b]), np.clip(p, *every_view[b]))
+            for name, expected in zip(("p", "d_g", "d_r", "s", "z"), states[b], strict=True):
+                torch.testing.assert_close(getattr(result.estimates[t + 1], name)[b], torch.from_numpy(expected),
+                                           msg=f"{name} after step {t}")
+        assert np.any(np.isclose(result.estimates[t + 1].p.numpy(), bounds[:, 1])
+                      | np.isclose(result.estimates[t + 1].p.numpy(), bounds[:, 0]))  # the guard binds
+    assert bound_by_the_active_views
 
 
 def test_the_loop_defaults_are_ten_iterations_a_view_every_two_and_128_crops(scene, stand_in):
