@@ -45,7 +45,8 @@ What is timed (``--clock wall`` by default; ``cpu``: this process's CPU time, me
   backward pass through DeepDDF on a quarter of the active views' rays); 0 s for the paper's network. Each
   network is measured once per listed step length, so the row with 0 is the baseline of the same run.
 * **rest**: total minus the four: the surface maps (observed and predicted), their difference, the
-  crops, the box and viewing condition, ``apply_update`` and ``guarded`` and the loop's bookkeeping.
+  crops, the box and viewing condition, ``apply_update``, the guards (:mod:`estimation.guards`: the observed
+  points' box and the clamps) and the loop's bookkeeping.
 
 One warm-up estimate, then ``--repeats`` timed ones. **s/estimate** is the total of the repeat with the
 median total (the lower median for an even count) and **s/iteration** that divided by the iterations
