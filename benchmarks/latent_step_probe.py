@@ -1,10 +1,11 @@
 """How far does the gradient-informed latent step move the shape before any training?
 
-    python -m benchmarks.latent_step_probe [--checkpoint weights/tiny/transposer_tiny.ckpt] [--num-procedural 128]
-        [--instances val] [--steps 0,0.03,0.1,0.3] [--rotation-errors 0] [--trajectories 16] [--per-chair 1]
-        [--json OUT]
+    python -m benchmarks.latent_step_probe [--checkpoint weights/tiny/transposer_tiny.ckpt]
+        [--config configs/transposer_tiny.yaml] [--instances val] [--steps 0,0.03,0.1,0.3] [--rotation-errors 0]
+        [--trajectories 16] [--per-chair 1] [--json OUT]
 
-On the first ``--trajectories`` test trajectories of the checkpoint's data (``--instances val``: the validation
+On the first ``--trajectories`` test trajectories of the checkpoint's data (``--config``'s data settings with those
+stored in the checkpoint on top; ``--instances val``: the validation
 chairs, DeepDDF training shapes whose true latents are known; ``test``: unseen chairs, no latent error), for
 each step length η of ``--steps``, the checkpoint's iterations and view curriculum:
 
@@ -28,6 +29,7 @@ import argparse
 import json
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import torch
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
@@ -38,21 +40,22 @@ from estimation.latent_gradient import latent_descent_direction
 from estimation.loop import active_views
 from estimation.shape_inference import sample_surface
 from geometry.rotations import geodesic_angle
+from lightning_modules.demo_stages import checkpoint_data_settings
 from lightning_modules.transposer_module import TransPoserModule, build_network
 from networks.estimate import Estimate
 
 
-def probe_data(module: TransPoserModule, num_procedural: int, instances: str, trajectories: int,
+def probe_data(module: TransPoserModule, settings: dict, instances: str, trajectories: int,
                per_chair: int = 1) -> tuple[dict, list[torch.Tensor]]:
-    """The first ``trajectories`` test trajectories (``per_chair`` per chair) of the tiny config's data with
-    ``num_procedural`` chairs, and the points on their true meshes (as the module's test samples them)."""
-    data = TrajectoryDataModule(category="chair", num_procedural=num_procedural, image_size=64,
-                                views_per_trajectory=3, val_fraction=0.25, val_trajectories_per_instance=1,
-                                test_trajectories_per_instance=per_chair, test_instances=instances)
+    """The first ``trajectories`` test trajectories (``per_chair`` per chair) of the
+    :class:`TrajectoryDataModule` with the init arguments ``settings``, and the points on their true meshes (as the
+    module's test samples them)."""
+    data = TrajectoryDataModule(**{**settings, "test_trajectories_per_instance": per_chair,
+                                   "test_instances": instances})
     data.setup("test")
     if data.num_latents != len(module.gt_latents):
-        raise ValueError(f"--num-procedural {num_procedural} gives {data.num_latents} DeepDDF training chairs, the "
-                         f"checkpoint's DeepDDF has {len(module.gt_latents)} latents")
+        raise ValueError(f"the data (num_procedural {settings.get('num_procedural')}) has {data.num_latents} DeepDDF "
+                         f"training chairs, the checkpoint's DeepDDF {len(module.gt_latents)} latents")
     batch = default_collate([data.test_set[i] for i in range(min(trajectories, len(data.test_set)))])
     truth = [sample_surface(data.test_mesh(int(i)), module.hparams.chamfer_points, seed=int(i))
              for i in batch["instance"]]
@@ -125,7 +128,8 @@ def summarise(module: TransPoserModule, estimates: list[Estimate], batch: dict, 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", default="weights/tiny/transposer_tiny.ckpt")
-    parser.add_argument("--num-procedural", type=int, default=128, help="the checkpoint's data.num_procedural")
+    parser.add_argument("--config", default="configs/transposer_tiny.yaml", help="the data settings under the "
+                        "checkpoint's stored ones")
     parser.add_argument("--instances", choices=("val", "test"), default="val")
     parser.add_argument("--steps", default="0,0.03,0.1,0.3", help="comma-separated step lengths η")
     parser.add_argument("--rotation-errors", default="0", help="comma-separated rotation errors (degrees) of the "
@@ -136,7 +140,8 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     module = TransPoserModule.load_from_checkpoint(args.checkpoint, map_location="cpu").eval()
-    batch, truth = probe_data(module, args.num_procedural, args.instances, args.trajectories, args.per_chair)
+    settings = checkpoint_data_settings(Path(args.config), Path(args.checkpoint))
+    batch, truth = probe_data(module, settings, args.instances, args.trajectories, args.per_chair)
     report = {"checkpoint": args.checkpoint, "instances": args.instances, "trajectories": len(truth)}
     if args.instances == "val":
         with torch.no_grad():

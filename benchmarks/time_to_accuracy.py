@@ -82,7 +82,7 @@ from datamodules.trajectories import TrajectoryDataModule
 from estimation.classical import ClassicalSettings, optimise_shape_and_pose
 from estimation.loop import Views, estimate_shape_and_pose
 from estimation.shape_inference import sample_surface
-from lightning_modules.demo_stages import shipped_weights, stored_data_settings
+from lightning_modules.demo_stages import checkpoint_data_settings, shipped_weights
 from lightning_modules.frozen_deepddf import load_frozen_deepddf
 from lightning_modules.metric_figures import METRICS
 from lightning_modules.run_outputs import write_text_atomic
@@ -176,7 +176,7 @@ def load_test_batches(config: Path, checkpoint: Path, trajectories: int | None, 
     """The datamodule (``config``'s data settings, ``checkpoint``'s stored ones on top) and its first
     ``trajectories`` test items (module docstring: trajectory 0 of every chair first), rendered, batched and on
     ``device``."""
-    settings = {**yaml.safe_load(Path(config).read_text())["data"]["init_args"], **stored_data_settings(checkpoint)}
+    settings = checkpoint_data_settings(config, checkpoint)
     data = TrajectoryDataModule(**settings)
     data.setup("test")
     per_instance = data.test_set.trajectories_per_instance

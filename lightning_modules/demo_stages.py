@@ -88,6 +88,14 @@ def stored_data_settings(checkpoint: Path) -> dict:
     return {k: v for k, v in (stored or {}).items() if not k.startswith("_")}  # not _class_path, _instantiator
 
 
+def checkpoint_data_settings(config: Path, checkpoint: Path) -> dict:
+    """The datamodule's init arguments of ``config`` with those stored in ``checkpoint`` on top: the data a shipped
+    model was trained and tested with, whatever the config says now."""
+    import yaml
+
+    return {**yaml.safe_load(Path(config).read_text())["data"]["init_args"], **stored_data_settings(checkpoint)}
+
+
 def data_overrides(checkpoint: Path) -> list[str]:
     """``--data.init_args.<name>=<value>`` for :func:`stored_data_settings`, so a shipped model is tested on its
     own data whatever the config says now."""
@@ -99,14 +107,11 @@ def trajectory_figures(checkpoint: Path, folder: Path, config: Path, count: int)
     """``count`` test trajectories (of different chairs, on the checkpoint's own data) through
     the TransPoser ``checkpoint`` iteration by iteration, as ``folder/trajectory_<i>.png``, and the online
     estimator on the first of them (its printed lines)."""
-    import yaml
-
     from datamodules.trajectories import TrajectoryDataModule
     from lightning_modules.demo_report import online_estimates, write_trajectory_figure
     from lightning_modules.transposer_module import TransPoserModule
 
-    settings = {**yaml.safe_load(Path(config).read_text())["data"]["init_args"],
-                **stored_data_settings(checkpoint)}
+    settings = checkpoint_data_settings(config, checkpoint)
     data = TrajectoryDataModule(**settings)
     data.setup("test")
     module = TransPoserModule.load_from_checkpoint(checkpoint, map_location="cpu").eval()
