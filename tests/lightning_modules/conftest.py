@@ -21,9 +21,11 @@ def small_data(**kwargs):
 
 @pytest.fixture(scope="session")
 def deepddf_checkpoint(tmp_path_factory):
-    """A tiny DeepDDF checkpoint with one latent per DeepDDF training instance (weights untrained)."""
+    """A tiny DeepDDF checkpoint with one latent per DeepDDF training instance (weights untrained, seeded: unseeded,
+    they depended on the tests run before, and some draws render nothing for the latents a test reaches)."""
     data = small_data()
     data.setup("fit")
+    torch.manual_seed(0)
     module = DeepDDFModule(network=TINY_DEEPDDF, num_instances=data.num_latents)
     path = tmp_path_factory.mktemp("deepddf") / "tiny.ckpt"
     torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
