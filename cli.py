@@ -35,6 +35,7 @@ from lightning_modules.run_folders import (
     prepare_run_folder,
     run_evidence,
 )
+from lightning_modules.subcommand_checks import check_subcommand
 from lightning_modules.sweep_outputs import KNOWN_SHAPES, write_ablation_table, write_slurm_array
 
 CONFIG_DIR = Path(__file__).resolve().with_name("configs")
@@ -339,6 +340,7 @@ def _cli_class():
                 if callback.class_path.endswith("ModelCheckpoint") and init_args.get("dirpath") is None:
                     init_args["dirpath"] = str(root / "checkpoints")
             check_data_source(config.get("data"))
+            check_subcommand(config["model"]["class_path"], self.subcommand)
             overwrite = bool(config.get("overwrite", False))
             config["overwrite"] = False  # never saved as true: a saved config re-run must not delete anything
             if overwrite and self.subcommand != "fit":
