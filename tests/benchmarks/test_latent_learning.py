@@ -12,10 +12,13 @@ from datamodules.trajectories import TrajectoryDataModule
 from lightning_modules.deepddf_module import DeepDDFModule
 from networks.deepddf_config import TINY_DEEPDDF
 
+SMALL_DATA = {"category": "chair", "num_procedural": 12, "image_size": 64, "views_per_trajectory": 3,
+              "val_fraction": 0.25, "val_trajectories_per_instance": 1}
+"""The small trajectory data's init arguments (as a config's ``data.init_args``)."""
+
 
 def small_data(num_procedural: int = 12) -> TrajectoryDataModule:
-    data = TrajectoryDataModule(category="chair", num_procedural=num_procedural, image_size=64, views_per_trajectory=3,
-                                val_fraction=0.25, val_trajectories_per_instance=1)
+    data = TrajectoryDataModule(**{**SMALL_DATA, "num_procedural": num_procedural})
     data.setup("fit")
     return data
 

@@ -13,11 +13,7 @@ from estimation.loop import active_views
 from geometry.rotations import geodesic_angle
 from lightning_modules.transposer_module import TransPoserModule
 from networks.transposer_config import TINY_TRANSPOSER
-from tests.benchmarks.test_latent_learning import small_data, untrained_deepddf
-
-SETTINGS = {"category": "chair", "num_procedural": 12, "image_size": 64, "views_per_trajectory": 3,
-            "val_fraction": 0.25, "val_trajectories_per_instance": 1}
-"""The data of :func:`small_data`, as a config's init arguments."""
+from tests.benchmarks.test_latent_learning import SMALL_DATA, small_data, untrained_deepddf
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +30,7 @@ def module(tmp_path_factory):
 
 
 def test_the_gradient_step_is_added_to_the_trained_network(module):
-    batch, truth = latent_step_probe.probe_data(module, SETTINGS, "val", 2)
+    batch, truth = latent_step_probe.probe_data(module, SMALL_DATA, "val", 2)
     assert len(truth) == 2 and truth[0].shape == (200, 3)
     stepped = latent_step_probe.with_gradient_step(module, 0.2)
     trained = dict(module.net.state_dict())
@@ -53,7 +49,7 @@ def test_the_gradient_step_is_added_to_the_trained_network(module):
 
 
 def test_true_pose_steps_move_the_latent_by_eta_and_keep_the_pose(module):
-    batch, _ = latent_step_probe.probe_data(module, SETTINGS, "val", 2)
+    batch, _ = latent_step_probe.probe_data(module, SMALL_DATA, "val", 2)
     estimates = latent_step_probe.true_pose_steps(module, batch, 0.05)
     assert len(estimates) == module.hparams.iterations + 1
     torch.testing.assert_close(estimates[0].z, module.gt_latents.mean(0).expand(2, -1))
@@ -64,7 +60,7 @@ def test_true_pose_steps_move_the_latent_by_eta_and_keep_the_pose(module):
 
 
 def test_a_rotation_error_turns_the_true_pose_by_that_angle(module):
-    batch, _ = latent_step_probe.probe_data(module, SETTINGS, "val", 2)
+    batch, _ = latent_step_probe.probe_data(module, SMALL_DATA, "val", 2)
     estimates = latent_step_probe.true_pose_steps(module, batch, 0.05, rotation_error=30.0)
     angle = geodesic_angle(estimates[-1].rotation(), batch["rotation"])
     torch.testing.assert_close(angle, torch.full_like(angle, math.radians(30.0)), rtol=0, atol=1e-4)
@@ -78,4 +74,4 @@ def test_a_rotation_error_turns_the_true_pose_by_that_angle(module):
 def test_data_of_another_deepddf_is_refused(module):
     with pytest.raises(ValueError, match=r"the data \(num_procedural 16\) has 15 DeepDDF training chairs, the "
                                          "checkpoint's DeepDDF 11 latents"):
-        latent_step_probe.probe_data(module, {**SETTINGS, "num_procedural": 16}, "val", 2)
+        latent_step_probe.probe_data(module, {**SMALL_DATA, "num_procedural": 16}, "val", 2)
