@@ -1,8 +1,11 @@
 """Initial estimates: supplement B.4's for the synthetic trajectories and the supplement's for real scans.
 
 Synthetic (:func:`initial_estimate`): translation = the true one + U[−noise, noise] per axis (0.3), scale
-U[low, high] per axis ([0.7, 1.3]), a uniformly random rotation and the mean training latent. Frames: world =
-the trajectory's first camera.
+U[low, high] per axis ([0.7, 1.3]), a rotation drawn by one of :data:`INIT_ROTATIONS` and the mean training
+latent. Frames: world = the trajectory's first camera. The paper's "a random orientation" has two readings:
+``haar`` (uniform on SO(3), mean error ≈ 126°) and ``axis_angle`` with 90° (the truth turned about a random
+axis by U[0°, 90°]: what the authors' public code draws, mean error 45°); ``yaw`` is the upright start of the
+paper's real-data experiments (docs/paper_map.md).
 
 Real data (:func:`observed_initial_estimate`, "Details of Experiments with Real Data"): "We initialized the
 translation with the median of the 3D point clouds constructed from the ones inside the instance mask of the
@@ -18,15 +21,28 @@ scan's coordinates, or the first camera), metres.
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from geometry.cameras import depth_to_points
-from geometry.rotations import random_rotations, random_rotations_about_gravity, two_axis_to_matrix
+from geometry.rotations import (
+    random_rotations,
+    random_rotations_about_gravity,
+    random_rotations_within,
+    two_axis_to_matrix,
+)
 from geometry.transforms import transform_points
 from networks.estimate import Estimate
 
 INITIAL_DIAGONAL_METRES = {"chair": 1.0, "display": 1.0, "cabinet": 2.0, "table": 2.0}
 """The initial bounding-box diagonal per category on real data, metres (the canonical box has diagonal 1)."""
+
+INIT_ROTATIONS = ("haar", "axis_angle", "yaw")
+"""How :func:`initial_estimate` draws the initial rotation ``R₀`` from the true ``R``: ``haar`` uniform on SO(3)
+(independent of ``R``); ``axis_angle`` ``A·R`` with ``A`` a turn about a uniformly random axis by an angle
+uniform in [0, max] (max 0: the truth itself); ``yaw`` ``R·R_y(θ)``, θ uniform in [0, 2π): upright (the
+object's +Y, up, kept) with a random yaw about it."""
 
 
 def sample_seed(seed: int, instance: int, trajectory: int) -> int:
@@ -36,8 +52,14 @@ def sample_seed(seed: int, instance: int, trajectory: int) -> int:
 
 
 def initial_estimate(translation: torch.Tensor, mean_latent: torch.Tensor, translation_noise: float = 0.3,
-                     scale_range: tuple[float, float] = (0.7, 1.3), seeds: list[int] | None = None) -> Estimate:
+                     scale_range: tuple[float, float] = (0.7, 1.3), seeds: list[int] | None = None, *,
+                     rotation: torch.Tensor | None = None, rotation_mode: str = "haar",
+                     rotation_max_deg: float = 90.0) -> Estimate:
     """The initial estimates of B trajectories.
+
+    Each trajectory's generator draws its translation noise, then its scale, then its rotation, so the
+    translations and scales do not depend on ``rotation_mode`` (a basin of convergence compares starts that
+    differ in the rotation only), and ``haar`` draws what it drew before the other modes existed.
 
     Args:
         translation: (B, 3) true translations (world frame). mean_latent: (Z,) the initial shape.
@@ -45,23 +67,58 @@ def initial_estimate(translation: torch.Tensor, mean_latent: torch.Tensor, trans
             of the uniform per-axis scale.
         seeds: B generator seeds (:func:`sample_seed`) for fixed estimates, or None to draw from torch's
             global generator (training).
+        rotation: (B, 3, 3) true rotations ``R_world_obj``; needed by every mode but ``haar``.
+        rotation_mode: one of :data:`INIT_ROTATIONS`. rotation_max_deg: ``axis_angle``'s largest turn,
+            degrees in [0, 180].
 
     Returns:
         An :class:`Estimate` on ``translation``'s device and dtype; ``z`` is ``mean_latent`` expanded to (B, Z).
+
+    Raises:
+        ValueError: for an unknown ``rotation_mode``, a ``rotation_max_deg`` outside [0, 180], a missing or
+            misshapen ``rotation``, or a seed count other than B.
     """
     size = len(translation)
     if seeds is not None and len(seeds) != size:
         raise ValueError(f"seeds: need one per trajectory ({size}), got {len(seeds)}")
+    check_rotation_mode(rotation_mode, rotation_max_deg)
+    if rotation_mode != "haar" and (rotation is None or rotation.shape != (size, 3, 3)):
+        raise ValueError(f"rotation_mode {rotation_mode!r} turns the true rotation: pass rotation as "
+                         f"({size}, 3, 3), got {None if rotation is None else tuple(rotation.shape)}")
     low, high = scale_range
-    noise, scale, rotation = [], [], []
+    noise, scale, turns = [], [], []
     for i in range(size):
         generator = None if seeds is None else torch.Generator().manual_seed(seeds[i])
         noise.append((torch.rand(3, generator=generator) * 2 - 1) * translation_noise)
         scale.append(torch.rand(3, generator=generator) * (high - low) + low)
-        rotation.append(random_rotations(1, generator=generator)[0])
+        turns.append(_draw_turn(rotation_mode, rotation_max_deg, generator))
     device, dtype = translation.device, translation.dtype
-    return Estimate.from_pose(torch.stack(rotation).to(device, dtype), torch.stack(scale).to(device, dtype),
+    turns = torch.stack(turns).to(device, dtype)
+    if rotation_mode == "haar":
+        start = turns
+    elif rotation_mode == "axis_angle":
+        start = turns @ rotation.to(device, dtype)
+    else:
+        start = rotation.to(device, dtype) @ turns
+    return Estimate.from_pose(start, torch.stack(scale).to(device, dtype),
                               translation + torch.stack(noise).to(device, dtype), mean_latent.expand(size, -1))
+
+
+def check_rotation_mode(rotation_mode: str, rotation_max_deg: float) -> None:
+    """Refuse a ``rotation_mode`` not in :data:`INIT_ROTATIONS` or a ``rotation_max_deg`` outside [0, 180]."""
+    if rotation_mode not in INIT_ROTATIONS:
+        raise ValueError(f"init_rotation must be one of {INIT_ROTATIONS}, got {rotation_mode!r}")
+    if not 0.0 <= rotation_max_deg <= 180.0:
+        raise ValueError(f"init_rotation_max_deg must lie in [0, 180] degrees, got {rotation_max_deg}")
+
+
+def _draw_turn(rotation_mode: str, rotation_max_deg: float, generator: torch.Generator | None) -> torch.Tensor:
+    """(3, 3) one trajectory's draw: the rotation itself (``haar``) or the turn applied to the truth."""
+    if rotation_mode == "haar":
+        return random_rotations(1, generator=generator)[0]
+    if rotation_mode == "axis_angle":
+        return random_rotations_within(1, math.radians(rotation_max_deg), generator=generator)[0]
+    return random_rotations_about_gravity(1, generator=generator)[0]
 
 
 def masked_points_median(depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.Tensor,

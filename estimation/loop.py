@@ -29,7 +29,7 @@ import torch
 
 from estimation.guards import guarded, observed_bounds
 from estimation.latent_gradient import latent_descent_direction
-from geometry.crops import crop_to_boxes, mask_box
+from geometry.crops import crop_support, crop_to_boxes, mask_box
 from geometry.surface_maps import surface_map, surface_map_difference
 from geometry.transforms import invert_affine, sim3_matrix
 from geometry.view_condition import view_condition
@@ -83,18 +83,20 @@ def object_to_world(estimate: Estimate) -> torch.Tensor:
 
 
 def render_views(deepddf: DeepDDF, estimate: Estimate, views: Views, selected: torch.Tensor,
-                 sections: Sections = no_sections) -> tuple[DepthImage, torch.Tensor]:
+                 sections: Sections = no_sections, region: torch.Tensor | None = None) -> tuple[DepthImage,
+                                                                                               torch.Tensor]:
     """DeepDDF's depth at the estimate for the (B, K) ``selected`` views, flattened in (b, k) order:
     a :class:`DepthImage` of N = ``selected.sum()`` (N, H, W) images and their (N, 4, 4) camera → object
-    transforms (no gradient: DeepDDF is frozen and the renderer is not differentiated through). The
-    :func:`render_depth` call runs inside ``sections("rendering")``."""
+    transforms (no gradient: DeepDDF is frozen and the renderer is not differentiated through). ``region``
+    (N, H, W) bool limits the rendering to those pixels (:func:`render_depth`). The :func:`render_depth` call
+    runs inside ``sections("rendering")``."""
     batch, count, height, width = views.depth.shape
     flat = selected.reshape(-1)
     cam_to_obj = (invert_affine(object_to_world(estimate))[:, None] @ views.cam_to_world).reshape(-1, 4, 4)[flat]
     per_view = torch.arange(batch, device=selected.device).repeat_interleave(count)[flat]
     with torch.no_grad(), sections("rendering"):
         rendered = render_depth(deepddf, estimate.z[per_view], views.intrinsics.reshape(-1, 3, 3)[flat], cam_to_obj,
-                                height, width)
+                                height, width, region=region)
     return rendered, cam_to_obj
 
 
@@ -104,16 +106,18 @@ def prepare_step(deepddf: DeepDDF, estimate: Estimate, views: Views, active: tor
 
     Inactive views get zero images (the network masks them out). With ``use_nocs=False`` (the "w/o NOCS"
     ablation) the images are z-depth + mask instead of surface map + mask (C = 2). ``sections``: see
-    :func:`render_views`.
+    :func:`render_views`. DeepDDF renders only the pixels the crops read (:func:`geometry.crops.crop_support`
+    of the observed masks' boxes): the inputs equal those of a full rendering.
     """
     batch, count, height, width = views.depth.shape
     flat_active = active.reshape(-1)
-    rendered, cam_to_obj = render_views(deepddf, estimate, views, active, sections)
-    intrinsics = views.intrinsics.reshape(-1, 3, 3)[flat_active]
-    per_view = torch.arange(batch, device=active.device).repeat_interleave(count)[flat_active]
     observed_depth = views.depth.reshape(-1, height, width)[flat_active]
     observed_mask = views.mask.reshape(-1, height, width)[flat_active]
     boxes = mask_box(observed_mask).to(observed_depth.dtype)
+    rendered, cam_to_obj = render_views(deepddf, estimate, views, active, sections,
+                                        crop_support(boxes, height, width))
+    intrinsics = views.intrinsics.reshape(-1, 3, 3)[flat_active]
+    per_view = torch.arange(batch, device=active.device).repeat_interleave(count)[flat_active]
     if use_nocs:
         cam_to_world = views.cam_to_world.reshape(-1, 4, 4)[flat_active]
         pose_args = (estimate.rotation()[per_view], estimate.s[per_view], estimate.p[per_view])

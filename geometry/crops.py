@@ -51,3 +51,15 @@ def crop_to_boxes(images: torch.Tensor, boxes: torch.Tensor, size: int) -> torch
     corners = torch.stack([torch.stack([u0, v0], -1), torch.stack([u1, v0], -1),
                            torch.stack([u1, v1], -1), torch.stack([u0, v1], -1)], dim=1)
     return crop_and_resize(images, corners, (size, size), mode="bilinear", align_corners=True)
+
+
+def crop_support(boxes: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """(N, H, W) bool: the pixels :func:`crop_to_boxes` reads for (N, 4) ``boxes``, i.e. those within one
+    pixel of each box (bilinear sampling of a point in the box reads the pixel centres around it). An image
+    that is zero outside this support crops to the same values as the full image."""
+    u = torch.arange(width, device=boxes.device, dtype=boxes.dtype)
+    v = torch.arange(height, device=boxes.device, dtype=boxes.dtype)
+    u0, v0, u1, v1 = (side[:, None] for side in boxes.unbind(-1))
+    columns = (u >= u0 - 1.0) & (u <= u1 + 1.0)  # (N, W)
+    rows = (v >= v0 - 1.0) & (v <= v1 + 1.0)  # (N, H)
+    return rows[:, :, None] & columns[:, None, :]

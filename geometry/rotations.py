@@ -14,7 +14,11 @@ from __future__ import annotations
 import math
 
 import torch
-from kornia.geometry.conversions import quaternion_to_rotation_matrix, rotation_matrix_to_quaternion
+from kornia.geometry.conversions import (
+    axis_angle_to_rotation_matrix,
+    quaternion_to_rotation_matrix,
+    rotation_matrix_to_quaternion,
+)
 
 SYMMETRY_LABELS = ("__SYM_NONE", "__SYM_ROTATE_UP_2", "__SYM_ROTATE_UP_4", "__SYM_ROTATE_UP_INF")
 SYMMETRY_ORDERS = {"__SYM_NONE": 1, "__SYM_ROTATE_UP_2": 2, "__SYM_ROTATE_UP_4": 4, "__SYM_ROTATE_UP_INF": 0}
@@ -140,6 +144,19 @@ def random_rotations_about_gravity(
     """``n`` rotations about +Y (up) with angles uniform in [0, 2π). Returns (n, 3, 3)."""
     angle = torch.rand(n, generator=generator, dtype=torch.float64) * (2.0 * math.pi)
     return rotation_about_y(angle).to(dtype)
+
+
+def random_rotations_within(
+    n: int, max_angle: float, generator: torch.Generator | None = None, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
+    """``n`` rotations about uniformly random axes by angles uniform in [0, ``max_angle``] (radians); the
+    geodesic angle of each to the identity is its drawn angle. Returns (n, 3, 3)."""
+    if not 0.0 <= max_angle <= math.pi:
+        raise ValueError(f"max_angle must lie in [0, pi] radians, got {max_angle}")
+    axis = torch.randn(n, 3, generator=generator, dtype=torch.float64)
+    axis = axis / torch.linalg.vector_norm(axis, dim=-1, keepdim=True)
+    angle = torch.rand(n, 1, generator=generator, dtype=torch.float64) * max_angle
+    return axis_angle_to_rotation_matrix(axis * angle).to(dtype)
 
 
 def symmetry_rotations(label: str, inf_steps: int = 36, dtype: torch.dtype = torch.float32) -> torch.Tensor:

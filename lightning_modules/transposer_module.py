@@ -5,8 +5,8 @@ own checkpoint from then on) renders the current estimate; the loss
 is taken after **every** iteration and the network is updated after each one (manual optimisation, the
 estimate detached between iterations); Adam 1e-4; 5 iterations for the first 80 epochs, then 10 (the
 schedule is a function of the epoch, which a checkpoint restores, so a resumed run follows it). Initial
-estimates (B.4): translation = truth + U[−0.3, 0.3] per axis, scale U[0.7, 1.3] per axis, a uniformly random
-rotation, the mean training latent. Ground-truth latents are the DeepDDF embedding's rows.
+estimates (B.4): translation = truth + U[−0.3, 0.3] per axis, scale U[0.7, 1.3] per axis, a rotation
+drawn by ``init_rotation`` (uniform on SO(3) by default), the mean training latent. Ground-truth latents are the DeepDDF embedding's rows.
 
 Validation and test report, per iteration t = 0 … T (0 = the initial estimate), the paper's metrics:
 T = translation MSE (×10⁻²), R = symmetry-aware Riemannian distance (×10⁻¹, radians), and at test also
@@ -31,7 +31,7 @@ from lightning.pytorch.strategies import DDPStrategy
 from torch import nn
 
 from datamodules.contracts import TrajectoryData, check_contract, latent_table_identity
-from estimation.initial_estimate import initial_estimate, sample_seed
+from estimation.initial_estimate import check_rotation_mode, initial_estimate, sample_seed
 from estimation.loop import Views, estimate_shape_and_pose
 from estimation.observation_checks import LazySampleLabels, check_observations
 from estimation.online import OnlineEstimator
@@ -93,6 +93,10 @@ class TransPoserModule(LightningModule):
         lr: Adam (1e-4). lambda_p … lambda_z: loss weights (10, 1, 1, 1, 1; λ_r 0.1 for tables).
         crop_size: side of the cropped, resampled surface maps (128).
         init_translation_noise, init_scale_range: initial estimates (±0.3, [0.7, 1.3]).
+        init_rotation, init_rotation_max_deg: how the initial rotation is drawn, in training and evaluation
+            alike (:data:`estimation.initial_estimate.INIT_ROTATIONS`): ``haar`` (uniform on SO(3), today's
+            reading of the paper), ``axis_angle`` (the truth turned about a random axis by U[0, max] degrees; 90
+            is the authors' code, 0 starts at the true rotation) or ``yaw`` (upright, random yaw).
         chamfer_points, fusion_views_size: shape evaluation (points on the true mesh; DeepDDF views).
         synthetic_shape_fraction: the fraction of training trajectories whose shape is a latent mix seen
             through DeepDDF (:mod:`estimation.synthetic_shapes`; not in the paper, 0 = off).
@@ -111,12 +115,14 @@ class TransPoserModule(LightningModule):
                  warmup_epochs: int = 80, lr: float = 1e-4, lambda_p: float = 10.0, lambda_g: float = 1.0,
                  lambda_r: float = 1.0, lambda_s: float = 1.0, lambda_z: float = 1.0, crop_size: int = 128,
                  init_translation_noise: float = 0.3, init_scale_range: tuple[float, float] = (0.7, 1.3),
-                 chamfer_points: int = 10000, fusion_views_size: int = 64, synthetic_shape_fraction: float = 0.0,
+                 init_rotation: str = "haar", init_rotation_max_deg: float = 90.0, chamfer_points: int = 10000,
+                 fusion_views_size: int = 64, synthetic_shape_fraction: float = 0.0,
                  seed: int = 0, deepddf_network: DeepDDFConfig | None = None, num_latents: int | None = None,
                  deepddf_data: dict | None = None, max_nonfinite_steps: int = 10):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        check_rotation_mode(init_rotation, init_rotation_max_deg)
         if not 0.0 <= synthetic_shape_fraction <= 1.0:
             raise ValueError(f"synthetic_shape_fraction must lie in [0, 1], got {synthetic_shape_fraction}")
         if deepddf_checkpoint is not None:
@@ -242,15 +248,17 @@ class TransPoserModule(LightningModule):
                 "latent": latent, "symmetry": batch["symmetry"], "has_latent": index >= 0}
 
     def initial_estimate(self, batch: dict[str, torch.Tensor], fixed: bool) -> Estimate:
-        """Supplement B.4's initialisation (:func:`estimation.initial_estimate.initial_estimate`); ``fixed``
-        seeds it by (seed, instance, trajectory)."""
+        """Supplement B.4's initialisation (:func:`estimation.initial_estimate.initial_estimate`) with the rotation
+        drawn by ``init_rotation``; ``fixed`` seeds it by (seed, instance, trajectory)."""
         h = self.hparams
         seeds = None
         if fixed:
             seeds = [sample_seed(h.seed, int(i), int(t)) for i, t in zip(batch["instance"], batch["trajectory"],
                                                                           strict=True)]
         return initial_estimate(batch["translation"], self.gt_latents.mean(0), h.init_translation_noise,
-                                tuple(h.init_scale_range), seeds)
+                                tuple(h.init_scale_range), seeds, rotation=batch["rotation"],
+                                rotation_mode=h.init_rotation,
+                                rotation_max_deg=h.init_rotation_max_deg)
 
     def run(self, batch: dict[str, torch.Tensor], fixed: bool, iterations: int, on_iteration=None,
             views: Views | None = None):

@@ -75,18 +75,21 @@ def sphere_crossings(cam_to_obj: torch.Tensor, directions: torch.Tensor) -> Sphe
 
 
 def query_camera_rays(model: DeepDDF, latent: torch.Tensor, cam_to_obj: torch.Tensor, directions: torch.Tensor,
-                      grid: torch.Tensor | None = None) -> RayDistances:
+                      grid: torch.Tensor | None = None, wanted: torch.Tensor | None = None) -> RayDistances:
     """DeepDDF's surface along rays from the camera centre.
 
     Args:
         latent: (B, Z). cam_to_obj: (B, 4, 4) ``T_obj_cam`` (affine, ``[[R·diag(s), p], [0, 1]]`` form).
         directions: (B, N, 3) unit ray directions in the camera frame.
         grid: the voxel grid of ``latent`` if already computed.
+        wanted: (B, N) bool, the rays to query (None: all); the others are not evaluated and get no surface
+            (as rays that miss the sphere). The wanted rays' values are those of a call on all rays.
     """
     rays = sphere_crossings(cam_to_obj, directions)
-    inverse_from_entry = query_entering_rays(model, latent, rays.entry, rays.directions, rays.on_sphere, grid)
+    queried = rays.on_sphere if wanted is None else rays.on_sphere & wanted
+    inverse_from_entry = query_entering_rays(model, latent, rays.entry, rays.directions, queried, grid)
     denominator = 1.0 + inverse_from_entry * rays.t_near  # > 0 iff the surface lies in front of the camera
-    valid = rays.on_sphere & (denominator > 1e-6)
+    valid = queried & (denominator > 1e-6)
     safe_denominator = torch.where(valid, denominator, torch.ones_like(denominator))
     inverse = torch.where(valid, rays.factor * inverse_from_entry / safe_denominator, torch.zeros_like(denominator))
     ahead = inverse_from_entry > 0
@@ -184,17 +187,21 @@ class DepthImage:
 
 
 def render_depth(model: DeepDDF, latent: torch.Tensor, intrinsics: torch.Tensor, cam_to_obj: torch.Tensor,
-                 height: int, width: int, chunk_rays: int = 16384) -> DepthImage:
+                 height: int, width: int, chunk_rays: int = 16384, region: torch.Tensor | None = None) -> DepthImage:
     """Render DeepDDF depth images, one query per pixel, in chunks of ``chunk_rays`` rays per image.
 
     Args:
         latent: (B, Z). intrinsics: (B, 3, 3). cam_to_obj: (B, 4, 4) camera → canonical object frame.
+        region: (B, H, W) bool, the pixels to render (None: all); the others are not queried and come out
+            empty (depth 0, off the mask). Inside it the image is that of a full rendering.
     """
     directions, z_per_distance = pixel_rays(intrinsics, height, width)
     directions = directions.reshape(latent.shape[0], -1, 3)
     grid = model.voxel_grid(latent) if model.config.use_voxel_grid else None
-    parts = [query_camera_rays(model, latent, cam_to_obj, chunk, grid)
-             for chunk in directions.split(chunk_rays, dim=1)]
+    wanted = [None] * math.ceil(height * width / chunk_rays) if region is None else \
+        region.reshape(latent.shape[0], -1).split(chunk_rays, dim=1)
+    parts = [query_camera_rays(model, latent, cam_to_obj, chunk, grid, chunk_wanted)
+             for chunk, chunk_wanted in zip(directions.split(chunk_rays, dim=1), wanted, strict=True)]
     inverse = torch.cat([p.inverse for p in parts], dim=1).reshape(-1, height, width)
     distance = torch.cat([p.distance for p in parts], dim=1).reshape(-1, height, width)
     mask = torch.cat([p.hit for p in parts], dim=1).reshape(-1, height, width)

@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from estimation.initial_estimate import initial_estimate, sample_seed
 
@@ -147,3 +148,81 @@ def test_sample_seed_is_a_function_of_its_arguments_only():
                                    check=True, cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
                     .stdout.strip())
     assert outputs == {str(sample_seed(5, 17, 2))}
+
+
+def true_rotations(n, seed=3):
+    return torch.as_tensor(Rotation.random(n, random_state=seed).as_matrix(), dtype=torch.float32)
+
+
+def angles_to(rotation, truth):
+    """Geodesic angles in degrees, through scipy (an independent reference)."""
+    relative = rotation.double() @ truth.double().mT
+    return np.degrees(Rotation.from_matrix(relative.numpy()).magnitude())
+
+
+def test_haar_draws_what_it_drew_before_the_other_modes():
+    """The default mode keeps today's fixed starts: noise, scale, then a normalised Gaussian quaternion."""
+    seeds = [sample_seed(0, i, 0) for i in range(6)]
+    translation = truths(6)
+    estimate = initial_estimate(translation, LATENT, seeds=seeds, rotation=true_rotations(6))
+    for i, seed in enumerate(seeds):
+        generator = torch.Generator().manual_seed(seed)
+        torch.rand(6, generator=generator)
+        quaternion = torch.randn(4, generator=generator, dtype=torch.float64).numpy()
+        expected = Rotation.from_quat(quaternion[[1, 2, 3, 0]]).as_matrix()
+        np.testing.assert_allclose(estimate.rotation()[i].double().numpy(), expected, atol=2e-6)
+
+
+@pytest.mark.parametrize("max_deg", [0.0, 15.0, 90.0, 180.0])
+def test_axis_angle_turns_the_truth_by_a_uniform_angle_about_a_uniform_axis(max_deg):
+    translation, truth = truths(N), true_rotations(N)
+    seeds = [sample_seed(7, i, 0) for i in range(N)]
+    estimate = initial_estimate(translation, LATENT, seeds=seeds, rotation=truth, rotation_mode="axis_angle",
+                                rotation_max_deg=max_deg)
+    angle = angles_to(estimate.rotation(), truth)
+    if max_deg == 0.0:
+        np.testing.assert_allclose(angle, 0.0, atol=0.05)
+        return
+    assert angle.max() <= max_deg + 0.05 and angle.max() > 0.98 * max_deg
+    for fraction in (0.25, 0.5, 0.75):  # the angle's CDF is linear
+        assert abs((angle <= fraction * max_deg).mean() - fraction) < 0.03
+    axis = Rotation.from_matrix((estimate.rotation().double() @ truth.double().mT).numpy()).as_rotvec()
+    axis = axis / np.linalg.norm(axis, axis=1, keepdims=True)
+    np.testing.assert_allclose(axis.mean(0), 0.0, atol=0.05)
+    np.testing.assert_allclose((axis ** 2).mean(0), 1 / 3, atol=0.03)
+
+
+def test_yaw_keeps_the_objects_up_axis_and_draws_a_uniform_yaw():
+    translation, truth = truths(N), true_rotations(N)
+    estimate = initial_estimate(translation, LATENT, seeds=[sample_seed(2, i, 1) for i in range(N)], rotation=truth,
+                                rotation_mode="yaw")
+    rotation = estimate.rotation().double()
+    torch.testing.assert_close(rotation[:, :, 1], truth.double()[:, :, 1], atol=1e-5, rtol=0)
+    # the turn in the object frame is about +Y by a yaw uniform in [0, 360)
+    turn = Rotation.from_matrix((truth.double().mT @ rotation).numpy()).as_rotvec()
+    np.testing.assert_allclose(turn[:, [0, 2]], 0.0, atol=1e-4)
+    yaw = np.degrees(np.arctan2(np.sin(turn[:, 1]), np.cos(turn[:, 1]))) % 360
+    for quarter in (90, 180, 270):
+        assert abs((yaw <= quarter).mean() - quarter / 360) < 0.03
+
+
+def test_translation_and_scale_do_not_depend_on_the_rotation_mode():
+    translation, truth = truths(8), true_rotations(8)
+    seeds = [sample_seed(1, i, 2) for i in range(8)]
+    drawn = [initial_estimate(translation, LATENT, seeds=seeds, rotation=truth, rotation_mode=mode)
+             for mode in ("haar", "axis_angle", "yaw")]
+    for other in drawn[1:]:
+        assert torch.equal(other.p, drawn[0].p) and torch.equal(other.s, drawn[0].s)
+        assert not torch.allclose(other.rotation(), drawn[0].rotation())
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"rotation_mode": "uniform"}, r"init_rotation must be one of \('haar', 'axis_angle', 'yaw'\), got 'uniform'"),
+    ({"rotation_mode": "axis_angle", "rotation_max_deg": 200.0}, r"init_rotation_max_deg must lie in \[0, 180\]"),
+    ({"rotation_mode": "axis_angle", "rotation_max_deg": -1.0}, r"init_rotation_max_deg must lie in \[0, 180\]"),
+    ({"rotation_mode": "yaw"}, r"rotation_mode 'yaw' turns the true rotation: pass rotation as \(3, 3, 3\), "
+                               r"got None"),
+])
+def test_bad_rotation_settings_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        initial_estimate(truths(3), LATENT, seeds=[1, 2, 3], **kwargs)

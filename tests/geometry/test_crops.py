@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from geometry.crops import crop_to_boxes, mask_box
+from geometry.crops import crop_support, crop_to_boxes, mask_box
 
 
 def naive_box(mask):
@@ -118,3 +118,26 @@ def test_mask_box_by_hand():
     torch.testing.assert_close(mask_box(mask), torch.tensor([[2.5, 1.5, 6.5, 4.5], [-0.5, -0.5, 7.5, 5.5]]))
     with pytest.raises(ValueError, match="empty mask"):
         mask_box(torch.zeros(1, 4, 4, dtype=torch.bool))
+
+
+def test_an_image_zero_outside_the_crop_support_crops_like_the_full_image():
+    """The support holds every pixel the bilinear crop reads: outside it the image can be anything. A support
+    one pixel narrower on any side changes the crop (so the margin is needed, not only sufficient)."""
+    generator = torch.Generator().manual_seed(1)
+    masks = torch.zeros(4, 13, 19, dtype=torch.bool)
+    masks[0, 2:7, 3:15] = True
+    masks[1, 0:13, 0:4] = True  # touches the image border
+    masks[2, 5, 9] = True  # a single pixel
+    masks[3, 4:12, 10:17] = True
+    boxes = mask_box(masks).double()
+    images = torch.rand(4, 3, 13, 19, generator=generator, dtype=torch.float64) + 0.5
+    support = crop_support(boxes, 13, 19)
+    assert support.shape == (4, 13, 19) and (support | ~masks).all()
+    full = crop_to_boxes(images, boxes, 8)
+    torch.testing.assert_close(crop_to_boxes(images * support[:, None], boxes, 8), full, rtol=0, atol=0)
+    for side in range(4):
+        narrower = boxes.clone()
+        narrower[:, side] += 1.0 if side < 2 else -1.0
+        cut = images * crop_support(narrower, 13, 19)[:, None]
+        changed = (crop_to_boxes(cut, boxes, 8) != full).flatten(1).any(1)
+        assert changed[[0, 3]].all(), side  # the boxes with room around them on every side

@@ -207,6 +207,31 @@ def test_render_depth_is_z_depth_and_chunking_does_not_change_it():
     assert torch.equal(whole.mask, whole.depth > 0)
 
 
+def test_render_depth_in_a_region_equals_the_full_rendering_there_and_skips_the_rest():
+    torch.manual_seed(3)
+    model = DeepDDF(TINY)
+    latent = torch.randn(2, 16)
+    K, pose, _ = camera_setup(1.5)
+    K, pose = K.expand(2, 3, 3), pose.expand(2, 4, 4)
+    region = torch.zeros(2, 12, 12, dtype=torch.bool)
+    region[0, 2:9, 3:7] = True
+    region[1, 5:12, 0:12] = True
+    queried = []
+    handle = model.mlp.register_forward_hook(lambda module, args, output: queried.append(output.shape[1]))
+    whole = render_depth(model, latent, K, pose, 12, 12)
+    for chunk_rays in (16384, 7):
+        queried.clear()
+        part = render_depth(model, latent, K, pose, 12, 12, chunk_rays=chunk_rays, region=region)
+        for name in ("depth", "inverse_distance", "mask"):
+            inside, outside = getattr(part, name)[region], getattr(part, name)[~region]
+            assert torch.equal(inside, getattr(whole, name)[region]), name
+            assert not outside.any(), name
+        if chunk_rays > 144:  # one call, on at most the largest region's rays instead of all 144
+            assert len(queried) == 1 and queried[0] <= int(region.flatten(1).sum(1).max()) < 144
+    handle.remove()
+    assert whole.mask[region].any() and whole.mask[~region].any()  # the region cuts through the object
+
+
 def test_neighbour_directions_turn_right_and_down_by_the_offset():
     directions = torch.randn(50, 3, dtype=torch.float64) * 0.2 + torch.tensor([0, 0, 1.0], dtype=torch.float64)
     directions = torch.nn.functional.normalize(directions, dim=-1)
