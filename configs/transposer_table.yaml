@@ -20,7 +20,7 @@ trainer:
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint  # the best epoch: best-epoch=N.ckpt
       init_args:
         filename: best-{epoch}
-        monitor: val/loss    # "the one with the minimum validation loss"
+        monitor: val/loss_after_curriculum  # "the one with the minimum validation loss", once the curriculum ended
         mode: min
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint  # every epoch: last.ckpt, to resume from
       init_args:

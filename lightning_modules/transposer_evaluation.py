@@ -16,6 +16,7 @@ from torch import nn
 from torchmetrics import MeanMetric, SumMetric
 
 from geometry.rotations import SYMMETRY_LABELS
+from lightning_modules.error_distributions import ErrorDistributions
 from metrics.per_iteration import PerIteration
 from metrics.rotation import RotationError
 from metrics.translation import TranslationError
@@ -26,8 +27,12 @@ METRIC_SCALES = {"T": 1e-2, "R": 1e-1, "S": 1e-3}
 """The paper's reporting units: values are divided by these (T ×10⁻², R ×10⁻¹, S ×10⁻³)."""
 
 
+def _symmetry_labels(batch: dict[str, torch.Tensor]) -> list[str]:
+    return [SYMMETRY_LABELS[int(code)] for code in batch["symmetry"]]
+
+
 def _pose_updates(errors: nn.ModuleDict, estimates: list[Estimate], batch: dict[str, torch.Tensor]) -> None:
-    labels = [SYMMETRY_LABELS[int(code)] for code in batch["symmetry"]]
+    labels = _symmetry_labels(batch)
     for t, estimate in enumerate(estimates):
         errors["T"].update(t, estimate.p, batch["translation"])
         errors["R"].update(t, estimate.rotation(), batch["rotation"], labels)
@@ -88,12 +93,14 @@ class TransPoserEvaluation(nn.Module):
         self.val_errors = nn.ModuleDict({"T": PerIteration(TranslationError, steps),
                                          "R": PerIteration(RotationError, steps)})
         self.val_loss = MeanMetric()
+        self.val_distributions = ErrorDistributions(steps)
         self.val_latent_error = PerIteration(MeanMetric, steps)
         self.val_latent_steps = LatentSteps(iterations)
         self.test_errors = nn.ModuleDict({"T": PerIteration(TranslationError, steps),
                                           "R": PerIteration(RotationError, steps),
                                           "S": PerIteration(MeanMetric, steps)})
         self.test_attention = PerIteration(lambda: PerIteration(MeanMetric, self.max_views), iterations)
+        self.test_distributions = ErrorDistributions(steps, with_shape=True)
         self.test_shape_missing = PerIteration(SumMetric, steps)  # S values dropped: DeepDDF drew no surface
         self.test_shape_floor = MeanMetric()  # S of the true latents, for test items that have one
         self.test_latent_error = PerIteration(MeanMetric, steps)
@@ -109,14 +116,17 @@ class TransPoserEvaluation(nn.Module):
         were batched or split over processes)."""
         self.val_loss.update(loss, weight=len(latent))
         _pose_updates(self.val_errors, estimates, batch)
+        self.val_distributions.update(estimates, batch, _symmetry_labels(batch))
         every = torch.ones(len(latent), dtype=torch.bool, device=latent.device)
         _latent_updates(self.val_latent_error, estimates, latent, every)
         self.val_latent_steps.update(estimates, latent, every)
 
     def validation_summary(self) -> dict:
-        """``{"loss", "per_iteration": {"T", "R"}, "latent_mse_per_iteration"}`` and the latent steps
+        """``{"loss", "per_iteration": {"T", "R"}, "latent_mse_per_iteration"}``, the medians and success rates
+        (:class:`~lightning_modules.error_distributions.ErrorDistributions`) and the latent steps
         (:class:`LatentSteps`), then reset."""
         summary = {"loss": float(self.val_loss.compute()), "per_iteration": curves(self.val_errors),
+                   **self.val_distributions.summary(),
                    "latent_mse_per_iteration": self.val_latent_error.compute().tolist(),
                    **self.val_latent_steps.summary()}
         for metric in (self.val_loss, *self.val_errors.values(), self.val_latent_error):
@@ -130,6 +140,7 @@ class TransPoserEvaluation(nn.Module):
         """One batch: the T + 1 estimates, their (B,) shape errors (NaN: no surface; dropped), the target and
         the (B,) S of the true latents (None when no item has one)."""
         _pose_updates(self.test_errors, estimates, batch)
+        self.test_distributions.update(estimates, batch, _symmetry_labels(batch), shape_errors)
         for t, errors in enumerate(shape_errors):
             finite = torch.isfinite(errors)
             self.test_errors["S"].update(t, errors[finite])
@@ -156,14 +167,19 @@ class TransPoserEvaluation(nn.Module):
 
     def test_summary(self) -> dict:
         """``{"per_iteration": {"T", "R", "S"}, "S_missing_per_iteration"}`` (trajectories left out of S because
-        DeepDDF drew no surface for their latent: counted, not hidden) plus, when measured, ``S_true_latent``,
+        DeepDDF drew no surface for their latent: counted, not hidden), the medians and success rates
+        (:class:`~lightning_modules.error_distributions.ErrorDistributions`) plus, when measured,
+        ``S_true_latent``, ``S_gap_closed_per_iteration`` ((S₀ − S_t) / (S₀ − S_true), from the means),
         ``latent_mse_per_iteration``, the latent steps (:class:`LatentSteps`) and ``attention_per_iteration``;
         then reset."""
-        summary = {"per_iteration": curves(self.test_errors),
+        summary = {"per_iteration": curves(self.test_errors), **self.test_distributions.summary(),
                    "S_missing_per_iteration": [0 if math.isnan(n) else int(n)
                                                for n in self.test_shape_missing.compute().tolist()]}
         if self.test_shape_floor.update_called:
             summary["S_true_latent"] = float(self.test_shape_floor.compute()) / METRIC_SCALES["S"]
+            shape = summary["per_iteration"]["S"]
+            gap = shape[0] - summary["S_true_latent"]
+            summary["S_gap_closed_per_iteration"] = [(shape[0] - s) / gap if gap > 0 else math.nan for s in shape]
             summary["latent_mse_per_iteration"] = self.test_latent_error.compute().tolist()
             summary.update(self.test_latent_steps.summary())
         if self.attention_example is not None:

@@ -344,6 +344,11 @@ class TransPoserModule(LightningModule):
         summary = self.evaluation.validation_summary()
         curves, latent_errors = summary["per_iteration"], summary["latent_mse_per_iteration"]
         self.log("val/loss", summary["loss"], prog_bar=True)
+        # the checkpoint choice: the validation loss only once training runs the final iteration count
+        full = self.current_epoch >= self.hparams.warmup_epochs
+        self.log("val/loss_after_curriculum", summary["loss"] if full else math.inf)
+        self.log_dict({"val/R_median": summary["median_per_iteration"]["R"][-1],
+                       "val/R_within_15deg": summary["success_per_iteration"]["R_within_15deg"][-1]})
         self.log_dict({f"val/{m}": values[-1] for m, values in curves.items()}, prog_bar=True)
         self.log_dict({f"val/{m}_initial": values[0] for m, values in curves.items()})
         self.log_dict({"val/latent_mse": latent_errors[-1], "val/latent_mse_initial": latent_errors[0]})

@@ -102,6 +102,14 @@ def query_camera_rays(model: DeepDDF, latent: torch.Tensor, cam_to_obj: torch.Te
     return RayDistances(inverse=inverse, distance=distance, hit=hit)
 
 
+def crosses_surface_ball(cam_to_obj: torch.Tensor, directions: torch.Tensor, radius: float) -> torch.Tensor:
+    """(B, N) bool: which camera rays ((B, N, 3) unit directions, camera frame) cross the object-frame ball of
+    ``radius`` ahead of the camera (tangent rays do not); ``cam_to_obj`` (B, 4, 4) as :func:`sphere_crossings`."""
+    object_dirs, _ = transform_directions(cam_to_obj, directions)
+    origins = cam_to_obj[:, None, :3, 3].expand_as(object_dirs)
+    return ray_sphere_intersection(origins, object_dirs, radius)[2]
+
+
 def query_entering_rays(model: DeepDDF, latent: torch.Tensor, entry: torch.Tensor, directions: torch.Tensor,
                         on_sphere: torch.Tensor, grid: torch.Tensor | None = None) -> torch.Tensor:
     """DeepDDF's inverse distance from the entry point, computed only for rays that enter the sphere.
@@ -190,6 +198,9 @@ def render_depth(model: DeepDDF, latent: torch.Tensor, intrinsics: torch.Tensor,
                  height: int, width: int, chunk_rays: int = 16384, region: torch.Tensor | None = None) -> DepthImage:
     """Render DeepDDF depth images, one query per pixel, in chunks of ``chunk_rays`` rays per image.
 
+    Only rays that cross the ball of the network's ``surface_radius`` are queried: no other ray can hit
+    (:func:`query_camera_rays`), so the images are those of a query on every ray.
+
     Args:
         latent: (B, Z). intrinsics: (B, 3, 3). cam_to_obj: (B, 4, 4) camera → canonical object frame.
         region: (B, H, W) bool, the pixels to render (None: all); the others are not queried and come out
@@ -198,10 +209,13 @@ def render_depth(model: DeepDDF, latent: torch.Tensor, intrinsics: torch.Tensor,
     directions, z_per_distance = pixel_rays(intrinsics, height, width)
     directions = directions.reshape(latent.shape[0], -1, 3)
     grid = model.voxel_grid(latent) if model.config.use_voxel_grid else None
-    wanted = [None] * math.ceil(height * width / chunk_rays) if region is None else \
-        region.reshape(latent.shape[0], -1).split(chunk_rays, dim=1)
-    parts = [query_camera_rays(model, latent, cam_to_obj, chunk, grid, chunk_wanted)
-             for chunk, chunk_wanted in zip(directions.split(chunk_rays, dim=1), wanted, strict=True)]
+    chunks = directions.split(chunk_rays, dim=1)
+    regions = [None] * len(chunks) if region is None else region.reshape(latent.shape[0], -1).split(chunk_rays, 1)
+    parts = []
+    for chunk, chunk_region in zip(chunks, regions, strict=True):
+        wanted = crosses_surface_ball(cam_to_obj, chunk, model.config.surface_radius)
+        wanted = wanted if chunk_region is None else wanted & chunk_region
+        parts.append(query_camera_rays(model, latent, cam_to_obj, chunk, grid, wanted))
     inverse = torch.cat([p.inverse for p in parts], dim=1).reshape(-1, height, width)
     distance = torch.cat([p.distance for p in parts], dim=1).reshape(-1, height, width)
     mask = torch.cat([p.hit for p in parts], dim=1).reshape(-1, height, width)

@@ -1,0 +1,92 @@
+"""Per-iteration error distributions of TransPoser's estimates: medians and success rates beside the means.
+
+A mean hides what a user meets: an estimator that leaves half its trajectories at the truth and sends the
+other half 180° away has the mean error of one that is 90° off everywhere. Per iteration t = 0 … T this
+keeps every trajectory's error (torchmetrics states concatenated across processes) and reports
+
+* ``median_per_iteration``: the median of T (the per-trajectory translation MSE, ×10⁻²), R (the
+  symmetry-aware rotation error, ×10⁻¹ rad) and, at test, S (the Chamfer distance, ×10⁻³): the units of
+  ``per_iteration``;
+* ``success_per_iteration``: the fraction of trajectories with R within 5°, 15°, 30° and with the
+  translation's Euclidean error within 2 cm and 5 cm (:data:`SUCCESS_THRESHOLDS`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torchmetrics import CatMetric
+
+from metrics.per_iteration import PerIteration
+from metrics.rotation import RotationError
+from metrics.translation import TranslationError
+from networks.estimate import Estimate
+
+SUCCESS_THRESHOLDS = {"R_within_5deg": ("R", math.radians(5.0)), "R_within_15deg": ("R", math.radians(15.0)),
+                      "R_within_30deg": ("R", math.radians(30.0)), "t_within_2cm": ("t", 0.02),
+                      "t_within_5cm": ("t", 0.05)}
+"""Success rate name → (quantity, threshold): R the rotation error in radians, t the Euclidean translation
+error in metres (the world frame's units)."""
+
+UNITS = {"T": 1e-2, "R": 1e-1, "S": 1e-3}
+"""The reporting units of the medians (those of ``per_iteration``: values are divided by these)."""
+
+
+def _values(metric: PerIteration) -> list[torch.Tensor]:
+    return [m.compute().flatten().cpu() if m.update_called else torch.empty(0) for m in metric.metrics]
+
+
+def _median(values: torch.Tensor) -> float:
+    """The median of the finite values (NaN when there is none); for an even count the mean of the two
+    middle values (``numpy.median``'s convention)."""
+    values = values[torch.isfinite(values)].double()
+    return float(values.quantile(0.5)) if len(values) else math.nan
+
+
+def _fraction(values: torch.Tensor, threshold: float) -> float:
+    return float((values <= threshold).double().mean()) if len(values) else math.nan
+
+
+class ErrorDistributions(nn.Module):
+    """Every trajectory's T, R, t (and S) per iteration, for medians and success rates.
+
+    Args:
+        steps: T + 1 (the initial estimate and each iteration's).
+        with_shape: also keep S (test).
+    """
+
+    def __init__(self, steps: int, with_shape: bool = False):
+        super().__init__()
+        self.errors = nn.ModuleDict({
+            "T": PerIteration(lambda: TranslationError(kind="mse", reduction="none"), steps),
+            "t": PerIteration(lambda: TranslationError(kind="euclidean", reduction="none"), steps),
+            "R": PerIteration(lambda: RotationError(reduction="none"), steps)})
+        if with_shape:
+            self.errors["S"] = PerIteration(CatMetric, steps)
+
+    def update(self, estimates: list[Estimate], batch: dict[str, torch.Tensor], symmetry: list[str],
+               shape_errors: list[torch.Tensor] | None = None) -> None:
+        """One batch: the T + 1 estimates, the batch's true ``translation`` and ``rotation``, the B symmetry
+        labels and, with ``with_shape``, the T + 1 (B,) shape errors (NaN: no surface; left out of S)."""
+        for t, estimate in enumerate(estimates):
+            self.errors["T"].update(t, estimate.p, batch["translation"])
+            self.errors["t"].update(t, estimate.p, batch["translation"])
+            self.errors["R"].update(t, estimate.rotation(), batch["rotation"], symmetry)
+            if shape_errors is not None and "S" in self.errors:
+                finite = shape_errors[t][torch.isfinite(shape_errors[t])]
+                if len(finite):
+                    self.errors["S"].update(t, finite)
+
+    def summary(self) -> dict:
+        """``{"median_per_iteration": {T, R[, S]}, "success_per_iteration": {name: per-iteration fractions}}``,
+        then reset."""
+        values = {name: _values(metric) for name, metric in self.errors.items()}
+        medians = {name: [_median(v) / UNITS[name] for v in values[name]] for name in ("T", "R", "S")
+                   if name in values}
+        success = {name: [_fraction(v, threshold) for v in values[quantity]]
+                   for name, (quantity, threshold) in SUCCESS_THRESHOLDS.items()}
+        for metric in self.errors.values():
+            metric.reset()
+        return {"median_per_iteration": medians, "success_per_iteration": success}
