@@ -27,12 +27,13 @@ METRIC_SCALES = {"T": 1e-2, "R": 1e-1, "S": 1e-3}
 """The paper's reporting units: values are divided by these (T ×10⁻², R ×10⁻¹, S ×10⁻³)."""
 
 
-def _symmetry_labels(batch: dict[str, torch.Tensor]) -> list[str]:
+def batch_symmetry_labels(batch: dict[str, torch.Tensor]) -> list[str]:
+    """The B Scan2CAD symmetry labels of a batch's ``symmetry`` codes."""
     return [SYMMETRY_LABELS[int(code)] for code in batch["symmetry"]]
 
 
 def _pose_updates(errors: nn.ModuleDict, estimates: list[Estimate], batch: dict[str, torch.Tensor]) -> None:
-    labels = _symmetry_labels(batch)
+    labels = batch_symmetry_labels(batch)
     for t, estimate in enumerate(estimates):
         errors["T"].update(t, estimate.p, batch["translation"])
         errors["R"].update(t, estimate.rotation(), batch["rotation"], labels)
@@ -116,7 +117,7 @@ class TransPoserEvaluation(nn.Module):
         were batched or split over processes)."""
         self.val_loss.update(loss, weight=len(latent))
         _pose_updates(self.val_errors, estimates, batch)
-        self.val_distributions.update(estimates, batch, _symmetry_labels(batch))
+        self.val_distributions.update(estimates, batch, batch_symmetry_labels(batch))
         every = torch.ones(len(latent), dtype=torch.bool, device=latent.device)
         _latent_updates(self.val_latent_error, estimates, latent, every)
         self.val_latent_steps.update(estimates, latent, every)
@@ -140,7 +141,7 @@ class TransPoserEvaluation(nn.Module):
         """One batch: the T + 1 estimates, their (B,) shape errors (NaN: no surface; dropped), the target and
         the (B,) S of the true latents (None when no item has one)."""
         _pose_updates(self.test_errors, estimates, batch)
-        self.test_distributions.update(estimates, batch, _symmetry_labels(batch), shape_errors)
+        self.test_distributions.update(estimates, batch, batch_symmetry_labels(batch), shape_errors)
         for t, errors in enumerate(shape_errors):
             finite = torch.isfinite(errors)
             self.test_errors["S"].update(t, errors[finite])

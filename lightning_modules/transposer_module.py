@@ -247,9 +247,11 @@ class TransPoserModule(LightningModule):
         return {"translation": batch["translation"], "rotation": batch["rotation"], "scale": batch["scale"],
                 "latent": latent, "symmetry": batch["symmetry"], "has_latent": index >= 0}
 
-    def initial_estimate(self, batch: dict[str, torch.Tensor], fixed: bool) -> Estimate:
+    def initial_estimate(self, batch: dict[str, torch.Tensor], fixed: bool, rotation_mode: str | None = None,
+                         rotation_max_deg: float | None = None) -> Estimate:
         """Supplement B.4's initialisation (:func:`estimation.initial_estimate.initial_estimate`) with the rotation
-        drawn by ``init_rotation``; ``fixed`` seeds it by (seed, instance, trajectory)."""
+        drawn by ``rotation_mode`` and ``rotation_max_deg`` (None: ``init_rotation`` and
+        ``init_rotation_max_deg``); ``fixed`` seeds it by (seed, instance, trajectory)."""
         h = self.hparams
         seeds = None
         if fixed:
@@ -257,8 +259,9 @@ class TransPoserModule(LightningModule):
                                                                           strict=True)]
         return initial_estimate(batch["translation"], self.gt_latents.mean(0), h.init_translation_noise,
                                 tuple(h.init_scale_range), seeds, rotation=batch["rotation"],
-                                rotation_mode=h.init_rotation,
-                                rotation_max_deg=h.init_rotation_max_deg)
+                                rotation_mode=rotation_mode or h.init_rotation,
+                                rotation_max_deg=h.init_rotation_max_deg if rotation_max_deg is None else
+                                rotation_max_deg)
 
     def run(self, batch: dict[str, torch.Tensor], fixed: bool, iterations: int, on_iteration=None,
             views: Views | None = None):

@@ -98,6 +98,7 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     first = trainer(tmp_path, 1, callbacks=[ModelCheckpoint(dirpath=checkpoints, save_last=True)])
     first.fit(module, datamodule=small_data())
     assert module.iterations_now() == 2  # still in the warm-up after epoch 0
+    assert first.callback_metrics["val/loss_after_curriculum"] == math.inf  # no checkpoint choice in the warm-up
     resumed = TransPoserModule(deepddf_checkpoint, **{**fast, "warmup_epochs": 2})
     seen = []
     original = resumed.run
@@ -111,10 +112,15 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     again = trainer(tmp_path, 3, callbacks=[ModelCheckpoint(dirpath=checkpoints, save_last=True)])
     again.fit(resumed, datamodule=small_data(), ckpt_path=checkpoints / "last.ckpt")
     assert seen == [(1, 2), (2, 4)]  # epoch 1 still warms up, epoch 2 runs all iterations
+    assert again.callback_metrics["val/loss_after_curriculum"] == again.callback_metrics["val/loss"]
     again.test(resumed, datamodule=small_data())
     report = json.loads((tmp_path / "summary" / "test_errors.json").read_text())
     assert set(report["per_iteration"]) == {"T", "R", "S"}
     assert all(len(values) == 5 for values in report["per_iteration"].values())  # initial + 4 iterations
+    assert set(report["median_per_iteration"]) == {"T", "R", "S"}
+    assert set(report["success_per_iteration"]) == {"R_within_5deg", "R_within_15deg", "R_within_30deg",
+                                                     "t_within_2cm", "t_within_5cm"}
+    assert all(len(v) == 5 and all(0 <= x <= 1 for x in v) for v in report["success_per_iteration"].values())
     assert (tmp_path / "summary" / "test_convergence.png").is_file()
     assert "| 4 |" in (tmp_path / "summary" / "test_convergence.md").read_text()
     attention = torch.tensor(report["attention_per_iteration"])  # (4 iterations, 2 views used)
@@ -140,6 +146,9 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     assert known.test_set.instances == known.val_set.instances and known.test_set.has_latents
     report = json.loads((tmp_path / "summary" / "test_errors.json").read_text())
     assert math.isfinite(report["S_true_latent"]) and report["S_true_latent"] > 0
+    shape = report["per_iteration"]["S"]
+    assert report["S_gap_closed_per_iteration"] == pytest.approx(
+        [(shape[0] - s) / (shape[0] - report["S_true_latent"]) for s in shape])
     latent_mse = report["latent_mse_per_iteration"]
     assert len(latent_mse) == 5 and all(math.isfinite(v) for v in latent_mse)
     # iteration 0 is the mean training latent: its MSE to each known test instance's row of the table

@@ -77,3 +77,24 @@ def test_logged_validation_loss_excludes_the_initial_estimate(deepddf_checkpoint
     iterations = fast["iterations"]
     assert math.isfinite(first) and first > 0.05
     assert logged["val/loss"] == pytest.approx(iterations * first, rel=1e-4)
+
+
+def test_init_rotation_turns_the_batchs_true_rotation_in_training_and_evaluation(deepddf_checkpoint, fast,
+                                                                                small_data):
+    """``init_rotation=axis_angle`` with 0° starts every trajectory at its true rotation (fixed and training
+    draws); ``yaw`` keeps the true up axis; the translations and scales are those of ``haar``."""
+    data = small_data()
+    data.setup("fit")
+    batch = next(iter(data.val_dataloader()))
+    truth = batch["rotation"]
+    exact = TransPoserModule(deepddf_checkpoint, **fast, init_rotation="axis_angle", init_rotation_max_deg=0.0)
+    haar = TransPoserModule(deepddf_checkpoint, **fast)
+    for fixed in (True, False):
+        torch.testing.assert_close(exact.initial_estimate(batch, fixed).rotation(), truth, atol=1e-5, rtol=0)
+    fixed_exact, fixed_haar = exact.initial_estimate(batch, True), haar.initial_estimate(batch, True)
+    assert torch.equal(fixed_exact.p, fixed_haar.p) and torch.equal(fixed_exact.s, fixed_haar.s)
+    upright = haar.initial_estimate(batch, True, rotation_mode="yaw").rotation()
+    torch.testing.assert_close(upright[:, :, 1], truth[:, :, 1], atol=1e-5, rtol=0)
+    assert not torch.allclose(upright, truth, atol=1e-2)
+    with pytest.raises(ValueError, match="init_rotation must be one of"):
+        TransPoserModule(deepddf_checkpoint, **fast, init_rotation="uniform")

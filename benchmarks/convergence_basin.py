@@ -1,0 +1,215 @@
+"""The basin of convergence of a trained TransPoser (or baseline): where does it end, started from the truth turned
+by a given angle?
+
+    python -m benchmarks.convergence_basin --checkpoint C [--config configs/transposer_tiny.yaml]
+        [--starts 0 15 30 45 90 135 haar] [--trajectories N] [--batch-size B] [--threads 1]
+        [--json out.json] [--plot out.png]
+
+An optimiser started at the answer must stay there, and one started near it must get there; a regressor ends
+where it ends whatever the start. This runs one checkpoint on the same unseen test trajectories (``--config``'s
+data with the checkpoint's stored data settings on top, the first ``--trajectories`` items spread over the chairs
+as in ``benchmarks.time_to_accuracy``) from each start in ``--starts``:
+
+* an angle ``a`` in degrees: the true rotation turned by exactly ``a`` about an axis drawn uniformly at random per
+  trajectory (the same axis for every angle, seeded by the trajectory), ``R₀ = Rot(axis, a)·R``;
+* ``haar``: the test's own uniformly random rotation (:data:`estimation.initial_estimate.INIT_ROTATIONS`);
+* ``yaw``: upright, with the test's random yaw about the object's up axis.
+
+Everything else of the initial estimate (translation noise, scale, the mean latent) is the test's fixed, seeded one
+and the same for every start. Per start it reports after the last iteration (the checkpoint's ``iterations``):
+the rotation error's median and mean in degrees (symmetry-aware, as the test's R), the fractions within
+5°/15°/30°, the translation's median Euclidean error (cm) and the fractions within 2/5 cm, the test's T (mean
+translation MSE ×10⁻²) and, unless ``--no-shape``, S (mean Chamfer ×10⁻³ of DeepDDF's fused shape); and per
+iteration the median rotation error. ``--json`` writes them with the command; ``--plot`` draws the final median
+rotation error and the 15° success rate against the starting angle.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shlex
+import sys
+from pathlib import Path
+
+import torch
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+
+import cli
+import shapes.rendering  # noqa: F401  (selects the EGL platform before anything imports PyOpenGL)
+from benchmarks.time_to_accuracy import load_test_batches
+from benchmarks.timing import machine_description
+from estimation.initial_estimate import sample_seed
+from estimation.loop import estimate_shape_and_pose
+from estimation.shape_inference import sample_surface
+from lightning_modules.error_distributions import ErrorDistributions
+from lightning_modules.run_outputs import save_figure_atomic, write_text_atomic
+from lightning_modules.transposer_evaluation import batch_symmetry_labels
+from lightning_modules.transposer_module import TransPoserModule
+from metrics.functional.rotation import rotation_error
+from metrics.functional.translation import translation_error
+from networks.estimate import Estimate
+
+DEFAULT_STARTS = ("0", "15", "30", "45", "90", "135", "haar")
+NAMED_STARTS = ("haar", "yaw")
+AXIS_SEED_OFFSET = 7919
+"""Added to the module's seed for the generators of the starting axes (apart from the initial estimates')."""
+
+
+def start_rotation(truth: torch.Tensor, degrees: float, seeds: list[int]) -> torch.Tensor:
+    """(B, 3, 3) ``Rot(axis_b, degrees)·R_b``: each true rotation turned by exactly ``degrees`` about an axis drawn
+    uniformly from the generator seeded by ``seeds[b]`` (so the axis does not depend on the angle)."""
+    axes = []
+    for seed in seeds:
+        axis = torch.randn(3, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+        axes.append(axis / torch.linalg.vector_norm(axis))
+    turn = axis_angle_to_rotation_matrix(torch.stack(axes) * math.radians(degrees))
+    return (turn @ truth.double()).to(truth.dtype)
+
+
+def initial_estimates(module: TransPoserModule, batch: dict, start: str) -> Estimate:
+    """The batch's fixed initial estimates with the rotation of ``start`` (module docstring)."""
+    if start in NAMED_STARTS:
+        return module.initial_estimate(batch, fixed=True, rotation_mode=start)
+    initial = module.initial_estimate(batch, fixed=True, rotation_mode="axis_angle", rotation_max_deg=0.0)
+    seeds = [sample_seed(module.hparams.seed + AXIS_SEED_OFFSET, int(i), int(t))
+             for i, t in zip(batch["instance"], batch["trajectory"], strict=True)]
+    rotation = start_rotation(batch["rotation"], float(start), seeds)
+    return Estimate.from_pose(rotation, initial.s, initial.p, initial.z)
+
+
+def measure_start(module: TransPoserModule, data, batches: list[dict], start: str, with_shape: bool) -> dict:
+    """The final errors and the per-iteration median rotation error from one start (module docstring)."""
+    h = module.hparams
+    distributions = ErrorDistributions(h.iterations + 1)
+    final = {"R": [], "t": [], "T": [], "S": []}
+    with torch.inference_mode():
+        for batch in batches:
+            views = module.views(batch)
+            estimates = estimate_shape_and_pose(module.net, module.deepddf, views, initial_estimates(module, batch, start),
+                                                h.iterations, h.views_every, h.crop_size).estimates
+            labels = batch_symmetry_labels(batch)
+            distributions.update(estimates, batch, labels)
+            last = estimates[-1]
+            final["R"].append(rotation_error(last.rotation(), batch["rotation"], labels, degrees=True, reduction="none"))
+            final["t"].append(translation_error(last.p, batch["translation"], "euclidean", "none"))
+            final["T"].append(translation_error(last.p, batch["translation"], "mse", "none"))
+            if with_shape:
+                truth = [sample_surface(data.test_mesh(int(i)), h.chamfer_points, seed=int(i)) for i in batch["instance"]]
+                final["S"].append(module.shape_error(last.z, truth))
+    summary = distributions.summary()
+    rotation, distance, mse = (torch.cat(final[name]).double() for name in ("R", "t", "T"))
+    row = {"R_median_deg": float(rotation.quantile(0.5)), "R_mean_deg": float(rotation.mean()),
+           **{name: values[-1] for name, values in summary["success_per_iteration"].items()},
+           "t_median_cm": 100 * float(distance.quantile(0.5)), "T": float(mse.mean()) / 1e-2,
+           "R_median_deg_per_iteration": [math.degrees(r / 10) for r in summary["median_per_iteration"]["R"]]}
+    if with_shape:
+        shape = torch.cat(final["S"]).double()
+        row["S"] = float(shape[torch.isfinite(shape)].mean()) / 1e-3
+    return row
+
+
+def table(rows: dict[str, dict]) -> str:
+    """The basin as a markdown table, one row per start."""
+    lines = ["| start | median R (°) | mean R (°) | R ≤ 5° | R ≤ 15° | R ≤ 30° | median t (cm) | t ≤ 5 cm | T | S |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for start, row in rows.items():
+        label = start if start in NAMED_STARTS else f"{start}°"
+        shape = f"{row['S']:.2f}" if "S" in row else "—"
+        lines.append(f"| {label} | {row['R_median_deg']:.1f} | {row['R_mean_deg']:.1f} | {row['R_within_5deg']:.0%} | "
+                     f"{row['R_within_15deg']:.0%} | {row['R_within_30deg']:.0%} | {row['t_median_cm']:.1f} | "
+                     f"{row['t_within_5cm']:.0%} | {row['T']:.2f} | {shape} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows: dict[str, dict], path: Path, title: str) -> Path:
+    """The final median rotation error and the 15° success rate against the starting angle; named starts drawn
+    as horizontal lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
+    angles = [start for start in rows if start not in NAMED_STARTS]
+    x = [float(a) for a in angles]
+    left.plot(x, [rows[a]["R_median_deg"] for a in angles], "o-", label="final")
+    left.plot(x, x, "k:", label="start (no change)")
+    right.plot(x, [rows[a]["R_within_15deg"] for a in angles], "o-", label="final")
+    for named, style in zip([s for s in rows if s in NAMED_STARTS], ("--", "-."), strict=False):
+        left.axhline(rows[named]["R_median_deg"], linestyle=style, color="gray", label=f"from {named}")
+        right.axhline(rows[named]["R_within_15deg"], linestyle=style, color="gray", label=f"from {named}")
+    left.set(xlabel="starting rotation error (°)", ylabel="median final rotation error (°)")
+    right.set(xlabel="starting rotation error (°)", ylabel="fraction within 15°", ylim=(0, 1))
+    for axis in (left, right):
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8)
+    figure.suptitle(title, fontsize=10)
+    figure.tight_layout()
+    save_figure_atomic(figure, path, dpi=110)
+    plt.close(figure)
+    return path
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Measure every start, print the table, write ``--json`` and ``--plot``; returns the JSON's content."""
+    arguments = sys.argv[1:] if argv is None else argv
+    args = parse_arguments(arguments)
+    torch.set_num_threads(args.threads)
+    module = TransPoserModule.load_from_checkpoint(args.checkpoint, map_location="cpu").eval()
+    data, batches = load_test_batches(args.config, args.checkpoint, args.trajectories, args.batch_size,
+                                      torch.device("cpu"))
+    count = sum(len(batch["depth"]) for batch in batches)
+    rows = {}
+    for start in args.starts:
+        rows[start] = measure_start(module, data, batches, start, not args.no_shape)
+        print(f"start {start}: median R {rows[start]['R_median_deg']:.1f}°, within 15° "
+              f"{rows[start]['R_within_15deg']:.0%}", flush=True)
+    command = "python -m benchmarks.convergence_basin " + shlex.join(arguments)
+    result = {"command": command, "machine": machine_description(), "checkpoint": str(args.checkpoint),
+              "trajectories": count, "iterations": module.hparams.iterations, "starts": rows,
+              "units": "R in degrees (symmetry-aware), t in cm (Euclidean), T: translation MSE x1e-2, "
+                       "S: Chamfer x1e-3; success rates are fractions of trajectories"}
+    print(table(rows), end="")
+    if args.json is not None:
+        import json
+
+        write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")
+    if args.plot is not None:
+        plot(rows, args.plot, f"{args.checkpoint.name}: {count} unseen test trajectories, "
+                              f"{module.hparams.iterations} iterations")
+    return result
+
+
+def parse_arguments(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.convergence_basin", description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", type=Path, required=True, help="a TransPoser (or baseline) checkpoint")
+    parser.add_argument("--config", type=Path, default=cli.TRANSPOSER_DEMO_CONFIG,
+                        help="whose data settings (under the checkpoint's stored ones) give the test trajectories")
+    parser.add_argument("--starts", nargs="+", default=list(DEFAULT_STARTS),
+                        help="angles in degrees (0 … 180) and/or 'haar', 'yaw'")
+    parser.add_argument("--trajectories", type=int, default=None, help="the first N test items (default all)")
+    parser.add_argument("--batch-size", type=int, default=None, help="default the config's")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--no-shape", action="store_true", help="skip S (DeepDDF's shape fusion, the slow part)")
+    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--plot", type=Path, default=None)
+    args = parser.parse_args(argv)
+    for start in args.starts:
+        if start not in NAMED_STARTS:
+            try:
+                angle = float(start)
+            except ValueError:
+                parser.error(f"--starts: {start!r} is neither an angle in degrees nor one of {NAMED_STARTS}")
+            if not 0.0 <= angle <= 180.0:
+                parser.error(f"--starts: {start}° lies outside [0, 180]")
+    if not args.checkpoint.is_file():
+        parser.error(f"--checkpoint: no file {args.checkpoint}")
+    for name in ("trajectories", "batch_size", "threads"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be at least 1")
+    return args
+
+
+if __name__ == "__main__":
+    main()

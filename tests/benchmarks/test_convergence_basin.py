@@ -1,0 +1,88 @@
+"""benchmarks/convergence_basin.py: the starts turn the truth by exactly the given angle (scipy), an optimiser
+that never moves ends where it started (an untrained TransPoser returns the identity update), and the command
+end to end on the shipped tiny weights at a tiny budget (4 trajectories)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from benchmarks import convergence_basin as basin
+from benchmarks.time_to_accuracy import load_test_batches
+from lightning_modules.transposer_module import TransPoserModule
+from networks.transposer import TransPoser
+
+CHECKPOINT = "weights/tiny/transposer_tiny.ckpt"
+CONFIG = "configs/transposer_tiny.yaml"
+
+
+@pytest.mark.parametrize("degrees", [0.0, 15.0, 90.0, 135.0])
+def test_a_start_turns_each_truth_by_exactly_the_angle_about_an_axis_that_does_not_depend_on_it(degrees):
+    truth = torch.as_tensor(Rotation.random(6, random_state=2).as_matrix(), dtype=torch.float64)
+    seeds = list(range(100, 106))
+    start = basin.start_rotation(truth, degrees, seeds)
+    turn = Rotation.from_matrix((start @ truth.mT).numpy())
+    np.testing.assert_allclose(np.degrees(turn.magnitude()), degrees, atol=1e-6)
+    if degrees > 0:
+        axes = turn.as_rotvec() / np.radians(degrees)
+        other = Rotation.from_matrix((basin.start_rotation(truth, 40.0, seeds) @ truth.mT).numpy()).as_rotvec()
+        np.testing.assert_allclose(axes, other / np.radians(40.0), atol=1e-6)
+        assert len({tuple(np.round(a, 6)) for a in axes}) == 6  # one axis per trajectory
+
+
+@pytest.fixture(scope="module")
+def standing_still():
+    """The shipped module with an untrained network (identity updates) and 4 test trajectories."""
+    module = TransPoserModule.load_from_checkpoint(CHECKPOINT, map_location="cpu").eval()
+    torch.manual_seed(0)
+    module.net = TransPoser(module.config).eval()
+    module.hparams.iterations = 2
+    data, batches = load_test_batches(CONFIG, CHECKPOINT, 4, 4, torch.device("cpu"))
+    return module, data, batches
+
+
+@pytest.mark.parametrize("start", ["0", "30", "135"])
+def test_an_optimiser_that_never_moves_ends_at_its_starting_angle(standing_still, start):
+    module, data, batches = standing_still
+    row = basin.measure_start(module, data, batches, start, with_shape=False)
+    labels = {int(code) for batch in batches for code in batch["symmetry"]}
+    assert labels == {0}  # no symmetry: the error is the turn itself
+    assert row["R_median_deg"] == pytest.approx(float(start), abs=0.05)
+    assert row["R_median_deg_per_iteration"] == pytest.approx([float(start)] * 3, abs=0.05)
+    assert row["R_within_5deg"] == (1.0 if start == "0" else 0.0)
+    assert row["R_within_30deg"] == (0.0 if start == "135" else 1.0)
+
+
+def test_named_starts_are_the_modules_own_draws(standing_still):
+    module, data, batches = standing_still
+    row = basin.measure_start(module, data, batches, "haar", with_shape=False)
+    batch = batches[0]
+    initial = module.initial_estimate(batch, fixed=True, rotation_mode="haar")
+    angles = np.degrees(Rotation.from_matrix((initial.rotation() @ batch["rotation"].mT).double().numpy())
+                        .magnitude())
+    assert row["R_median_deg"] == pytest.approx(float(np.median(angles)), abs=0.05)
+    yaw = basin.initial_estimates(module, batch, "yaw")
+    torch.testing.assert_close(yaw.rotation()[:, :, 1], batch["rotation"][:, :, 1], atol=1e-5, rtol=0)
+
+
+def test_the_command_writes_the_table_json_and_plot(tmp_path, capsys):
+    result = basin.main(["--checkpoint", CHECKPOINT, "--config", CONFIG, "--trajectories", "2", "--starts", "0",
+                         "haar", "--json", str(tmp_path / "basin.json"), "--plot", str(tmp_path / "basin.png")])
+    written = json.loads((tmp_path / "basin.json").read_text())
+    assert written["starts"].keys() == {"0", "haar"} and written["trajectories"] == 2
+    for row in written["starts"].values():
+        assert 0 <= row["R_median_deg"] <= 180 and math.isfinite(row["S"]) and len(row[
+            "R_median_deg_per_iteration"]) == result["iterations"] + 1
+    assert (tmp_path / "basin.png").stat().st_size > 10_000
+    assert "| 0° |" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, message", [(["--starts", "200"], "outside"), (["--starts", "uniform"], "neither"),
+                                           (["--trajectories", "0"], "at least 1")])
+def test_bad_arguments_are_refused(argv, message, capsys):
+    with pytest.raises(SystemExit):
+        basin.parse_arguments(["--checkpoint", CHECKPOINT, *argv])
+    assert message in capsys.readouterr().err
