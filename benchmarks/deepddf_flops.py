@@ -1,5 +1,5 @@
 """DeepDDF's FLOPs by layer shape: the analytic count the rendering benchmark (:mod:`benchmarks.deepddf_speed`)
-divides by the time (``FlopCounterMode`` cross-checks it there), and the rays a camera sends into the sphere."""
+divides by the time (``FlopCounterMode`` cross-checks it there), and the rays a camera sends into the ball where a surface can be."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import torch
 
 from geometry.cameras import pixel_rays
 from networks.deepddf import DeepDDF
-from networks.deepddf_rendering import sphere_crossings
+from networks.deepddf_rendering import crosses_surface_ball
 
 
 def mlp_gemm_shapes(model: DeepDDF) -> list[tuple[int, int]]:
@@ -44,8 +44,9 @@ def flops_per_image(model: DeepDDF, height: int, width: int, rays: int | None = 
     return decoder_flops(model) + (height * width if rays is None else rays) * mlp_flops_per_ray(model)
 
 
-def entering_rays(intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, size: int) -> int:
-    """Pixels of one ``size``² view whose rays enter DeepDDF's unit sphere: the rays ``render_depth``
-    queries (the others are skipped). intrinsics (1, 3, 3), cam_to_obj (1, 4, 4)."""
+def entering_rays(intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, size: int, radius: float) -> int:
+    """Pixels of one ``size``² view whose rays cross the ball of ``radius`` (the model's ``surface_radius``)
+    ahead of the camera: the rays ``render_depth`` queries (no other can hit; the others are skipped).
+    intrinsics (1, 3, 3), cam_to_obj (1, 4, 4)."""
     directions, _ = pixel_rays(intrinsics, size, size)
-    return int(sphere_crossings(cam_to_obj, directions.reshape(1, -1, 3)).on_sphere.sum())
+    return int(crosses_surface_ball(cam_to_obj, directions.reshape(1, -1, 3), radius).sum())

@@ -208,7 +208,7 @@ def measure(network: str, size: int, dtype_name: str, repeats: int, chunk_rays: 
             render_depth(model, latent, K, cam_to_obj, size, size, chunk_rays)
 
     peak, peak_method = peak_memory_growth(render)  # the first render is also the warm-up
-    flops = flops_per_image(model, size, size, entering_rays(K, cam_to_obj, size))
+    flops = flops_per_image(model, size, size, entering_rays(K, cam_to_obj, size, model.config.surface_radius))
     gemm = gemm_benchmark(mlp_gemm_shapes(model), min(chunk_rays, size * size), dtype)
     seconds, fractions, rates = [], [], []
     for _ in range(repeats):
@@ -359,7 +359,7 @@ def main(argv: list[str] | None = None) -> None:
             model = build_model(network)
             size = min(args.sizes)
             _, intrinsics, cam_to_obj = views(model, 1)
-            rays = entering_rays(intrinsics(size), cam_to_obj, size)
+            rays = entering_rays(intrinsics(size), cam_to_obj, size, model.config.surface_radius)
             print(f"FLOPs {network} {size}²: analytical {flops_per_image(model, size, size, rays):,}, "
                   f"FlopCounterMode {counted_flops(model, size, args.chunk_rays):,}")
     agreements = []

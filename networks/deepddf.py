@@ -129,7 +129,8 @@ class DeepDDF(nn.Module):
             raise RuntimeError("this DeepDDF was built with use_voxel_grid=False: it has no voxel grid")
         return self.decoder(latent)
 
-    def ray_features(self, grid: torch.Tensor, entry: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
+    def ray_features(self, grid: torch.Tensor, entry: torch.Tensor, direction: torch.Tensor,
+                     image: torch.Tensor | None = None) -> torch.Tensor:
         """Trilinear features at the ray samples, concatenated: (B, N, S·C), sample-major.
 
         ``align_corners=True`` and border padding as in the authors' code; samples outside the grid's
@@ -143,13 +144,20 @@ class DeepDDF(nn.Module):
         ``grid_sample``'s 3-D kernel
         runs on one core per image; ``grid_sample`` when gradients are needed (its backward was 2.3× faster
         on a training batch: tiny config, B = 8, N = 768 rays, 0.056 s vs 0.13 s) and on accelerators.
+
+        Packed rays (``image`` (B', N): ray (b', n) samples the grid of image ``image[b', n]``) take the table
+        lookup, so CPU inference only.
         """
         if grid.device.type != "cpu" or torch.is_grad_enabled():
+            if image is not None:
+                raise RuntimeError("DeepDDF: packed rays are sampled on the CPU without gradients only")
             return self._ray_features_grid_sample(grid, entry, direction)
-        return self._ray_features_table(grid, entry, direction)
+        return self._ray_features_table(grid, entry, direction, image)
 
-    def _ray_features_table(self, grid: torch.Tensor, entry: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
-        """:meth:`ray_features` by :func:`trilinear_rows` (one ``embedding_bag`` of 8 corners per sample)."""
+    def _ray_features_table(self, grid: torch.Tensor, entry: torch.Tensor, direction: torch.Tensor,
+                            image: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`ray_features` by :func:`trilinear_rows` (one ``embedding_bag`` of 8 corners per sample); with
+        ``image`` (B', N) the rays are packed: ray (b', n) samples the grid ``image[b', n]``."""
         grid_size = grid.new_tensor(grid.shape[:1:-1], dtype=entry.dtype)  # (W, H, D) ↔ (x, y, z)
         # sample s of a ray at entry + t_s · direction, in voxel units: (x / GRID_HALF_EXTENT + 1)·(size − 1)/2
         scale = (grid_size - 1.0) / (2.0 * GRID_HALF_EXTENT)
@@ -157,7 +165,7 @@ class DeepDDF(nn.Module):
         step = (direction * scale).permute(2, 0, 1)[..., None]
         voxel = torch.addcmul(origin, step, self.sample_distances)  # (3, B, N, S), planar
         inside = ((voxel >= 0.0) & (voxel <= (grid_size - 1.0).view(3, 1, 1, 1))).all(0)  # the grid's cube
-        return trilinear_rows(grid, voxel, inside).flatten(2)
+        return trilinear_rows(grid, voxel, inside, image).flatten(2)
 
     def _ray_features_grid_sample(self, grid: torch.Tensor, entry: torch.Tensor,
                                   direction: torch.Tensor) -> torch.Tensor:
@@ -169,6 +177,19 @@ class DeepDDF(nn.Module):
         sampled = sampled[..., 0].permute(0, 2, 3, 1)  # (B, N, S, C)
         inside = (normalized.abs() <= 1.0).all(dim=-1, keepdim=True)
         return (sampled * inside).flatten(2)
+
+    def packed_forward(self, latent: torch.Tensor, image: torch.Tensor, entry: torch.Tensor,
+                       direction: torch.Tensor, grid: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`forward` on M rays of B images packed into one list (no padding to the largest image's count):
+        ``image`` (M,) the index of each ray's latent (B, Z) and grid; ``entry``, ``direction`` (M, 3). Returns
+        (M,). Inference on the CPU only (the table lookup: :meth:`ray_features` explains why); values equal
+        those of :meth:`forward` on each image's rays up to float rounding. Without a voxel grid it is
+        :meth:`forward` with one ray per latent (so a subclass that overrides only :meth:`forward` keeps it)."""
+        if self.decoder is None:
+            return self(latent[image], entry[:, None], direction[:, None])[:, 0]
+        grid = self.voxel_grid(latent) if grid is None else grid
+        features = self.ray_features(grid, entry[None], direction[None], image[None])[0]
+        return self.mlp(features, entry, direction)
 
     def forward(self, latent: torch.Tensor, entry: torch.Tensor, direction: torch.Tensor,
                 grid: torch.Tensor | None = None) -> torch.Tensor:

@@ -9,11 +9,16 @@ from torch import nn
 from torch.nn import functional as F
 
 
-def trilinear_rows(grid: torch.Tensor, voxel: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
+def trilinear_rows(grid: torch.Tensor, voxel: torch.Tensor, inside: torch.Tensor,
+                   image: torch.Tensor | None = None) -> torch.Tensor:
     """Trilinear interpolation of ``grid`` (B, C, D, H, W) at voxel coordinates ``voxel`` (3, B, *P) (x, y, z
     in voxel units, ``align_corners=True``: 0 ↔ the first voxel centre, ``size − 1`` ↔ the last), zero where
     the mask ``inside`` (B, *P) is false (those coordinates are ignored: they may even be NaN). Returns
     (B, *P, C), channels last. Where ``inside``, the result is ``F.grid_sample(grid, ..., align_corners=True)``.
+
+    Packed points: with ``image`` (an integer tensor of ``voxel``'s leading point dimensions but the last, e.g.
+    (1, M) for ``voxel`` (3, 1, M, S)), each point samples the grid of its own image ``image[...]`` of the B,
+    whatever ``voxel``'s own batch dimension is.
 
     Why not ``grid_sample``: on the CPU its 3-D kernel is scalar and parallel over the batch only (one core
     for B = 1), and its (B, C, *P) output needs a transposing copy into the (N, S·C) rows that DeepDDF's
@@ -36,7 +41,9 @@ def trilinear_rows(grid: torch.Tensor, voxel: torch.Tensor, inside: torch.Tensor
     upper = voxel - low  # weight of the upper corner along each axis
     strides = voxel.new_tensor([1.0, width, width * height]).view(3, *[1] * len(points))
     index = (low * strides).sum(0).to(torch.int64)  # flat row of the lower corner (exact: small integers)
-    if batch > 1:
+    if image is not None:
+        index = index + (image * (depth * height * width))[..., None]
+    elif batch > 1:
         first_rows = torch.arange(batch, device=index.device) * (depth * height * width)
         index = index + first_rows.view(batch, *[1] * (len(points) - 1))
     corners = torch.tensor([dz * width * height + dy * width + dx for dz in (0, 1) for dy in (0, 1)

@@ -43,8 +43,8 @@ def test_flop_count_matches_an_independent_count(name):
     assert flops.flops_per_image(model, 12, 10) == independent_flops(config, 120)
 
 
-def naive_entering_rays(intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, size: int) -> int:
-    """Pixels whose ray (through the pixel centre, OpenCV) meets the unit sphere ahead of the camera."""
+def naive_entering_rays(intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, size: int, radius: float) -> int:
+    """Pixels whose ray (through the pixel centre, OpenCV) crosses the ball of ``radius`` ahead of the camera."""
     inverse_k, rotation, origin = torch.linalg.inv(intrinsics[0].double()), cam_to_obj[0, :3, :3].double(), \
         cam_to_obj[0, :3, 3].double()
     count = 0
@@ -52,16 +52,17 @@ def naive_entering_rays(intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, size
         for u in range(size):
             direction = rotation @ (inverse_k @ torch.tensor([u, v, 1.0], dtype=torch.float64))
             direction = direction / direction.norm()
-            b, c = float(origin @ direction), float(origin @ origin) - 1.0
-            count += b * b - c >= 0 and -b + math.sqrt(max(b * b - c, 0.0)) > 0
+            b, c = float(origin @ direction), float(origin @ origin) - radius ** 2
+            count += b * b - c > 0 and -b + math.sqrt(max(b * b - c, 0.0)) > 0
     return count
 
 
 def test_flop_count_agrees_with_flop_counter_mode():
     model = speed.build_model("small")
     _, intrinsics, cam_to_obj = speed.views(model, 1)
-    rays = flops.entering_rays(intrinsics(16), cam_to_obj, 16)
-    assert rays == naive_entering_rays(intrinsics(16), cam_to_obj, 16) < 16 * 16  # some rays are skipped
+    radius = model.config.surface_radius
+    rays = flops.entering_rays(intrinsics(16), cam_to_obj, 16, radius)
+    assert rays == naive_entering_rays(intrinsics(16), cam_to_obj, 16, radius) < 16 * 16  # some rays are skipped
     analytical = flops.flops_per_image(model, 16, 16, rays)
     counted = speed.counted_flops(model, 16, chunk_rays=100)
     # FlopCounterMode also counts the 3×3 ray-geometry products, nothing else
@@ -71,7 +72,8 @@ def test_flop_count_agrees_with_flop_counter_mode():
 def test_measure_returns_sane_numbers():
     result = speed.measure("small", 16, "fp32", repeats=2, chunk_rays=100)
     _, intrinsics, cam_to_obj = speed.views(DeepDDF(SMALL), 1)
-    assert result.flops == independent_flops(SMALL, naive_entering_rays(intrinsics(16), cam_to_obj, 16))
+    rays = naive_entering_rays(intrinsics(16), cam_to_obj, 16, SMALL.surface_radius)
+    assert result.flops == independent_flops(SMALL, rays)
     for value in (result.seconds, result.rays_per_second, result.achieved_gflops, result.gemm_gflops,
                   result.fraction, result.peak_bytes + 1):
         assert value > 0 and math.isfinite(value)

@@ -15,6 +15,7 @@ from networks.deepddf_rendering import (
     normals_from_neighbours,
     query_camera_rays,
     query_entering_rays,
+    sphere_crossings,
     render_depth,
 )
 
@@ -175,6 +176,34 @@ def test_only_rays_entering_the_sphere_are_queried_with_the_same_values_and_grad
     (grad_culled,) = torch.autograd.grad((culled * weights * on_sphere).sum(), latent)
     (grad_reference,) = torch.autograd.grad((reference * weights * on_sphere).sum(), latent)
     torch.testing.assert_close(grad_culled, grad_reference)
+
+
+def test_cpu_inference_packs_the_entering_rays_of_all_images_into_one_query():
+    """Without gradients on the CPU the model runs once on exactly the entering rays of all images (no padding to
+    the largest image's count), with the values of a call on every ray; packed sampling needs the table lookup."""
+    torch.manual_seed(2)
+    model = DeepDDF(TINY)
+    latent = torch.randn(2, 16)
+    poses, directions = [], []
+    for distance in (2.5, 6.0):
+        _, pose, rays = camera_setup(distance)
+        poses.append(pose)
+        directions.append(rays)
+    pose, directions = torch.cat(poses), torch.cat(directions)
+    rays = sphere_crossings(pose, directions)
+    queried = []
+    handle = model.mlp.register_forward_hook(lambda module, args, output: queried.append(output.numel()))
+    with torch.no_grad():
+        packed = query_entering_rays(model, latent, rays.entry, rays.directions, rays.on_sphere)
+        reference = model(latent, rays.entry, rays.directions)
+    handle.remove()
+    assert queried[0] == int(rays.on_sphere.sum()) < 2 * int(rays.on_sphere.sum(1).max())
+    torch.testing.assert_close(packed[rays.on_sphere], reference[rays.on_sphere], atol=1e-6, rtol=1e-5)
+    assert (packed[~rays.on_sphere] == 0).all()
+    grid = model.voxel_grid(latent)
+    with pytest.raises(RuntimeError, match="packed rays are sampled on the CPU without gradients only"):
+        model.ray_features(grid, rays.entry[:1], rays.directions[:1], torch.zeros(1, rays.entry.shape[1],
+                                                                                  dtype=torch.long))
 
 
 def test_scaling_the_object_scales_the_distances():
