@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 import shlex
 from pathlib import Path
 
@@ -100,6 +101,26 @@ def per_iteration_lines(title: str, curves: dict[str, list[list[float]]], names:
               for variant, curve in curves.items()]]
 
 
+def distribution_lines(reports: dict[str, list[dict]], names: dict[str, str]) -> tuple[list[str], dict]:
+    """After the last iteration, per variant (mean ± std over the seeds): the median rotation error in degrees
+    and the success rates of ``test_errors.json`` (reports written before they existed are left out)."""
+    rates = ("R_within_5deg", "R_within_15deg", "R_within_30deg", "t_within_5cm")
+    lines = ["", "After the last iteration: median R (degrees) and the fractions of trajectories within 5°, 15°, "
+             "30° and 5 cm (mean ± std over the seeds):", "",
+             "| Model | median R (°) | R ≤ 5° | R ≤ 15° | R ≤ 30° | t ≤ 5 cm | seeds |", "|---" * 7 + "|"]
+    numbers = {}
+    for variant, runs in reports.items():
+        if not all("success_per_iteration" in r for r in runs):
+            continue
+        median = [r["median_per_iteration"]["R"][-1] * 0.1 * 180 / math.pi for r in runs]
+        numbers[variant] = {"R_median_deg": median,
+                            **{rate: [r["success_per_iteration"][rate][-1] for r in runs] for rate in rates}}
+        lines.append(f"| {names[variant]} | {mean_std(median, digits=1)} | " +
+                     " | ".join(f"{mean_std(numbers[variant][rate], 100, 0)} %" for rate in rates) +
+                     f" | {len(runs)} |")
+    return (lines if numbers else []), numbers
+
+
 def known_shape_lines(reports: dict[str, list[dict]], names: dict[str, str]) -> tuple[list[str], dict]:
     """The known-shape part of the table: per variant S initial → last against the true latents' S (the floor),
     the gap closed ``(S₀ − S_T) / (S₀ − S_true)`` and the latent MSE initial → last (mean ± std over the
@@ -153,6 +174,8 @@ def write_ablation_table(config: Path, out: Path, variants: tuple[str, ...], run
         for metric in METRICS:
             lines += per_iteration_lines(f"{metric} per iteration (0 = the initial estimate; mean ± std over the "
                                          f"seeds):", {v: summary[v]["per_iteration"][metric] for v in summary}, names)
+    distributions, summary["distributions"] = distribution_lines(reports, names)
+    lines += distributions
     if known_shapes and runs:
         known_lines, summary["known_shapes"] = known_shape_lines(read_reports(runs, KNOWN_SHAPES), names)
         lines += known_lines

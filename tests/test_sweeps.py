@@ -125,3 +125,20 @@ def test_resume_keeps_finished_runs_and_continues_interrupted_ones(tmp_path, mon
     assert "--seed_everything=2" in calls[3]
     with pytest.raises(cli.UsageError, match="pass one of them"):
         cli.ablation_sweep(out=tmp_path, variants=("transposer",), overwrite=True, resume=True)
+
+
+def test_the_table_reports_the_median_rotation_error_and_success_rates_over_the_seeds(tmp_path):
+    for seed, (median_r, within_15) in enumerate([(1.0, 0.5), (2.0, 0.75)]):  # median R ×1e-1 rad
+        run = tmp_path / "transposer" / f"seed{seed}"
+        write_report(run, [5.0, 1.0], [9.0, 3.0], [12.0, 10.0])
+        report = json.loads((run / "summary" / "test_errors.json").read_text())
+        rates = {"R_within_5deg": [0.0, 0.25], "R_within_15deg": [0.0, within_15], "R_within_30deg": [0.0, 1.0],
+                 "t_within_2cm": [0.0, 0.0], "t_within_5cm": [0.0, 0.5]}
+        report.update(median_per_iteration={"T": [5.0, 1.0], "R": [9.0, median_r], "S": [12.0, 10.0]},
+                      success_per_iteration=rates)
+        (run / "summary" / "test_errors.json").write_text(json.dumps(report))
+    text = cli.ablation_sweep(out=tmp_path, variants=("transposer",), seeds=(0, 1), launcher="collect").read_text()
+    # 0.1 and 0.2 rad = 5.73° and 11.46°: mean 8.6, sample std 4.1
+    assert "| TransPoser | 8.6 ± 4.1 | 25 ± 0 % | 62 ± 18 % | 100 ± 0 % | 50 ± 0 % | 2 |" in text
+    numbers = json.loads((tmp_path / "ablation_table.json").read_text())["distributions"]["transposer"]
+    assert numbers["R_within_15deg"] == [0.5, 0.75]
