@@ -1,7 +1,8 @@
 """A plain folder of depth frames of one object over a trajectory, read and written without any dataset code.
 
-Layout (every frame ``<frame>`` has one file in each of the three sub-folders; frames are taken in sorted
-name order, e.g. ``000000``, ``000001``, …)::
+Layout (every frame ``<frame>`` has one file in each of the three sub-folders; frames are taken in natural
+name order — runs of digits compared as numbers, so ScanNet's unpadded ``0``, ``1``, …, ``10``, ``11`` come in
+that order as ``000000``, ``000001``, … do)::
 
     <folder>/
         intrinsics.txt      3×3 K, whitespace-separated rows (OpenCV, pixels; one camera for all frames)
@@ -22,6 +23,7 @@ millimetres (so depth below 0.5 mm becomes 0, no measurement), at most 65.535 m.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import NamedTuple
@@ -47,9 +49,14 @@ class DepthFrame(NamedTuple):
     world_from_camera: torch.Tensor  # (4, 4) float32 T_world_cam
 
 
+def natural_key(name: str) -> list:
+    """Sort key of a frame name: its runs of digits as integers, the rest as text (``"2" < "10"``)."""
+    return [(0, int(part), part) if part.isdigit() else (1, 0, part) for part in re.split(r"(\d+)", name)]
+
+
 def frame_names(folder: str | Path) -> list[str]:
-    """The frames of ``folder`` in sorted order: the stems of ``depth/*.png``, checked against ``mask/*.png``
-    and ``pose/*.txt`` (the same names in all three)."""
+    """The frames of ``folder`` in natural order (:func:`natural_key`): the stems of ``depth/*.png``, checked
+    against ``mask/*.png`` and ``pose/*.txt`` (the same names in all three)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: no such depth folder")
@@ -58,7 +65,7 @@ def frame_names(folder: str | Path) -> list[str]:
         if not (folder / sub).is_dir():
             raise FileNotFoundError(f"{folder / sub}: no such folder ({sub}/<frame>{suffix} expected)")
         found[sub] = {path.stem for path in (folder / sub).glob(f"*{suffix}") if path.is_file()}
-    names = sorted(found["depth"])
+    names = sorted(found["depth"], key=natural_key)
     if not names:
         raise DepthFolderError(f"{folder / 'depth'}: depth: no <frame>.png files")
     for sub, suffix in (("mask", ".png"), ("pose", ".txt")):
@@ -73,7 +80,7 @@ def frame_names(folder: str | Path) -> list[str]:
 
 
 def read_depth_folder(folder: str | Path) -> list[DepthFrame]:
-    """Every frame of ``folder`` (layout in the module docstring), in sorted name order.
+    """Every frame of ``folder`` (layout in the module docstring), in natural name order.
 
     Raises:
         FileNotFoundError: a missing folder, ``intrinsics.txt`` or per-frame file (named).

@@ -39,6 +39,7 @@ from lightning_modules.run_outputs import (
     write_json,
     write_ply_atomic,
 )
+from lightning_modules.settings_checks import check_learning_rates
 from metrics.chamfer import ChamferDistance
 from networks.deepddf import DeepDDF
 from networks.deepddf_config import PAPER_DEEPDDF, DeepDDFConfig
@@ -85,6 +86,7 @@ class DeepDDFModule(LatentTable, SkipNonFiniteSteps, LightningModule):
                  export_ply: int = 8, max_nonfinite_steps: int = 10, data_identity: dict | None = None,
                  latent_max_norm: float | None = None):
         super().__init__()
+        check_learning_rates(lr_network=lr_network, lr_latents=lr_latents, inference_lr=inference_lr)
         self.save_hyperparameters()
         self.network = DeepDDF(network)
         self.latents: nn.Embedding | None = None

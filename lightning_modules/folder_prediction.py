@@ -67,7 +67,8 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
     Args:
         checkpoint: a TransPoser checkpoint (it carries its frozen DeepDDF and latents).
         folder: the frames (:mod:`estimation.depth_folder`: ``depth/``, ``mask/``, ``pose/``, ``intrinsics.txt``).
-        out: the output folder (created; files of the same names are replaced, others left).
+        out: the output folder (created; files of the same names are replaced, others left, except overlays of
+            frames that are not in ``folder``: ``out/overlays/`` holds this run's frames only).
         iterations_per_frame: iterations after each new frame (default: the checkpoint's ``views_every``).
         fusion_size: image size of the six DeepDDF views fused into ``shape.ply`` and carved into
             ``shape_mesh.ply`` (:mod:`estimation.shape_meshing`, a 64³ grid).
@@ -78,10 +79,16 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
         mesh), "overlays": [out/overlays/<frame>.png, …]}``, shapes in the world frame.
     """
     folder, out = Path(folder), Path(out)
+    if fusion_size < 2:
+        raise ValueError(f"--fusion_size must be at least 2 (pixels of each fused DeepDDF view), got {fusion_size}")
+    if iterations_per_frame is not None and iterations_per_frame < 1:
+        raise ValueError(f"--iterations_per_frame must be at least 1, got {iterations_per_frame}")
     names, frames = frame_names(folder), read_depth_folder(folder)  # read (and checked) before the model loads
     module = TransPoserModule.load_from_checkpoint(checkpoint, map_location=device).eval()
     estimator = module.online_estimator(iterations_per_frame)
     (out / "overlays").mkdir(parents=True, exist_ok=True)
+    for stale in set((out / "overlays").glob("*.png")) - {out / "overlays" / f"{name}.png" for name in names}:
+        stale.unlink()  # an earlier run's frame: the overlays are this run's
     records, overlays, estimate = [], [], None
     for name, frame in zip(names, frames, strict=True):
         depth, mask, intrinsics, world_from_camera = (part.to(device) for part in frame)

@@ -97,8 +97,10 @@ def _in_use_message(root: Path, evidence: list[Path], checkpoint_dirs: list[Path
     checkpoints = [path for path in evidence if path.suffix == ".ckpt"]
     last = next((path for path in checkpoints if path.name == "last.ckpt"), None)
     last = last or (max(checkpoints, key=lambda path: path.stat().st_mtime) if checkpoints else None)
-    other = f"--ckpt_path {ckpt_path} is not one of its checkpoints, so this would not resume it; " \
-        if ckpt_path else ""
+    other = "" if not ckpt_path else \
+        f"--ckpt_path last finds no last.ckpt there (a run stopped before its epoch-end checkpoint?), so Lightning " \
+        f"would start a fresh run; " if str(ckpt_path) == "last" else \
+        f"--ckpt_path {ckpt_path} is not one of its checkpoints, so this would not resume it; "
     resume = f"  to resume it:      add --ckpt_path {last}\n" if last else \
         f"  (it has no checkpoint in {', '.join(map(str, checkpoint_dirs))} to resume from)\n"
     return (f"{root} already holds a run ({shown}): {other}a new fit there would mix its checkpoints and "
@@ -176,6 +178,8 @@ def prepare_run_folder(trainer: dict, ckpt_path, overwrite: bool) -> None:
         ckpt_path = "hpc"  # Lightning resumes a requeued SLURM job from it
     resumes = ckpt_path is not None and (str(ckpt_path).split(":")[0] in RESUME_NAMES
                                          or Path(ckpt_path).resolve().parent in own_dirs)
+    if str(ckpt_path) == "last" and evidence and not any((d / "last.ckpt").is_file() for d in checkpoint_dirs):
+        raise RunFolderInUse(_in_use_message(root, evidence, checkpoint_dirs, ckpt_path))
     if resumes and overwrite:
         raise RunFolderInUse(f"--overwrite true would delete the checkpoint that --ckpt_path {ckpt_path} resumes "
                              f"from: resume without --overwrite, or start over without --ckpt_path")

@@ -41,6 +41,7 @@ from estimation.transposer_losses import LossWeights, transposer_loss
 from lightning_modules.frozen_deepddf import check_latent_data, load_frozen_deepddf
 from lightning_modules.nonfinite_guard import NonFiniteGuard, check_finite_state, finite_gradients
 from lightning_modules.run_outputs import append_json_line, log_images, write_json
+from lightning_modules.settings_checks import check_learning_rates
 from lightning_modules.transposer_evaluation import TransPoserEvaluation
 from lightning_modules.transposer_reports import input_panel, write_attention_report, write_convergence_report
 from metrics.functional.chamfer import chamfer_distance
@@ -123,6 +124,7 @@ class TransPoserModule(LightningModule):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         check_rotation_mode(init_rotation, init_rotation_max_deg)
+        check_learning_rates(lr=lr)
         if not 0.0 <= synthetic_shape_fraction <= 1.0:
             raise ValueError(f"synthetic_shape_fraction must lie in [0, 1], got {synthetic_shape_fraction}")
         if deepddf_checkpoint is not None:
@@ -210,8 +212,9 @@ class TransPoserModule(LightningModule):
         """An :class:`estimation.online.OnlineEstimator` with this module's network, frozen DeepDDF, mean latent
         and crop size; ``iterations_per_frame`` defaults to ``views_every`` (the training curriculum's view
         interval). E.g. ``TransPoserModule.load_from_checkpoint(path).online_estimator()``."""
-        return OnlineEstimator(self.net, self.deepddf, self.gt_latents.mean(0),
-                               iterations_per_frame or self.hparams.views_every, self.hparams.crop_size, initial_scale)
+        iterations = self.hparams.views_every if iterations_per_frame is None else iterations_per_frame
+        return OnlineEstimator(self.net, self.deepddf, self.gt_latents.mean(0), iterations, self.hparams.crop_size,
+                               initial_scale)
 
     def mixing_latents(self) -> torch.Tensor:
         """(N, Z) the partners of synthetic shapes: the TransPoser-training instances' latents (all rows when

@@ -53,6 +53,20 @@ def test_a_new_fit_into_a_used_folder_is_refused_and_changes_nothing(tmp_path):
     assert snapshot(run) == before  # no last-v1.ckpt, the same config.yaml and history
 
 
+def test_ckpt_path_last_without_a_last_checkpoint_is_refused_in_a_used_folder(tmp_path):
+    """A run killed between validation and its epoch-end checkpoint: ``--ckpt_path last`` found no last.ckpt and
+    Lightning started a fresh run there (best-epoch=0-v1.ckpt beside the old one, config.yaml overwritten)."""
+    run = tmp_path / "run"
+    fit(run, 1)
+    (run / "checkpoints" / "last.ckpt").unlink()
+    before = snapshot(run)
+    with pytest.raises(cli.RunFolderInUse, match="--ckpt_path last finds no last.ckpt there") as refused:
+        fit(run, 2, "--ckpt_path=last")
+    assert "--ckpt_path " + str(run / "checkpoints") in str(refused.value)  # the newest checkpoint left to resume
+    assert snapshot(run) == before
+    fit(tmp_path / "fresh", 1, "--ckpt_path=last")  # an empty folder: nothing to mix, Lightning starts afresh
+
+
 def test_the_command_line_prints_the_refusal_without_a_traceback(tmp_path):
     (tmp_path / "checkpoints").mkdir()
     (tmp_path / "checkpoints" / "last.ckpt").write_bytes(b"an earlier run's checkpoint")

@@ -52,6 +52,16 @@ def test_frames_in_sorted_name_order(tmp_path):
     assert torch.equal(read[0].world_from_camera, frames[1][3])
 
 
+def test_numbered_frames_come_in_numeric_order(tmp_path):
+    """ScanNet's frame files are unpadded (0 … 11): as text 10 and 11 came before 2."""
+    frames = make_frames(12)
+    folder = write_depth_folder(tmp_path / "f", frames, names=[str(i) for i in range(12)])
+    assert frame_names(folder) == [str(i) for i in range(12)]
+    assert torch.equal(read_depth_folder(folder)[2].world_from_camera, frames[2][3])
+    mixed = write_depth_folder(tmp_path / "g", make_frames(4), names=["frame10", "frame9", "frame9b", "a"])
+    assert frame_names(mixed) == ["a", "frame9", "frame9b", "frame10"]
+
+
 def _write_text(path, text):
     path.write_text(text)
 

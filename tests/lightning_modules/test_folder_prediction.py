@@ -40,6 +40,8 @@ def test_predict_folder_writes_the_online_estimates_the_cloud_and_overlays(check
     frames = [(depth_mm[k], item["mask"][k], item["intrinsics"][k], item["cam_to_world"][k]) for k in range(views)]
     folder = write_depth_folder(tmp_path / "frames", [(item["depth"][k], *frame[1:]) for k, frame in enumerate(frames)])
     out = tmp_path / "out"
+    (out / "overlays").mkdir(parents=True)
+    (out / "overlays" / "frame_of_an_earlier_run.png").write_bytes(b"stale")
     cli.main(["predict_folder", "--checkpoint", str(checkpoint), "--folder", str(folder), "--out", str(out),
               "--fusion_size", str(FUSION_SIZE)])
 
@@ -71,7 +73,7 @@ def test_predict_folder_writes_the_online_estimates_the_cloud_and_overlays(check
     overlays = sorted((out / "overlays").iterdir())
     assert [p.name for p in overlays] == [f"{k:06d}.png" for k in range(views)]
     height, width = item["depth"].shape[1:]
-    for path in overlays:
+    for path in overlays:  # the earlier run's overlay is gone
         with Image.open(path) as image:
             assert image.size[::-1] == overlay_size(height, width)
             assert np.asarray(image.convert("L")).std() > 10  # not blank
@@ -82,3 +84,21 @@ def test_predict_folder_writes_the_online_estimates_the_cloud_and_overlays(check
         cli.main(["predict_folder", "--checkpoint", str(checkpoint), "--folder", str(folder),
                   "--out", str(tmp_path / "other")])
     assert not (tmp_path / "other").exists()
+
+
+@pytest.mark.parametrize("argument, value, message", [("--iterations_per_frame", "0", "at least 1, got 0"),
+                                                      ("--fusion_size", "0", "at least 2")])
+def test_predict_folder_refuses_bad_settings_before_reading_or_writing(argument, value, message, tmp_path):
+    """--iterations_per_frame 0 was replaced by 2 silently; --fusion_size 0 failed after the estimates were written."""
+    with pytest.raises(ValueError, match=message):
+        cli.main(["predict_folder", "--checkpoint", str(tmp_path / "none.ckpt"), "--folder", str(tmp_path / "none"),
+                  "--out", str(tmp_path / "out"), argument, value])
+    assert not (tmp_path / "out").exists()
+
+
+def test_online_estimator_keeps_an_explicit_iteration_count(checkpoint):
+    module = TransPoserModule.load_from_checkpoint(checkpoint, map_location="cpu")
+    assert module.online_estimator(3).iterations_per_frame == 3
+    assert module.online_estimator().iterations_per_frame == module.hparams.views_every
+    with pytest.raises(ValueError, match="iterations_per_frame must be at least 1, got 0"):
+        module.online_estimator(0)
