@@ -208,18 +208,60 @@ def match_scene(
     return good
 
 
+UNIT_QUATERNION_TOLERANCE = 1e-3
+"""A prediction quaternion whose norm differs from 1 by more than this is flagged (the reference does not
+normalise it: its rotation error's arccos argument leaves [−1, 1], so a quaternion such as (0, 2, 0, 0), 112°
+off, counts as aligned)."""
+
+
+def unusual_pose(row) -> str | None:
+    """What is wrong with a prediction row's pose as the reference scores it, or None: a zero or non-unit
+    quaternion, a scale component ≤ 0 (either scores 0 there without a word)."""
+    norm = float(torch.linalg.vector_norm(row.quaternion))
+    if norm < 1e-8:
+        return "field 'rw, rx, ry, rz': zero quaternion"
+    if abs(norm - 1.0) > UNIT_QUATERNION_TOLERANCE:
+        return f"field 'rw, rx, ry, rz': quaternion of norm {norm:.4g}, not 1"
+    if (row.scale <= 0).any():
+        return f"field 'sx, sy, sz': scale {row.scale.tolist()} has a component <= 0"
+    return None
+
+
+def check_poses(scenes: list, predictions: Path, strict: bool) -> None:
+    """Warn about (or, ``strict``, refuse) prediction rows whose pose the reference scores as written although
+    it is not a pose (:func:`unusual_pose`), naming the count and the first file and row."""
+    unusual = [(scan.id_scan, row.row, problem) for scan, rows in scenes for row in rows
+               if (problem := unusual_pose(row)) is not None]
+    if not unusual:
+        return
+    id_scan, row, problem = unusual[0]
+    where = f"{predictions / (id_scan + '.csv')}, row {row}"
+    if strict:
+        raise ValueError(f"{where}: {problem} (--strict refuses such rows; {len(unusual)} in all)")
+    warnings.warn(
+        f"{len(unusual)} prediction rows have a pose the reference script scores as written (first: {where}: "
+        f"{problem}); the numbers here stay equal to the reference's, but a non-unit quaternion can count as "
+        f"aligned there whatever its rotation. Normalise the quaternions and keep scales positive, or pass "
+        f"--strict to refuse such rows.",
+        stacklevel=3,
+    )
+
+
 def evaluate(
     annotations: str | Path,
     appearances: str | Path,
     predictions: str | Path,
     use_center: bool = True,
     thresholds: AlignmentThresholds = SCAN2CAD_THRESHOLDS,
+    strict: bool = False,
 ) -> BenchmarkResult:
     """Run the benchmark on a folder of ``<id_scan>.csv`` prediction files (module docstring).
 
     Warns:
-        UserWarning: for CSVs of scenes that are not annotated (ignored), and for rows whose ``catid`` or
-            ``id_cad`` is padded with whitespace (evaluated stripped; the reference would skip them).
+        UserWarning: for CSVs of scenes that are not annotated (ignored), for rows whose ``catid`` or
+            ``id_cad`` is padded with whitespace (evaluated stripped; the reference would skip them), and for
+            rows with a zero or non-unit quaternion or a scale component ≤ 0 (scored as the reference does;
+            ``strict`` refuses them instead).
 
     Raises:
         FileNotFoundError: for a missing annotation file or prediction folder.
@@ -267,6 +309,7 @@ def evaluate(
             f"the rows, scoring them as misses. Write the CSVs without spaces for numbers it reproduces.",
             stacklevel=2,
         )
+    check_poses(scenes, predictions, strict)
     good: Counter[str] = Counter()
     total: Counter[str] = Counter()
     for scan, rows in scenes:
@@ -299,9 +342,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="ground truth without Translate(-center), the convention of most later papers",
     )
+    parser.add_argument("--strict", action="store_true",
+                        help="refuse rows with a zero or non-unit quaternion or a scale <= 0 (default: warn)")
     args = parser.parse_args(argv)
     try:
-        result = evaluate(args.annotations, args.appearances, args.predictions, use_center=not args.no_center)
+        result = evaluate(args.annotations, args.appearances, args.predictions, use_center=not args.no_center,
+                          strict=args.strict)
     except (OSError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -499,4 +499,32 @@ def test_padded_numbers_alone_are_read_as_the_reference_reads_them(fixture_files
     assert _reference_benchmark(annotations, appearances, predictions) == EXPECTED_WITH_CENTER
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        warnings.filterwarnings("ignore", message=r"2 prediction rows have a pose")  # the fixture's half quaternions
         assert _counts(evaluate(annotations, appearances, predictions)) == EXPECTED_WITH_CENTER
+
+
+def _scaled_pose_fields(path: Path, line: int, quaternion_factor: float = 1.0, scale_factor: float = 1.0) -> None:
+    fields = path.read_text().splitlines()[line - 1].split(",")
+    fields[5:9] = [repr(float(v) * quaternion_factor) for v in fields[5:9]]
+    fields[9:12] = [repr(float(v) * scale_factor) for v in fields[9:12]]
+    _replace_line(path, line, ",".join(fields))
+
+
+@pytest.mark.parametrize(("quaternion_factor", "scale_factor", "problem"), [
+    (2.0, 1.0, r"field 'rw, rx, ry, rz': quaternion of norm 2, not 1"),
+    (0.0, 1.0, r"field 'rw, rx, ry, rz': zero quaternion"),
+    (1.0, -1.0, r"field 'sx, sy, sz': scale .* has a component <= 0"),
+])
+def test_a_pose_that_is_not_one_is_scored_as_the_reference_does_with_a_warning_or_refused_when_strict(
+        fixture_files, capsys, quaternion_factor, scale_factor, problem):
+    annotations, appearances, predictions = fixture_files
+    _scaled_pose_fields(predictions / "scene0001_00.csv", 2, quaternion_factor, scale_factor)
+    # the fixture holds 2 rows with a half-length quaternion already (the reference does not normalise them)
+    with pytest.warns(UserWarning, match=r"3 prediction rows have a pose the reference script scores as written "
+                                         r"\(first: .*scene0001_00.csv, row 2: " + problem):
+        result = evaluate(annotations, appearances, predictions)
+    assert _counts(result) == _reference_benchmark(annotations, appearances, predictions)  # the numbers stay
+    with pytest.raises(ValueError, match=r"scene0001_00.csv, row 2: " + problem + r" \(--strict refuses"):
+        evaluate(annotations, appearances, predictions, strict=True)
+    assert main([*_arguments(annotations, appearances, predictions), "--strict"]) == 2
+    assert "--strict refuses such rows" in capsys.readouterr().err
