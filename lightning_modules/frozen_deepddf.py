@@ -33,9 +33,12 @@ def load_frozen_deepddf(checkpoint: str | Path | None, expected_config: DeepDDFC
                          f"expected {expected_config}")
     if expected_latents is not None and len(latents) != expected_latents:
         raise ValueError(f"deepddf_checkpoint {checkpoint}: {len(latents)} latents, expected {expected_latents}")
-    identity = module.hparams.get("data_identity")
+    # from the file, not module.hparams: inside LightningCLI's instantiation of a TransPoser, a nested
+    # load_from_checkpoint's save_hyperparameters records the outer module's arguments instead of its own
+    saved = torch.load(checkpoint, map_location="cpu", weights_only=True, mmap=True)
+    identity = saved.get("hyper_parameters", {}).get("data_identity")
     if identity is None:
-        data = torch.load(checkpoint, map_location="cpu", weights_only=True).get("datamodule_hyper_parameters", {})
+        data = saved.get("datamodule_hyper_parameters", {})
         identity = {"category": data.get("category"), "instances": len(latents)}
     return module.network, latents, dict(identity)
 

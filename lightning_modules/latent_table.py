@@ -31,21 +31,24 @@ class LatentTable:
 
     def setup_latent_table(self, stage: str, checked_stages: tuple[str, ...] = ("fit",)) -> None:
         """Build the table for the data's training shapes and, at fit, record what they are
-        (``hparams.data_identity``, :func:`datamodules.contracts.latent_table_identity`); fitting a checkpoint's
-        latents to other shapes is refused. The data contract is checked at ``checked_stages`` and whenever the
+        (``hparams.data_identity``, :func:`datamodules.contracts.latent_table_identity`); fitting or validating a
+        checkpoint's latents on other shapes is refused. The data contract is checked at ``checked_stages`` and whenever the
         table is built."""
         datamodule = self.trainer.datamodule
         if self.latents is None or stage in checked_stages:
             check_contract(datamodule, ShapeViewsData, type(self).__name__)
         if self.latents is None:
             self.make_latents(datamodule.num_train_instances)
-        if stage == "fit":
+        if stage in ("fit", "validate"):  # both read the latents of the data's training shapes
             identity = latent_table_identity(datamodule.category, datamodule.train_keys)
             recorded = self.hparams.data_identity
             if recorded is not None and recorded != identity:
+                fix = "fit it on the data it was trained on, or start a new run" if stage == "fit" else \
+                    "validate it on the data it was trained on"
                 raise ValueError(f"this {type(self).__name__}'s latents belong to {recorded}, the data's training "
-                                 f"shapes are {identity}: fit it on the data it was trained on, or start a new run")
-            self.hparams.data_identity = identity
+                                 f"shapes are {identity}: {fix}")
+            if stage == "fit":
+                self.hparams.data_identity = identity
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         if self.latents is None:

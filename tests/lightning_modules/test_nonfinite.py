@@ -149,3 +149,18 @@ def test_a_deepddf_checkpoint_records_its_shapes_and_refuses_to_fit_others(tmp_p
     with pytest.raises(ValueError, match="this DeepDDFModule's latents belong to"):  # resumed on other shapes
         cli.main(["fit", *DEEPDDF, "--data.init_args.seed=5", f"--ckpt_path={last}",
                   f"--trainer.default_root_dir={tmp_path / 'other'}"])
+    cli.main(["validate", *DEEPDDF, f"--ckpt_path={last}", f"--trainer.default_root_dir={tmp_path / 'run'}",
+              "--trainer.limit_val_batches=1"])  # its own shapes: validated
+    # validated on other shapes (its own latents scored against other chairs, silently)
+    with pytest.raises(ValueError, match="latents belong to .* validate it on the data it was trained on"):
+        cli.main(["validate", *DEEPDDF, "--data.init_args.seed=5", f"--ckpt_path={last}",
+                  f"--trainer.default_root_dir={tmp_path / 'validated'}"])
+    # a TransPoser built by the CLI records the DeepDDF's key hash (the nested checkpoint load inside LightningCLI's
+    # instantiation saw the TransPoser's hyper-parameters, so only category and count were recorded and compared)
+    transposer = [*TRANSPOSER, f"--model.init_args.deepddf_checkpoint={last}"]
+    built = cli._cli_class()(args=[*transposer, f"--trainer.default_root_dir={tmp_path / 'tp'}"], run=False)
+    assert built.model.hparams.deepddf_data == identity
+    with pytest.raises(ValueError, match=rf"trained on keys_sha256 '{identity['keys_sha256']}', the data's latent "
+                                         rf"rows are keys_sha256 '[0-9a-f]{{16}}'"):  # other chairs, same count
+        cli.main(["fit", *transposer, "--data.init_args.seed=9", "--model.init_args.seed=9",  # 19 chairs too
+                  f"--trainer.default_root_dir={tmp_path / 'tp_other'}"])
