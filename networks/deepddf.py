@@ -178,31 +178,27 @@ class DeepDDF(nn.Module):
         inside = (normalized.abs() <= 1.0).all(dim=-1, keepdim=True)
         return (sampled * inside).flatten(2)
 
-    def packed_forward(self, latent: torch.Tensor, image: torch.Tensor, entry: torch.Tensor,
-                       direction: torch.Tensor, grid: torch.Tensor | None = None) -> torch.Tensor:
-        """:meth:`forward` on M rays of B images packed into one list (no padding to the largest image's count):
-        ``image`` (M,) the index of each ray's latent (B, Z) and grid; ``entry``, ``direction`` (M, 3). Returns
-        (M,). Inference on the CPU only (the table lookup: :meth:`ray_features` explains why); values equal
-        those of :meth:`forward` on each image's rays up to float rounding. Without a voxel grid it is
-        :meth:`forward` with one ray per latent (so a subclass that overrides only :meth:`forward` keeps it)."""
-        if self.decoder is None:
-            return self(latent[image], entry[:, None], direction[:, None])[:, 0]
-        grid = self.voxel_grid(latent) if grid is None else grid
-        features = self.ray_features(grid, entry[None], direction[None], image[None])[0]
-        return self.mlp(features, entry, direction)
-
     def forward(self, latent: torch.Tensor, entry: torch.Tensor, direction: torch.Tensor,
-                grid: torch.Tensor | None = None) -> torch.Tensor:
+                grid: torch.Tensor | None = None, image: torch.Tensor | None = None) -> torch.Tensor:
         """Inverse distance from the sphere entry point along each ray.
 
         Args:
             latent: (B, Z). entry: (B, N, 3) points on the unit sphere. direction: (B, N, 3) unit vectors.
             grid: optionally f_d's output for ``latent``, to reuse it across calls.
+            image: packed rays of a voxel-grid DeepDDF (CPU inference only, :meth:`ray_features`): ``entry`` and
+                ``direction`` are (M, 3) rays of all B images in one list, ``image`` (M,) the index of each
+                ray's latent and grid — no padding of every image to the largest one's ray count. The values
+                equal those of the (B, N) call on each image's rays up to float rounding.
 
         Returns:
-            (B, N) non-negative inverse distances.
+            (B, N) non-negative inverse distances, or (M,) for packed rays.
         """
-        if self.decoder is None:
+        if image is not None:
+            if self.decoder is None:
+                raise ValueError("DeepDDF: packed rays need the voxel grid (without it, call with one ray per latent)")
+            features = self.ray_features(self.voxel_grid(latent) if grid is None else grid, entry[None],
+                                         direction[None], image[None])[0]
+        elif self.decoder is None:
             features = torch.cat([latent[:, None, :].expand(-1, entry.shape[1], -1), entry, direction], dim=-1)
         else:
             features = self.ray_features(self.voxel_grid(latent) if grid is None else grid, entry, direction)

@@ -114,7 +114,7 @@ def query_entering_rays(model: DeepDDF, latent: torch.Tensor, entry: torch.Tenso
                         on_sphere: torch.Tensor, grid: torch.Tensor | None = None) -> torch.Tensor:
     """DeepDDF's inverse distance from the entry point, computed only for rays that enter the sphere.
 
-    In CPU inference the entering rays of all images are packed into one list (:meth:`DeepDDF.packed_forward`).
+    In CPU inference the entering rays of all images are packed into one list (``DeepDDF.forward``'s ``image``).
     Otherwise the rays of each image are reordered so that those entering the sphere come first and the model
     runs on the first ``max_b(count_b)`` of every image. The other rays get 0 (their value is never used:
     callers mask them with ``on_sphere``). A camera far from the object sees the sphere in a small part of the
@@ -132,7 +132,10 @@ def query_entering_rays(model: DeepDDF, latent: torch.Tensor, entry: torch.Tenso
         return model(latent, entry, directions, grid=grid)
     if entry.device.type == "cpu" and not torch.is_grad_enabled():  # CPU inference: no padding at all
         image, ray = on_sphere.nonzero(as_tuple=True)
-        inverse = model.packed_forward(latent, image, entry[image, ray], directions[image, ray], grid)
+        if model.config.use_voxel_grid:
+            inverse = model(latent, entry[image, ray], directions[image, ray], grid=grid, image=image)
+        else:  # one ray per latent: the plain call (also for a subclass that overrides forward)
+            inverse = model(latent[image], entry[image, ray][:, None], directions[image, ray][:, None])[:, 0]
         return inverse.new_zeros(on_sphere.shape).index_put((image, ray), inverse)
     count = int(on_sphere.sum(dim=1).max())
     order = torch.argsort((~on_sphere).to(torch.uint8), dim=1, stable=True)[:, :count]  # entering rays first
