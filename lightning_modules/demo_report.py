@@ -146,6 +146,20 @@ def comparison_table(curves: dict[str, dict[str, list[float]]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def success_table(reports: dict[str, dict]) -> str:
+    """After the last iteration, per method: the median rotation error in degrees and the fractions of test
+    trajectories within 5°/15°/30° and 2/5 cm (``test_errors.json``'s distributions; methods whose report
+    predates them are left out). Empty when no report has them."""
+    rates = ("R_within_5deg", "R_within_15deg", "R_within_30deg", "t_within_2cm", "t_within_5cm")
+    rows = [f"| {name} | {math.degrees(report['median_per_iteration']['R'][-1] * 0.1):.1f}° | " +
+            " | ".join(f"{report['success_per_iteration'][rate][-1]:.0%}" for rate in rates) + " |"
+            for name, report in reports.items() if "success_per_iteration" in report]
+    if not rows:
+        return ""
+    return "\n".join(["| method | median R | R ≤ 5° | R ≤ 15° | R ≤ 30° | t ≤ 2 cm | t ≤ 5 cm |",
+                      "|---|---|---|---|---|---|---|", *rows]) + "\n"
+
+
 def _link(path: Path, out: Path) -> str:
     """``path`` relative to the report's folder ``out``, with forward slashes (a Markdown link target)."""
     return Path(os.path.relpath(path, out)).as_posix()
@@ -218,7 +232,13 @@ def write_demo_report(out: Path, deepddf_run: Path, methods: dict[str, Path], on
     plot = write_convergence_comparison(out / "convergence.png", curves,
                                         f"{category} test trajectories: mean error after each iteration")
     sheet = out / "contact_sheet.png"
-    lines = ["# TransPoser + DeepDDF: the main job", "", *provenance, "",
+    successes = success_table(reports)
+    lead = ["## How often the estimate is right", "",
+            "After the last iteration on the unseen test trajectories (from the test's initial estimates: a random "
+            "rotation, the true translation plus noise): the median rotation error and the fraction of trajectories "
+            "whose rotation (symmetry-aware) and translation lie within each bound. An estimate is useful to a robot "
+            "only within such bounds; the means below hide how many are.", "", successes] if successes else []
+    lines = ["# TransPoser + DeepDDF: the main job", "", *provenance, "", *lead,
              "| stage | time |", "|---|---|", *[f"| {name} | {seconds:.0f} s |" for name, seconds in stages], "",
              "## The data", "",
              "The embedded procedural dataset: rendered depth and normal images of each category's instances "

@@ -184,6 +184,31 @@ def test_the_report_alone_from_run_files(tmp_path):
         write_demo_report(tmp_path, deepddf.parent, methods, [], [], [], [])
 
 
+def test_the_report_leads_with_each_methods_success_rates(tmp_path):
+    """The distributions of test_errors.json, last iteration, per method (an older report without them: no row)."""
+    from lightning_modules.demo_report import success_table
+
+    def report(median_r, within_15):
+        rates = {"R_within_5deg": [0.0, 0.1], "R_within_15deg": [0.0, within_15], "R_within_30deg": [0.0, 0.9],
+                 "t_within_2cm": [0.0, 0.25], "t_within_5cm": [0.1, 0.5]}
+        return {"median_per_iteration": {"R": [20.0, median_r]}, "success_per_iteration": rates}
+
+    table = success_table({"TransPoser": report(1.0, 0.75), "Baseline": report(2.0, 0.5), "Old": {}})
+    lines = table.splitlines()
+    assert lines[2] == "| TransPoser | 5.7° | 10% | 75% | 90% | 25% | 50% |"  # 0.1 rad = 5.73°
+    assert lines[3] == "| Baseline | 11.5° | 10% | 50% | 90% | 25% | 50% |" and len(lines) == 4
+    assert success_table({"Old": {}}) == ""
+    deepddf = tmp_path / "deepddf_tiny" / "summary"
+    deepddf.mkdir(parents=True)
+    (deepddf / "test_chamfer.json").write_text(json.dumps({"mean": 0.004, "per_instance": {"a": 0.004}}))
+    run = fake_run(tmp_path / "tp", "transposer", 10.0)
+    errors = json.loads((run / "summary" / "test_errors.json").read_text())
+    (run / "summary" / "test_errors.json").write_text(json.dumps({**errors, **report(1.0, 0.75)}))
+    text = write_demo_report(tmp_path, deepddf.parent, {"TransPoser": run}, [], [], [], []).read_text()
+    assert text.index("## How often the estimate is right") < text.index("## The data")
+    assert "| TransPoser | 5.7° | 10% | 75% | 90% | 25% | 50% |" in text
+
+
 def test_the_convergence_plot_draws_each_method_on_three_labelled_panels(tmp_path, monkeypatch):
     import matplotlib.figure
 
