@@ -263,7 +263,8 @@ def measure(methods: dict[str, Method], reference: TransPoserModule, batches: li
 
 def evaluate(estimates: dict[str, list[list[Estimate]]], reference: TransPoserModule, data: TrajectoryDataModule,
              batches: list[dict]) -> dict[str, dict]:
-    """``{method: {"T", "R", "S", "S_missing"}}``: the test's per-iteration mean errors of the stored estimates
+    """``{method: {"T", "R", "S", "S_missing", "R_median", "R_within_15deg", "t_within_5cm"}}``: the test's
+    per-iteration mean errors of the stored estimates
     (:class:`TransPoserEvaluation`, S by the ``reference`` module's :meth:`~TransPoserModule.shape_error` against
     ``test_step``'s points on the true mesh) and per iteration the trajectories left out of S (no surface)."""
     points = reference.hparams.chamfer_points
@@ -278,7 +279,10 @@ def evaluate(estimates: dict[str, list[list[Estimate]]], reference: TransPoserMo
                 shape_errors = [reference.shape_error(estimate.z, truth) for estimate in batch_estimates]
                 evaluation.update_test(batch_estimates, shape_errors, batch, reference.target(batch), None)
             summary = evaluation.test_summary()
-            results[name] = {**summary["per_iteration"], "S_missing": summary["S_missing_per_iteration"]}
+            results[name] = {**summary["per_iteration"], "S_missing": summary["S_missing_per_iteration"],
+                             "R_median": summary["median_per_iteration"]["R"],
+                             "R_within_15deg": summary["success_per_iteration"]["R_within_15deg"],
+                             "t_within_5cm": summary["success_per_iteration"]["t_within_5cm"]}
     return results
 
 

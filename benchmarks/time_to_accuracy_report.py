@@ -61,14 +61,17 @@ def write_plot(path: Path, curves: dict[str, dict], title: str) -> Path:
 
 
 def summary_table(curves: dict[str, dict]) -> str:
-    """Markdown: per method its iterations, total seconds per trajectory (wall clock), CPU time over wall time and
-    T, R, S initial → final."""
-    lines = ["| method | iterations | s per trajectory | s per iteration | CPU / wall | T | R | S |", "|---" * 8 + "|"]
+    """Markdown: per method its iterations, total seconds per trajectory (wall clock), CPU time over wall time,
+    T, R, S initial → final (means), and the final median R and fractions within 15° and 5 cm where measured."""
+    lines = ["| method | iterations | s per trajectory | s per iteration | CPU / wall | T | R | S | median R | "
+             "R ≤ 15° | t ≤ 5 cm |", "|---" * 11 + "|"]
     for method, values in curves.items():
         iterations, total = len(values["seconds"]) - 1, values["seconds"][-1]
         errors = [f"{values[m][0]:.3g} → **{values[m][-1]:.3g}**" for m in METRICS]
+        spread = [f"{values['R_median'][-1]:.3g}", f"{values['R_within_15deg'][-1]:.0%}",
+                  f"{values['t_within_5cm'][-1]:.0%}"] if "R_median" in values else ["—"] * 3
         lines.append(f"| {method} | {iterations} | {total:.3g} | {total / iterations:.3g} | "
-                     f"{values['cpu_seconds'][-1] / total:.2f} | " + " | ".join(errors) + " |")
+                     f"{values['cpu_seconds'][-1] / total:.2f} | " + " | ".join(errors + spread) + " |")
     return "\n".join(lines) + "\n"
 
 

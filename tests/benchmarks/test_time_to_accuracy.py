@@ -125,6 +125,8 @@ def check_curves(result):
         for metric in ("T", "R", "S"):
             assert len(values[metric]) == iterations + 1 and all(math.isfinite(v) for v in values[metric])
         assert values["S_missing"] == [0] * (iterations + 1)
+        assert len(values["R_median"]) == iterations + 1 and all(0 <= v <= 1 for v in values["R_within_15deg"])
+        assert values["R_median"][0] == pytest.approx(curves["TransPoser"]["R_median"][0])  # the shared start
     for metric in ("T", "R", "S"):  # one shared initial estimate: equal errors at t = 0
         initial = {name: values[metric][0] for name, values in curves.items()}
         assert max(initial.values()) - min(initial.values()) <= 1e-9 * max(initial.values()), (metric, initial)
