@@ -150,7 +150,7 @@ def test_time_is_charged_to_the_part_that_spends_it(tiny):
     """A sleep added inside rendering (a pre-hook on DeepDDF, called once per render at 32²) and inside the
     backbone (a pre-hook on the ResNet) shows up in those parts, not elsewhere."""
     network, deepddf, _ = tiny
-    pause = 0.05
+    pause = 0.2  # well above the other parts' time per iteration on a loaded 2-core machine (rest ~0.04-0.09 s)
 
     def sleep(module, inputs):
         time.sleep(pause)
