@@ -11,6 +11,7 @@ jsonargparse turns into options; every other command goes to LightningCLI with O
 
 from __future__ import annotations
 
+import signal
 import sys
 from pathlib import Path
 from typing import Literal
@@ -392,7 +393,17 @@ def main(argv: list[str] | None = None) -> None:
         finish_wandb_run()
 
 
+def exit_on_sigterm(signum: int, frame) -> None:
+    """SIGTERM (a job scheduler's time limit, ``timeout``, ``kill``) ends the command at once with exit status
+    128 + 15. Lightning's own handler only flags the signal and stops after the current batch, with status 0 —
+    a test batch of a real scan runs for minutes — so it is chained before this one (Lightning keeps a handler
+    it finds: its notifier still forwards the signal to DDP children first). The last ``last.ckpt`` stays the
+    point to resume from; on SLURM, Lightning's requeue on SIGUSR1 saves its ``hpc_ckpt`` before the SIGTERM."""
+    raise SystemExit(128 + signum)
+
+
 if __name__ == "__main__":
+    signal.signal(signal.SIGTERM, exit_on_sigterm)
     try:
         main()
     except UsageError as error:
