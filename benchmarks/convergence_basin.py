@@ -86,16 +86,19 @@ def measure_start(module: TransPoserModule, data, batches: list[dict], start: st
     with torch.inference_mode():
         for batch in batches:
             views = module.views(batch)
-            estimates = estimate_shape_and_pose(module.net, module.deepddf, views, initial_estimates(module, batch, start),
-                                                h.iterations, h.views_every, h.crop_size).estimates
+            initial = initial_estimates(module, batch, start)
+            estimates = estimate_shape_and_pose(module.net, module.deepddf, views, initial, h.iterations,
+                                                h.views_every, h.crop_size).estimates
             labels = batch_symmetry_labels(batch)
             distributions.update(estimates, batch, labels)
             last = estimates[-1]
-            final["R"].append(rotation_error(last.rotation(), batch["rotation"], labels, degrees=True, reduction="none"))
+            final["R"].append(rotation_error(last.rotation(), batch["rotation"], labels, degrees=True,
+                                             reduction="none"))
             final["t"].append(translation_error(last.p, batch["translation"], "euclidean", "none"))
             final["T"].append(translation_error(last.p, batch["translation"], "mse", "none"))
             if with_shape:
-                truth = [sample_surface(data.test_mesh(int(i)), h.chamfer_points, seed=int(i)) for i in batch["instance"]]
+                truth = [sample_surface(data.test_mesh(int(i)), h.chamfer_points, seed=int(i))
+                         for i in batch["instance"]]
                 final["S"].append(module.shape_error(last.z, truth))
     summary = distributions.summary()
     rotation, distance, mse = (torch.cat(final[name]).double() for name in ("R", "t", "T"))
@@ -151,14 +154,21 @@ def plot(rows: dict[str, dict], path: Path, title: str) -> Path:
     return path
 
 
-def main(argv: list[str] | None = None) -> dict:
-    """Measure every start, print the table, write ``--json`` and ``--plot``; returns the JSON's content."""
-    arguments = sys.argv[1:] if argv is None else argv
-    args = parse_arguments(arguments)
+def load_module_and_test_batches(args: argparse.Namespace) -> tuple[TransPoserModule, object, list[dict]]:
+    """``(module, datamodule, batches)``: ``args.checkpoint`` in eval mode on the CPU with ``args.threads``
+    threads, and its test batches (``benchmarks.time_to_accuracy.load_test_batches``)."""
     torch.set_num_threads(args.threads)
     module = TransPoserModule.load_from_checkpoint(args.checkpoint, map_location="cpu").eval()
     data, batches = load_test_batches(args.config, args.checkpoint, args.trajectories, args.batch_size,
                                       torch.device("cpu"))
+    return module, data, batches
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Measure every start, print the table, write ``--json`` and ``--plot``; returns the JSON's content."""
+    arguments = sys.argv[1:] if argv is None else argv
+    args = parse_arguments(arguments)
+    module, data, batches = load_module_and_test_batches(args)
     count = sum(len(batch["depth"]) for batch in batches)
     rows = {}
     for start in args.starts:

@@ -1,5 +1,6 @@
 """DeepDDF's FLOPs by layer shape: the analytic count the rendering benchmark (:mod:`benchmarks.deepddf_speed`)
-divides by the time (``FlopCounterMode`` cross-checks it there), and the rays a camera sends into the ball where a surface can be."""
+divides by the time (``FlopCounterMode`` cross-checks it there), and the rays a camera sends into the ball where a
+surface can be."""
 
 from __future__ import annotations
 

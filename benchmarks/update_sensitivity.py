@@ -35,8 +35,7 @@ import torch
 
 import cli
 import shapes.rendering  # noqa: F401  (selects the EGL platform before anything imports PyOpenGL)
-from benchmarks.convergence_basin import NAMED_STARTS, initial_estimates
-from benchmarks.time_to_accuracy import load_test_batches
+from benchmarks.convergence_basin import NAMED_STARTS, initial_estimates, load_module_and_test_batches
 from estimation.loop import StepInputs, active_views, prepare_step
 from geometry.rotations import geodesic_angle
 from lightning_modules.run_outputs import write_text_atomic
@@ -116,10 +115,7 @@ def table(rows: dict[str, dict[str, float]], start: str) -> str:
 def main(argv: list[str] | None = None) -> dict:
     arguments = sys.argv[1:] if argv is None else argv
     args = parse_arguments(arguments)
-    torch.set_num_threads(args.threads)
-    module = TransPoserModule.load_from_checkpoint(args.checkpoint, map_location="cpu").eval()
-    _, batches = load_test_batches(args.config, args.checkpoint, args.trajectories, args.batch_size,
-                                   torch.device("cpu"))
+    module, _, batches = load_module_and_test_batches(args)
     rows = measure(module, batches, args.start)
     result = {"command": "python -m benchmarks.update_sensitivity " + shlex.join(arguments),
               "checkpoint": str(args.checkpoint), "start": args.start,

@@ -31,9 +31,9 @@ class LatentTable:
 
     def setup_latent_table(self, stage: str, checked_stages: tuple[str, ...] = ("fit",)) -> None:
         """Build the table for the data's training shapes and, at fit, record what they are
-        (``hparams.data_identity``, :func:`datamodules.contracts.latent_table_identity`); fitting or validating a
-        checkpoint's latents on other shapes is refused. The data contract is checked at ``checked_stages`` and whenever the
-        table is built."""
+        (``hparams.data_identity``, :func:`datamodules.contracts.latent_table_identity`); fitting or validating
+        a checkpoint's latents on other shapes is refused. The data contract is checked at ``checked_stages`` and
+        whenever the table is built."""
         datamodule = self.trainer.datamodule
         if self.latents is None or stage in checked_stages:
             check_contract(datamodule, ShapeViewsData, type(self).__name__)

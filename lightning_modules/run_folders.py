@@ -98,8 +98,8 @@ def _in_use_message(root: Path, evidence: list[Path], checkpoint_dirs: list[Path
     last = next((path for path in checkpoints if path.name == "last.ckpt"), None)
     last = last or (max(checkpoints, key=lambda path: path.stat().st_mtime) if checkpoints else None)
     other = "" if not ckpt_path else \
-        f"--ckpt_path last finds no last.ckpt there (a run stopped before its epoch-end checkpoint?), so Lightning " \
-        f"would start a fresh run; " if str(ckpt_path) == "last" else \
+        "--ckpt_path last finds no last.ckpt there (a run stopped before its epoch-end checkpoint?), so Lightning " \
+        "would start a fresh run; " if str(ckpt_path) == "last" else \
         f"--ckpt_path {ckpt_path} is not one of its checkpoints, so this would not resume it; "
     resume = f"  to resume it:      add --ckpt_path {last}\n" if last else \
         f"  (it has no checkpoint in {', '.join(map(str, checkpoint_dirs))} to resume from)\n"

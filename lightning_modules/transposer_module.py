@@ -6,7 +6,8 @@ is taken after **every** iteration and the network is updated after each one (ma
 estimate detached between iterations); Adam 1e-4; 5 iterations for the first 80 epochs, then 10 (the
 schedule is a function of the epoch, which a checkpoint restores, so a resumed run follows it). Initial
 estimates (B.4): translation = truth + U[−0.3, 0.3] per axis, scale U[0.7, 1.3] per axis, a rotation
-drawn by ``init_rotation`` (uniform on SO(3) by default), the mean training latent. Ground-truth latents are the DeepDDF embedding's rows.
+drawn by ``init_rotation`` (uniform on SO(3) by default), the mean training latent. Ground-truth latents are
+the DeepDDF embedding's rows.
 
 Validation and test report, per iteration t = 0 … T (0 = the initial estimate), the paper's metrics:
 T = translation MSE (×10⁻²), R = symmetry-aware Riemannian distance (×10⁻¹, radians), and at test also

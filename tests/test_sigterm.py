@@ -53,11 +53,15 @@ def signalled_mid_loop(args: list[str], marker: str = ANNOUNCEMENT,
     return status, time.monotonic() - signalled, "".join(seen)
 
 
-def test_sigterm_during_test_ends_it_at_once_with_status_143(tmp_path):
-    args = ["test", "--config", "configs/transposer_tiny.yaml", f"--ckpt_path={SHIPPED}",
-            f"--trainer.default_root_dir={tmp_path}", "--trainer.logger=false", *data_overrides(SHIPPED),
+def shipped_transposer(subcommand: str, root: Path) -> list[str]:
+    """``cli.py`` arguments of ``subcommand`` on the shipped TransPoser and its data, one trajectory per chair."""
+    return [subcommand, "--config", "configs/transposer_tiny.yaml", f"--ckpt_path={SHIPPED}",
+            f"--trainer.default_root_dir={root}", "--trainer.logger=false", *data_overrides(SHIPPED),
             "--data.init_args.test_trajectories_per_instance=1"]
-    status, seconds, _ = signalled_mid_loop(args)
+
+
+def test_sigterm_during_test_ends_it_at_once_with_status_143(tmp_path):
+    status, seconds, _ = signalled_mid_loop(shipped_transposer("test", tmp_path))
     assert status == 128 + signal.SIGTERM and seconds < 30
     assert not (tmp_path / "summary" / "test_errors.json").exists()  # stopped mid-test, no report
 
@@ -72,8 +76,5 @@ def test_sigterm_during_fit_ends_it_with_status_143_and_keeps_its_checkpoint(tmp
 
 @pytest.mark.slow
 def test_sigterm_during_predict_ends_it_with_status_143(tmp_path):
-    args = ["predict", "--config", "configs/transposer_tiny.yaml", f"--ckpt_path={SHIPPED}",
-            f"--trainer.default_root_dir={tmp_path}", "--trainer.logger=false", *data_overrides(SHIPPED),
-            "--data.init_args.test_trajectories_per_instance=1"]
-    status, seconds, _ = signalled_mid_loop(args)
+    status, seconds, _ = signalled_mid_loop(shipped_transposer("predict", tmp_path))
     assert status == 128 + signal.SIGTERM and seconds < 30

@@ -15,8 +15,8 @@ from networks.deepddf_rendering import (
     normals_from_neighbours,
     query_camera_rays,
     query_entering_rays,
-    sphere_crossings,
     render_depth,
+    sphere_crossings,
 )
 
 TINY = DeepDDFConfig(latent_dim=16, decoder_fc_dim=64, num_upsamplings=3, samples_per_ray=8, first_dim=26,
