@@ -222,12 +222,17 @@ def test_scaling_the_object_scales_the_distances():
     torch.testing.assert_close(scaled.inverse, plain.inverse / 2.0)
 
 
-def test_render_depth_is_z_depth_and_chunking_does_not_change_it():
+def two_views():
+    """A seeded tiny DeepDDF, two latents and two 12² views 1.5 units from it: (model, latent, K, pose, directions)."""
     torch.manual_seed(3)
     model = DeepDDF(TINY)
     latent = torch.randn(2, 16)
     K, pose, directions = camera_setup(1.5)
-    K, pose = K.expand(2, 3, 3), pose.expand(2, 4, 4)
+    return model, latent, K.expand(2, 3, 3), pose.expand(2, 4, 4), directions
+
+
+def test_render_depth_is_z_depth_and_chunking_does_not_change_it():
+    model, latent, K, pose, directions = two_views()
     whole = render_depth(model, latent, K, pose, 12, 12)
     chunked = render_depth(model, latent, K, pose, 12, 12, chunk_rays=7)
     torch.testing.assert_close(whole.depth, chunked.depth)
@@ -237,11 +242,7 @@ def test_render_depth_is_z_depth_and_chunking_does_not_change_it():
 
 
 def test_render_depth_in_a_region_equals_the_full_rendering_there_and_skips_the_rest():
-    torch.manual_seed(3)
-    model = DeepDDF(TINY)
-    latent = torch.randn(2, 16)
-    K, pose, _ = camera_setup(1.5)
-    K, pose = K.expand(2, 3, 3), pose.expand(2, 4, 4)
+    model, latent, K, pose, _ = two_views()
     region = torch.zeros(2, 12, 12, dtype=torch.bool)
     region[0, 2:9, 3:7] = True
     region[1, 5:12, 0:12] = True
