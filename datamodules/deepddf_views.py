@@ -36,6 +36,14 @@ logger = logging.getLogger(__name__)
 SOURCES = ("shapenet", "procedural")
 
 
+def check_counts(minimum: int, **counts: int) -> None:
+    """Refuse any of ``counts`` (a datamodule's ``name=value`` settings) below ``minimum``, naming it as the
+    command line spells it (``batch_size=0`` failed later inside the DataLoader with no name)."""
+    for name, value in counts.items():
+        if value < minimum:
+            raise ValueError(f"data.init_args.{name} must be at least {minimum}, got {value}")
+
+
 def data_source(source: str | None, shapenet_root: Path | str | None) -> str:
     """Which instances a datamodule reads: ``"shapenet"`` (from ``shapenet_root``) or ``"procedural"``.
 
@@ -145,6 +153,9 @@ class DeepDDFDataModule(LightningDataModule):
         if category not in SYNSET_IDS:
             raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
         self.source = data_source(source, shapenet_root)
+        check_counts(1, num_procedural=num_procedural, views_per_instance=views_per_instance, image_size=image_size,
+                     test_image_size=test_image_size, batch_size=batch_size)
+        check_counts(0, val_views_per_instance=val_views_per_instance, num_workers=num_workers)
         self.save_hyperparameters()
         self.train_views = self.val_views = self.test_views = None
 

@@ -30,7 +30,7 @@ from typing import Literal
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader
 
-from datamodules.deepddf_views import data_source
+from datamodules.deepddf_views import check_counts, data_source
 from datamodules.loaders import rendering_loader
 from datamodules.trajectory_dataset import EpochTrajectorySampler, TrajectoryDataset
 from datamodules.trajectory_sampler import CameraPath, sample_camera_path
@@ -91,6 +91,9 @@ class TrajectoryDataModule(LightningDataModule):
         if category not in SYNSET_IDS:
             raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
         self.source = data_source(source, shapenet_root)
+        check_counts(1, num_procedural=num_procedural, image_size=image_size, views_per_trajectory=views_per_trajectory,
+                     test_trajectories_per_instance=test_trajectories_per_instance, batch_size=batch_size)
+        check_counts(0, val_trajectories_per_instance=val_trajectories_per_instance, num_workers=num_workers)
         if not 0.0 <= val_fraction < 1.0:
             raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
         if test_instances not in ("test", "val", "train"):

@@ -74,3 +74,18 @@ def test_the_python_default_follows_shapenet_root_and_bad_values_are_refused(tmp
         TrajectoryDataModule(source="shapnet")
     with pytest.raises(ValueError, match="source is 'shapenet' but no ShapeNetCore v2 folder"):
         TrajectoryDataModule(source="shapenet")
+
+
+@pytest.mark.parametrize("config, setting, value, minimum", [
+    ("configs/transposer_tiny.yaml", "batch_size", 0, 1), ("configs/transposer_tiny.yaml", "image_size", 0, 1),
+    ("configs/transposer_tiny.yaml", "views_per_trajectory", 0, 1),
+    ("configs/transposer_tiny.yaml", "num_workers", -1, 0), ("configs/deepddf_tiny.yaml", "batch_size", 0, 1),
+    ("configs/deepddf_tiny.yaml", "image_size", 0, 1), ("configs/deepddf_tiny.yaml", "views_per_instance", 0, 1)])
+def test_a_count_below_its_minimum_is_refused_naming_the_setting(config, setting, value, minimum, tmp_path):
+    """batch_size=0 and image_size=0 ended in tracebacks deep in the DataLoader or the renderer."""
+
+    args = ["--config", config, f"--trainer.default_root_dir={tmp_path}", "--trainer.logger=false",
+            f"--data.init_args.{setting}={value}", "--model.init_args.deepddf_checkpoint=weights/tiny/deepddf_tiny.ckpt"
+            if "transposer" in config else "--trainer.max_epochs=1"]
+    with pytest.raises(ValueError, match=rf"data.init_args.{setting} must be at least {minimum}, got {value}"):
+        cli._cli_class()(args=args, run=False)
