@@ -101,6 +101,9 @@ def demo(out: Path = Path("outputs/demo"), weights: Path = Path("weights/tiny"),
     from lightning_modules.run_folders import clear_run
 
     out, weights = Path(out), Path(weights)
+    if size < 16 or instances < 1:
+        raise UsageError(f"demo: --size must be at least 16 pixels and --instances at least 1, got {size} and "
+                         f"{instances}")
     runs = {"deepddf": out / "deepddf_tiny", "transposer": out / "transposer_tiny",
             "baseline": out / "baseline_ma_tiny"}
     _check_run_folders(list(runs.values()), overwrite, "demo")
@@ -262,7 +265,8 @@ def ablation_sweep(config: Path = TRANSPOSER_DEMO_CONFIG, out: Path = Path("outp
     out = Path(out)
     for variant in variants:
         if variant not in ABLATIONS:
-            raise ValueError(f"unknown variant {variant!r}; expected some of {ABLATIONS}")
+            raise UsageError(f"ablation_sweep: unknown variant {variant!r} in --variants; expected some of "
+                             f"{list(ABLATIONS)}")
     if overwrite and resume:
         raise UsageError("ablation_sweep: --overwrite true starts the runs over, --resume true continues them: "
                          "pass one of them")

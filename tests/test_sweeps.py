@@ -2,6 +2,7 @@
 
 import json
 import subprocess
+import sys
 
 import pytest
 
@@ -142,3 +143,17 @@ def test_the_table_reports_the_median_rotation_error_and_success_rates_over_the_
     assert "| TransPoser | 8.6 ± 4.1 | 25 ± 0 % | 62 ± 18 % | 100 ± 0 % | 50 ± 0 % | 2 |" in text
     numbers = json.loads((tmp_path / "ablation_table.json").read_text())["distributions"]["transposer"]
     assert numbers["R_within_15deg"] == [0.5, 0.75]
+
+
+def test_a_misspelt_variant_or_a_bad_demo_size_is_a_usage_error_without_a_traceback(tmp_path):
+    """`ablation_sweep --variants [no_decodr]` and `demo --size 0` ended in tracebacks."""
+    with pytest.raises(cli.UsageError, match=r"unknown variant 'no_decodr' in --variants; expected some of"):
+        cli.ablation_sweep(out=tmp_path, variants=("no_decodr",), launcher="collect")
+    with pytest.raises(cli.UsageError, match="--size must be at least 16 pixels"):
+        cli.demo(out=tmp_path / "demo", size=0)
+    assert not (tmp_path / "demo").exists()
+    result = subprocess.run([sys.executable, "cli.py", "ablation_sweep", f"--out={tmp_path}",
+                             "--variants=[no_decodr]", "--launcher=collect"], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 1 and "error: ablation_sweep: unknown variant" in result.stderr
+    assert "Traceback" not in result.stderr
