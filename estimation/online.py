@@ -23,6 +23,7 @@ import torch
 
 from estimation.initial_estimate import masked_points_median
 from estimation.loop import LoopState, Views, estimation_step
+from estimation.observation_checks import check_observations
 from geometry.transforms import invert_rigid, sim3_matrix
 from networks.deepddf import DeepDDF
 from networks.estimate import Estimate
@@ -91,9 +92,21 @@ class OnlineEstimator:
                                   torch.full((1, 3), self.initial_scale, device=device, dtype=dtype),
                                   translation, self.mean_latent.to(device, dtype)[None])
 
+    @staticmethod
+    def check_frame(depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.Tensor,
+                    world_from_camera: torch.Tensor, name: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """The batch path's observation checks (:func:`estimation.observation_checks.check_observations`) on one
+        frame: ``(depth, mask)`` cleaned of invalid mask pixels, or a ``ValueError`` naming ``name`` and the
+        field (an empty mask, a mask without valid depth, intrinsics or a pose that are not ones)."""
+        views = Views(depth[None, None], mask[None, None], intrinsics[None, None], world_from_camera[None, None],
+                      torch.ones(1, 1, dtype=torch.bool, device=depth.device))
+        checked, _ = check_observations(views, [name])
+        return checked.depth[0, 0], checked.mask[0, 0]
+
     @torch.no_grad()
     def add_frame(self, depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.Tensor,
-                  world_from_camera: torch.Tensor, initial: Estimate | None = None) -> OnlineEstimate:
+                  world_from_camera: torch.Tensor, initial: Estimate | None = None,
+                  name: str | None = None) -> OnlineEstimate:
         """Add one frame and refine the estimate.
 
         Args:
@@ -101,15 +114,21 @@ class OnlineEstimator:
             intrinsics: (3, 3) ``K``. world_from_camera: (4, 4) ``T_world_cam`` (rigid).
             initial: for the first frame only, a (1, ·) starting estimate in the caller's world frame
                 (default: :meth:`initial_estimate`).
+            name: how errors name the frame (default ``frame <n>``).
 
         Returns:
             The estimate after ``iterations_per_frame`` more iterations.
+
+        Raises:
+            ValueError: for a frame the batch path would refuse (:meth:`check_frame`), before anything changes.
         """
         if self.frames and initial is not None:
             raise ValueError("initial applies to the first frame of a trajectory (call reset() to start again)")
         if self.frames and depth.shape != self.frames[0][0].shape:
             raise ValueError(f"frame {len(self.frames)}: depth {tuple(depth.shape)} differs from the first "
                              f"frame's {tuple(self.frames[0][0].shape)}")
+        name = name or f"frame {len(self.frames)}"
+        depth, mask = self.check_frame(depth, mask, intrinsics, world_from_camera, name)
         if self.world_from_first is None:
             self.world_from_first = world_from_camera
         first_from_world = invert_rigid(self.world_from_first)

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from estimation.depth_folder import frame_names, read_depth_folder
-from estimation.online import OnlineEstimate
+from estimation.online import OnlineEstimate, OnlineEstimator
 from estimation.shape_inference import fuse_point_cloud
 from estimation.shape_meshing import shape_mesh
 from geometry.transforms import invert_affine, sim3_matrix, transform_points
@@ -84,6 +84,8 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
     if iterations_per_frame is not None and iterations_per_frame < 1:
         raise ValueError(f"--iterations_per_frame must be at least 1, got {iterations_per_frame}")
     names, frames = frame_names(folder), read_depth_folder(folder)  # read (and checked) before the model loads
+    for name, frame in zip(names, frames, strict=True):  # the estimation loop's checks, also before
+        OnlineEstimator.check_frame(*frame, f"{folder / 'depth' / name}.png")
     module = TransPoserModule.load_from_checkpoint(checkpoint, map_location=device).eval()
     estimator = module.online_estimator(iterations_per_frame)
     (out / "overlays").mkdir(parents=True, exist_ok=True)
@@ -92,7 +94,8 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
     records, overlays, estimate = [], [], None
     for name, frame in zip(names, frames, strict=True):
         depth, mask, intrinsics, world_from_camera = (part.to(device) for part in frame)
-        estimate = estimator.add_frame(depth, mask, intrinsics, world_from_camera)
+        estimate = estimator.add_frame(depth, mask, intrinsics, world_from_camera,
+                                       name=f"{folder / 'depth' / name}.png")
         records.append(estimate_record(name, estimate))
         rendered = render_estimate(module.deepddf, estimate, intrinsics, world_from_camera, *depth.shape)
         overlays.append(write_overlay(out / "overlays" / f"{name}.png", name, depth.cpu().numpy(),

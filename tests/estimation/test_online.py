@@ -94,3 +94,23 @@ def test_the_default_start_is_the_median_of_the_first_frames_points(setting):
     with pytest.raises(ValueError, match="differs from the first frame"):
         online.add_frame(torch.zeros(SIZE + 1, SIZE), mask, intrinsics, torch.eye(4))
     assert math.isfinite(float(online.add_frame(*frames(scene)[1]).translation.sum()))
+
+
+@pytest.mark.parametrize("spoil, message", [
+    (lambda d, m, k, p: (d, torch.zeros_like(m), k, p), r"frame 1', view 0, field 'mask'"),  # was mask_box's error
+    (lambda d, m, k, p: (torch.zeros_like(d), m, k, p), r"frame 1', view 0, field 'depth': has NaN/inf or non-positive depth at too many"),
+    (lambda d, m, k, p: (d, m, torch.cat([k[:2], torch.zeros(1, 3)]), p), r"frame 1', view 0, field 'intrinsics'"),
+])
+def test_a_frame_the_batch_path_refuses_is_refused_before_the_trajectory_changes(setting, spoil, message):
+    """The frame-by-frame path ran without the batch path's observation checks: intrinsics with last row 0 0 0
+    ended in torch's LinAlgError, an empty mask in mask_box's error naming no frame, a mask without valid depth
+    was used silently."""
+    network, deepddf, scene = setting
+    online = OnlineEstimator(network, deepddf, torch.zeros(deepddf.config.latent_dim), crop_size=SIZE)
+    first, second = frames(scene)[:2]
+    before = online.add_frame(*first)
+    with pytest.raises(ValueError, match=message):
+        online.add_frame(*spoil(*second))
+    assert len(online.frames) == 1 and online.iterations == before.iterations  # nothing was added
+    with pytest.raises(ValueError, match=r"scan\.png', view 0, field 'mask'"):
+        OnlineEstimator.check_frame(first[0], torch.zeros_like(first[1]), first[2], first[3], "scan.png")

@@ -102,3 +102,18 @@ def test_online_estimator_keeps_an_explicit_iteration_count(checkpoint):
     assert module.online_estimator().iterations_per_frame == module.hparams.views_every
     with pytest.raises(ValueError, match="iterations_per_frame must be at least 1, got 0"):
         module.online_estimator(0)
+
+
+def test_a_frame_with_an_empty_mask_is_refused_naming_its_file_before_anything_is_written(checkpoint, small_data,
+                                                                                         tmp_path):
+    """Frame 1's empty mask ended in mask_box's error, naming no file, after frame 0's overlay was written."""
+    data = small_data()
+    data.setup("test")
+    item = data.test_set[0]
+    frames = [(item["depth"][k], item["mask"][k] & (k != 1), item["intrinsics"][k], item["cam_to_world"][k])
+              for k in range(item["depth"].shape[0])]
+    folder = write_depth_folder(tmp_path / "frames", frames)
+    with pytest.raises(ValueError, match=r"depth/000001\.png', view 0, field 'mask': is empty"):
+        cli.main(["predict_folder", "--checkpoint", str(checkpoint), "--folder", str(folder), "--out",
+                  str(tmp_path / "out"), "--fusion_size", str(FUSION_SIZE)])
+    assert not (tmp_path / "out").exists()
