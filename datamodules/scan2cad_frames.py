@@ -11,6 +11,7 @@ order, with each frame's kept mask pixels (0 where the object is not visible) an
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -29,7 +30,7 @@ from shapes.shapenet import ShapeNetModel
 
 logger = logging.getLogger(__name__)
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 DEFAULT_POLICY = MaskPolicy()
 """The mask policy used unless told otherwise (tolerance 0.1 m, 400 pixels)."""
 _DECIMALS = 6  # raw_to_scan and intrinsics entries are rounded to this many decimals in the cache key
@@ -162,6 +163,16 @@ def scan_scene(scene: ScanNetScene, objects: list[Scan2CADObject], models: dict[
                        len(frame_ids), None if depth_size is None else (int(depth_size[0]), int(depth_size[1])))
 
 
+def scene_files_digest(scene_dir: Path) -> str:
+    """A digest of the name, size and modification time of every file below ``scene_dir`` (stat only, no
+    reading): edited depth, poses or masks change it."""
+    digest = hashlib.sha256()
+    for path in sorted(p for p in Path(scene_dir).rglob("*") if p.is_file()):
+        stat = path.stat()
+        digest.update(f"{path.relative_to(scene_dir)}\0{stat.st_size}\0{stat.st_mtime_ns}\n".encode())
+    return digest.hexdigest()[:16]
+
+
 def _rounded(values) -> list:
     return np.round(np.asarray(values, dtype=np.float64), _DECIMALS).tolist()
 
@@ -170,8 +181,9 @@ class FrameIndexCache:
     """:func:`scan_scene` results kept as one JSON per scene, ``<folder>/<id_scan>.json``.
 
     A file is reused when its key equals the present settings: the cache version, the policy, the segment
-    length, the scene's frame ids and intrinsics, and every object's ``(id_scan, model_index, catid_cad,
-    id_cad)`` and ``raw_to_scan`` (rounded to 6 decimals), in order. Otherwise (or when the file cannot be
+    length, the scene's frame ids and intrinsics, the digest of its files (:func:`scene_files_digest`: edited
+    depth, poses or masks), and every object's ``(id_scan, model_index, catid_cad, id_cad)`` and
+    ``raw_to_scan`` (rounded to 6 decimals), in order. Otherwise (or when the file cannot be
     read) the scene is scanned again and the file replaced atomically (a temporary file renamed over it).
 
     Attributes:
@@ -196,6 +208,7 @@ class FrameIndexCache:
             "segment_length": float(segment_length),
             "frame_ids": list(scene.frame_ids),
             "intrinsics": _rounded(scene.intrinsics),
+            "files": scene_files_digest(scene.scene_dir),
             "objects": [[obj.id_scan, obj.model_index, obj.catid_cad, obj.id_cad, _rounded(obj.raw_to_scan)]
                         for obj in objects],
         }

@@ -212,6 +212,16 @@ def test_the_cache_reuses_its_file_and_rescans_when_a_setting_changes(tmp_path, 
         assert render_calls, (policy, segment_length, len(changed), len(changed_scene.frame_ids))
     assert result.usable_frames == len(scene.frame_ids) - 1
 
+    cache.get_or_scan(scene, objects, models, POLICY)
+    render_calls.clear()
+    pose = sorted((scene.scene_dir / "pose").glob("*.txt"))[0]  # an edited pose: the old selection may be wrong
+    pose.write_text(pose.read_text() + "\n")
+    cache.get_or_scan(scene, objects, models, POLICY)
+    assert render_calls, "an edited pose file must invalidate the cached frame selection"
+    render_calls.clear()
+    cache.get_or_scan(scene, objects, models, POLICY)
+    assert not render_calls  # and the new file is reused
+
     cache.path("scene0001_00").write_text("{not json")
     render_calls.clear()
     with caplog.at_level(logging.WARNING, logger="datamodules.scan2cad_frames"):
