@@ -82,6 +82,14 @@ def category_source(category: str, source: str, shapenet_root: Path | str | None
     return ShapeNetSource(shapenet_root, SYNSET_IDS[category], split=split)
 
 
+def empty_test_split(category: str, source: str, shapenet_root: Path | str | None, num_procedural: int) -> str:
+    """The message for a test split without instances, naming the split rule and where the shapes came from."""
+    where = f"shapenet_root={shapenet_root}" if source == "shapenet" else \
+        f"the {num_procedural} procedural instances (data.init_args.num_procedural)"
+    return (f"no test instances of {category!r} in {where}: each instance's split is a hash of its key "
+            f"(shapes.splits), and every one fell in train or val; test needs more instances")
+
+
 def training_source(model: str, category: str, source: str, shapenet_root: Path | str | None, num_procedural: int,
                     seed: int) -> ProceduralSource | ShapeNetSource:
     """The training split of :func:`category_source`, logged (``model``: whose data it is) and refused when empty."""
@@ -164,8 +172,11 @@ class DeepDDFDataModule(LightningDataModule):
         return category_source(h.category, self.source, h.shapenet_root, h.num_procedural, h.seed, split)
 
     def setup(self, stage: str | None = None) -> None:
+        """The training and validation views (not at ``test``: it infers the test shapes' latents, and a
+        checkpoint carries its latent table) and the test views. ``test`` with an empty test split is refused,
+        naming the split and where it came from (it tested nothing and exited 0)."""
         h = self.hparams
-        if self.train_views is None:
+        if self.train_views is None and stage != "test":
             train = training_source("DeepDDF", h.category, self.source, h.shapenet_root, h.num_procedural, h.seed)
             self.train_views = RenderedViewsDataset(train, h.views_per_instance, h.image_size, h.image_size,
                                                     h.fov_degrees, seed=h.seed)
@@ -175,6 +186,8 @@ class DeepDDFDataModule(LightningDataModule):
         if self.test_views is None:  # at fit too: a bad test mesh is refused before training, not after
             self.test_views = RenderedViewsDataset(self._source("test"), 1, h.test_image_size, h.test_image_size,
                                                    h.fov_degrees, seed=h.seed + 2)
+        if stage == "test" and len(self.test_views.source) == 0:
+            raise ValueError(empty_test_split(h.category, self.source, h.shapenet_root, h.num_procedural))
 
     # ------------------------------------------------------------------ datamodules.contracts.ShapeViewsData
 

@@ -30,7 +30,7 @@ from typing import Literal
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader
 
-from datamodules.deepddf_views import check_counts, data_source
+from datamodules.deepddf_views import check_counts, data_source, empty_test_split
 from datamodules.loaders import rendering_loader
 from datamodules.trajectory_dataset import EpochTrajectorySampler, TrajectoryDataset
 from datamodules.trajectory_sampler import CameraPath, sample_camera_path
@@ -151,6 +151,8 @@ class TrajectoryDataModule(LightningDataModule):
                 source, instances, has_latents = known.source, known.instances, True
             self.test_set = self._dataset(source, h.test_trajectories_per_instance, h.seed + 2, False, instances,
                                           has_latents)
+        if stage == "test" and h.test_instances == "test" and len(self.test_set.source) == 0:
+            raise ValueError(empty_test_split(h.category, self.source, h.shapenet_root, h.num_procedural))
 
     # ------------------------------------------------------------------ datamodules.contracts.TrajectoryData
 

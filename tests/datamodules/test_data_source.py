@@ -89,3 +89,17 @@ def test_a_count_below_its_minimum_is_refused_naming_the_setting(config, setting
             if "transposer" in config else "--trainer.max_epochs=1"]
     with pytest.raises(ValueError, match=rf"data.init_args.{setting} must be at least {minimum}, got {value}"):
         cli._cli_class()(args=args, run=False)
+
+
+def test_testing_an_empty_test_split_is_refused_naming_the_split(tmp_path):
+    """Four procedural chairs all hash to the training split: DeepDDF's test tested nothing and exited 0 (the
+    same with a ShapeNet copy whose chairs all fall in train)."""
+    args = ["test", "--config", "configs/deepddf_tiny.yaml", "--ckpt_path=weights/tiny/deepddf_tiny.ckpt",
+            f"--trainer.default_root_dir={tmp_path}", "--trainer.logger=false", "--data.init_args.num_procedural=4"]
+    with pytest.raises(ValueError, match=r"no test instances of 'chair' in the 4 procedural instances"):
+        cli.main(args)
+    assert not (tmp_path / "summary").exists()
+    trajectories = TrajectoryDataModule(num_procedural=4, image_size=16, source="procedural")
+    with pytest.raises(ValueError, match=r"no test instances of 'chair'.*shapes.splits"):
+        trajectories.setup("test")
+    DeepDDFDataModule(num_procedural=4, image_size=16, source="procedural").setup("fit")  # fit does not need one
