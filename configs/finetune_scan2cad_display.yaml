@@ -53,6 +53,9 @@ data:
     appearances: ${oc.env:SCAN2CAD_APPEARANCES,null}
     shapenet_root: ${oc.env:SHAPENET_ROOT,null}
     splits_dir: ${oc.env:SCANNET_SPLITS,null}
+    train_split: train   # scannetv2_train.txt
+    val_split: val
+    test_split: val      # test on the annotated validation scans: Scan2CAD's test scans are hidden
     views: 5
     segment_length: 0.5
     mask_tolerance: 0.1

@@ -19,6 +19,12 @@ Data come from four places, each a config entry (the fine-tuning configs read en
 ``cad_appearances.json``), ``shapenet_root`` ($SHAPENET_ROOT) and ``splits_dir`` ($SCANNET_SPLITS, the folder of
 ``scannetv2_{train,val,test}.txt``). Scanning a scene's frames for visibility is cached in ``cache_dir``.
 
+Which scene list each stage reads: ``train_split`` (fit's training, ``train``), ``val_split`` (fit's and
+``validate``'s validation, ``val``) and ``test_split`` (``test`` and ``predict``, ``val`` by default): the
+benchmark's test scans are hidden (Scan2CAD's public annotations cover none of ``scannetv2_test.txt``'s scenes, so
+testing on that list skips every object), and the usual protocol evaluates on the annotated validation scans.
+Each names a file ``scannetv2_<name>.txt`` of ``splits_dir``.
+
 ``python -m datamodules.scan2cad inspect …`` shows what the loader sees (:mod:`datamodules.scan2cad_inspect`).
 """
 
@@ -178,13 +184,16 @@ class Scan2CADDataModule(LightningDataModule):
             kept pixels = not visible in that frame (400, for 640 × 480 depth).
         cache_dir: where the per-scene frame index is cached.
         batch_size, num_workers (spawned), seed (the training frame draws).
+        train_split, val_split, test_split: the scene list each stage reads, ``scannetv2_<name>.txt`` of
+            ``splits_dir`` (module docstring; ``test_split`` ``val``: the annotated validation scans).
     """
 
     def __init__(self, category: str = "chair", scannet_root: Path | None = None, annotations: Path | None = None,
                  appearances: Path | None = None, shapenet_root: Path | None = None, splits_dir: Path | None = None,
                  views: int = 5, segment_length: float = 0.5, mask_tolerance: float = 0.1,
                  min_mask_pixels: int = 400, cache_dir: Path = Path("outputs/scan2cad_frames"), batch_size: int = 4,
-                 num_workers: int = 0, seed: int = 0):
+                 num_workers: int = 0, seed: int = 0, train_split: str = "train", val_split: str = "val",
+                 test_split: str = "val"):
         super().__init__()
         if category not in SYNSET_IDS:
             raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
@@ -201,13 +210,16 @@ class Scan2CADDataModule(LightningDataModule):
         return check_paths({name: h[name] for name in PATHS})
 
     def setup(self, stage: str | None = None) -> None:
-        splits = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
-        for split in splits.get(stage, SPLITS):
-            if split not in self.datasets:
-                self.datasets[split] = self._build(split)
+        """The datasets of the stage's roles: ``train`` and ``val`` for fit, ``val`` for validate, ``test`` for
+        test and predict (all three otherwise), each from the scene list its ``*_split`` names."""
+        roles = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
+        for role in roles.get(stage, SPLITS):
+            if role not in self.datasets:
+                self.datasets[role] = self._build(role)
 
-    def _build(self, split: str) -> Scan2CADObjectsDataset:
+    def _build(self, role: str) -> Scan2CADObjectsDataset:
         h, paths = self.hparams, self.paths
+        split = h[f"{role}_split"]
         scene_ids = read_scene_list(paths["splits_dir"] / f"scannetv2_{split}.txt")
         index = index_objects(paths["annotations"], paths["appearances"], scene_ids, paths["shapenet_root"],
                               [h.category])
@@ -232,14 +244,18 @@ class Scan2CADDataModule(LightningDataModule):
                 else:
                     skipped["never_visible"] += 1
         up = {id_scan: floor_normal(index.scan_to_world[id_scan]) for id_scan in scenes}
-        self.summary[split] = {"scenes": len(scenes), "objects": len(samples), "skipped_objects": dict(skipped),
-                               "skipped_frames": dict(frame_skips)}
-        logger.info("Scan2CAD %s %s: %d usable objects in %d scenes; objects skipped: %s; frames skipped: %s",
-                    split, h.category, len(samples), len(scenes), dict(skipped) or "none", dict(frame_skips) or "none")
+        self.summary[role] = {"split": split, "scenes": len(scenes), "objects": len(samples),
+                              "skipped_objects": dict(skipped), "skipped_frames": dict(frame_skips)}
+        logger.info("Scan2CAD %s (%s split) %s: %d usable objects in %d scenes; objects skipped: %s; frames skipped: "
+                    "%s", role, split, h.category, len(samples), len(scenes), dict(skipped) or "none",
+                    dict(frame_skips) or "none")
         if not samples:
-            raise ValueError(f"no usable {h.category} object in the Scan2CAD {split} split "
-                             f"({paths['splits_dir'] / f'scannetv2_{split}.txt'}): objects skipped {dict(skipped)}")
-        return Scan2CADObjectsDataset(samples, scenes, self.models, self.cad_rows, up, h.views, split == "train",
+            hint = " (Scan2CAD's public annotations cover no scannetv2_test.txt scene: the usual protocol tests on " \
+                   "the validation scans, data.init_args.test_split=val)" if split == "test" else ""
+            raise ValueError(f"no usable {h.category} object in the Scan2CAD {split} split read for {role} "
+                             f"({paths['splits_dir'] / f'scannetv2_{split}.txt'}, data.init_args.{role}_split): "
+                             f"objects skipped {dict(skipped)}{hint}")
+        return Scan2CADObjectsDataset(samples, scenes, self.models, self.cad_rows, up, h.views, role == "train",
                                       self.policy, h.seed)
 
     def _model(self, obj: Scan2CADObject, shapenet_root: Path) -> ShapeNetModel:

@@ -96,7 +96,8 @@ def test_fine_tune_and_test_from_the_cli_write_the_benchmark_tables(fixture, pre
     start.unlink()  # the fine-tuned checkpoint is self-contained
     cli.main(["test", *common, f"--ckpt_path={checkpoint}"])
     summary = root / "summary" / "scan2cad"
-    assert sorted(p.name for p in (summary / "predictions_center").glob("*.csv")) == ["scene0002_00.csv"]
+    # the configs test on the annotated validation scans (scannetv2_val.txt): Scan2CAD's test scans are hidden
+    assert sorted(p.name for p in (summary / "predictions_center").glob("*.csv")) == ["scene0001_00.csv"]
     table = (summary / "table5.md").read_text()
     assert "with center" in table and "no center" in table and "chair" in table
     scores = json.loads((summary / "table5.json").read_text())
@@ -107,7 +108,7 @@ def test_fine_tune_and_test_from_the_cli_write_the_benchmark_tables(fixture, pre
     assert json.loads((summary / "timing.json").read_text())["seconds_per_iteration_per_object"] > 0
     errors = json.loads((root / "summary" / "test_errors.json").read_text())
     assert len(errors["per_iteration"]["T"]) == 3  # initial estimate + 2 iterations
-    cli.main(["predict", *common, f"--ckpt_path={checkpoint}"])  # the test scenes' objects, estimates per iteration
+    cli.main(["predict", *common, f"--ckpt_path={checkpoint}", "--data.init_args.test_split=test"])  # the option
     lines = [json.loads(line) for path in (root / "predictions").glob("*.jsonl")
              for line in path.read_text().splitlines()]
     assert [line["key"] for line in lines] == ["scene0002_00/0"] and len(lines[0]["per_iteration"]) == 3
