@@ -330,6 +330,12 @@ def _cli_class():
                 parser.error(str(error))
             self.config = parser.parse_args(resolved)
 
+        def before_fit(self) -> None:
+            """Every fit checkpoints the random states, so a resumed run repeats the uninterrupted one."""
+            from lightning_modules.random_state import RandomStateCheckpoint
+
+            self.trainer.callbacks.append(RandomStateCheckpoint())
+
         def before_instantiate_classes(self) -> None:
             config = self.config[self.subcommand] if self.subcommand else self.config
             trainer = config["trainer"]

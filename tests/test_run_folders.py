@@ -131,3 +131,16 @@ def test_demo_and_sweep_refuse_used_folders_before_running_anything(tmp_path):
     with pytest.raises(cli.RunFolderInUse, match="seed0 already holds a run"):
         cli.ablation_sweep(out=tmp_path / "sweep", variants=("transposer", "no_decoder"), epochs=1)
     assert not (tmp_path / "sweep" / "transposer").exists()  # refused before the first variant ran
+
+
+def test_a_resumed_fit_repeats_the_uninterrupted_one(tmp_path):
+    """Resumed from the epoch-end last.ckpt, epochs 1 and 2 validate to the uninterrupted run's numbers: the
+    random states travel in the checkpoint (they did not: 0.3617 resumed against 0.3900 at epoch 1)."""
+    whole, broken = tmp_path / "whole", tmp_path / "broken"
+    fit(whole, 3, "--trainer.limit_train_batches=2")
+    fit(broken, 1, "--trainer.limit_train_batches=2")
+    fit(broken, 3, "--trainer.limit_train_batches=2", f"--ckpt_path={broken / 'checkpoints' / 'last.ckpt'}")
+    uninterrupted, resumed = history(whole), history(broken)
+    assert [r["epoch"] for r in resumed] == [r["epoch"] for r in uninterrupted] == [0, 1, 2]
+    for a, b in zip(uninterrupted, resumed, strict=True):
+        assert a == b
