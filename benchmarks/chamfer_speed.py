@@ -40,6 +40,7 @@ import numpy as np
 import scipy
 import torch
 
+from lightning_modules.run_outputs import write_text_atomic
 from metrics.functional.chamfer import DEFAULT_CHUNK_SIZE, chamfer_distance
 
 
@@ -238,9 +239,7 @@ def main(argv: list[str] | None = None) -> dict:
     summary = run(args.points, args.reference, args.repeats, args.chunk_size, args.with_blocks, args.seed)
     print(report(summary))
     if args.json:
-        with open(args.json, "w") as file:
-            json.dump(summary, file, indent=2)
-            file.write("\n")
+        write_text_atomic(args.json, json.dumps(summary, indent=2) + "\n")
     return summary
 
 

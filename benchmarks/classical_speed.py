@@ -25,6 +25,7 @@ from benchmarks.synthetic_scene import build_networks, synthetic_scene
 from benchmarks.timing import machine_description, timed_on
 from estimation.classical import ClassicalSettings, optimise_shape_and_pose
 from estimation.loop import estimate_shape_and_pose
+from lightning_modules.run_outputs import write_text_atomic
 
 METHODS = {
     "Adam, 8 steps, every pixel": ClassicalSettings("adam", steps_per_iteration=8, pixels_per_view=None),
@@ -57,8 +58,7 @@ def main(argv: list[str] | None = None) -> dict:
     for name, value in seconds.items():
         print(f"{name:<28} {value:8.4f} s   {result['ratio_to_transposer'][name]:6.1f}x")
     if args.json:
-        with open(args.json, "w") as file:
-            json.dump(result, file, indent=1)
+        write_text_atomic(args.json, json.dumps(result, indent=1) + "\n")
     return result
 
 

@@ -30,6 +30,7 @@ import torch
 from datamodules.contracts import latent_table_identity
 from estimation.shape_inference import fuse_point_cloud, sample_surface
 from lightning_modules.deepddf_module import DeepDDFModule
+from lightning_modules.run_outputs import write_text_atomic
 from metrics.functional.chamfer import chamfer_distance
 from shapes.furniture import sample_params
 from shapes.sources import ProceduralSource
@@ -144,8 +145,7 @@ def main(argv: list[str] | None = None) -> dict:
               "floor": floor_s(module, source, args.shapes, args.fusion_size, args.points)}
     print(json.dumps(result, indent=1))
     if args.json:
-        with open(args.json, "w") as file:
-            json.dump(result, file, indent=1)
+        write_text_atomic(args.json, json.dumps(result, indent=1) + "\n")
     return result
 
 

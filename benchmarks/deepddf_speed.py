@@ -67,6 +67,7 @@ from torch.nn import functional as F
 from benchmarks.deepddf_flops import entering_rays, flops_per_image, mlp_gemm_shapes
 from benchmarks.timing import CLOCKS, machine_description, now, peak_memory_growth, set_clock, square_gemm_rate, timed
 from geometry.cameras import intrinsics_from_fov, look_at
+from lightning_modules.run_outputs import write_text_atomic
 from networks.deepddf import DeepDDF
 from networks.deepddf_config import PAPER_DEEPDDF, TINY_DEEPDDF, DeepDDFConfig
 from networks.deepddf_rendering import render_depth
@@ -372,9 +373,9 @@ def main(argv: list[str] | None = None) -> None:
         print("\nfp32 vs bf16 autocast, same views (randomly initialised networks: a sanity number)\n")
         print(format_agreement(agreements))
     if args.json:
-        with open(args.json, "w") as handle:
-            json.dump({"machine": machine_description(), "results": [asdict(r) for r in results],
-                       "agreement": [(n, asdict(a)) for n, a in agreements]}, handle, indent=1)
+        report = {"machine": machine_description(), "results": [asdict(r) for r in results],
+                  "agreement": [(n, asdict(a)) for n, a in agreements]}
+        write_text_atomic(args.json, json.dumps(report, indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -45,6 +45,7 @@ from torch.utils.data import default_collate
 from datamodules.trajectories import TrajectoryDataModule
 from estimation.synthetic_shapes import synthetic_shape_views
 from estimation.transposer_losses import transposer_loss
+from lightning_modules.run_outputs import write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule
 from networks.estimate import Estimate
 from networks.transposer_config import TINY_TRANSPOSER
@@ -151,8 +152,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             records.append(record)
             print(json.dumps(record), flush=True)
     if args.json:
-        with open(args.json, "w") as file:
-            json.dump({"arguments": vars(args), "iterations": REPORTED_ITERATIONS, "records": records}, file, indent=1)
+        write_text_atomic(args.json, json.dumps({"arguments": vars(args), "iterations": REPORTED_ITERATIONS,
+                                                 "records": records}, indent=1) + "\n")
     return records
 
 

@@ -41,6 +41,7 @@ from estimation.loop import active_views
 from estimation.shape_inference import sample_surface
 from geometry.rotations import geodesic_angle
 from lightning_modules.demo_stages import checkpoint_data_settings
+from lightning_modules.run_outputs import write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule, build_network
 from networks.estimate import Estimate
 
@@ -157,8 +158,7 @@ def main(argv: list[str] | None = None) -> dict:
             report[f"{setting}, eta {step}"] = summarise(module, estimates, batch, truth)
             print(f"{setting}, eta {step}: {report[f'{setting}, eta {step}']}", flush=True)
     if args.json:
-        with open(args.json, "w") as file:
-            json.dump(report, file, indent=1)
+        write_text_atomic(args.json, json.dumps(report, indent=1) + "\n")
     print(json.dumps(report, indent=1))
     return report
 

@@ -54,6 +54,7 @@ from estimation.sphere_tracing_settings import TracingSettings
 from geometry.cameras import intrinsics_from_fov
 from lightning_modules.deepsdf_module import load_deepsdf
 from lightning_modules.frozen_deepddf import load_frozen_deepddf
+from lightning_modules.run_outputs import write_text_atomic
 from metrics.chamfer import ChamferDistance
 from networks.deepddf_rendering import render_depth
 
@@ -221,7 +222,7 @@ def main(argv: list[str] | None = None) -> dict:
     result["arguments"] = vars(args)
     print(report(result, args))
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
+        write_text_atomic(args.json, json.dumps(result, indent=1) + "\n")
     return result
 
 

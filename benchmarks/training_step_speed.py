@@ -35,6 +35,7 @@ from lightning.pytorch import Callback, Trainer
 import shapes.rendering  # noqa: F401  (selects the EGL platform before anything imports PyOpenGL)
 from datamodules.trajectories import TrajectoryDataModule
 from lightning_modules.demo_stages import checkpoint_data_settings
+from lightning_modules.run_outputs import write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule
 
 
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"training step {result['training_step_cpu_seconds']:.3f} CPU s per optimiser step; inference "
           f"{result['inference_iteration_cpu_seconds']:.3f} CPU s per iteration")
     if args.json is not None:
-        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+        write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")
     return result
 
 

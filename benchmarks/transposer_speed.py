@@ -78,6 +78,7 @@ from benchmarks.synthetic_scene import NETWORKS, Scene, build_networks, syntheti
 from benchmarks.timing import CLOCKS, machine_description, now, set_clock, square_gemm_rate, synchronizer, timed
 from estimation import loop as estimation_loop
 from estimation.loop import estimate_shape_and_pose
+from lightning_modules.run_outputs import write_text_atomic
 from networks.deepddf import DeepDDF
 from networks.transposer import TransPoser
 
@@ -376,9 +377,8 @@ def main(argv: list[str] | None = None) -> None:
     for result in results:
         print(format_details(result))
     if args.json:
-        with open(args.json, "w") as handle:
-            json.dump({"machine": machine_description(), "arguments": vars(args),
-                       "results": [asdict(r) for r in results]}, handle, indent=1)
+        write_text_atomic(args.json, json.dumps({"machine": machine_description(), "arguments": vars(args),
+                                                 "results": [asdict(r) for r in results]}, indent=1) + "\n")
 
 
 if __name__ == "__main__":

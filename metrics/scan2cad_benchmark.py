@@ -353,6 +353,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     print(result.table())
     if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
     return 0
 

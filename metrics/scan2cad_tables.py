@@ -117,6 +117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         args.out.write_text(table)
     if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({label: r.to_dict() for label, r in results.items()}, indent=2) + "\n")
     return 0
 

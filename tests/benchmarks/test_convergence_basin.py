@@ -70,8 +70,8 @@ def test_named_starts_are_the_modules_own_draws(standing_still):
 
 def test_the_command_writes_the_table_json_and_plot(tmp_path, capsys):
     result = basin.main(["--checkpoint", CHECKPOINT, "--config", CONFIG, "--trajectories", "2", "--starts", "0",
-                         "haar", "--json", str(tmp_path / "basin.json"), "--plot", str(tmp_path / "basin.png")])
-    written = json.loads((tmp_path / "basin.json").read_text())
+                         "haar", "--json", str(tmp_path / "new" / "basin.json"), "--plot", str(tmp_path / "basin.png")])
+    written = json.loads((tmp_path / "new" / "basin.json").read_text())  # the folder was created
     assert written["starts"].keys() == {"0", "haar"} and written["trajectories"] == 2
     for row in written["starts"].values():
         assert 0 <= row["R_median_deg"] <= 180 and math.isfinite(row["S"]) and len(row[

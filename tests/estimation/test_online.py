@@ -98,7 +98,8 @@ def test_the_default_start_is_the_median_of_the_first_frames_points(setting):
 
 @pytest.mark.parametrize("spoil, message", [
     (lambda d, m, k, p: (d, torch.zeros_like(m), k, p), r"frame 1', view 0, field 'mask'"),  # was mask_box's error
-    (lambda d, m, k, p: (torch.zeros_like(d), m, k, p), r"frame 1', view 0, field 'depth': has NaN/inf or non-positive depth at too many"),
+    (lambda d, m, k, p: (torch.zeros_like(d), m, k, p),
+     r"frame 1', view 0, field 'depth': has NaN/inf or non-positive depth at too many"),
     (lambda d, m, k, p: (d, m, torch.cat([k[:2], torch.zeros(1, 3)]), p), r"frame 1', view 0, field 'intrinsics'"),
 ])
 def test_a_frame_the_batch_path_refuses_is_refused_before_the_trajectory_changes(setting, spoil, message):
