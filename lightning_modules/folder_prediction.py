@@ -29,6 +29,7 @@ from estimation.shape_inference import fuse_point_cloud
 from estimation.shape_meshing import shape_mesh
 from geometry.transforms import invert_affine, sim3_matrix, transform_points
 from lightning_modules.run_outputs import atomic_file, save_figure_atomic, write_ply_atomic, write_text_atomic
+from lightning_modules.shipped_weights import verify_if_listed
 from lightning_modules.transposer_module import TransPoserModule
 from networks.deepddf import DeepDDF
 from networks.deepddf_rendering import render_depth
@@ -83,6 +84,7 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
         raise ValueError(f"--fusion_size must be at least 2 (pixels of each fused DeepDDF view), got {fusion_size}")
     if iterations_per_frame is not None and iterations_per_frame < 1:
         raise ValueError(f"--iterations_per_frame must be at least 1, got {iterations_per_frame}")
+    verify_if_listed(checkpoint)  # the shipped weights: checked against their SHA256SUMS, as the demo does
     names, frames = frame_names(folder), read_depth_folder(folder)  # read (and checked) before the model loads
     for name, frame in zip(names, frames, strict=True):  # the estimation loop's checks, also before
         OnlineEstimator.check_frame(*frame, f"{folder / 'depth' / name}.png")

@@ -103,6 +103,22 @@ def verify_weights(folder: str | Path) -> dict[str, str]:
     return listed
 
 
+def verify_if_listed(checkpoint: str | Path) -> None:
+    """Check ``checkpoint`` against its folder's ``SHA256SUMS`` when that file lists it (the shipped weights);
+    a checkpoint of a run folder, which no such file lists, is left alone.
+
+    Raises:
+        WeightsError: a listed checkpoint whose sha256 differs, naming the file and both hashes.
+    """
+    checkpoint = Path(checkpoint)
+    if not (checkpoint.parent / CHECKSUMS).is_file():
+        return
+    expected = read_checksums(checkpoint.parent).get(checkpoint.name)
+    if expected is not None and (actual := sha256(checkpoint)) != expected:
+        raise WeightsError(f"{checkpoint}: sha256 {actual} differs from {expected} listed in "
+                           f"{checkpoint.parent / CHECKSUMS} (a changed or truncated file)")
+
+
 def main(argv: list[str] | None = None) -> None:
     """``export CHECKPOINT OUT``, ``checksums FOLDER``, ``verify FOLDER``."""
     parser = argparse.ArgumentParser(prog="python -m lightning_modules.shipped_weights", description=__doc__,

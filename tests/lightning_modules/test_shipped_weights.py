@@ -124,3 +124,26 @@ def test_the_command_line_exports_lists_and_verifies(fitted, tmp_path, capsys):
     failed = subprocess.run([sys.executable, "-m", "lightning_modules.shipped_weights", "verify", str(folder)],
                             cwd=ROOT, capture_output=True, text=True)
     assert failed.returncode != 0 and failed.stderr.startswith(f"error: {folder / 'deepddf.ckpt'}: sha256")
+
+
+def test_a_tampered_listed_checkpoint_is_refused_by_predict_folder(tmp_path):
+    """predict_folder ran a changed shipped file silently (only the demo checked the checksums)."""
+    import shutil
+
+    import cli
+    from lightning_modules.shipped_weights import WeightsError, verify_if_listed
+
+    shipped = Path(__file__).resolve().parents[2] / "weights" / "tiny"
+    verify_if_listed(shipped / "transposer_tiny.ckpt")  # the shipped file as listed
+    verify_if_listed(tmp_path / "run.ckpt")  # no SHA256SUMS beside it: a run's checkpoint, not checked
+    folder = tmp_path / "weights"
+    folder.mkdir()
+    shutil.copy(shipped / "SHA256SUMS", folder)
+    copy = folder / "transposer_tiny.ckpt"
+    data = bytearray((shipped / "transposer_tiny.ckpt").read_bytes())
+    data[len(data) // 2] ^= 1  # one bit changed
+    copy.write_bytes(bytes(data))
+    with pytest.raises(WeightsError, match=r"transposer_tiny.ckpt: sha256 [0-9a-f]+ differs from [0-9a-f]+ listed in"):
+        cli.main(["predict_folder", "--checkpoint", str(copy), "--folder", str(tmp_path / "frames"), "--out",
+                  str(tmp_path / "out")])
+    assert not (tmp_path / "out").exists()
