@@ -30,8 +30,9 @@ SUCCESS_THRESHOLDS = {"R_within_5deg": ("R", math.radians(5.0)), "R_within_15deg
 """Success rate name → (quantity, threshold): R the rotation error in radians, t the Euclidean translation
 error in metres (the world frame's units)."""
 
-UNITS = {"T": 1e-2, "R": 1e-1, "S": 1e-3}
-"""The reporting units of the medians (those of ``per_iteration``: values are divided by these)."""
+METRIC_SCALES = {"T": 1e-2, "R": 1e-1, "S": 1e-3}
+"""The paper's reporting units: values are divided by these (T ×10⁻², R ×10⁻¹, S ×10⁻³); the means of
+:mod:`lightning_modules.transposer_evaluation` and the medians here alike."""
 
 
 def _values(metric: PerIteration) -> list[torch.Tensor]:
@@ -83,7 +84,7 @@ class ErrorDistributions(nn.Module):
         """``{"median_per_iteration": {T, R[, S]}, "success_per_iteration": {name: per-iteration fractions}}``,
         then reset."""
         values = {name: _values(metric) for name, metric in self.errors.items()}
-        medians = {name: [_median(v) / UNITS[name] for v in values[name]] for name in ("T", "R", "S")
+        medians = {name: [_median(v) / METRIC_SCALES[name] for v in values[name]] for name in ("T", "R", "S")
                    if name in values}
         success = {name: [_fraction(v, threshold) for v in values[quantity]]
                    for name, (quantity, threshold) in SUCCESS_THRESHOLDS.items()}

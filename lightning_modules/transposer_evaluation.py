@@ -16,15 +16,12 @@ from torch import nn
 from torchmetrics import MeanMetric, SumMetric
 
 from geometry.rotations import SYMMETRY_LABELS
-from lightning_modules.error_distributions import ErrorDistributions
+from lightning_modules.error_distributions import METRIC_SCALES, ErrorDistributions
 from metrics.per_iteration import PerIteration
 from metrics.rotation import RotationError
 from metrics.translation import TranslationError
 from networks.estimate import Estimate
 from networks.transposer import view_attention
-
-METRIC_SCALES = {"T": 1e-2, "R": 1e-1, "S": 1e-3}
-"""The paper's reporting units: values are divided by these (T ×10⁻², R ×10⁻¹, S ×10⁻³)."""
 
 
 def batch_symmetry_labels(batch: dict[str, torch.Tensor]) -> list[str]:
