@@ -42,7 +42,7 @@ from benchmarks.timing import machine_description
 from estimation.initial_estimate import sample_seed
 from estimation.loop import estimate_shape_and_pose
 from estimation.shape_inference import sample_surface
-from lightning_modules.error_distributions import ErrorDistributions
+from lightning_modules.error_distributions import ErrorDistributions, rotation_degrees
 from lightning_modules.run_outputs import save_figure_atomic, write_text_atomic
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from lightning_modules.transposer_module import TransPoserModule
@@ -105,7 +105,7 @@ def measure_start(module: TransPoserModule, data, batches: list[dict], start: st
     row = {"R_median_deg": float(rotation.quantile(0.5)), "R_mean_deg": float(rotation.mean()),
            **{name: values[-1] for name, values in summary["success_per_iteration"].items()},
            "t_median_cm": 100 * float(distance.quantile(0.5)), "T": float(mse.mean()) / 1e-2,
-           "R_median_deg_per_iteration": [math.degrees(r / 10) for r in summary["median_per_iteration"]["R"]]}
+           "R_median_deg_per_iteration": [rotation_degrees(r) for r in summary["median_per_iteration"]["R"]]}
     if with_shape:
         shape = torch.cat(final["S"]).double()
         row["S"] = float(shape[torch.isfinite(shape)].mean()) / 1e-3

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
+from lightning_modules.error_distributions import rotation_degrees
 from lightning_modules.run_outputs import save_figure_atomic, write_text_atomic
 
 CURVES = {"R_median_deg": "median R after the last iteration (°)", "R_within_15deg": "fraction within 15°",
@@ -40,7 +40,7 @@ def read_curves(run: Path) -> dict[str, list[float]]:
             continue
         curves["step"].append(record["step"])
         curves["epoch"].append(record["epoch"])
-        curves["R_median_deg"].append(math.degrees(record["median_per_iteration"]["R"][-1] * 0.1))
+        curves["R_median_deg"].append(rotation_degrees(record["median_per_iteration"]["R"][-1]))
         for name in ("R_within_15deg", "R_within_30deg"):
             curves[name].append(record["success_per_iteration"][name][-1])
         curves["loss"].append(record["loss"])

@@ -26,6 +26,7 @@ from torch.utils.data import default_collate
 from estimation.loop import active_views, prepare_step
 from estimation.online import OnlineEstimate
 from geometry.rotations import geodesic_angle
+from lightning_modules.error_distributions import rotation_degrees
 from lightning_modules.folder_prediction import render_estimate, write_overlay
 from lightning_modules.metric_figures import METRICS, write_metric_panels
 from lightning_modules.run_outputs import atomic_file, write_text_atomic
@@ -151,7 +152,7 @@ def success_table(reports: dict[str, dict]) -> str:
     trajectories within 5°/15°/30° and 2/5 cm (``test_errors.json``'s distributions; methods whose report
     predates them are left out). Empty when no report has them."""
     rates = ("R_within_5deg", "R_within_15deg", "R_within_30deg", "t_within_2cm", "t_within_5cm")
-    rows = [f"| {name} | {math.degrees(report['median_per_iteration']['R'][-1] * 0.1):.1f}° | " +
+    rows = [f"| {name} | {rotation_degrees(report['median_per_iteration']['R'][-1]):.1f}° | " +
             " | ".join(f"{report['success_per_iteration'][rate][-1]:.0%}" for rate in rates) + " |"
             for name, report in reports.items() if "success_per_iteration" in report]
     if not rows:

@@ -35,6 +35,11 @@ METRIC_SCALES = {"T": 1e-2, "R": 1e-1, "S": 1e-3}
 :mod:`lightning_modules.transposer_evaluation` and the medians here alike."""
 
 
+def rotation_degrees(reported: float) -> float:
+    """A rotation error in the reporting unit (×10⁻¹ rad, :data:`METRIC_SCALES`) in degrees."""
+    return math.degrees(reported * METRIC_SCALES["R"])
+
+
 def _values(metric: PerIteration) -> list[torch.Tensor]:
     return [m.compute().flatten().cpu() if m.update_called else torch.empty(0) for m in metric.metrics]
 

@@ -4,12 +4,12 @@
 from __future__ import annotations
 
 import json
-import math
 import shlex
 from pathlib import Path
 
 import yaml
 
+from lightning_modules.error_distributions import rotation_degrees
 from lightning_modules.metric_figures import METRICS
 
 KNOWN_SHAPES = "known_shapes"
@@ -112,7 +112,7 @@ def distribution_lines(reports: dict[str, list[dict]], names: dict[str, str]) ->
     for variant, runs in reports.items():
         if not all("success_per_iteration" in r for r in runs):
             continue
-        median = [r["median_per_iteration"]["R"][-1] * 0.1 * 180 / math.pi for r in runs]
+        median = [rotation_degrees(r["median_per_iteration"]["R"][-1]) for r in runs]
         numbers[variant] = {"R_median_deg": median,
                             **{rate: [r["success_per_iteration"][rate][-1] for r in runs] for rate in rates}}
         lines.append(f"| {names[variant]} | {mean_std(median, digits=1)} | " +
