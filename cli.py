@@ -20,6 +20,7 @@ import shapes.rendering  # noqa: F401  (selects the EGL platform before anything
 from lightning_modules.cli_aliases import resolve_aliases
 from lightning_modules.demo_stages import (
     data_overrides,
+    remove_earlier_report,
     shipped_provenance,
     shipped_weights,
     stage,
@@ -92,7 +93,9 @@ def demo(out: Path = Path("outputs/demo"), weights: Path = Path("weights/tiny"),
         deepddf_epochs, transposer_epochs: with ``train``, override the tiny configs' ``max_epochs`` (the
             transposer one for TransPoser and the baseline).
         overwrite: start over where a run folder holds an earlier run (deleting its checkpoints, summary/ and
-            config*.yaml); without it such a demo is refused before anything runs.
+            config*.yaml, each just before that run is tested or fitted); without it such a demo is refused before
+            anything runs. An earlier ``report.md``, ``convergence.png`` and ``figures/`` are deleted before any
+            run changes, so a demo killed midway leaves no report pointing at deleted results.
 
     Returns:
         The path of the report.
@@ -108,6 +111,7 @@ def demo(out: Path = Path("outputs/demo"), weights: Path = Path("weights/tiny"),
             "baseline": out / "baseline_ma_tiny"}
     _check_run_folders(list(runs.values()), overwrite, "demo")
     checkpoints = None if train else shipped_weights(weights, SHIPPED_WEIGHTS)
+    remove_earlier_report(out)  # it links to the runs' results, which are replaced from here on
     stages: list[tuple[str, float]] = []
     with stage("contact sheet", "under a minute", stages):
         write_contact_sheet(out, instances, size, seed)
@@ -117,9 +121,9 @@ def demo(out: Path = Path("outputs/demo"), weights: Path = Path("weights/tiny"),
                       ", ".join(f"`{path}`" for path in checkpoints.values()) + "."]
     else:
         provenance = shipped_provenance(weights, checkpoints)
-        for run in runs.values() if overwrite else ():
-            clear_run(run, [run / "checkpoints"])  # no fit runs here to clear them
         for model, subcommands in DEMO_TESTS.items():
+            if overwrite:  # no fit runs here to clear it; each run just before its own tests
+                clear_run(runs[model], [runs[model] / "checkpoints"])
             for subcommand, expected in subcommands:
                 with stage(f"{subcommand} {model} ({checkpoints[model].name})", expected, stages):
                     main([subcommand, *[a for c in DEMO_CONFIGS[model] for a in ("--config", str(c))],

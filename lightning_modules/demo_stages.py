@@ -1,6 +1,6 @@
-"""The stages of the main job (``python cli.py demo``) that need no command line: timing a stage, the contact
-sheet, the shipped weights' check and provenance, a checkpoint's stored data settings, and the trajectory
-figures with the online estimator's run. ``cli.py`` runs the Lightning stages between them."""
+"""The stages of the main job (``python cli.py demo``) that need no command line: timing a stage, removing an
+earlier report, the contact sheet, the shipped weights' check and provenance, a checkpoint's stored data settings,
+and the trajectory figures with the online estimator's run. ``cli.py`` runs the Lightning stages between them."""
 
 from __future__ import annotations
 
@@ -20,6 +20,24 @@ def stage(name: str, expected: str, stages: list[tuple[str, float]]) -> Iterator
     yield
     stages.append((name, time.perf_counter() - start))
     print(f"=== demo: {name}: {stages[-1][1]:.0f} s ===", flush=True)
+
+
+REPORT_OUTPUTS = ("report.md", "convergence.png", "figures")
+"""What a demo writes from its runs' results, after them: an earlier demo's copies go before any run changes."""
+
+
+def remove_earlier_report(out: Path) -> list[Path]:
+    """Delete an earlier demo's :data:`REPORT_OUTPUTS` in ``out`` (before its runs' results are replaced, so a demo
+    killed midway leaves no report linking to deleted or newer files; the new one is written last). Returns what
+    went."""
+    import shutil
+
+    removed = [out / name for name in REPORT_OUTPUTS if (out / name).exists()]
+    for path in removed:
+        shutil.rmtree(path) if path.is_dir() else path.unlink()
+    if removed:
+        print(f"removed the earlier report of {out}: {', '.join(path.name for path in removed)}")
+    return removed
 
 
 def write_contact_sheet(out: Path, instances: int, size: int, seed: int) -> Path:

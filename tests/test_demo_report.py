@@ -7,6 +7,7 @@ import io
 import json
 import re
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -134,6 +135,34 @@ def test_a_second_demo_into_the_same_folder_is_refused_before_it_runs(demo, weig
     with pytest.raises(cli.RunFolderInUse, match=r"deepddf_tiny already holds a run: pass --overwrite true"):
         cli.demo(out=out, weights=weights, instances=1, size=32)
     assert report.read_bytes() == before
+
+
+def test_an_overwriting_demo_killed_midway_leaves_no_report_pointing_at_deleted_results(tmp_path, monkeypatch):
+    """``--overwrite true`` deleted every run's summary first and left the old report.md linking to them when
+    killed. The Lightning stages are replaced by a SIGTERM (cli.exit_on_sigterm) during the first one."""
+    out, runs = tmp_path / "demo", ("deepddf_tiny", "transposer_tiny", "baseline_ma_tiny")
+    for run in runs:
+        (out / run / "summary").mkdir(parents=True)
+        (out / run / "summary" / "test_errors.json").write_text("{}")
+        (out / run / "config.yaml").write_text("")
+    (out / "figures").mkdir()
+    (out / "figures" / "trajectory_0.png").write_bytes(b"")
+    (out / "convergence.png").write_bytes(b"")
+    (out / "report.md").write_text("".join(f"[{run}]({run}/summary/test_errors.json)\n" for run in runs) +
+                                   "![convergence](convergence.png)\n![trajectory 0](figures/trajectory_0.png)\n")
+    monkeypatch.setattr(cli, "shipped_weights", lambda folder, names: {m: folder / n for m, n in names.items()})
+    monkeypatch.setattr(cli, "shipped_provenance", lambda folder, checkpoints: [])
+    monkeypatch.setattr(cli, "write_contact_sheet", lambda *args: None)
+    monkeypatch.setattr(cli, "data_overrides", lambda checkpoint: [])
+    monkeypatch.setattr(cli, "main", lambda argv: sys.exit(143))
+    with pytest.raises(SystemExit):
+        cli.demo(out=out, weights=tmp_path, overwrite=True)
+    assert not (out / "deepddf_tiny" / "summary").exists()  # the run being tested was cleared
+    for report in out.rglob("report.md"):
+        for markdown, html in LINK.findall(report.read_text()):
+            assert (report.parent / (markdown or html)).is_file(), markdown or html
+    assert not (out / "convergence.png").exists() and not (out / "figures").exists()  # the old run's figures
+    assert (out / "transposer_tiny" / "summary" / "test_errors.json").is_file()  # not reached: kept until its test
 
 
 def test_missing_or_changed_weights_stop_the_demo_before_anything_runs(weights, tmp_path):
