@@ -297,16 +297,21 @@ EXTRA_COMMANDS = {"demo": demo, "ablation_sweep": ablation_sweep, "predict_folde
 def _cli_class():
     from lightning.pytorch.cli import LightningCLI
 
+    from lightning_modules.run_config import RunConfigCallback
+
     class _TransPoserCLI(LightningCLI):
         """LightningCLI whose loggers and checkpoints go under ``trainer.default_root_dir`` unless a config
         says otherwise (``save_dir`` of loggers, ``dirpath`` of ModelCheckpoint: ``<root>/checkpoints``), and
         whose run folders hold one run each (:func:`prepare_run_folder`; ``--overwrite true`` starts over).
         ``config.yaml`` is the fit's config; ``test``/``validate``/``predict`` save theirs beside it as
-        ``config_<subcommand>.yaml`` (rewritten by each run), so a run folder can be fit then tested."""
+        ``config_<subcommand>.yaml`` (rewritten by each run), so a run folder can be fit then tested. A fit that
+        fails before its first checkpoint or validation record takes its ``config.yaml`` back
+        (:class:`RunConfigCallback`), so a refusal in a module's setup leaves the folder free for the corrected run."""
 
         def __init__(self, *args, **kwargs):
             omegaconf = {"parser_mode": "omegaconf"}  # ${...} interpolation and resolvers such as oc.env
             kwargs.setdefault("parser_kwargs", {**omegaconf, **{name: omegaconf for name in self.subcommands()}})
+            kwargs.setdefault("save_config_callback", RunConfigCallback)
             super().__init__(*args, save_config_kwargs={"overwrite": True}, **kwargs)
 
         def add_arguments_to_parser(self, parser) -> None:
