@@ -33,6 +33,7 @@ from lightning_modules.run_folders import (
     UsageError,
     as_list,
     check_data_source,
+    check_scan2cad_paths,
     is_rank_zero,
     prepare_run_folder,
     run_evidence,
@@ -360,6 +361,7 @@ def _cli_class():
                 if callback.class_path.endswith("ModelCheckpoint") and init_args.get("dirpath") is None:
                     init_args["dirpath"] = str(root / "checkpoints")
             check_data_source(config.get("data"))
+            check_scan2cad_paths(config.get("model"), config.get("data"))
             check_subcommand(config["model"]["class_path"], self.subcommand)
             overwrite = bool(config.get("overwrite", False))
             config["overwrite"] = False  # never saved as true: a saved config re-run must not delete anything

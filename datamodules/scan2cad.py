@@ -62,9 +62,9 @@ PATHS = {"scannet_root": "SCANNET_ROOT", "annotations": "SCAN2CAD_ANNOTATIONS", 
 """The data paths and the environment variables the fine-tuning configs read them from."""
 
 
-def check_paths(paths: dict[str, str | Path | None]) -> dict[str, Path]:
-    """The data paths as ``Path``s; raise ``FileNotFoundError`` naming every one that is unset or missing, with
-    its config key and environment variable."""
+def path_problems(paths: dict[str, str | Path | None]) -> list[str]:
+    """What is wrong with the data paths: each one unset or missing, with its config key and environment
+    variable."""
     problems = []
     for name, variable in PATHS.items():
         value = paths.get(name)
@@ -72,6 +72,13 @@ def check_paths(paths: dict[str, str | Path | None]) -> dict[str, Path]:
             problems.append(f"data.init_args.{name} is not set (${variable})")
         elif not Path(value).exists():
             problems.append(f"data.init_args.{name} = {value} does not exist (${variable})")
+    return problems
+
+
+def check_paths(paths: dict[str, str | Path | None]) -> dict[str, Path]:
+    """The data paths as ``Path``s; raise ``FileNotFoundError`` naming every one that is unset or missing, with
+    its config key and environment variable (:func:`path_problems`)."""
+    problems = path_problems(paths)
     if problems:
         raise FileNotFoundError("the Scan2CAD data needs ScanNet, Scan2CAD and ShapeNet on disk: "
                                 + "; ".join(problems))

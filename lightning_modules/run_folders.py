@@ -3,8 +3,8 @@
 A run folder (``trainer.default_root_dir``) holds one run: ``config.yaml`` describes the fit that wrote its
 checkpoints and ``summary/`` (docs/reliability.md). A new fit into a folder that holds a run is refused unless
 it resumes one of the folder's checkpoints (``--ckpt_path``) or starts over (``--overwrite true``, which clears
-the old run first). ``cli.py`` calls :func:`prepare_run_folder` and :func:`check_data_source` on the parsed
-config, before LightningCLI instantiates anything.
+the old run first). ``cli.py`` calls :func:`prepare_run_folder`, :func:`check_data_source` and
+:func:`check_scan2cad_paths` on the parsed config, before LightningCLI instantiates anything.
 """
 
 from __future__ import annotations
@@ -48,6 +48,47 @@ def check_data_source(data) -> None:
         data_source(init_args["source"], root)
     except ValueError as error:
         raise UsageError(str(error)) from None
+
+
+PRETRAINED_VARIABLE = "TRANSPOSER_CHECKPOINT"
+"""The environment variable the fine-tuning configs read ``model.init_args.pretrained_checkpoint`` from."""
+
+
+def _init_arguments(component, class_name: str) -> dict | None:
+    """The arguments of a model or data config of the class ``class_name`` (``init_args`` over the
+    ``dict_kwargs`` that a checkpoint's hyper-parameters arrive in); None for another class."""
+    if not str(getattr(component, "class_path", "")).endswith(f".{class_name}"):
+        return None
+    init_args = getattr(component, "init_args", None)
+    init_args = dict(vars(init_args)) if init_args is not None else {}
+    extra = dict(getattr(component, "dict_kwargs", None) or {})
+    return {**init_args, **{k: v for k, v in extra.items() if init_args.get(k) is None}}
+
+
+def check_scan2cad_paths(model, data) -> None:
+    """A Scan2CAD run's files checked before anything is built: the pretrained TransPoser checkpoint of a fine-tune
+    that starts (no network sizes given yet) and the data paths. The module and the datamodule check them too, but
+    the module's error arrived inside a jsonargparse traceback and the datamodule's after the trainer and wandb were
+    built. One :class:`UsageError` names every unset or missing path, its config field and the environment
+    variable the fine-tuning configs read it from."""
+    problems = []
+    arguments = _init_arguments(model, "Scan2CADModule")
+    if arguments is not None and (arguments.get("network") is None or arguments.get("deepddf_network") is None):
+        path, variable = arguments.get("pretrained_checkpoint"), f"${PRETRAINED_VARIABLE}"
+        if path is None or str(path) == "":
+            problems.append(f"model.init_args.pretrained_checkpoint is not set ({variable})")
+        elif not Path(path).is_file():
+            problems.append(f"model.init_args.pretrained_checkpoint = {path} does not exist ({variable}: the "
+                            f"TransPoser checkpoint trained on synthetic trajectories that fine-tuning starts from, "
+                            f"python cli.py fit --config configs/transposer_<category>.yaml)")
+    arguments = _init_arguments(data, "Scan2CADDataModule")
+    if arguments is not None:
+        from datamodules.scan2cad import PATHS, path_problems
+
+        problems += path_problems({name: arguments.get(name) for name in PATHS})
+    if problems:
+        raise UsageError("the Scan2CAD run needs ScanNet, Scan2CAD, ShapeNet and (to start a fine-tune) a "
+                         "pretrained TransPoser on disk: " + "; ".join(problems))
 
 
 RESUME_NAMES = ("last", "best", "hpc", "registry")

@@ -79,6 +79,26 @@ def test_missing_data_paths_are_named_with_their_variables(fixture, tmp_path):
         Scan2CADDataModule(**arguments).setup("fit")
 
 
+def test_a_fine_tuning_config_without_its_variables_is_refused_before_anything_is_built(tmp_path, monkeypatch):
+    """Was a jsonargparse traceback about the pretrained path, and the data paths were checked only after the
+    trainer and wandb were built."""
+    for variable in ("SCANNET_ROOT", "SCAN2CAD_ANNOTATIONS", "SCAN2CAD_APPEARANCES", "SHAPENET_ROOT"):
+        monkeypatch.delenv(variable, raising=False)
+    monkeypatch.setenv("SCANNET_SPLITS", str(tmp_path / "splits"))
+    monkeypatch.setenv("TRANSPOSER_CHECKPOINT", str(tmp_path / "pretrained.ckpt"))
+    root = tmp_path / "run"
+    with pytest.raises(cli.UsageError) as refused:
+        cli.main(["fit", "--config", "configs/finetune_scan2cad_chair.yaml", f"--trainer.default_root_dir={root}"])
+    message = str(refused.value)
+    assert f"model.init_args.pretrained_checkpoint = {tmp_path / 'pretrained.ckpt'} does not exist " \
+           "($TRANSPOSER_CHECKPOINT" in message
+    for field, variable in (("scannet_root", "SCANNET_ROOT"), ("annotations", "SCAN2CAD_ANNOTATIONS"),
+                            ("appearances", "SCAN2CAD_APPEARANCES"), ("shapenet_root", "SHAPENET_ROOT")):
+        assert f"data.init_args.{field} is not set (${variable})" in message
+    assert f"data.init_args.splits_dir = {tmp_path / 'splits'} does not exist ($SCANNET_SPLITS)" in message
+    assert not root.exists()  # no trainer, no wandb folder
+
+
 def test_fine_tune_and_test_from_the_cli_write_the_benchmark_tables(fixture, pretrained, tmp_path):
     root, start = tmp_path / "run", tmp_path / "pretrained.ckpt"
     start.write_bytes(pretrained.read_bytes())
