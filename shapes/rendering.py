@@ -227,12 +227,14 @@ def _triangle_normal_table(mesh, cam_to_world, obj_to_world) -> np.ndarray:
     """(2F + 1, 3) float32 camera-frame normal per drawn triangle id (0 = background, then both sides).
 
     A face is planar, so which side of it the camera sees is the same at every pixel: each face's normal
-    is oriented towards the camera once, here, instead of per pixel.
+    is oriented towards the camera once, here, instead of per pixel. A zero-area face (collinear or coincident
+    corners, as real CAD models have; trimesh gives it the normal 0) keeps 0: it covers no pixel.
     """
     # normals transform with the inverse transpose of the linear part: object -> world -> camera
     normal_matrix = cam_to_world[:3, :3].T @ np.linalg.inv(obj_to_world[:3, :3]).T
     normals = np.asarray(mesh.face_normals) @ normal_matrix.T
-    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    length = np.linalg.norm(normals, axis=-1, keepdims=True)
+    normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
     world_to_cam = np.linalg.inv(cam_to_world) @ obj_to_world
     corner = np.asarray(mesh.vertices)[mesh.faces[:, 0]] @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
     normals *= np.where((normals * corner).sum(-1, keepdims=True) > 0, -1.0, 1.0)  # face the camera at 0

@@ -1,6 +1,7 @@
 """The renderer against closed forms: spheres, ellipsoids and boxes seen from known cameras."""
 
 import pickle
+import warnings
 
 import numpy as np
 import pytest
@@ -139,6 +140,23 @@ def test_inverted_winding_gives_the_same_normals(renderer):
     a, b = renderer.render(box, K, pose), renderer.render(flipped, K, pose)
     assert np.array_equal(a.mask, b.mask)
     np.testing.assert_allclose(a.normals, b.normals, atol=1e-6)
+
+
+def test_zero_area_faces_render_as_without_them_and_warn_nowhere(renderer):
+    """A real CAD's zero-area faces (coincident or collinear corners) printed ``RuntimeWarning: invalid value`` in
+    every process: their normal is 0, and was divided by its length."""
+    box = trimesh.creation.box(extents=[0.5, 0.4, 0.6])
+    vertices = np.concatenate([box.vertices, [[0.1, 0.1, 0.3]]])  # a point on the +z face
+    faces = np.concatenate([box.faces, [[0, 1, 1], [0, 6, 0], [0, 8, 8]]])
+    degenerate = trimesh.Trimesh(vertices, faces, process=False)
+    assert (degenerate.area_faces[-3:] == 0).all()
+    K, pose = camera((0.9, 0.7, -1.3))
+    expected = renderer.render(box, K, pose)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        view = renderer.render(degenerate, K, pose)
+    assert np.array_equal(view.mask, expected.mask) and np.array_equal(view.depth, expected.depth)
+    np.testing.assert_array_equal(view.normals, expected.normals)  # finite, unit on the mask
 
 
 def test_pickled_renderer_keeps_only_its_settings_and_renders_again(renderer):
