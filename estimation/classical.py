@@ -217,7 +217,7 @@ def residual_jacobian(deepddf: DeepDDF, estimate: Estimate, views: Views, sample
     batch, count, rays = sample.target.shape
     index, trajectory = _selected(views, active)
     ray_trajectory = trajectory.repeat_interleave(rays)
-    per_ray = Estimate(*(value[ray_trajectory] for value in estimate.detach().as_tuple()))
+    per_ray = estimate.detach().rows(ray_trajectory)
     pose_delta = per_ray.p.new_zeros(len(ray_trajectory), POSE_DIMS, requires_grad=True)
     moved = retract(per_ray, torch.cat([pose_delta, torch.zeros_like(per_ray.z)], dim=1))
     cam_to_world = views.cam_to_world.reshape(-1, 4, 4)[index].repeat_interleave(rays, dim=0)

@@ -30,6 +30,8 @@ from geometry.rotations import (
     random_rotations,
     random_rotations_about_gravity,
     random_rotations_within,
+    spread_rotations,
+    spread_yaws,
     two_axis_to_matrix,
 )
 from geometry.transforms import transform_points
@@ -54,12 +56,18 @@ def sample_seed(seed: int, instance: int, trajectory: int) -> int:
 def initial_estimate(translation: torch.Tensor, mean_latent: torch.Tensor, translation_noise: float = 0.3,
                      scale_range: tuple[float, float] = (0.7, 1.3), seeds: list[int] | None = None, *,
                      rotation: torch.Tensor | None = None, rotation_mode: str = "haar",
-                     rotation_max_deg: float = 90.0) -> Estimate:
-    """The initial estimates of B trajectories.
+                     rotation_max_deg: float = 90.0, starts: int = 1) -> Estimate:
+    """The initial estimates of B trajectories, ``starts`` (H) per trajectory.
 
     Each trajectory's generator draws its translation noise, then its scale, then its rotation, so the
     translations and scales do not depend on ``rotation_mode`` (a basin of convergence compares starts that
     differ in the rotation only), and ``haar`` draws what it drew before the other modes existed.
+
+    With H > 1 starts (multi-start, :mod:`estimation.multi_start`) a trajectory's H estimates share its
+    translation and scale and cover the rotations: ``haar`` turns the even spread
+    :func:`~geometry.rotations.spread_rotations` (H) by the trajectory's Haar draw ``G`` (``G·Qᵢ``: each start
+    is Haar-uniform, together they cover SO(3)); ``yaw`` turns H evenly spaced yaws by the trajectory's draw;
+    ``axis_angle`` draws H independent turns. H = 1 draws what a single start draws.
 
     Args:
         translation: (B, 3) true translations (world frame). mean_latent: (Z,) the initial shape.
@@ -69,16 +77,19 @@ def initial_estimate(translation: torch.Tensor, mean_latent: torch.Tensor, trans
             global generator (training).
         rotation: (B, 3, 3) true rotations ``R_world_obj``; needed by every mode but ``haar``.
         rotation_mode: one of :data:`INIT_ROTATIONS`. rotation_max_deg: ``axis_angle``'s largest turn,
-            degrees in [0, 180].
+            degrees in [0, 180]. starts: H, the initial estimates per trajectory.
 
     Returns:
-        An :class:`Estimate` on ``translation``'s device and dtype; ``z`` is ``mean_latent`` expanded to (B, Z).
+        An :class:`Estimate` of B·H rows on ``translation``'s device and dtype, trajectory-major (row b·H + h is
+        start h of trajectory b); ``z`` is ``mean_latent`` expanded to (B·H, Z).
 
     Raises:
         ValueError: for an unknown ``rotation_mode``, a ``rotation_max_deg`` outside [0, 180], a missing or
-            misshapen ``rotation``, or a seed count other than B.
+            misshapen ``rotation``, a seed count other than B, or ``starts`` below 1.
     """
     size = len(translation)
+    if starts < 1:
+        raise ValueError(f"starts must be at least 1, got {starts}")
     if seeds is not None and len(seeds) != size:
         raise ValueError(f"seeds: need one per trajectory ({size}), got {len(seeds)}")
     check_rotation_mode(rotation_mode, rotation_max_deg)
@@ -91,17 +102,19 @@ def initial_estimate(translation: torch.Tensor, mean_latent: torch.Tensor, trans
         generator = None if seeds is None else torch.Generator().manual_seed(seeds[i])
         noise.append((torch.rand(3, generator=generator) * 2 - 1) * translation_noise)
         scale.append(torch.rand(3, generator=generator) * (high - low) + low)
-        turns.append(_draw_turn(rotation_mode, rotation_max_deg, generator))
+        turns.append(_draw_turns(rotation_mode, rotation_max_deg, starts, generator))
     device, dtype = translation.device, translation.dtype
-    turns = torch.stack(turns).to(device, dtype)
+    turns = torch.cat(turns).to(device, dtype)  # (B·H, 3, 3)
+    truth = None if rotation is None else rotation.to(device, dtype).repeat_interleave(starts, dim=0)
     if rotation_mode == "haar":
         start = turns
     elif rotation_mode == "axis_angle":
-        start = turns @ rotation.to(device, dtype)
+        start = turns @ truth
     else:
-        start = rotation.to(device, dtype) @ turns
-    return Estimate.from_pose(start, torch.stack(scale).to(device, dtype),
-                              translation + torch.stack(noise).to(device, dtype), mean_latent.expand(size, -1))
+        start = truth @ turns
+    position = (translation + torch.stack(noise).to(device, dtype)).repeat_interleave(starts, dim=0)
+    return Estimate.from_pose(start, torch.stack(scale).to(device, dtype).repeat_interleave(starts, dim=0), position,
+                              mean_latent.expand(size * starts, -1))
 
 
 def check_rotation_mode(rotation_mode: str, rotation_max_deg: float) -> None:
@@ -112,13 +125,16 @@ def check_rotation_mode(rotation_mode: str, rotation_max_deg: float) -> None:
         raise ValueError(f"init_rotation_max_deg must lie in [0, 180] degrees, got {rotation_max_deg}")
 
 
-def _draw_turn(rotation_mode: str, rotation_max_deg: float, generator: torch.Generator | None) -> torch.Tensor:
-    """(3, 3) one trajectory's draw: the rotation itself (``haar``) or the turn applied to the truth."""
-    if rotation_mode == "haar":
-        return random_rotations(1, generator=generator)[0]
+def _draw_turns(rotation_mode: str, rotation_max_deg: float, starts: int,
+                generator: torch.Generator | None) -> torch.Tensor:
+    """(H, 3, 3) one trajectory's draws: the rotations themselves (``haar``) or the turns applied to the truth."""
     if rotation_mode == "axis_angle":
-        return random_rotations_within(1, math.radians(rotation_max_deg), generator=generator)[0]
-    return random_rotations_about_gravity(1, generator=generator)[0]
+        return random_rotations_within(starts, math.radians(rotation_max_deg), generator=generator)
+    if rotation_mode == "haar":
+        offset = random_rotations(1, generator=generator)
+        return offset if starts == 1 else offset @ spread_rotations(starts)
+    offset = random_rotations_about_gravity(1, generator=generator)
+    return offset if starts == 1 else offset @ spread_yaws(starts)
 
 
 def masked_points_median(depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.Tensor,
@@ -161,8 +177,8 @@ def masked_points_median(depth: torch.Tensor, mask: torch.Tensor, intrinsics: to
 
 def observed_initial_estimate(depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.Tensor,
                               cam_to_world: torch.Tensor, up: torch.Tensor, diagonal: torch.Tensor,
-                              mean_latent: torch.Tensor, seeds: list[int] | None = None) -> Estimate:
-    """The real-data initial estimates of B objects from their first frames.
+                              mean_latent: torch.Tensor, seeds: list[int] | None = None, starts: int = 1) -> Estimate:
+    """The real-data initial estimates of B objects from their first frames, ``starts`` (H) per object.
 
     Args:
         depth, mask, intrinsics, cam_to_world: each object's first frame, as :func:`masked_points_median`.
@@ -170,11 +186,12 @@ def observed_initial_estimate(depth: torch.Tensor, mask: torch.Tensor, intrinsic
         diagonal: (B,) the initial bounding-box diagonal, metres (:data:`INITIAL_DIAGONAL_METRES`).
         mean_latent: (Z,) the initial shape, the mean of the category's DeepDDF training latents.
         seeds: B generator seeds for reproducible yaws, or None to draw from torch's global generator.
+        starts: H; with H > 1 an object's starts are H yaws evenly spaced from its drawn one (multi-start).
 
     Returns:
-        An :class:`Estimate` in the world frame, in ``depth``'s device and dtype: ``p`` the masked points'
-        median, ``R`` with ``R[:, 1]`` = ``up`` and a yaw about it uniform in [0, 2π), ``s = diagonal · (1, 1, 1)``
-        (the canonical box has a unit diagonal), ``z`` = ``mean_latent`` expanded to (B, Z).
+        An :class:`Estimate` of B·H rows (object-major) in the world frame, in ``depth``'s device and dtype:
+        ``p`` the masked points' median, ``R`` with ``R[:, 1]`` = ``up`` and a yaw about it uniform in [0, 2π),
+        ``s = diagonal · (1, 1, 1)`` (the canonical box has a unit diagonal), ``z`` = ``mean_latent`` expanded.
 
     Raises:
         ValueError: for a zero-length or non-finite ``up``, a non-positive or non-finite ``diagonal``, shapes
@@ -190,14 +207,18 @@ def observed_initial_estimate(depth: torch.Tensor, mask: torch.Tensor, intrinsic
         raise ValueError("diagonal must be positive and finite")
     if seeds is not None and len(seeds) != size:
         raise ValueError(f"seeds: need one per object ({size}), got {len(seeds)}")
+    if starts < 1:
+        raise ValueError(f"starts must be at least 1, got {starts}")
     translation = masked_points_median(depth, mask, intrinsics, cam_to_world)
     device, dtype = depth.device, depth.dtype
     yaws = []
     for i in range(size):
         generator = None if seeds is None else torch.Generator().manual_seed(seeds[i])
-        yaws.append(random_rotations_about_gravity(1, generator, torch.float64)[0])
+        yaw = random_rotations_about_gravity(1, generator, torch.float64)
+        yaws.append(yaw if starts == 1 else yaw @ spread_yaws(starts, torch.float64))
     # a zero red axis makes two_axis_to_matrix pick a fixed one perpendicular to up (its documented fallback)
     upright = two_axis_to_matrix(up.double(), torch.zeros_like(up, dtype=torch.float64))
-    rotation = (upright @ torch.stack(yaws)).to(device, dtype)
-    scale = diagonal.to(device, dtype)[:, None].repeat(1, 3)
-    return Estimate.from_pose(rotation, scale, translation, mean_latent.to(device, dtype).expand(size, -1))
+    rotation = (upright.repeat_interleave(starts, dim=0) @ torch.cat(yaws)).to(device, dtype)
+    scale = diagonal.to(device, dtype).repeat_interleave(starts)[:, None].repeat(1, 3)
+    return Estimate.from_pose(rotation, scale, translation.repeat_interleave(starts, dim=0),
+                              mean_latent.to(device, dtype).expand(size * starts, -1))

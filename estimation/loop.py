@@ -220,9 +220,20 @@ def estimate_shape_and_pose(network: torch.nn.Module, deepddf: DeepDDF, views: V
         sections: a context-manager factory entered around each iteration's parts, called with the names
             in :data:`SECTIONS` (module docstring); the default enters nothing.
     """
-    state = LoopState(initial.detach())
+    return run_iterations(network, deepddf, views, LoopState(initial.detach()), range(iterations), views_every,
+                          crop_size, on_iteration, sections)[0]
+
+
+def run_iterations(network: torch.nn.Module, deepddf: DeepDDF, views: Views, state: LoopState, steps: range,
+                   views_every: int = 2, crop_size: int = 128,
+                   on_iteration: Callable[[int, Estimate], None] | None = None,
+                   sections: Sections = no_sections) -> tuple[EstimationResult, LoopState]:
+    """Iterations ``steps`` (e.g. ``range(k, T)``: the view schedule follows the iteration number) from
+    ``state``: ``(result, the state after the last)``, where ``result.estimates`` starts with ``state``'s
+    estimate. :func:`estimate_shape_and_pose` runs ``range(T)`` from a fresh state; multi-start
+    (:mod:`estimation.multi_start`) runs ``range(k)`` on every start and ``range(k, T)`` on the ones it keeps."""
     estimates, attentions, inputs = [state.estimate], [], None
-    for t in range(iterations):
+    for t in steps:
         step = estimation_step(network, deepddf, views, state, active_views(views, t, views_every), t, crop_size,
                                sections)
         if on_iteration is not None:
@@ -230,4 +241,4 @@ def estimate_shape_and_pose(network: torch.nn.Module, deepddf: DeepDDF, views: V
         state, inputs = step.state, step.inputs
         estimates.append(state.estimate)
         attentions.append(step.attention)
-    return EstimationResult(estimates, attentions, inputs)
+    return EstimationResult(estimates, attentions, inputs), state

@@ -11,6 +11,7 @@ Conventions (docs/conventions.md):
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -157,6 +158,56 @@ def random_rotations_within(
     axis = axis / torch.linalg.vector_norm(axis, dim=-1, keepdim=True)
     angle = torch.rand(n, 1, generator=generator, dtype=torch.float64) * max_angle
     return axis_angle_to_rotation_matrix(axis * angle).to(dtype)
+
+
+SUPER_FIBONACCI_PSI = 1.533751168755204288118041
+"""ψ, the real root of ψ⁴ = ψ + 4: the second of the two irrational steps of the super-Fibonacci spiral."""
+SPREAD_CANDIDATES = 4096
+"""The size of the dense super-Fibonacci set that :func:`spread_rotations` picks from."""
+
+
+def super_fibonacci_rotations(n: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """``n`` rotations from the super-Fibonacci spiral of unit quaternions (Alexa, "Super-Fibonacci Spirals",
+    CVPR 2022): point i (s = i + ½) is ``q = (r sin α, r cos α, R sin β, R cos β)`` with ``r = √(s/n)``,
+    ``R = √(1 − s/n)``, ``α = 2π s/√2``, ``β = 2π s/ψ`` (:data:`SUPER_FIBONACCI_PSI`): a low-discrepancy
+    set on the quaternion sphere, dense and even for large n. Returns (n, 3, 3)."""
+    s = torch.arange(n, dtype=torch.float64) + 0.5
+    small, large = torch.sqrt(s / n), torch.sqrt(1.0 - s / n)
+    alpha, beta = 2.0 * math.pi * s / math.sqrt(2.0), 2.0 * math.pi * s / SUPER_FIBONACCI_PSI
+    quaternion = torch.stack([small * torch.sin(alpha), small * torch.cos(alpha), large * torch.sin(beta),
+                              large * torch.cos(beta)], dim=-1)
+    return quaternion_to_matrix(quaternion).to(dtype)
+
+
+@functools.lru_cache(maxsize=16)
+def _spread(n: int) -> torch.Tensor:
+    candidates = super_fibonacci_rotations(SPREAD_CANDIDATES, torch.float64)
+    chosen, nearest = [0], geodesic_angle(candidates[0], candidates)
+    for _ in range(n - 1):
+        farthest = int(nearest.argmax())
+        chosen.append(farthest)
+        nearest = torch.minimum(nearest, geodesic_angle(candidates[farthest], candidates))
+    return candidates[chosen]
+
+
+def spread_rotations(n: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """``n`` deterministic rotations that cover SO(3) evenly, the starts of multi-start (which turns the set by
+    one random rotation per trajectory): farthest-point sampling in geodesic angle from
+    :data:`SPREAD_CANDIDATES` super-Fibonacci rotations (:func:`super_fibonacci_rotations`), the first one
+    first. The spiral alone covers SO(3) poorly for small n (q and −q are one rotation); the greedy pick comes
+    within ~12 % of the octahedral group's covering radius at n = 24 (tests/geometry/test_rotations.py).
+    Returns (n, 3, 3)."""
+    if n < 1:
+        raise ValueError(f"n must be at least 1, got {n}")
+    return _spread(n).to(dtype)
+
+
+def spread_yaws(n: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """``n`` rotations about +Y (up) by 2πi/n, i = 0 … n − 1: the upright starts of multi-start. Returns
+    (n, 3, 3)."""
+    if n < 1:
+        raise ValueError(f"n must be at least 1, got {n}")
+    return rotation_about_y(torch.arange(n, dtype=torch.float64) * (2.0 * math.pi / n)).to(dtype)
 
 
 def symmetry_rotations(label: str, inf_steps: int = 36, dtype: torch.dtype = torch.float32) -> torch.Tensor:

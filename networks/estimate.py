@@ -49,6 +49,10 @@ class Estimate:
         """``(p, d_g, d_r, s, z)``."""
         return self.p, self.d_g, self.d_r, self.s, self.z
 
+    def rows(self, index: torch.Tensor) -> Estimate:
+        """The estimates at ``index`` (a (N,) long or (B,) bool tensor over the batch)."""
+        return Estimate(*(t[index] for t in self.as_tuple()))
+
 
 @dataclass
 class Update:

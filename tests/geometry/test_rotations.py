@@ -6,6 +6,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from geometry.rotations import (
+    SPREAD_CANDIDATES,
     geodesic_angle,
     matrix_to_quaternion,
     matrix_to_two_axis,
@@ -13,6 +14,9 @@ from geometry.rotations import (
     random_rotations,
     random_rotations_about_gravity,
     rotation_about_y,
+    spread_rotations,
+    spread_yaws,
+    super_fibonacci_rotations,
     symmetry_rotations,
     two_axis_to_matrix,
 )
@@ -142,3 +146,42 @@ def test_symmetry_rotations(label, order):
 def test_unknown_symmetry_label():
     with pytest.raises(ValueError, match="__SYM_ROTATE_UP_2"):
         symmetry_rotations("__SYM_ROTATE_UP_3")
+
+
+def _covering_degrees(rotations: np.ndarray, probes: Rotation) -> tuple[float, float]:
+    """(largest, median) over the probes of the angle to the nearest of ``rotations``, by scipy."""
+    angles = np.stack([(probes * Rotation.from_matrix(r).inv()).magnitude() for r in rotations], axis=1).min(1)
+    return float(np.degrees(angles.max())), float(np.degrees(np.median(angles)))
+
+
+def test_spread_rotations_cover_so3_nearly_as_well_as_the_octahedral_group():
+    probes = Rotation.random(4000, random_state=RNG_SEED)
+    spread = spread_rotations(24, torch.float64).numpy()
+    group_largest, group_median = _covering_degrees(Rotation.create_group("O").as_matrix(), probes)
+    largest, median = _covering_degrees(spread, probes)
+    assert largest <= 1.15 * group_largest and median <= 1.05 * group_median
+    random_largest, random_median = _covering_degrees(scipy_rotations(24).as_matrix(), probes)
+    assert largest < random_largest and median < random_median
+    first_candidate = super_fibonacci_rotations(SPREAD_CANDIDATES, torch.float64)[0]
+    torch.testing.assert_close(spread_rotations(1, torch.float64)[0], first_candidate)
+
+
+def test_spread_rotations_are_distinct_and_the_first_n_of_a_larger_set():
+    spread = spread_rotations(16, torch.float64)
+    pairwise = geodesic_angle(spread[:, None], spread[None])
+    assert pairwise[~torch.eye(16, dtype=torch.bool)].min() > math.radians(40)
+    torch.testing.assert_close(spread_rotations(8, torch.float64), spread[:8])  # greedy: a prefix
+    with pytest.raises(ValueError, match="at least 1"):
+        spread_rotations(0)
+
+
+def test_super_fibonacci_quaternions_have_the_uniform_second_moment():
+    """A uniform distribution on the quaternion sphere has E[q qᵀ] = I / 4 (scipy's quaternions, sign-free)."""
+    quaternions = Rotation.from_matrix(super_fibonacci_rotations(512, torch.float64).numpy()).as_quat()
+    np.testing.assert_allclose(quaternions.T @ quaternions / 512, np.eye(4) / 4, atol=5e-3)
+
+
+def test_spread_yaws_are_evenly_spaced_about_up():
+    yaws = spread_yaws(6, torch.float64)
+    expected = Rotation.from_euler("y", np.arange(6)[:, None] * 60.0, degrees=True).as_matrix()
+    np.testing.assert_allclose(yaws.numpy(), expected, atol=1e-12)
