@@ -12,6 +12,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from estimation.initial_estimate import initial_estimate, sample_seed
+from geometry.rotations import spread_rotations
 
 N = 4000  # the statistical checks below are > 5 standard errors wide at this size
 LATENT = torch.tensor([0.5, -1.0, 2.0, 0.25])
@@ -226,3 +227,26 @@ def test_translation_and_scale_do_not_depend_on_the_rotation_mode():
 def test_bad_rotation_settings_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):
         initial_estimate(truths(3), LATENT, seeds=[1, 2, 3], **kwargs)
+
+
+def test_multi_starts_share_translation_and_scale_and_cover_the_rotations():
+    """H starts of a trajectory: its single start's translation and scale, rotations ``G·Qᵢ`` (haar: the spread
+    turned by one Haar draw per trajectory, scipy checks the relative turns) or H evenly spaced yaws."""
+    translation, truth = truths(5), true_rotations(5)
+    seeds = [sample_seed(3, i, 0) for i in range(5)]
+    single = initial_estimate(translation, LATENT, seeds=seeds, rotation=truth)
+    many = initial_estimate(translation, LATENT, seeds=seeds, rotation=truth, starts=6)
+    assert many.p.shape == (30, 3) and many.z.shape == (30, 4)
+    torch.testing.assert_close(many.p, single.p.repeat_interleave(6, dim=0), rtol=0, atol=0)
+    torch.testing.assert_close(many.s, single.s.repeat_interleave(6, dim=0), rtol=0, atol=0)
+    spread = spread_rotations(6, torch.float64).numpy()
+    rotation = many.rotation().double().numpy().reshape(5, 6, 3, 3)
+    for b in range(5):  # the same Haar offset as the single start, then the spread
+        np.testing.assert_allclose(rotation[b], single.rotation()[b].double().numpy() @ spread, atol=2e-6)
+    yaws = initial_estimate(translation, LATENT, seeds=seeds, rotation=truth, rotation_mode="yaw", starts=4)
+    turns = Rotation.from_matrix((truth.double().repeat_interleave(4, 0).mT @ yaws.rotation().double()).numpy())
+    angle = np.degrees(turns.as_rotvec()[:, 1]).reshape(5, 4)
+    np.testing.assert_allclose(turns.as_rotvec()[:, [0, 2]], 0.0, atol=1e-4)
+    np.testing.assert_allclose((np.diff(angle, axis=1) + 180) % 360 - 180, 90.0, atol=1e-3)
+    with pytest.raises(ValueError, match="starts must be at least 1"):
+        initial_estimate(translation, LATENT, seeds=seeds, starts=0)

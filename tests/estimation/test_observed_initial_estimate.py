@@ -75,12 +75,12 @@ def test_a_sample_without_masked_depth_is_named():
         masked_points_median(depth, mask, intrinsics[:1], cam_to_world)
 
 
-def estimate(ups, diagonals=None, seeds=None):
+def estimate(ups, diagonals=None, seeds=None, starts=1):
     ups = torch.as_tensor(np.asarray(ups, dtype=np.float64))
     size = len(ups)
     depth, mask, intrinsics, cam_to_world = batch([i % 3 for i in range(size)])
     diagonals = torch.ones(size, dtype=torch.float64) if diagonals is None else torch.as_tensor(diagonals)
-    return observed_initial_estimate(depth, mask, intrinsics, cam_to_world, ups, diagonals, LATENT, seeds)
+    return observed_initial_estimate(depth, mask, intrinsics, cam_to_world, ups, diagonals, LATENT, seeds, starts)
 
 
 def test_the_object_stands_on_the_floor_with_the_category_diagonal():
@@ -135,6 +135,18 @@ def test_yaws_are_reproducible_per_sample():
     torch.manual_seed(3)
     torch.testing.assert_close(estimate(ups).rotation(), drawn, rtol=0, atol=0)
     assert not torch.equal(estimate(ups).rotation(), drawn)
+
+
+def test_multi_starts_are_evenly_spaced_yaws_from_the_single_start():
+    ups = np.array([[0.0, 0.0, 1.0], [0.2, 0.9, -0.3]])
+    single, many = estimate(ups, seeds=[4, 5]), estimate(ups, seeds=[4, 5], starts=5)
+    torch.testing.assert_close(many.p, single.p.repeat_interleave(5, dim=0), rtol=0, atol=0)
+    torch.testing.assert_close(many.s, single.s.repeat_interleave(5, dim=0), rtol=0, atol=0)
+    for b in range(2):
+        rows = many.rotation()[5 * b:5 * b + 5]
+        torch.testing.assert_close(rows[0], single.rotation()[b], rtol=0, atol=1e-12)
+        angles = yaw_angles(rows[:, :, 0].numpy(), ups[b])
+        np.testing.assert_allclose((np.diff(angles) + math.pi) % (2 * math.pi) - math.pi, 2 * math.pi / 5, atol=1e-9)
 
 
 def test_bad_inputs_are_refused_by_name():
