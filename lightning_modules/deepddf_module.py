@@ -144,10 +144,11 @@ class DeepDDFModule(LatentTable, SkipNonFiniteSteps, LightningModule):
 
     def checked(self, batch: dict[str, torch.Tensor], stage: str) -> dict[str, torch.Tensor]:
         """The batch's views checked where they enter (:func:`estimation.observation_checks.check_batch`; empty
-        masks allowed: a view may miss the object), counts logged as ``<stage>/inputs/*``."""
+        masks allowed: a view may miss the object), counts logged as ``<stage>/inputs/*``: validation's and test's
+        summed over every process's batches; training's per step, of rank 0's batch (no collective per step)."""
         batch, report = check_batch(batch, ObservationPolicy(require_mask=False))
         self.log_dict({f"{stage}/inputs/{k}": float(v) for k, v in report.as_dict().items()},
-                      batch_size=len(batch["depth"]), reduce_fx="sum")
+                      batch_size=len(batch["depth"]), reduce_fx="sum", sync_dist=stage != "train")
         return batch
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 import cli
+from tests.logged_metrics_callback import FILE
 
 ROOT = Path(__file__).resolve().parents[2]
 DEEPDDF = ["--config", "configs/deepddf_tiny.yaml", "--trainer.logger=false", "--trainer.enable_progress_bar=false",
@@ -58,17 +59,29 @@ def assert_same_numbers(one, two, rel=1e-4):
         assert one == two
 
 
+LOGGED = "--trainer.callbacks+=tests.logged_metrics_callback.LoggedMetrics"
+
+
+def input_counts(folder: Path) -> dict:
+    """The ``*/inputs/*`` counts a run logged (:class:`tests.logged_metrics_callback.LoggedMetrics`)."""
+    return {k: v for k, v in json.loads((folder / FILE).read_text()).items() if "/inputs/" in k}
+
+
 FIT = ["--trainer.max_epochs=1", "--trainer.limit_train_batches=2", "--trainer.limit_val_batches=0"]
 
 
 @pytest.mark.timeout(300)
 def test_deepddf_validate_on_two_processes_finishes_with_the_one_process_metrics(tmp_path):
+    """Also the input counts, ``val/inputs/*`` (were rank 0's alone: summed per process, never across them)."""
     cli.main(["fit", *DEEPDDF, *FIT, f"--trainer.default_root_dir={tmp_path / 'fit'}"])
-    args = [*DEEPDDF, f"--ckpt_path={tmp_path / 'fit' / 'checkpoints' / 'last.ckpt'}"]
+    args = [*DEEPDDF, f"--ckpt_path={tmp_path / 'fit' / 'checkpoints' / 'last.ckpt'}", LOGGED]
     cli.main(["validate", *args, f"--trainer.default_root_dir={tmp_path / 'one'}"])
     two_processes("validate", [*args, f"--trainer.default_root_dir={tmp_path / 'two'}"])
     one, two = last_record(tmp_path / "one"), last_record(tmp_path / "two")
     assert set(one) >= {"val/inverse_depth_l1", "val/normal_error_deg"}
+    assert_same_numbers(one, two)
+    one, two = (input_counts(tmp_path / folder) for folder in ("one", "two"))
+    assert one["val/inputs/views_checked"] > 0
     assert_same_numbers(one, two)
 
 
