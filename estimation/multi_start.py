@@ -59,6 +59,11 @@ class MultiStart:
             raise ValueError(f"depth_tolerance must be positive, got {self.depth_tolerance}")
 
 
+torch.serialization.add_safe_globals([MultiStart])  # a module's hyper-parameter: checkpoints load it weights-only
+SINGLE_START = MultiStart()
+"""The default schedule: one start (the single-start loop, with a score)."""
+
+
 @dataclass
 class ScoredResult:
     """The estimation loop's result for the picked hypothesis of each trajectory (its estimates from its own
@@ -146,3 +151,4 @@ def estimate_with_starts(network: torch.nn.Module, deepddf: DeepDDF, views: View
         result = EstimationResult(result.estimates + rest.estimates[1:], result.attention + rest.attention,
                                   rest.inputs)
     return ScoredResult(result, score[best], original % starts)
+

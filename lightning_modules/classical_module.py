@@ -27,10 +27,13 @@ import torch
 from torch import nn
 
 from estimation.classical import DEFAULT_SETTINGS, ClassicalSettings, optimise_shape_and_pose
-from estimation.loop import Views
+from estimation.estimate_score import estimate_score
+from estimation.loop import EstimationResult, Views, active_views
+from estimation.multi_start import SINGLE_START, MultiStart, ScoredResult, pick_best, repeat_views
 from estimation.online import OnlineEstimator
 from lightning_modules.run_outputs import write_json
 from lightning_modules.transposer_module import TransPoserModule
+from networks.estimate import Estimate
 from networks.transposer_config import TransPoserConfig
 
 REFUSED_STAGES = ("fit", "validate")
@@ -45,6 +48,8 @@ class ClassicalModule(TransPoserModule):
         settings: the method and its numbers (:class:`~estimation.classical.ClassicalSettings`).
         iterations, views_every: TransPoser's schedule (10 iterations, a view added every 2).
         init_translation_noise, init_scale_range, seed: TransPoser's fixed initial estimates (±0.3, [0.7, 1.3]).
+        multi_start: the same H starts as TransPoser's (:class:`~estimation.multi_start.MultiStart`); all H run
+            to the end and the best-scored is kept (``scored_after`` and ``kept`` do not apply).
         chamfer_points, fusion_views_size: shape evaluation (points on the true mesh; DeepDDF views).
         deepddf_network, num_latents, deepddf_data: the frozen DeepDDF's config, latent-table size and what its
             latents were trained on; filled in from ``deepddf_checkpoint``, leave unset.
@@ -53,8 +58,8 @@ class ClassicalModule(TransPoserModule):
     def __init__(self, deepddf_checkpoint: str | None = None, settings: ClassicalSettings = DEFAULT_SETTINGS,
                  iterations: int = 10, views_every: int = 2, init_translation_noise: float = 0.3,
                  init_scale_range: tuple[float, float] = (0.7, 1.3), chamfer_points: int = 10000,
-                 fusion_views_size: int = 64, seed: int = 0, deepddf_network: dict | None = None,
-                 num_latents: int | None = None, deepddf_data: dict | None = None):
+                 fusion_views_size: int = 64, multi_start: MultiStart = SINGLE_START, seed: int = 0,
+                 deepddf_network: dict | None = None, num_latents: int | None = None, deepddf_data: dict | None = None):
         transposer_state = None
         if deepddf_network is None and deepddf_checkpoint is not None and Path(deepddf_checkpoint).is_file():
             saved = torch.load(deepddf_checkpoint, map_location="cpu", weights_only=True, mmap=True)
@@ -65,7 +70,8 @@ class ClassicalModule(TransPoserModule):
                 deepddf_data = hyper.get("deepddf_data")
         parent = dict(deepddf_checkpoint=deepddf_checkpoint, iterations=iterations, views_every=views_every,
                       init_translation_noise=init_translation_noise, init_scale_range=init_scale_range,
-                      chamfer_points=chamfer_points, fusion_views_size=fusion_views_size, seed=seed,
+                      chamfer_points=chamfer_points, fusion_views_size=fusion_views_size, multi_start=multi_start,
+                      seed=seed,
                       deepddf_network=deepddf_network, num_latents=num_latents, deepddf_data=deepddf_data)
         super().__init__(**parent)
         # TransPoserModule reads its settings from hparams, which LightningCLI fills with this class's arguments
@@ -95,15 +101,20 @@ class ClassicalModule(TransPoserModule):
     def online_estimator(self, iterations_per_frame: int | None = None, initial_scale: float = 1.0) -> OnlineEstimator:
         raise NotImplementedError("the online estimator steps a learned network; ClassicalModule has none")
 
-    def run(self, batch: dict[str, torch.Tensor], fixed: bool, iterations: int, on_iteration=None,
-            views: Views | None = None):
-        """:func:`~estimation.classical.optimise_shape_and_pose` on ``views`` (default: the batch's own) from the
-        batch's initial estimates; records the seconds per iteration per trajectory."""
-        views = self.views(batch) if views is None else views
-        result = optimise_shape_and_pose(self.deepddf, views, self.initial_estimate(batch, fixed), iterations,
-                                         self.hparams.views_every, self.settings, on_iteration)
-        self.iteration_seconds.append([seconds / len(batch["depth"]) for seconds in result.seconds])
-        return result
+    def optimise(self, views: Views, initial: Estimate) -> ScoredResult:
+        """:func:`~estimation.classical.optimise_shape_and_pose` from the (B·H) ``initial`` estimates (every start
+        runs to the end: a classical optimiser has no batch of hypotheses to prune), the best-scored start kept
+        (:func:`estimation.multi_start.pick_best`); records the seconds per iteration per trajectory."""
+        starts = self.multi_start.starts
+        wide = repeat_views(views, starts) if starts > 1 else views
+        result = optimise_shape_and_pose(self.deepddf, wide, initial, self.hparams.iterations,
+                                         self.hparams.views_every, self.settings)
+        score = estimate_score(self.deepddf, result.estimates[-1], wide,
+                               active_views(wide, self.hparams.iterations - 1, self.hparams.views_every),
+                               self.multi_start.depth_tolerance)
+        estimates, best, start = pick_best(result.estimates, score, starts)
+        self.iteration_seconds.append([seconds / len(views.depth) for seconds in result.seconds])
+        return ScoredResult(EstimationResult(estimates, result.attention, None), best, start)
 
     def on_test_epoch_start(self) -> None:
         self.iteration_seconds = []

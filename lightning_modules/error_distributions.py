@@ -8,7 +8,10 @@ keeps every trajectory's error (torchmetrics states concatenated across processe
   symmetry-aware rotation error, ×10⁻¹ rad) and, at test, S (the Chamfer distance, ×10⁻³): the units of
   ``per_iteration``;
 * ``success_per_iteration``: the fraction of trajectories with R within 5°, 15°, 30° and with the
-  translation's Euclidean error within 2 cm and 5 cm (:data:`SUCCESS_THRESHOLDS`).
+  translation's Euclidean error within 2 cm and 5 cm (:data:`SUCCESS_THRESHOLDS`);
+* given each final estimate's score (:mod:`estimation.estimate_score`), ``score_auroc`` and
+  ``score_calibration`` (:func:`metrics.functional.score_calibration.score_calibration`) for the success
+  :data:`SCORED_SUCCESS` of the final estimate.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import torch
 from torch import nn
 from torchmetrics import CatMetric
 
+from metrics.functional.score_calibration import score_calibration
 from metrics.per_iteration import PerIteration
 from metrics.rotation import RotationError
 from metrics.translation import TranslationError
@@ -29,6 +33,9 @@ SUCCESS_THRESHOLDS = {"R_within_5deg": ("R", math.radians(5.0)), "R_within_15deg
                       "t_within_5cm": ("t", 0.05)}
 """Success rate name → (quantity, threshold): R the rotation error in radians, t the Euclidean translation
 error in metres (the world frame's units)."""
+
+SCORED_SUCCESS = ("R_within_15deg", "t_within_5cm")
+"""The success a score is calibrated for: the final estimate within both (a pose a robot can use)."""
 
 METRIC_SCALES = {"T": 1e-2, "R": 1e-1, "S": 1e-3}
 """The paper's reporting units: values are divided by these (T ×10⁻², R ×10⁻¹, S ×10⁻³); the means of
@@ -71,11 +78,15 @@ class ErrorDistributions(nn.Module):
             "R": PerIteration(lambda: RotationError(reduction="none"), steps)})
         if with_shape:
             self.errors["S"] = PerIteration(CatMetric, steps)
+        self.score = CatMetric()  # the final estimates' scores, in the order of the errors' values
 
     def update(self, estimates: list[Estimate], batch: dict[str, torch.Tensor], symmetry: list[str],
-               shape_errors: list[torch.Tensor] | None = None) -> None:
+               shape_errors: list[torch.Tensor] | None = None, score: torch.Tensor | None = None) -> None:
         """One batch: the T + 1 estimates, the batch's true ``translation`` and ``rotation``, the B symmetry
-        labels and, with ``with_shape``, the T + 1 (B,) shape errors (NaN: no surface; left out of S)."""
+        labels, with ``with_shape`` the T + 1 (B,) shape errors (NaN: no surface; left out of S) and the final
+        estimates' (B,) ``score`` (if given for one batch, give it for every batch)."""
+        if score is not None:
+            self.score.update(score.detach().double())
         for t, estimate in enumerate(estimates):
             self.errors["T"].update(t, estimate.p, batch["translation"])
             self.errors["t"].update(t, estimate.p, batch["translation"])
@@ -86,13 +97,22 @@ class ErrorDistributions(nn.Module):
                     self.errors["S"].update(t, finite)
 
     def summary(self) -> dict:
-        """``{"median_per_iteration": {T, R[, S]}, "success_per_iteration": {name: per-iteration fractions}}``,
-        then reset."""
+        """``{"median_per_iteration": {T, R[, S]}, "success_per_iteration": {name: per-iteration fractions}}``
+        and, when scores were given, ``score_auroc`` and ``score_calibration``; then reset."""
         values = {name: _values(metric) for name, metric in self.errors.items()}
         medians = {name: [_median(v) / METRIC_SCALES[name] for v in values[name]] for name in ("T", "R", "S")
                    if name in values}
         success = {name: [_fraction(v, threshold) for v in values[quantity]]
                    for name, (quantity, threshold) in SUCCESS_THRESHOLDS.items()}
-        for metric in self.errors.values():
+        result = {"median_per_iteration": medians, "success_per_iteration": success}
+        if self.score.update_called:
+            final = torch.ones_like(values["R"][-1], dtype=torch.bool)
+            for name in SCORED_SUCCESS:
+                quantity, threshold = SUCCESS_THRESHOLDS[name]
+                final &= values[quantity][-1] <= threshold
+            calibration = score_calibration(self.score.compute().flatten().cpu(), final)
+            result.update(score_auroc=calibration["auroc"],
+                          score_calibration={"success": " and ".join(SCORED_SUCCESS), **calibration})
+        for metric in (*self.errors.values(), self.score):
             metric.reset()
-        return {"median_per_iteration": medians, "success_per_iteration": success}
+        return result

@@ -7,9 +7,12 @@ line::
 
     {"key": …, "instance": i, "trajectory": j,
      "per_iteration": [{"translation": [x, y, z], "quaternion": [w, x, y, z], "scale": [sx, sy, sz]}, …],
-     "latent": [… Z values, after the last iteration]}
+     "latent": [… Z values, after the last iteration], "score": s, "start": h}
 
-``per_iteration`` has T + 1 entries, the first the initial estimate. Poses are ``T_world_obj`` in the
+``per_iteration`` has T + 1 entries, the first the initial estimate. ``score`` is how well DeepDDF's rendering
+at the final estimate explains the observed views (:mod:`estimation.estimate_score`: 0 best, 1 worst; a
+confidence signal, docs/confidence.md) and ``start`` the multi-start hypothesis it came from (0 with one
+start). Poses are ``T_world_obj`` in the
 world frame of the trajectory (its first camera, OpenCV axes): ``x_world = R (s ⊙ x_obj) + t``, with
 scalar-first quaternions (Scan2CAD's order).
 
@@ -84,5 +87,6 @@ class EstimateWriter(BasePredictionWriter):
                          for t in range(quaternions.shape[1])]
                 record = {"key": key, "instance": int(prediction["instance"][i]),
                           "trajectory": int(prediction["trajectory"][i]), "per_iteration": steps,
-                          "latent": prediction["latent"][i].tolist()}
+                          "latent": prediction["latent"][i].tolist(), "score": float(prediction["score"][i]),
+                          "start": int(prediction["start"][i])}
                 stream.write(json.dumps(record) + "\n")

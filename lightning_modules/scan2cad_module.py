@@ -139,13 +139,14 @@ class Scan2CADModule(TransPoserModule):
                 "latent": latent, "symmetry": batch["symmetry"],
                 "has_latent": torch.ones(len(latent), dtype=torch.bool, device=latent.device)}
 
-    def initial_estimate(self, batch: dict[str, torch.Tensor], fixed: bool):
+    def initial_estimate(self, batch: dict[str, torch.Tensor], fixed: bool, starts: int = 1):
+        """The real-data start (module docstring), ``starts`` evenly spaced yaws per object with multi-start."""
         seeds = [sample_seed(self.hparams.seed, int(i), 0) for i in batch["instance"]] if fixed else None
         diagonal = torch.full((len(batch["up"]),), INITIAL_DIAGONAL_METRES[self.trainer.datamodule.category],
                               dtype=batch["depth"].dtype, device=batch["depth"].device)
         return observed_initial_estimate(batch["depth"][:, 0], batch["mask"][:, 0], batch["intrinsics"][:, 0],
                                          batch["cam_to_world"][:, 0], batch["up"], diagonal, self.gt_latents.mean(0),
-                                         seeds)
+                                         seeds, starts)
 
     # ------------------------------------------------------------------------------------ test
 

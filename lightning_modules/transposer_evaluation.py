@@ -134,11 +134,12 @@ class TransPoserEvaluation(nn.Module):
     # ------------------------------------------------------------------------------------ test
 
     def update_test(self, estimates: list[Estimate], shape_errors: list[torch.Tensor], batch: dict[str, torch.Tensor],
-                    target: dict[str, torch.Tensor], floor: torch.Tensor | None) -> None:
-        """One batch: the T + 1 estimates, their (B,) shape errors (NaN: no surface; dropped), the target and
-        the (B,) S of the true latents (None when no item has one)."""
+                    target: dict[str, torch.Tensor], floor: torch.Tensor | None,
+                    score: torch.Tensor | None = None) -> None:
+        """One batch: the T + 1 estimates, their (B,) shape errors (NaN: no surface; dropped), the target,
+        the (B,) S of the true latents (None when no item has one) and the final estimates' (B,) scores."""
         _pose_updates(self.test_errors, estimates, batch)
-        self.test_distributions.update(estimates, batch, batch_symmetry_labels(batch), shape_errors)
+        self.test_distributions.update(estimates, batch, batch_symmetry_labels(batch), shape_errors, score)
         for t, errors in enumerate(shape_errors):
             finite = torch.isfinite(errors)
             self.test_errors["S"].update(t, errors[finite])

@@ -34,6 +34,7 @@ from torch import nn
 from datamodules.contracts import TrajectoryData, check_contract, latent_table_identity
 from estimation.initial_estimate import check_rotation_mode, initial_estimate, sample_seed
 from estimation.loop import Views, estimate_shape_and_pose
+from estimation.multi_start import SINGLE_START, MultiStart, ScoredResult, estimate_with_starts
 from estimation.observation_checks import LazySampleLabels, check_observations
 from estimation.online import OnlineEstimator
 from estimation.shape_inference import fuse_point_cloud, sample_surface
@@ -102,6 +103,10 @@ class TransPoserModule(LightningModule):
         chamfer_points, fusion_views_size: shape evaluation (points on the true mesh; DeepDDF views).
         synthetic_shape_fraction: the fraction of training trajectories whose shape is a latent mix seen
             through DeepDDF (:mod:`estimation.synthetic_shapes`; not in the paper, 0 = off).
+        multi_start: test and predict from H starts per trajectory, the best-scored kept
+            (:class:`estimation.multi_start.MultiStart`: ``starts``, ``scored_after``, ``kept``; 1 start by default,
+            e.g. ``--model.init_args.multi_start.starts=16``); every test and predict estimate comes with its
+            score (:mod:`estimation.estimate_score`). Training and validation run one start.
         seed: seeds the fixed initial estimates of validation and test.
         max_nonfinite_steps: optimiser steps with a non-finite loss or gradient are skipped (and counted); this
             many in a row stop the run (:mod:`lightning_modules.nonfinite_guard`).
@@ -119,8 +124,8 @@ class TransPoserModule(LightningModule):
                  init_translation_noise: float = 0.3, init_scale_range: tuple[float, float] = (0.7, 1.3),
                  init_rotation: str = "haar", init_rotation_max_deg: float = 90.0, chamfer_points: int = 10000,
                  fusion_views_size: int = 64, synthetic_shape_fraction: float = 0.0,
-                 seed: int = 0, deepddf_network: DeepDDFConfig | None = None, num_latents: int | None = None,
-                 deepddf_data: dict | None = None, max_nonfinite_steps: int = 10):
+                 multi_start: MultiStart = SINGLE_START, seed: int = 0, deepddf_network: DeepDDFConfig | None = None,
+                 num_latents: int | None = None, deepddf_data: dict | None = None, max_nonfinite_steps: int = 10):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -146,6 +151,7 @@ class TransPoserModule(LightningModule):
         self.deepddf = deepddf.requires_grad_(False).eval()
         self.register_buffer("gt_latents", latents)
         self.training_rows: torch.Tensor | None = None  # TransPoser's training instances' rows, set in setup
+        self.multi_start = MultiStart(**multi_start) if isinstance(multi_start, dict) else multi_start
         self.net, self.config = self.build_estimator(mode, network)
         self.weights = LossWeights(lambda_p, lambda_g, lambda_r, lambda_s, lambda_z)
         self.evaluation = TransPoserEvaluation(iterations, views_every)
@@ -242,7 +248,7 @@ class TransPoserModule(LightningModule):
             LazySampleLabels(batch))
         if stage is not None and self._trainer is not None:  # benchmarks call it without a trainer
             self.log_dict({f"{stage}/inputs/{k}": float(v) for k, v in report.as_dict().items()},
-                          batch_size=len(batch["depth"]), reduce_fx="sum")
+                          batch_size=len(batch["depth"]), reduce_fx="sum", sync_dist=stage != "train")
         return views
 
     def target(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -252,10 +258,11 @@ class TransPoserModule(LightningModule):
                 "latent": latent, "symmetry": batch["symmetry"], "has_latent": index >= 0}
 
     def initial_estimate(self, batch: dict[str, torch.Tensor], fixed: bool, rotation_mode: str | None = None,
-                         rotation_max_deg: float | None = None) -> Estimate:
+                         rotation_max_deg: float | None = None, starts: int = 1) -> Estimate:
         """Supplement B.4's initialisation (:func:`estimation.initial_estimate.initial_estimate`) with the rotation
         drawn by ``rotation_mode`` and ``rotation_max_deg`` (None: ``init_rotation`` and
-        ``init_rotation_max_deg``); ``fixed`` seeds it by (seed, instance, trajectory)."""
+        ``init_rotation_max_deg``), ``starts`` per trajectory (trajectory-major rows); ``fixed`` seeds it by
+        (seed, instance, trajectory)."""
         h = self.hparams
         seeds = None
         if fixed:
@@ -265,7 +272,7 @@ class TransPoserModule(LightningModule):
                                 tuple(h.init_scale_range), seeds, rotation=batch["rotation"],
                                 rotation_mode=rotation_mode or h.init_rotation,
                                 rotation_max_deg=h.init_rotation_max_deg if rotation_max_deg is None else
-                                rotation_max_deg)
+                                rotation_max_deg, starts=starts)
 
     def run(self, batch: dict[str, torch.Tensor], fixed: bool, iterations: int, on_iteration=None,
             views: Views | None = None):
@@ -273,6 +280,18 @@ class TransPoserModule(LightningModule):
         views = self.views(batch) if views is None else views
         return estimate_shape_and_pose(self.net, self.deepddf, views, self.initial_estimate(batch, fixed),
                                        iterations, self.hparams.views_every, self.hparams.crop_size, on_iteration)
+
+    def scored_run(self, batch: dict[str, torch.Tensor], views: Views) -> ScoredResult:
+        """Test and predict: the loop from ``multi_start.starts`` fixed starts per trajectory, the best-scored
+        kept (:func:`estimation.multi_start.estimate_with_starts`), with each estimate's score."""
+        initial = self.initial_estimate(batch, fixed=True, starts=self.multi_start.starts)
+        return self.optimise(views, initial)
+
+    def optimise(self, views: Views, initial: Estimate) -> ScoredResult:
+        """The (B·H) ``initial`` estimates optimised and the best-scored kept: the learned loop (a subclass with
+        another optimiser overrides this)."""
+        return estimate_with_starts(self.net, self.deepddf, views, initial, self.multi_start, self.hparams.iterations,
+                                    self.hparams.views_every, self.hparams.crop_size)
 
     # ------------------------------------------------------------------------------------ fit
 
@@ -374,16 +393,18 @@ class TransPoserModule(LightningModule):
         return torch.where(empty.to(errors.device), torch.full_like(errors, math.nan), errors)
 
     def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int):
-        """Per-iteration T, R, S of the batch (and attention); returns the loop's result for subclasses."""
+        """Per-iteration T, R, S of the batch (and attention) and the final estimates' scores; returns the loop's
+        result for subclasses."""
         views = self.views(batch, "test")
-        result = self.run(batch, fixed=True, iterations=self.hparams.iterations, views=views)
+        scored = self.scored_run(batch, views)
+        result = scored.result
         data = self.trainer.datamodule
         truth = [sample_surface(data.test_mesh(int(i)), self.hparams.chamfer_points, seed=int(i))
                  for i in batch["instance"]]
         shape_errors = [self.shape_error(estimate.z, truth) for estimate in result.estimates]
         target = self.target(batch)
         floor = self.shape_error(target["latent"], truth) if target["has_latent"].any() else None
-        self.evaluation.update_test(result.estimates, shape_errors, batch, target, floor)
+        self.evaluation.update_test(result.estimates, shape_errors, batch, target, floor, scored.score)
         self.evaluation.update_attention(result.attention, views.valid, batch["depth"])
         return result
 
@@ -407,10 +428,13 @@ class TransPoserModule(LightningModule):
         """The estimates of a batch of trajectories from the fixed initial estimates: ``key`` (B strings),
         ``instance``, ``trajectory`` (B,); per iteration t = 0 … T (0 = the initial estimate) ``translation``
         (B, T+1, 3), ``rotation`` (B, T+1, 3, 3) and ``scale`` (B, T+1, 3) of ``T_world_obj`` (world = the
-        first camera); ``latent`` (B, Z) after the last iteration.
+        first camera); ``latent`` (B, Z) after the last iteration; the final estimate's ``score`` (B,) and the
+        ``start`` (B,) it came from (:meth:`scored_run`).
         :class:`~lightning_modules.estimate_writer.EstimateWriter` writes them."""
-        estimates = self.run(batch, fixed=True, iterations=self.hparams.iterations).estimates
+        scored = self.scored_run(batch, self.views(batch))
+        estimates = scored.result.estimates
         return {"key": batch["key"], "instance": batch["instance"], "trajectory": batch["trajectory"],
+                "score": scored.score, "start": scored.start,
                 "translation": torch.stack([e.p for e in estimates], dim=1),
                 "rotation": torch.stack([e.rotation() for e in estimates], dim=1),
                 "scale": torch.stack([e.s for e in estimates], dim=1), "latent": estimates[-1].z}

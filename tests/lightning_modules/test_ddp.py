@@ -109,9 +109,11 @@ def test_both_tiny_models_fit_validate_and_test_on_two_processes(tmp_path):
                           f"--trainer.default_root_dir={transposer_run}"], strategy="ddp_find_unused_parameters_true")
     transposer = transposer_run / "checkpoints" / "last.ckpt"
     for command in ("validate", "test"):
-        args = [*TRANSPOSER, f"--ckpt_path={transposer}"]
+        args = [*TRANSPOSER, f"--ckpt_path={transposer}", LOGGED]
         cli.main([command, *args, f"--trainer.default_root_dir={tmp_path / f'transposer_{command}_1'}"])
         two_processes(command, [*args, f"--trainer.default_root_dir={tmp_path / f'transposer_{command}_2'}"])
+        assert_same_numbers(input_counts(tmp_path / f"transposer_{command}_1"),
+                            input_counts(tmp_path / f"transposer_{command}_2"))
     validation = [last_record(tmp_path / f"transposer_validate_{n}") for n in (1, 2)]
     assert_same_numbers({k: v for k, v in validation[0].items() if k != "step"},
                         {k: v for k, v in validation[1].items() if k != "step"})

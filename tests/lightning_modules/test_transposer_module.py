@@ -14,7 +14,9 @@ from torch.utils.data import default_collate
 
 import cli
 from datamodules.trajectories import TrajectoryDataModule
-from estimation.loop import prepare_step
+from estimation.estimate_score import estimate_score
+from estimation.loop import active_views, prepare_step
+from estimation.multi_start import repeat_views
 from lightning_modules import transposer_module
 from lightning_modules.transposer_module import TransPoserModule
 from networks.deepddf_config import TINY_DEEPDDF
@@ -121,6 +123,9 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     assert set(report["success_per_iteration"]) == {"R_within_5deg", "R_within_15deg", "R_within_30deg",
                                                      "t_within_2cm", "t_within_5cm"}
     assert all(len(v) == 5 and all(0 <= x <= 1 for x in v) for v in report["success_per_iteration"].values())
+    calibration = report["score_calibration"]  # every tested estimate scored (limit_test_batches=1, batch 2)
+    assert calibration["count"] == 2 and calibration["success"] == "R_within_15deg and t_within_5cm"
+    assert "score_auroc" in report and sum(row["count"] for row in calibration["reliability"]) == 2
     assert (tmp_path / "summary" / "test_convergence.png").is_file()
     assert "| 4 |" in (tmp_path / "summary" / "test_convergence.md").read_text()
     attention = torch.tensor(report["attention_per_iteration"])  # (4 iterations, 2 views used)
@@ -352,6 +357,37 @@ def test_predict_writes_every_trajectorys_estimates(deepddf_checkpoint, tmp_path
         torch.testing.assert_close(rotation, initial.rotation()[0], atol=1e-5, rtol=0)
         torch.testing.assert_close(torch.tensor(first["translation"]), initial.p[0])
         torch.testing.assert_close(torch.tensor(first["scale"]), initial.s[0])
+        assert record["start"] == 0 and 0 < record["score"] <= 1
+
+
+def test_predict_with_multi_start_keeps_the_best_scored_start(deepddf_checkpoint, tmp_path):
+    """``--model.init_args.multi_start.starts=3`` through the CLI: with identity updates every start stays
+    where it began, so each record is the start whose own score (recomputed here) is the lowest of the three."""
+    from scipy.spatial.transform import Rotation
+
+    args = ["predict", "--config", "configs/transposer_tiny.yaml", f"--trainer.default_root_dir={tmp_path}",
+            f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}", *SMALL_RUN,
+            "--model.init_args.multi_start.starts=3", "--model.init_args.multi_start.scored_after=1",
+            "--model.init_args.multi_start.kept=2"]
+    cli.main(args)
+    records = [json.loads(line) for line in (tmp_path / "predictions" / "estimates_rank0.jsonl").read_text()
+               .splitlines()]
+    built = cli._cli_class()(args=args[1:], run=False)
+    assert built.model.multi_start.starts == 3 and built.model.multi_start.kept == 2
+    built.datamodule.setup("predict")
+    model = built.model
+    for index, record in enumerate(records):
+        item = built.datamodule.test_set[index]
+        batch = {k: (v[None] if isinstance(v, torch.Tensor) else [v]) for k, v in item.items()}
+        starts = model.initial_estimate(batch, fixed=True, starts=3)
+        views = repeat_views(model.views(batch), 3)
+        with torch.inference_mode():
+            scores = estimate_score(model.deepddf, starts, views, active_views(views, 1, model.hparams.views_every))
+        assert record["start"] == int(scores.argmin())
+        assert record["score"] == pytest.approx(float(scores.min()), rel=1e-4)
+        w, x, y, z = record["per_iteration"][-1]["quaternion"]
+        rotation = torch.tensor(Rotation.from_quat([x, y, z, w]).as_matrix(), dtype=torch.float32)
+        torch.testing.assert_close(rotation, starts.rotation()[record["start"]], atol=1e-5, rtol=0)
 
 
 def test_a_deepddf_of_other_instances_is_refused_with_both_counts(deepddf_checkpoint, tmp_path, fast):

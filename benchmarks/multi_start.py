@@ -1,0 +1,174 @@
+"""Multi-start against one start: accuracy, the score's calibration and the cost, side by side in one run.
+
+    python -m benchmarks.multi_start --checkpoint C [--config configs/transposer_tiny.yaml]
+        [--init-rotations haar yaw] [--starts 1 4 8 16] [--schedules 2:2 end] [--trajectories N]
+        [--batch-size B] [--threads 1] [--json out.json] [--plot out.png]
+
+For each initial rotation mode (``haar``: anywhere on SO(3); ``yaw``: upright, the yaw unknown), each count H
+of starts and each schedule (``k:m``: every start runs k iterations, the m best-scored per trajectory go on;
+``end``: every start runs to the end, one pick there; :class:`estimation.multi_start.MultiStart`), the
+checkpoint runs on the same unseen test trajectories as ``benchmarks.convergence_basin`` (the test's fixed
+starts: H = 1 is the test's own start, the others add H − 1 starts spread about it). Reported per row: the final
+median rotation error (°, symmetry-aware) and the fractions within 15° and 30°, the median translation error
+(cm), the score's AUROC for "R within 15° and t within 5 cm" (:mod:`metrics.functional.score_calibration`), and
+the CPU seconds per estimate (one thread; this process's CPU time, robust to other load) with their ratio to H
+= 1 of the same mode, measured in this run. ``--json`` writes every row (with the score's reliability table);
+``--plot`` draws the median error and the 15° success rate against H.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+import cli
+import shapes.rendering  # noqa: F401  (selects the EGL platform before anything imports PyOpenGL)
+from benchmarks.convergence_basin import load_module_and_test_batches
+from benchmarks.timing import machine_description
+from estimation.multi_start import MultiStart
+from lightning_modules.error_distributions import ErrorDistributions, rotation_degrees
+from lightning_modules.run_outputs import save_figure_atomic, write_text_atomic
+from lightning_modules.transposer_evaluation import batch_symmetry_labels
+from lightning_modules.transposer_module import TransPoserModule
+
+
+def parse_schedule(text: str) -> tuple[int | None, int]:
+    """``"k:m"`` → (k, m); ``"end"`` → (None, 1)."""
+    if text == "end":
+        return None, 1
+    first, _, kept = text.partition(":")
+    return int(first), int(kept)
+
+
+def measure(module: TransPoserModule, batches: list[dict], mode: str, starts: int, schedule: str) -> dict:
+    """One row (module docstring): ``module`` runs ``starts`` starts drawn by ``mode`` under ``schedule``."""
+    scored_after, kept = parse_schedule(schedule)
+    module.hparams.init_rotation = mode
+    module.multi_start = MultiStart(starts, scored_after, kept)
+    distributions = ErrorDistributions(module.hparams.iterations + 1)
+    seconds = 0.0
+    with torch.inference_mode():
+        for batch in batches:
+            views = module.views(batch)
+            started = time.process_time()
+            scored = module.scored_run(batch, views)
+            seconds += time.process_time() - started
+            distributions.update(scored.result.estimates, batch, batch_symmetry_labels(batch), score=scored.score)
+    count = sum(len(batch["depth"]) for batch in batches)
+    summary = distributions.summary()
+    rotation = [rotation_degrees(r) for r in summary["median_per_iteration"]["R"]]
+    translation = summary["median_per_iteration"]["T"]
+    success = summary["success_per_iteration"]
+    return {"init_rotation": mode, "starts": starts, "schedule": schedule, "R_median_deg": rotation[-1],
+            "R_within_15deg": success["R_within_15deg"][-1], "R_within_30deg": success["R_within_30deg"][-1],
+            "t_within_5cm": success["t_within_5cm"][-1], "T_median": translation[-1],
+            "score_auroc": summary["score_auroc"], "score_calibration": summary["score_calibration"],
+            "cpu_seconds_per_estimate": seconds / count}
+
+
+def table(rows: list[dict]) -> str:
+    """The rows as a markdown table, with each row's cost against H = 1 of its mode."""
+    single = {row["init_rotation"]: row["cpu_seconds_per_estimate"] for row in rows if row["starts"] == 1}
+    lines = ["| start | H | schedule | median R (°) | R ≤ 15° | R ≤ 30° | t ≤ 5 cm | score AUROC | CPU s per estimate "
+             "| × one start |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for row in rows:
+        base = single.get(row["init_rotation"])
+        ratio = f"{row['cpu_seconds_per_estimate'] / base:.1f}×" if base else "—"
+        lines.append(f"| {row['init_rotation']} | {row['starts']} | {row['schedule']} | {row['R_median_deg']:.1f} | "
+                     f"{row['R_within_15deg']:.0%} | {row['R_within_30deg']:.0%} | {row['t_within_5cm']:.0%} | "
+                     f"{row['score_auroc']:.2f} | {row['cpu_seconds_per_estimate']:.2f} | {ratio} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows: list[dict], path: Path, title: str) -> Path:
+    """Median final rotation error and the 15° success rate against H, one line per mode and schedule."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
+    groups = sorted({(row["init_rotation"], row["schedule"]) for row in rows})
+    for mode, schedule in groups:
+        chosen = [row for row in rows if row["init_rotation"] == mode and
+                  (row["schedule"] == schedule or row["starts"] == 1)]
+        chosen.sort(key=lambda row: row["starts"])
+        label = f"{mode}, {schedule}"
+        left.plot([r["starts"] for r in chosen], [r["R_median_deg"] for r in chosen], "o-", label=label)
+        right.plot([r["starts"] for r in chosen], [r["R_within_15deg"] for r in chosen], "o-", label=label)
+    left.set(xlabel="starts H", ylabel="median final rotation error (°)", xscale="log", xticks=[1, 2, 4, 8, 16, 24])
+    right.set(xlabel="starts H", ylabel="fraction within 15°", ylim=(0, 1), xscale="log", xticks=[1, 2, 4, 8, 16, 24])
+    for axis in (left, right):
+        axis.set_xticklabels([str(t) for t in axis.get_xticks()])
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8)
+    figure.suptitle(title, fontsize=10)
+    figure.tight_layout()
+    save_figure_atomic(figure, path, dpi=110)
+    plt.close(figure)
+    return path
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Measure every row, print the table, write ``--json`` and ``--plot``; returns the JSON's content."""
+    arguments = sys.argv[1:] if argv is None else argv
+    args = parse_arguments(arguments)
+    module, _, batches = load_module_and_test_batches(args)
+    rows = []
+    for mode in args.init_rotations:
+        for starts in args.starts:
+            for schedule in (["end"] if starts == 1 else args.schedules):
+                rows.append(measure(module, batches, mode, starts, schedule))
+                row = rows[-1]
+                print(f"{mode} H={starts} {schedule}: median R {row['R_median_deg']:.1f}°, within 15° "
+                      f"{row['R_within_15deg']:.0%}, AUROC {row['score_auroc']:.2f}, "
+                      f"{row['cpu_seconds_per_estimate']:.2f} CPU s per estimate", flush=True)
+    count = sum(len(batch["depth"]) for batch in batches)
+    result = {"command": "python -m benchmarks.multi_start " + shlex.join(arguments),
+              "machine": machine_description(), "checkpoint": str(args.checkpoint), "trajectories": count,
+              "iterations": module.hparams.iterations, "rows": rows,
+              "units": "R in degrees (symmetry-aware), T: median translation MSE x1e-2, success rates and the "
+                       "score's AUROC over trajectories, CPU seconds per estimate with one thread"}
+    print(table(rows), end="")
+    if args.json is not None:
+        write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")
+    if args.plot is not None:
+        plot(rows, args.plot, f"{args.checkpoint.name}: {count} unseen test trajectories")
+    return result
+
+
+def parse_arguments(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.multi_start", description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", type=Path, required=True, help="a TransPoser (or baseline) checkpoint")
+    parser.add_argument("--config", type=Path, default=cli.TRANSPOSER_DEMO_CONFIG,
+                        help="whose data settings (under the checkpoint's stored ones) give the test trajectories")
+    parser.add_argument("--init-rotations", nargs="+", default=["haar", "yaw"], choices=["haar", "yaw", "axis_angle"])
+    parser.add_argument("--starts", nargs="+", type=int, default=[1, 4, 8, 16])
+    parser.add_argument("--schedules", nargs="+", default=["2:2", "end"], help="k:m (prune after k iterations to "
+                                                                             "the m best) or end")
+    parser.add_argument("--trajectories", type=int, default=None, help="the first N test items (default all)")
+    parser.add_argument("--batch-size", type=int, default=None, help="default the config's")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--plot", type=Path, default=None)
+    args = parser.parse_args(argv)
+    for schedule in args.schedules:
+        try:
+            MultiStart(2, *parse_schedule(schedule))
+        except ValueError as error:
+            parser.error(f"--schedules: {schedule!r}: {error}")
+    if min(args.starts) < 1:
+        parser.error("--starts must be at least 1")
+    if not args.checkpoint.is_file():
+        parser.error(f"--checkpoint: no file {args.checkpoint}")
+    return args
+
+
+if __name__ == "__main__":
+    main()
