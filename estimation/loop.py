@@ -151,6 +151,12 @@ class LoopState:
     query_inputs: torch.Tensor | None = None
     query_mask: torch.Tensor | None = None
 
+    def rows(self, index: torch.Tensor) -> LoopState:
+        """The state of the trajectories at ``index`` (a (N,) long tensor): multi-start keeps its best."""
+        if self.query_inputs is None:
+            return LoopState(self.estimate.rows(index))
+        return LoopState(self.estimate.rows(index), self.query_inputs[index], self.query_mask[index])
+
 
 @dataclass
 class StepResult:

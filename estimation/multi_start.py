@@ -83,11 +83,6 @@ def _rows_of_inputs(inputs: StepInputs, rows: torch.Tensor) -> StepInputs:
     return StepInputs(*(getattr(inputs, f.name)[rows] for f in fields(StepInputs)))
 
 
-def _rows_of_state(state: LoopState, rows: torch.Tensor) -> LoopState:
-    queries = None if state.query_inputs is None else (state.query_inputs[rows], state.query_mask[rows])
-    return LoopState(state.estimate.rows(rows), *(queries or (None, None)))
-
-
 def _rows_of_result(result: EstimationResult, rows: torch.Tensor) -> EstimationResult:
     attention = [None if a is None else a[rows] for a in result.attention]
     return EstimationResult([e.rows(rows) for e in result.estimates], attention,
@@ -138,7 +133,7 @@ def estimate_with_starts(network: torch.nn.Module, deepddf: DeepDDF, views: View
                                schedule.depth_tolerance)
         kept_rows = best_rows(early.reshape(batch, starts), schedule.kept)
         final_views = repeat_views(views, schedule.kept)
-        second, state = run_iterations(network, deepddf, final_views, _rows_of_state(state, kept_rows),
+        second, state = run_iterations(network, deepddf, final_views, state.rows(kept_rows),
                                        range(split, iterations), views_every, crop_size, sections=sections)
     score = estimate_score(deepddf, state.estimate, final_views, active_views(final_views, iterations - 1,
                                                                               views_every), schedule.depth_tolerance)

@@ -11,6 +11,14 @@ world is the first camera, and estimates are returned in the caller's world fram
 the world's units (metres for real sensors), 0 = no measurement; the object pose is
 ``x_world = R (s ⊙ x_obj) + p`` (docs/conventions.md).
 
+**Multi-start** (``multi_start``, :class:`estimation.multi_start.MultiStart`): H hypotheses (H yaws about the up
+axis) run side by side as one batch while the first frames arrive; once ``scored_after`` iterations have run,
+each new frame's iterations end with the ``kept`` best-scored hypotheses kept, and every report is the
+best-scored hypothesis so far. **Upright starts**: ``up``, the world's up direction (e.g. ScanNet's +Z, a
+robot's gravity), makes every start stand upright in the caller's world; without it the object stands along
+the first camera's up (−y). Every estimate comes with its score (:mod:`estimation.estimate_score`), a
+confidence signal (docs/confidence.md).
+
 Build one from a trained TransPoser checkpoint with
 :meth:`lightning_modules.transposer_module.TransPoserModule.online_estimator`.
 """
@@ -21,15 +29,20 @@ from dataclasses import dataclass
 
 import torch
 
+from estimation.estimate_score import estimate_score
 from estimation.initial_estimate import masked_points_median
 from estimation.loop import LoopState, Views, estimation_step
+from estimation.multi_start import SINGLE_START, MultiStart, best_rows, repeat_views
 from estimation.observation_checks import check_observations
+from geometry.rotations import spread_yaws, two_axis_to_matrix
 from geometry.transforms import invert_rigid, sim3_matrix
 from networks.deepddf import DeepDDF
 from networks.estimate import Estimate
 
 UPRIGHT_IN_CAMERA = torch.tensor([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
 """The default initial rotation in the first camera's frame: the object's +Y along the camera's up (−y)."""
+CAMERA_RIGHT = (1.0, 0.0, 0.0)
+"""An upright start's red axis (object +X) is the first camera's x (right) made perpendicular to ``up``."""
 
 
 @dataclass
@@ -40,8 +53,11 @@ class OnlineEstimate:
         translation: (3,) ``p``. rotation: (3, 3) ``R``. scale: (3,) ``s`` (world units per canonical unit).
         latent: (Z,) the DeepDDF shape code.
         silhouette_mismatch: (K,) per view seen so far, the fraction of its crop where exactly one of the
-            observed and the estimate's rendered masks is set (0: the silhouettes agree) — a confidence signal.
-        frames: K, the views seen so far. iterations: iterations run in all.
+            observed and the estimate's rendered masks is set (0: the silhouettes agree).
+        score: how well DeepDDF's rendering at the estimate explains all views so far
+            (:mod:`estimation.estimate_score`: 0 best, 1 worst) — the confidence signal.
+        frames: K, the views seen so far. iterations: iterations run in all. hypotheses: how many multi-start
+            hypotheses are still running (1 without multi-start).
     """
 
     translation: torch.Tensor
@@ -49,8 +65,10 @@ class OnlineEstimate:
     scale: torch.Tensor
     latent: torch.Tensor
     silhouette_mismatch: torch.Tensor
+    score: float
     frames: int
     iterations: int
+    hypotheses: int = 1
 
 
 class OnlineEstimator:
@@ -63,15 +81,27 @@ class OnlineEstimator:
         crop_size: the network's input size (the training run's ``crop_size``).
         initial_scale: the default initial scale (canonical units are a unit bounding-box diagonal; 1 m
             for chairs and displays, 2 m for cabinets and tables in the paper's real-data set-up).
+        multi_start: H hypotheses, when to prune and how many to keep (module docstring; ``scored_after``
+            counts iterations, None: never prune).
+        up: (3,) the up direction in the caller's world frame (e.g. ``(0, 0, 1)`` for ScanNet); None: the first
+            camera's up.
     """
 
     def __init__(self, network: torch.nn.Module, deepddf: DeepDDF, mean_latent: torch.Tensor,
-                 iterations_per_frame: int = 2, crop_size: int = 128, initial_scale: float = 1.0):
+                 iterations_per_frame: int = 2, crop_size: int = 128, initial_scale: float = 1.0,
+                 multi_start: MultiStart = SINGLE_START, up: torch.Tensor | None = None):
         if iterations_per_frame < 1:
             raise ValueError(f"iterations_per_frame must be at least 1, got {iterations_per_frame}")
+        if not initial_scale > 0:
+            raise ValueError(f"initial_scale must be positive, got {initial_scale}")
+        if up is not None:
+            up = torch.as_tensor(up, dtype=torch.float64)
+            if up.shape != (3,) or not torch.isfinite(up).all() or float(up.norm()) < 1e-6:
+                raise ValueError(f"up must be a finite, non-zero 3-vector, got {up.tolist()}")
         self.network, self.deepddf = network.eval(), deepddf.eval()
         self.mean_latent = mean_latent.detach()
         self.iterations_per_frame, self.crop_size, self.initial_scale = iterations_per_frame, crop_size, initial_scale
+        self.multi_start, self.up = multi_start, up
         self.reset()
 
     def reset(self) -> None:
@@ -81,16 +111,25 @@ class OnlineEstimator:
         self.state: LoopState | None = None
         self.iterations = 0
 
-    def initial_estimate(self, depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.Tensor) -> Estimate:
+    def initial_estimate(self, depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.Tensor,
+                         world_from_camera: torch.Tensor | None = None) -> Estimate:
         """The default start, in the first camera's frame: translation the median of the first frame's masked
-        points (:func:`~estimation.initial_estimate.masked_points_median`), the object upright
-        (:data:`UPRIGHT_IN_CAMERA`), scale ``initial_scale``, the mean latent."""
+        points (:func:`~estimation.initial_estimate.masked_points_median`), the object upright (its +Y along
+        ``up``, seen in the first camera whose ``T_world_cam`` is ``world_from_camera``; without ``up`` along the
+        camera's −y: :data:`UPRIGHT_IN_CAMERA`) and H yaws about it, scale ``initial_scale``, the mean latent:
+        an (H, ·) estimate."""
         device, dtype = depth.device, depth.dtype
         identity = torch.eye(4, device=device, dtype=dtype)[None]  # the first camera is the world
         translation = masked_points_median(depth[None], mask[None], intrinsics[None], identity)
-        return Estimate.from_pose(UPRIGHT_IN_CAMERA.to(device, dtype)[None],
-                                  torch.full((1, 3), self.initial_scale, device=device, dtype=dtype),
-                                  translation, self.mean_latent.to(device, dtype)[None])
+        if self.up is None or world_from_camera is None:
+            upright = UPRIGHT_IN_CAMERA.to(device, torch.float64)
+        else:
+            up = world_from_camera[:3, :3].double().T @ self.up.to(device)  # into the first camera's frame
+            upright = two_axis_to_matrix(up, torch.tensor(CAMERA_RIGHT, dtype=torch.float64, device=device))
+        starts = self.multi_start.starts
+        rotation = (upright @ spread_yaws(starts, torch.float64).to(device)).to(dtype)
+        return Estimate.from_pose(rotation, torch.full((starts, 3), self.initial_scale, device=device, dtype=dtype),
+                                  translation.expand(starts, 3), self.mean_latent.to(device, dtype).expand(starts, -1))
 
     @staticmethod
     def check_frame(depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.Tensor,
@@ -112,8 +151,9 @@ class OnlineEstimator:
         Args:
             depth: (H, W) z-depth, 0 = no measurement. mask: (H, W) bool, the object's pixels.
             intrinsics: (3, 3) ``K``. world_from_camera: (4, 4) ``T_world_cam`` (rigid).
-            initial: for the first frame only, a (1, ·) starting estimate in the caller's world frame
-                (default: :meth:`initial_estimate`).
+            initial: for the first frame only, a (1, ·) starting estimate in the caller's world frame (with H
+                starts, turned by H yaws about its own up axis), or (H, ·) hypotheses (default:
+                :meth:`initial_estimate`).
             name: how errors name the frame (default ``frame <n>``).
 
         Returns:
@@ -136,14 +176,37 @@ class OnlineEstimator:
         views = Views(*(torch.stack(parts)[None] for parts in zip(*self.frames, strict=True)),
                       torch.ones(1, len(self.frames), dtype=torch.bool, device=depth.device))
         if self.state is None:
-            start = self.initial_estimate(depth, mask, intrinsics) if initial is None else \
-                self._to_first_camera(initial, first_from_world)
+            start = self.initial_estimate(depth, mask, intrinsics, world_from_camera) if initial is None else \
+                self._starts_from(self._to_first_camera(initial, first_from_world))
             self.state = LoopState(start)
+        rows = len(self.state.estimate.p)
+        views = repeat_views(views, rows) if rows > 1 else views
         for _ in range(self.iterations_per_frame):
             step = estimation_step(self.network, self.deepddf, views, self.state, views.valid, self.iterations,
                                    self.crop_size)
             self.state, self.iterations = step.state, self.iterations + 1
-        return self._report(step.inputs)
+        score = estimate_score(self.deepddf, self.state.estimate, views, views.valid,
+                               self.multi_start.depth_tolerance)
+        best = int(score.argmin())
+        estimate = self.state.estimate.rows(torch.tensor([best], device=score.device))
+        mismatch = step.inputs.difference[best, :, -1].flatten(1).mean(1)  # the XOR channel, per view
+        schedule = self.multi_start
+        if rows > schedule.kept and schedule.scored_after is not None and self.iterations >= schedule.scored_after:
+            kept = best_rows(score[None], schedule.kept)
+            self.state = self.state.rows(kept)
+        return self._report(estimate, mismatch, float(score[best]))
+
+    def _starts_from(self, initial: Estimate) -> Estimate:
+        """A caller's (1, ·) start turned by the H yaws about its up axis; (H, ·) hypotheses as they are."""
+        starts = self.multi_start.starts
+        if len(initial.p) == starts:
+            return initial
+        if len(initial.p) != 1:
+            raise ValueError(f"initial: give 1 estimate or {starts} (multi_start.starts), got {len(initial.p)}")
+        yaws = spread_yaws(starts, torch.float64).to(initial.p.device)
+        rotation = (initial.rotation().double() @ yaws).to(initial.p.dtype)
+        repeat = [value.expand(starts, -1) for value in (initial.s, initial.p, initial.z)]
+        return Estimate.from_pose(rotation, *repeat)
 
     @staticmethod
     def _to_first_camera(estimate: Estimate, first_from_world: torch.Tensor) -> Estimate:
@@ -151,10 +214,11 @@ class OnlineEstimator:
         translation = (first_from_world[:3, :3] @ estimate.p[..., None])[..., 0] + first_from_world[:3, 3]
         return Estimate.from_pose(rotation, estimate.s, translation, estimate.z)
 
-    def _report(self, inputs) -> OnlineEstimate:
-        estimate = self.state.estimate
+    def _report(self, estimate: Estimate, mismatch: torch.Tensor, score: float) -> OnlineEstimate:
+        """The (1, ·) ``estimate`` (first-camera frame) in the caller's world frame, with its per-view silhouette
+        ``mismatch`` and ``score``."""
         world = self.world_from_first @ sim3_matrix(estimate.rotation(), estimate.s, estimate.p)[0]
-        mismatch = inputs.difference[0, :, -1].flatten(1).mean(1)  # the XOR channel, per view
         return OnlineEstimate(translation=world[:3, 3], rotation=self.world_from_first[:3, :3] @ estimate.rotation()[0],
-                              scale=estimate.s[0], latent=estimate.z[0], silhouette_mismatch=mismatch,
-                              frames=len(self.frames), iterations=self.iterations)
+                              scale=estimate.s[0], latent=estimate.z[0], silhouette_mismatch=mismatch, score=score,
+                              frames=len(self.frames), iterations=self.iterations,
+                              hypotheses=len(self.state.estimate.p))

@@ -98,7 +98,8 @@ class ClassicalModule(TransPoserModule):
                 f"configs/classical_{self.settings.method}_tiny.yaml")
         super().setup(stage)
 
-    def online_estimator(self, iterations_per_frame: int | None = None, initial_scale: float = 1.0) -> OnlineEstimator:
+    def online_estimator(self, iterations_per_frame: int | None = None, initial_scale: float = 1.0,
+                         multi_start: MultiStart | None = None, up: torch.Tensor | None = None) -> OnlineEstimator:
         raise NotImplementedError("the online estimator steps a learned network; ClassicalModule has none")
 
     def optimise(self, views: Views, initial: Estimate) -> ScoredResult:

@@ -215,13 +215,15 @@ class TransPoserModule(LightningModule):
     def on_predict_start(self) -> None:
         self._require_deepddf()
 
-    def online_estimator(self, iterations_per_frame: int | None = None, initial_scale: float = 1.0) -> OnlineEstimator:
+    def online_estimator(self, iterations_per_frame: int | None = None, initial_scale: float = 1.0,
+                         multi_start: MultiStart | None = None, up: torch.Tensor | None = None) -> OnlineEstimator:
         """An :class:`estimation.online.OnlineEstimator` with this module's network, frozen DeepDDF, mean latent
         and crop size; ``iterations_per_frame`` defaults to ``views_every`` (the training curriculum's view
-        interval). E.g. ``TransPoserModule.load_from_checkpoint(path).online_estimator()``."""
+        interval), ``multi_start`` to this module's, ``up`` (the world's up direction) to the first camera's.
+        E.g. ``TransPoserModule.load_from_checkpoint(path).online_estimator()``."""
         iterations = self.hparams.views_every if iterations_per_frame is None else iterations_per_frame
         return OnlineEstimator(self.net, self.deepddf, self.gt_latents.mean(0), iterations, self.hparams.crop_size,
-                               initial_scale)
+                               initial_scale, self.multi_start if multi_start is None else multi_start, up)
 
     def mixing_latents(self) -> torch.Tensor:
         """(N, Z) the partners of synthetic shapes: the TransPoser-training instances' latents (all rows when

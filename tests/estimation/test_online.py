@@ -7,6 +7,7 @@ import torch
 
 from benchmarks.synthetic_scene import build_networks, synthetic_scene
 from estimation.loop import estimate_shape_and_pose
+from estimation.multi_start import MultiStart
 from estimation.online import UPRIGHT_IN_CAMERA, OnlineEstimator
 from geometry.rotations import rotation_about_y
 from geometry.transforms import sim3_matrix
@@ -115,3 +116,56 @@ def test_a_frame_the_batch_path_refuses_is_refused_before_the_trajectory_changes
     assert len(online.frames) == 1 and online.iterations == before.iterations  # nothing was added
     with pytest.raises(ValueError, match=r"scan\.png', view 0, field 'mask'"):
         OnlineEstimator.check_frame(first[0], torch.zeros_like(first[1]), first[2], first[3], "scan.png")
+
+
+def hypotheses(scene, count: int) -> Estimate:
+    """``count`` starts: the scene's initial estimate turned about its own up axis by 0°, 90°, …"""
+    turns = rotation_about_y(torch.arange(count) * (2 * math.pi / count))
+    initial = scene.initial
+    rotation = initial.rotation() @ turns
+    return Estimate.from_pose(rotation, initial.s.expand(count, -1), initial.p.expand(count, -1),
+                              initial.z.expand(count, -1))
+
+
+@pytest.mark.parametrize("schedule", [MultiStart(3, scored_after=None), MultiStart(3, scored_after=2, kept=1)])
+def test_multi_start_reports_the_best_scored_hypothesis_as_if_it_ran_alone(setting, schedule):
+    """Each report is the best-scored of the running hypotheses (each run alone by a single-start estimator:
+    the reference); with pruning after the first frame only its best hypothesis goes on."""
+    network, deepddf, scene = setting
+    mean = torch.zeros(deepddf.config.latent_dim)
+    starts = hypotheses(scene, 3)
+    many = OnlineEstimator(network, deepddf, mean, PER_FRAME, crop_size=SIZE, multi_start=schedule)
+    alone = [OnlineEstimator(network, deepddf, mean, PER_FRAME, crop_size=SIZE) for _ in range(3)]
+    running = [0, 1, 2]
+    for k, frame in enumerate(frames(scene)):
+        result = many.add_frame(*frame, initial=starts if k == 0 else None)
+        reports = {h: alone[h].add_frame(*frame, initial=starts.rows(torch.tensor([h])) if k == 0 else None)
+                   for h in running}
+        best = min(running, key=lambda h: reports[h].score)
+        assert result.score == pytest.approx(reports[best].score, rel=1e-4, abs=1e-6)
+        torch.testing.assert_close(result.rotation, reports[best].rotation, rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(result.translation, reports[best].translation, rtol=1e-4, atol=1e-4)
+        if schedule.scored_after is not None:
+            running = [best]
+        assert result.hypotheses == len(running)
+    with pytest.raises(ValueError, match="give 1 estimate or 3"):
+        OnlineEstimator(network, deepddf, mean, crop_size=SIZE, multi_start=schedule).add_frame(
+            *frames(scene)[0], initial=hypotheses(scene, 2))
+
+
+def test_an_up_vector_starts_every_hypothesis_upright_in_the_callers_world(setting):
+    network, deepddf, scene = setting
+    depth, mask, intrinsics, _ = frames(scene)[0]
+    world_from_camera = sim3_matrix(torch.tensor([[[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]]),
+                                    torch.ones(1, 3), torch.tensor([[0.5, 0.2, 1.4]]))[0]  # camera y down = world -z
+    online = OnlineEstimator(network, deepddf, torch.zeros(deepddf.config.latent_dim), crop_size=SIZE,
+                             multi_start=MultiStart(4, scored_after=None), up=torch.tensor([0.0, 0.0, 2.0]))
+    start = online.initial_estimate(depth, mask, intrinsics, world_from_camera)
+    in_world = world_from_camera[:3, :3] @ start.rotation()
+    torch.testing.assert_close(in_world[:, :, 1], torch.tensor([[0.0, 0.0, 1.0]]).expand(4, 3), atol=1e-6, rtol=0)
+    red = in_world[:, :, 0]  # the four red axes: 90° apart about up
+    torch.testing.assert_close((red[:-1] * red[1:]).sum(-1), torch.zeros(3), atol=1e-6, rtol=0)
+    result = online.add_frame(depth, mask, intrinsics, world_from_camera)
+    assert result.hypotheses == 4 and 0 < result.score <= 1
+    with pytest.raises(ValueError, match="up must be"):
+        OnlineEstimator(network, deepddf, torch.zeros(deepddf.config.latent_dim), up=torch.zeros(3))
