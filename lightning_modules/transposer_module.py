@@ -45,7 +45,12 @@ from lightning_modules.nonfinite_guard import NonFiniteGuard, check_finite_state
 from lightning_modules.run_outputs import append_json_line, log_images, write_json
 from lightning_modules.settings_checks import check_learning_rates
 from lightning_modules.transposer_evaluation import TransPoserEvaluation
-from lightning_modules.transposer_reports import input_panel, write_attention_report, write_convergence_report
+from lightning_modules.transposer_reports import (
+    input_panel,
+    write_attention_report,
+    write_convergence_report,
+    write_score_report,
+)
 from metrics.functional.chamfer import chamfer_distance
 from networks.baseline_ma import BaselineMA, BaselineMAConfig
 from networks.deepddf import DeepDDF
@@ -421,6 +426,8 @@ class TransPoserModule(LightningModule):
                    "units": "T: translation MSE x1e-2, R: Riemannian distance x1e-1 rad, S: Chamfer x1e-3", **summary}
         title = f"{category}: {self.hparams.mode}"
         write_convergence_report(self, curves, title=title)
+        if "score_calibration" in summary:
+            write_score_report(self, summary["score_calibration"], title)
         if example is not None:
             write_attention_report(self, summary["attention_per_iteration"], *example, title)
             self.evaluation.attention_example = None

@@ -124,3 +124,38 @@ def input_panel(observed: np.ndarray, predicted: np.ndarray, difference: np.ndar
             cells.append(np.where(mask[None], np.clip(colour, 0.0, 1.0), 1.0).transpose(1, 2, 0))
         rows.append(np.concatenate(cells, axis=1))
     return np.concatenate(rows, axis=0)
+
+
+def write_score_report(module: LightningModule, calibration: dict, title: str) -> Path | None:
+    """Write ``summary/test_score_reliability.png`` (rank 0): the success rate of each score group (deciles of
+    the final estimates' scores, best first), with the AUROC and the recommended threshold
+    (:func:`metrics.functional.score_calibration.score_calibration`'s ``calibration``), and log it to wandb."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not module.trainer.is_global_zero or not calibration["reliability"]:
+        return None
+    rows = calibration["reliability"]
+    figure, axis = plt.subplots(figsize=(6, 3.4))
+    axis.bar(range(len(rows)), [row["success_rate"] for row in rows], color="tab:blue")
+    axis.set_xticks(range(len(rows)), [f"≤{row['score_max']:.2f}" for row in rows], rotation=45, fontsize=7)
+    axis.axhline(calibration["success_rate"], color="gray", linestyle=":", label="all estimates")
+    threshold = calibration["threshold"]
+    if threshold is not None:
+        axis.plot([], [], " ", label=f"score ≤ {threshold['score']:.3f}: {threshold['precision']:.0%} succeed, "
+                                    f"{threshold['accepted']:.0%} kept")
+    axis.set(xlabel="score group (largest score in it)", ylabel=f"fraction with {calibration['success']}",
+             ylim=(0, 1), title=f"{title}: score AUROC {calibration['auroc']:.2f}")
+    axis.legend(fontsize=7)
+    axis.grid(alpha=0.3, axis="y")
+    figure.tight_layout()
+    path = summary_dir(module) / "test_score_reliability.png"
+    try:
+        save_figure_atomic(figure, path, dpi=100)
+    finally:
+        plt.close(figure)
+    if isinstance(module.logger, WandbLogger):
+        module.logger.log_image(key="test/score_reliability", images=[str(path)], step=module.global_step)
+    return path

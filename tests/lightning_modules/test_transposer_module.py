@@ -126,6 +126,7 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     calibration = report["score_calibration"]  # every tested estimate scored (limit_test_batches=1, batch 2)
     assert calibration["count"] == 2 and calibration["success"] == "R_within_15deg and t_within_5cm"
     assert "score_auroc" in report and sum(row["count"] for row in calibration["reliability"]) == 2
+    assert (tmp_path / "summary" / "test_score_reliability.png").stat().st_size > 5_000
     assert (tmp_path / "summary" / "test_convergence.png").is_file()
     assert "| 4 |" in (tmp_path / "summary" / "test_convergence.md").read_text()
     attention = torch.tensor(report["attention_per_iteration"])  # (4 iterations, 2 views used)
