@@ -59,7 +59,6 @@ class MultiStart:
             raise ValueError(f"depth_tolerance must be positive, got {self.depth_tolerance}")
 
 
-torch.serialization.add_safe_globals([MultiStart])  # a module's hyper-parameter: checkpoints load it weights-only
 SINGLE_START = MultiStart()
 """The default schedule: one start (the single-start loop, with a score)."""
 

@@ -12,7 +12,9 @@ Experiments with Real Data"; Tables 4 and 5).
   table, 5e-6 cabinet and display), the symmetry-aware rotation loss; no curriculum.
 - **Test**: the synthetic test's per-iteration T, R, S (``test_errors.json``), and in ``summary/scan2cad/``:
   the benchmark's CSVs in scan coordinates for both ``center`` conventions (``predictions_center/``,
-  ``predictions_no_center/``), the benchmark run on them (``table5.md`` in the paper's layout, ``table5.json``),
+  ``predictions_no_center/``) with their side file of scores (``scores.csv``: ``id_scan,catid,id_cad,score``, one
+  row per estimate, lower is better: docs/confidence.md), the benchmark run on them (``table5.md`` in the paper's
+  layout, ``table5.json``),
   the paired alignment accuracy of each estimate against its own object (the paper's setting), the shape
   accuracy (``shape_accuracy.json``: :mod:`metrics.shape_accuracy`'s labelled stand-in for ELLIPSDF's), and the
   time per iteration per object.
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import inspect
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
@@ -29,9 +32,10 @@ import torch
 from datamodules.contracts import ScanObjectsData, check_contract
 from estimation.cad_latents import CadFitSettings, CadLatentCache
 from estimation.initial_estimate import INITIAL_DIAGONAL_METRES, observed_initial_estimate, sample_seed
+from estimation.multi_start import SINGLE_START, MultiStart
 from estimation.shape_inference import fuse_point_cloud, sample_surface
 from geometry.transforms import transform_points
-from lightning_modules.run_outputs import summary_dir, write_json
+from lightning_modules.run_outputs import summary_dir, write_json, write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule
 from metrics.alignment import AlignmentAccuracy
 from metrics.scan2cad_benchmark import evaluate
@@ -56,6 +60,8 @@ class Scan2CADModule(TransPoserModule):
         cad_latent_dir, cad_fit_steps: the fitted CAD latents' cache folder and Adam steps per CAD.
         shape_points: points per cloud of the shape accuracy (scan coordinates).
         seed: seeds the fixed initial yaws of validation and test.
+        multi_start: test and predict from H evenly spaced yaws per object, the best-scored kept
+            (:class:`estimation.multi_start.MultiStart`; one start by default).
         network, mode, crop_size, deepddf_network, num_latents, deepddf_data: taken from
             ``pretrained_checkpoint`` and stored in this module's checkpoints; leave unset.
     """
@@ -65,6 +71,7 @@ class Scan2CADModule(TransPoserModule):
                  lambda_s: float = 1.0, lambda_z: float = 1.0, chamfer_points: int = 10000,
                  fusion_views_size: int = 64, cad_latent_dir: str = "outputs/cad_latents", cad_fit_steps: int = 200,
                  shape_points: int = 5000, seed: int = 0, max_nonfinite_steps: int = 10,
+                 multi_start: MultiStart = SINGLE_START,
                  network: TransPoserConfig | None = None, mode: str | None = None, crop_size: int | None = None,
                  deepddf_network: dict | None = None, num_latents: int | None = None, deepddf_data: dict | None = None):
         pretrained = None
@@ -87,7 +94,8 @@ class Scan2CADModule(TransPoserModule):
                       lambda_p=lambda_p, lambda_g=lambda_g, lambda_r=lambda_r, lambda_s=lambda_s, lambda_z=lambda_z,
                       crop_size=crop_size, chamfer_points=chamfer_points, fusion_views_size=fusion_views_size,
                       seed=seed, deepddf_network=deepddf_network, num_latents=num_latents, deepddf_data=deepddf_data,
-                      max_nonfinite_steps=max_nonfinite_steps)
+                      max_nonfinite_steps=max_nonfinite_steps,
+                      multi_start=multi_start if isinstance(multi_start, dict) else asdict(multi_start))
         super().__init__(**parent)
         # TransPoserModule reads its own settings from hparams (LightningCLI records only this class's), and this
         # module's checkpoints rebuild the network and DeepDDF without the pretrained file
@@ -100,7 +108,7 @@ class Scan2CADModule(TransPoserModule):
         self.register_buffer("cad_latents", torch.zeros(0, self.deepddf.config.latent_dim), persistent=False)
         self.alignment = AlignmentAccuracy()
         self.shape_accuracy = ShapeAccuracy()
-        self.predictions: list[AlignmentPrediction] = []
+        self.predictions: list[tuple[AlignmentPrediction, float]] = []  # with each estimate's score
         self.iteration_seconds: list[float] = []
 
     # ------------------------------------------------------------------------------------ set-up
@@ -152,9 +160,9 @@ class Scan2CADModule(TransPoserModule):
 
     def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         started = time.perf_counter()
-        result = super().test_step(batch, batch_idx)
+        scored = super().test_step(batch, batch_idx)
         self.iteration_seconds.append((time.perf_counter() - started) / (self.hparams.iterations * len(batch["up"])))
-        final = result.estimates[-1]
+        final = scored.result.estimates[-1]
         world_to_scan = batch["world_to_scan"].double()
         rotation = world_to_scan[:, :3, :3] @ final.rotation().double()
         translation = transform_points(world_to_scan, final.p.double()[:, None])[:, 0]
@@ -167,8 +175,9 @@ class Scan2CADModule(TransPoserModule):
         for b in range(len(rotation)):
             raw_to_scan = raw_to_scan_from_canonical(rotation[b], final.s[b].double(), translation[b],
                                                      batch["center"][b].double(), float(batch["scale_factor"][b]))
-            self.predictions.append(AlignmentPrediction(batch["id_scan"][b], batch["catid"][b], batch["id_cad"][b],
-                                                        raw_to_scan.cpu(), batch["center"][b].double().cpu()))
+            self.predictions.append((AlignmentPrediction(batch["id_scan"][b], batch["catid"][b], batch["id_cad"][b],
+                                                         raw_to_scan.cpu(), batch["center"][b].double().cpu()),
+                                     float(scored.score[b])))
 
     def _update_shape_accuracy(self, batch, final, rotation, translation, target_rotation, target_translation):
         """The estimated shape (DeepDDF's fused cloud at the final latent, placed by the final pose) against the
@@ -203,17 +212,22 @@ class Scan2CADModule(TransPoserModule):
         self.shape_accuracy.reset()
         self.predictions, self.iteration_seconds = [], []
 
-    def _gathered_predictions(self) -> list[AlignmentPrediction]:
-        """Every process's predictions (one list under DDP)."""
+    def _gathered_predictions(self) -> list[tuple[AlignmentPrediction, float]]:
+        """Every process's predictions with their scores (one list under DDP)."""
         if not torch.distributed.is_available() or not torch.distributed.is_initialized():
             return self.predictions
         gathered: list = [None] * torch.distributed.get_world_size()
         torch.distributed.all_gather_object(gathered, self.predictions)
         return [prediction for part in gathered for prediction in part]
 
-    def _write_benchmark(self, predictions: list[AlignmentPrediction]) -> None:
-        """The benchmark's CSVs for both conventions, scored by the benchmark, as the paper's Table 5."""
+    def _write_benchmark(self, scored: list[tuple[AlignmentPrediction, float]]) -> None:
+        """The benchmark's CSVs for both conventions and the scores' side file, scored by the benchmark, as the
+        paper's Table 5."""
         folder = summary_dir(self) / "scan2cad"
+        predictions = [prediction for prediction, _ in scored]
+        lines = ["id_scan,catid,id_cad,score"] + [f"{p.id_scan},{p.catid},{p.id_cad},{score:.6g}"
+                                                  for p, score in scored]
+        write_text_atomic(folder / "scores.csv", "\n".join(lines) + "\n")
         annotations, appearances = self.trainer.datamodule.benchmark_files
         results = {}
         for label, (name, use_center) in CONVENTIONS.items():

@@ -157,6 +157,7 @@ class TransPoserModule(LightningModule):
         self.register_buffer("gt_latents", latents)
         self.training_rows: torch.Tensor | None = None  # TransPoser's training instances' rows, set in setup
         self.multi_start = MultiStart(**multi_start) if isinstance(multi_start, dict) else multi_start
+        self.hparams.multi_start = asdict(self.multi_start)  # a plain dict, as config.yaml and the CLI write it
         self.net, self.config = self.build_estimator(mode, network)
         self.weights = LossWeights(lambda_p, lambda_g, lambda_r, lambda_s, lambda_z)
         self.evaluation = TransPoserEvaluation(iterations, views_every)
@@ -400,8 +401,8 @@ class TransPoserModule(LightningModule):
         return torch.where(empty.to(errors.device), torch.full_like(errors, math.nan), errors)
 
     def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int):
-        """Per-iteration T, R, S of the batch (and attention) and the final estimates' scores; returns the loop's
-        result for subclasses."""
+        """Per-iteration T, R, S of the batch (and attention) and the final estimates' scores; returns the scored
+        result (:meth:`scored_run`) for subclasses."""
         views = self.views(batch, "test")
         scored = self.scored_run(batch, views)
         result = scored.result
@@ -413,7 +414,7 @@ class TransPoserModule(LightningModule):
         floor = self.shape_error(target["latent"], truth) if target["has_latent"].any() else None
         self.evaluation.update_test(result.estimates, shape_errors, batch, target, floor, scored.score)
         self.evaluation.update_attention(result.attention, views.valid, batch["depth"])
-        return result
+        return scored
 
     def on_test_epoch_end(self) -> None:
         example = self.evaluation.attention_example

@@ -128,6 +128,14 @@ def test_fine_tune_and_test_from_the_cli_write_the_benchmark_tables(fixture, pre
     assert json.loads((summary / "timing.json").read_text())["seconds_per_iteration_per_object"] > 0
     errors = json.loads((root / "summary" / "test_errors.json").read_text())
     assert len(errors["per_iteration"]["T"]) == 3  # initial estimate + 2 iterations
+    rows = (summary / "scores.csv").read_text().splitlines()  # the scores' side file: one row per estimate
+    predicted = (summary / "predictions_center" / "scene0001_00.csv").read_text().strip().splitlines()
+    assert rows[0] == "id_scan,catid,id_cad,score" and len(rows) - 1 == len(predicted)
+    assert all(row.startswith("scene0001_00,") and 0 < float(row.split(",")[-1]) <= 1 for row in rows[1:])
+    cli.main(["test", *common, f"--ckpt_path={checkpoint}", "--model.init_args.multi_start.starts=3"])
+    assert errors["score_calibration"]["count"] == len(rows) - 1
+    several = json.loads((root / "summary" / "test_errors.json").read_text())
+    assert several["score_calibration"]["count"] == len(rows) - 1
     cli.main(["predict", *common, f"--ckpt_path={checkpoint}", "--data.init_args.test_split=test"])  # the option
     lines = [json.loads(line) for path in (root / "predictions").glob("*.jsonl")
              for line in path.read_text().splitlines()]
