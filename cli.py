@@ -27,7 +27,7 @@ from lightning_modules.demo_stages import (
     trajectory_figures,
     write_contact_sheet,
 )
-from lightning_modules.folder_prediction import predict_folder
+from lightning_modules.folder_prediction import command_line, predict_folder
 from lightning_modules.run_folders import (
     RunFolderInUse,
     UsageError,
@@ -294,6 +294,8 @@ def ablation_sweep(config: Path = TRANSPOSER_DEMO_CONFIG, out: Path = Path("outp
 
 
 EXTRA_COMMANDS = {"demo": demo, "ablation_sweep": ablation_sweep, "predict_folder": predict_folder}
+EXTRA_SPELLINGS = {"predict_folder": command_line}
+"""Command-line spellings jsonargparse does not read, rewritten first (``predict_folder --up X Y Z``)."""
 
 def _cli_class():
     from lightning.pytorch.cli import LightningCLI
@@ -402,7 +404,7 @@ def main(argv: list[str] | None = None) -> None:
     if argv and argv[0] in EXTRA_COMMANDS:
         from jsonargparse import CLI
 
-        CLI(EXTRA_COMMANDS[argv[0]], args=argv[1:])
+        CLI(EXTRA_COMMANDS[argv[0]], args=EXTRA_SPELLINGS.get(argv[0], list)(argv[1:]))
         return
     try:
         _cli_class()(

@@ -5,25 +5,37 @@
 :meth:`TransPoserModule.online_estimator`; ``O`` receives
 
 - ``estimates.json`` — the estimate after every frame (translation, rotation, scale, latent, silhouette
-  mismatch per view so far, frames, iterations), in the folder's world frame, units stated in the file;
+  mismatch per view so far, score, frames, iterations, hypotheses), in the folder's world frame, units and the
+  run's settings (multi-start, ``up``, initial size) stated in the file;
 - ``shape.ply`` — the final latent's DeepDDF point cloud (:func:`estimation.shape_inference.fuse_point_cloud`)
   placed in the world frame by the final pose, ``x_world = R (s ⊙ x_obj) + p``;
 - ``overlays/<frame>.png`` — per frame: the observed depth on the mask | the estimate's DeepDDF depth
   rendered in that camera after that frame | their absolute difference (grey: only one of the two
   silhouettes covers the pixel), each with its colour scale in metres.
 
+Options: ``--starts H`` yaw hypotheses side by side while the first frames arrive, pruned to the ``--kept M``
+best-scored once ``--scored_after K`` iterations have run (:class:`estimation.multi_start.MultiStart`); ``--up X Y
+Z``, the world up of the folder's poses (ScanNet: ``--up 0 0 1``; default: the first camera's up), so every start
+stands upright; ``--initial_size D``, the first estimate's bounding-box diagonal in metres (the paper's real data: 1
+for chairs and displays, 2 for tables and cabinets). Every estimate carries its score
+(:mod:`estimation.estimate_score`: 0 best, 1 worst), a confidence signal (docs/confidence.md).
+
+Checkpoints: a TransPoser one, or a Scan2CAD fine-tune (:func:`checkpoint_class` reads which class it records).
 Every file is written whole or not at all (:func:`lightning_modules.run_outputs.atomic_file`).
 """
 
 from __future__ import annotations
 
 import json
+import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from estimation.depth_folder import frame_names, read_depth_folder
+from estimation.multi_start import MultiStart
 from estimation.online import OnlineEstimate, OnlineEstimator
 from estimation.shape_inference import fuse_point_cloud
 from estimation.shape_meshing import shape_mesh
@@ -34,7 +46,11 @@ from lightning_modules.transposer_module import TransPoserModule
 from networks.deepddf import DeepDDF
 from networks.deepddf_rendering import render_depth
 
-ESTIMATES_FORMAT = "transposer.predict_folder.v1"
+ESTIMATES_FORMAT = "transposer.predict_folder.v2"
+"""v2: every record's ``score`` and ``hypotheses``; the run's ``multi_start``, ``up`` and ``initial_size``."""
+TRANSPOSER_CLASS = "lightning_modules.transposer_module.TransPoserModule"
+SCAN2CAD_CLASS = "lightning_modules.scan2cad_module.Scan2CADModule"
+"""The classes a checkpoint may record (LightningCLI's ``hyper_parameters["_class_path"]``) for predict_folder."""
 OVERLAY_DPI = 100
 OVERLAY_PANEL_PX, OVERLAY_GAP_PX, OVERLAY_TOP_PX, OVERLAY_BOTTOM_PX = 300, 20, 34, 62
 """Overlay layout in pixels: three panels 300 wide, gaps of 20, room for titles above and colour bars below."""
@@ -50,8 +66,86 @@ def estimate_record(name: str, estimate: OnlineEstimate) -> dict:
     """The JSON record of the estimate after frame ``name``."""
     return {"frame": name, "translation": estimate.translation.tolist(), "rotation": estimate.rotation.tolist(),
             "scale": estimate.scale.tolist(), "latent": estimate.latent.tolist(),
-            "silhouette_mismatch": estimate.silhouette_mismatch.tolist(), "frames": estimate.frames,
-            "iterations": estimate.iterations}
+            "silhouette_mismatch": estimate.silhouette_mismatch.tolist(), "score": estimate.score,
+            "frames": estimate.frames, "iterations": estimate.iterations, "hypotheses": estimate.hypotheses}
+
+
+def checkpoint_class(checkpoint: Path) -> type[TransPoserModule]:
+    """The module class to load a TransPoser ``checkpoint`` with, from the class it records
+    (``hyper_parameters["_class_path"]``, read without loading the weights): ``Scan2CADModule`` for a Scan2CAD
+    fine-tune (:data:`SCAN2CAD_CLASS`; Lightning refuses a recorded class that is not imported, and
+    ``TransPoserModule.load_from_checkpoint`` cannot read its hyper-parameters), ``TransPoserModule`` for any other
+    TransPoser checkpoint, also one that records no class.
+
+    Raises:
+        ValueError: a checkpoint of another class (e.g. a DeepDDF), naming the file and the class.
+    """
+    saved = torch.load(checkpoint, map_location="cpu", weights_only=True, mmap=True)
+    class_path = saved.get("hyper_parameters", {}).get("_class_path")
+    del saved
+    if class_path == SCAN2CAD_CLASS:
+        from lightning_modules.scan2cad_module import Scan2CADModule
+
+        return Scan2CADModule
+    if class_path in (None, TRANSPOSER_CLASS):
+        return TransPoserModule
+    raise ValueError(f"--checkpoint {checkpoint}: a {class_path} checkpoint; predict_folder needs a TransPoser one "
+                     f"({TRANSPOSER_CLASS}, or a Scan2CAD fine-tune, {SCAN2CAD_CLASS})")
+
+
+def check_options(iterations_per_frame: int | None, fusion_size: int, starts: int, scored_after: int | None,
+                  kept: int, up: Sequence[float] | None, initial_size: float) -> tuple[MultiStart, torch.Tensor | None]:
+    """predict_folder's settings checked before anything is read: the multi-start schedule and the (3,) ``up``
+    (None: the first camera's), or a ``ValueError`` naming the option."""
+    if fusion_size < 2:
+        raise ValueError(f"--fusion_size must be at least 2 (pixels of each fused DeepDDF view), got {fusion_size}")
+    if iterations_per_frame is not None and iterations_per_frame < 1:
+        raise ValueError(f"--iterations_per_frame must be at least 1, got {iterations_per_frame}")
+    if starts < 1:
+        raise ValueError(f"--starts must be at least 1 (yaw hypotheses; 1: a single start), got {starts}")
+    if scored_after is not None and scored_after < 1:
+        raise ValueError(f"--scored_after must be at least 1 (iterations before the hypotheses are pruned; null: "
+                         f"never), got {scored_after}")
+    if kept < 1:
+        raise ValueError(f"--kept must be at least 1 (hypotheses that go on after --scored_after), got {kept}")
+    if not (math.isfinite(initial_size) and initial_size > 0):
+        raise ValueError(f"--initial_size must be positive and finite (the initial bounding-box diagonal in metres: "
+                         f"1 for chairs and displays, 2 for tables and cabinets), got {initial_size}")
+    if up is not None:
+        values = [float(value) for value in up]
+        if len(values) != 3 or not all(map(math.isfinite, values)) or math.hypot(*values) < 1e-6:
+            raise ValueError(f"--up must be three finite numbers X Y Z, not all 0 (the world's up direction in "
+                             f"the folder's poses; ScanNet: --up 0 0 1), got {values}")
+        up = torch.tensor(values, dtype=torch.float64)
+    return MultiStart(starts, scored_after, kept), up
+
+
+def command_line(arguments: list[str]) -> list[str]:
+    """predict_folder's command-line arguments as jsonargparse reads them: ``--up X Y Z`` becomes ``--up=[X,Y,Z]``
+    (``--up [X,Y,Z]``, ``--up=…`` and ``--up null`` are left as they are).
+
+    Raises:
+        ValueError: ``--up`` followed by one or two numbers only.
+    """
+    arguments, joined = list(arguments), []
+    while arguments:
+        argument = arguments.pop(0)
+        numbers = []
+        while argument == "--up" and arguments and len(numbers) < 3 and _is_number(arguments[0]):
+            numbers.append(arguments.pop(0))
+        if numbers and len(numbers) < 3:
+            raise ValueError(f"--up takes three numbers X Y Z (the world's up direction; ScanNet: --up 0 0 1), "
+                             f"got {' '.join(numbers)}")
+        joined.append(f"--up=[{','.join(numbers)}]" if numbers else argument)
+    return joined
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def object_to_world(estimate: OnlineEstimate) -> torch.Tensor:
@@ -60,19 +154,29 @@ def object_to_world(estimate: OnlineEstimate) -> torch.Tensor:
 
 
 def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_frame: int | None = None,
-                   fusion_size: int = 64, device: str = "cpu") -> dict[str, Path | list[Path]]:
+                   fusion_size: int = 64, starts: int = 1, scored_after: int | None = 2, kept: int = 2,
+                   up: tuple[float, float, float] | None = None, initial_size: float = 1.0,
+                   device: str = "cpu") -> dict[str, Path | list[Path]]:
     """Estimate one object's shape and pose from the depth frames of ``folder``; write the results to ``out``.
 
     Keyword arguments only, so that the command line spells them ``--checkpoint C --folder F --out O``.
 
     Args:
-        checkpoint: a TransPoser checkpoint (it carries its frozen DeepDDF and latents).
+        checkpoint: a TransPoser checkpoint (it carries its frozen DeepDDF and latents), or a Scan2CAD fine-tune.
         folder: the frames (:mod:`estimation.depth_folder`: ``depth/``, ``mask/``, ``pose/``, ``intrinsics.txt``).
         out: the output folder (created; files of the same names are replaced, others left, except overlays of
             frames that are not in ``folder``: ``out/overlays/`` holds this run's frames only).
         iterations_per_frame: iterations after each new frame (default: the checkpoint's ``views_every``).
         fusion_size: image size of the six DeepDDF views fused into ``shape.ply`` and carved into
             ``shape_mesh.ply`` (:mod:`estimation.shape_meshing`, a 64³ grid).
+        starts: H yaw hypotheses about the up axis, run side by side while the first frames arrive (1: a single
+            start); every estimate is the best-scored of those running.
+        scored_after: iterations before the hypotheses are first pruned (null: never, all H run to the end).
+        kept: the best-scored hypotheses that go on once ``scored_after`` iterations have run.
+        up: the world's up direction in the folder's poses, ``--up X Y Z`` (ScanNet: ``--up 0 0 1``); every start
+            stands upright along it. Default: the first camera's up (−y).
+        initial_size: the first estimate's bounding-box diagonal in metres (1: chairs and displays, 2: tables and
+            cabinets, as the paper's real-data start).
         device: where to run, e.g. ``cpu`` or ``cuda``.
 
     Returns:
@@ -80,16 +184,14 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
         mesh), "overlays": [out/overlays/<frame>.png, …]}``, shapes in the world frame.
     """
     folder, out = Path(folder), Path(out)
-    if fusion_size < 2:
-        raise ValueError(f"--fusion_size must be at least 2 (pixels of each fused DeepDDF view), got {fusion_size}")
-    if iterations_per_frame is not None and iterations_per_frame < 1:
-        raise ValueError(f"--iterations_per_frame must be at least 1, got {iterations_per_frame}")
+    multi_start, up = check_options(iterations_per_frame, fusion_size, starts, scored_after, kept, up, initial_size)
     verify_if_listed(checkpoint)  # the shipped weights: checked against their SHA256SUMS, as the demo does
+    module_class = checkpoint_class(checkpoint)
     names, frames = frame_names(folder), read_depth_folder(folder)  # read (and checked) before the model loads
     for name, frame in zip(names, frames, strict=True):  # the estimation loop's checks, also before
         OnlineEstimator.check_frame(*frame, f"{folder / 'depth' / name}.png")
-    module = TransPoserModule.load_from_checkpoint(checkpoint, map_location=device).eval()
-    estimator = module.online_estimator(iterations_per_frame)
+    module = module_class.load_from_checkpoint(checkpoint, map_location=device).eval()
+    estimator = module.online_estimator(iterations_per_frame, initial_size, multi_start, up)
     (out / "overlays").mkdir(parents=True, exist_ok=True)
     for stale in set((out / "overlays").glob("*.png")) - {out / "overlays" / f"{name}.png" for name in names}:
         stale.unlink()  # an earlier run's frame: the overlays are this run's
@@ -105,6 +207,9 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
     estimates = write_text_atomic(out / "estimates.json", json.dumps({
         "format": ESTIMATES_FORMAT, "checkpoint": str(checkpoint), "folder": str(folder),
         "iterations_per_frame": estimator.iterations_per_frame,
+        "multi_start": {"starts": multi_start.starts, "scored_after": multi_start.scored_after,
+                        "kept": multi_start.kept, "depth_tolerance": multi_start.depth_tolerance},
+        "up": None if up is None else up.tolist(), "initial_size": initial_size,
         "conventions": {
             "frame": "the folder's world frame (that of pose/<frame>.txt, T_world_cam); OpenCV cameras",
             "pose": "x_world = rotation @ (scale * x_obj) + translation; x_obj in DeepDDF's canonical frame "
@@ -114,12 +219,24 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
             "latent": "(Z,) DeepDDF shape code",
             "silhouette_mismatch": "per frame seen so far: the fraction of its crop where exactly one of the "
                                    "observed and the rendered masks is set (0 = the silhouettes agree)",
+            "score": "how well DeepDDF's rendering at the estimate explains the frames seen so far: over the union "
+                     "of the observed and rendered silhouettes, the mean pixel cost, min(|depth residual| / "
+                     "multi_start.depth_tolerance, 1) inside both and 1 inside one only; 0 = the rendering explains "
+                     "every observed pixel, 1 = nothing agrees; lower is better; a confidence signal "
+                     "(docs/confidence.md)",
+            "hypotheses": "multi-start hypotheses still running after this frame (multi_start.starts at first, "
+                          "multi_start.kept once scored_after iterations have run); the estimate is the best-scored",
+            "multi_start": "starts: yaw hypotheses about the up axis; scored_after: iterations before they are "
+                           "pruned (null: never); kept: how many go on",
+            "up": "the world direction every start stands along (the object's +Y); null: the first camera's up (-y)",
+            "initial_size": "the first estimate's bounding-box diagonal, metres (scale initial_size per axis: "
+                            "canonical units have a unit diagonal)",
             "frames": "frames seen so far", "iterations": "estimation iterations run so far"},
         "estimates": records}, indent=1) + "\n")
     shape = write_world_cloud(out / "shape.ply", module.deepddf, estimate, fusion_size)
     mesh = write_world_mesh(out / "shape_mesh.ply", module.deepddf, estimate, fusion_size)
-    print(f"{len(records)} frames: wrote {estimates}, {shape}, {mesh} and {len(overlays)} overlays in "
-          f"{out / 'overlays'}")
+    print(f"{len(records)} frames (final score {estimate.score:.3f}, 0 best, 1 worst): wrote {estimates}, {shape}, "
+          f"{mesh} and {len(overlays)} overlays in {out / 'overlays'}")
     return {"estimates": estimates, "shape": shape, "mesh": mesh, "overlays": overlays}
 
 

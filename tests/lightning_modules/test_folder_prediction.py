@@ -1,8 +1,10 @@
-"""predict_folder on a folder written from a rendered trajectory: its files against the online API run directly."""
+"""predict_folder on a folder written from a rendered trajectory: its files against the online API run directly;
+multi-start, the up vector and the initial size; a Scan2CAD fine-tuned checkpoint."""
 
 import json
 import shutil
 
+import lightning
 import numpy as np
 import pytest
 import torch
@@ -11,14 +13,23 @@ from PIL import Image
 
 import cli
 from estimation.depth_folder import write_depth_folder
+from estimation.multi_start import MultiStart
+from estimation.online import OnlineEstimator
 from estimation.shape_inference import fuse_point_cloud
 from estimation.shape_meshing import shape_mesh
 from geometry.transforms import sim3_matrix
-from lightning_modules.folder_prediction import overlay_size
+from lightning_modules.folder_prediction import command_line, overlay_size
 from lightning_modules.transposer_module import TransPoserModule
+from networks.estimate import Estimate
+from networks.transposer_config import TINY_TRANSPOSER
+from tests.fixtures.scan2cad_scene import write_scan2cad_fixture
+from tests.lightning_modules.test_scan2cad_module import data_arguments
 from tests.lightning_modules.test_transposer_module import SMALL_RUN
 
 FUSION_SIZE = 16
+SHIPPED = "weights/tiny/transposer_tiny.ckpt"
+"""The shipped tiny TransPoser: its trained DeepDDF draws chairs, so the yaw hypotheses' scores differ (the
+fixtures' untrained DeepDDF draws a round blob that explains nothing: every score 1)."""
 
 
 @pytest.fixture(scope="module")
@@ -29,6 +40,37 @@ def checkpoint(deepddf_checkpoint, tmp_path_factory):
               f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}", f"--trainer.default_root_dir={run}",
               "--trainer.max_epochs=1", "--trainer.limit_val_batches=0", *SMALL_RUN])
     return run / "checkpoints" / "last.ckpt"
+
+
+@pytest.fixture(scope="module")
+def untrained(deepddf_checkpoint, tmp_path_factory):
+    """A TransPoser checkpoint of untrained weights: its update is the identity, so every estimate is the start."""
+    module = TransPoserModule(deepddf_checkpoint, network=TINY_TRANSPOSER, crop_size=32, iterations=2)
+    path = tmp_path_factory.mktemp("untrained") / "transposer.ckpt"
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+                "pytorch-lightning_version": lightning.__version__}, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def frames_folder(small_data, tmp_path_factory):
+    """A test trajectory as a depth folder, and its frames as predict_folder reads them back (depth in mm);
+    trajectory 1, whose best-scored yaw hypothesis is not the first."""
+    data = small_data()
+    data.setup("test")
+    item = data.test_set[1]
+    views = item["depth"].shape[0]
+    depth_mm = torch.round(item["depth"] * 1000).to(torch.int32).float() / 1000
+    frames = [(depth_mm[k], item["mask"][k], item["intrinsics"][k], item["cam_to_world"][k]) for k in range(views)]
+    folder = write_depth_folder(tmp_path_factory.mktemp("frames") / "frames",
+                                [(item["depth"][k], *frame[1:]) for k, frame in enumerate(frames)])
+    return folder, frames
+
+
+def run_predict_folder(checkpoint, folder, out, *options) -> dict:
+    cli.main(["predict_folder", "--checkpoint", str(checkpoint), "--folder", str(folder), "--out", str(out),
+              "--fusion_size", str(FUSION_SIZE), *options])
+    return json.loads((out / "estimates.json").read_text())
 
 
 def test_predict_folder_writes_the_online_estimates_the_cloud_and_overlays(checkpoint, small_data, tmp_path):
@@ -49,11 +91,16 @@ def test_predict_folder_writes_the_online_estimates_the_cloud_and_overlays(check
     report = json.loads((out / "estimates.json").read_text())
     assert report["iterations_per_frame"] == estimator.iterations_per_frame
     assert "metres" in report["conventions"]["translation"] and "x_world" in report["conventions"]["pose"]
+    score = report["conventions"]["score"]
+    assert "lower is better" in score and "docs/confidence.md" in score
+    assert report["multi_start"] == {"starts": 1, "scored_after": 2, "kept": 2, "depth_tolerance": 0.05}
+    assert (report["up"], report["initial_size"]) == (None, 1.0)
     records = report["estimates"]
     assert [r["frame"] for r in records] == [f"{k:06d}" for k in range(views)]
     for k, (frame, record) in enumerate(zip(frames, records, strict=True)):
         expected = estimator.add_frame(*frame)
-        assert (record["frames"], record["iterations"]) == (k + 1, expected.iterations)
+        assert (record["frames"], record["iterations"], record["hypotheses"]) == (k + 1, expected.iterations, 1)
+        assert 0 <= record["score"] <= 1 and record["score"] == pytest.approx(expected.score, rel=1e-5, abs=1e-6)
         for field in ("translation", "rotation", "scale", "latent", "silhouette_mismatch"):
             torch.testing.assert_close(torch.tensor(record[field]), getattr(expected, field), rtol=1e-5, atol=1e-6)
 
@@ -86,14 +133,136 @@ def test_predict_folder_writes_the_online_estimates_the_cloud_and_overlays(check
     assert not (tmp_path / "other").exists()
 
 
-@pytest.mark.parametrize("argument, value, message", [("--iterations_per_frame", "0", "at least 1, got 0"),
-                                                      ("--fusion_size", "0", "at least 2")])
-def test_predict_folder_refuses_bad_settings_before_reading_or_writing(argument, value, message, tmp_path):
-    """--iterations_per_frame 0 was replaced by 2 silently; --fusion_size 0 failed after the estimates were written."""
+def test_three_starts_write_the_best_scored_hypothesis_after_every_frame(frames_folder, tmp_path):
+    """With --starts 3 each record is the best-scored of the hypotheses still running (each run alone by a
+    single-start estimator from the same yaw: the reference); after --scored_after 4 iterations only the --kept 1
+    best goes on."""
+    folder, frames = frames_folder
+    report = run_predict_folder(SHIPPED, folder, tmp_path / "out", "--starts", "3", "--scored_after", "4",
+                                "--kept", "1")
+    assert report["multi_start"] == {"starts": 3, "scored_after": 4, "kept": 1, "depth_tolerance": 0.05}
+    module = TransPoserModule.load_from_checkpoint(SHIPPED, map_location="cpu")
+    assert module.hparams.views_every == 2  # two iterations per frame: pruned after frame 1
+    depth, mask, intrinsics, world_from_camera = frames[0]
+    depth, mask = OnlineEstimator.check_frame(depth, mask, intrinsics, world_from_camera, "frame 0")
+    start = module.online_estimator(multi_start=MultiStart(3)).initial_estimate(depth, mask, intrinsics,
+                                                                                 world_from_camera)
+    rotation = world_from_camera[:3, :3] @ start.rotation()  # the three yaws, in the folder's world frame
+    translation = start.p @ world_from_camera[:3, :3].T + world_from_camera[:3, 3]
+    starts = Estimate.from_pose(rotation, start.s, translation, start.z)
+    alone = [module.online_estimator() for _ in range(3)]
+    running, scores = [0, 1, 2], []
+    for k, (frame, record) in enumerate(zip(frames, report["estimates"], strict=True)):
+        reports = {h: alone[h].add_frame(*frame, initial=starts.rows(torch.tensor([h])) if k == 0 else None)
+                   for h in running}
+        scores.append({h: reports[h].score for h in running})
+        best = min(running, key=lambda h: reports[h].score)
+        assert record["score"] == pytest.approx(reports[best].score, rel=1e-4, abs=1e-6)
+        torch.testing.assert_close(torch.tensor(record["rotation"]), reports[best].rotation, rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(torch.tensor(record["translation"]), reports[best].translation, rtol=1e-4,
+                                   atol=1e-4)
+        if reports[best].iterations >= 4:
+            running = [best]
+        assert record["hypotheses"] == len(running)
+    assert [r["hypotheses"] for r in report["estimates"]] == [3, 1, 1]
+    assert max(scores[0].values()) - min(scores[0].values()) > 1e-2  # the yaws differ: keeping another one fails,
+    assert min(scores[0], key=scores[0].get) != 0  # and so does reporting the first start
+
+
+def test_up_and_initial_size_set_the_first_estimate(untrained, frames_folder, tmp_path):
+    """The untrained network's update is the identity, so the first estimate is the start: its +Y along --up
+    (default: the first camera's up, -y), its scale --initial_size per axis."""
+    folder, frames = frames_folder
+    default = run_predict_folder(untrained, folder, tmp_path / "default")
+    up = torch.tensor([0.3, -0.2, 0.9])
+    report = run_predict_folder(untrained, folder, tmp_path / "up", "--up", *map(str, up.tolist()),
+                                "--initial_size", "2")
+    assert report["up"] == pytest.approx(up.tolist()) and report["initial_size"] == 2.0
+    first, first_default = report["estimates"][0], default["estimates"][0]
+    torch.testing.assert_close(torch.tensor(first["rotation"])[:, 1], up / up.norm(), atol=1e-5, rtol=0)
+    camera_up = -frames[0][3][:3, 1]
+    torch.testing.assert_close(torch.tensor(first_default["rotation"])[:, 1], camera_up, atol=1e-5, rtol=0)
+    assert float(torch.tensor(first_default["rotation"])[:, 1] @ up / up.norm()) < 0.99  # --up changed it
+    torch.testing.assert_close(torch.tensor(first["scale"]), 2 * torch.tensor(first_default["scale"]))
+    torch.testing.assert_close(torch.tensor(first_default["scale"]), torch.ones(3))
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--iterations_per_frame", "0"], "--iterations_per_frame must be at least 1, got 0"),
+    (["--fusion_size", "0"], "--fusion_size must be at least 2"),
+    (["--starts", "0"], "--starts must be at least 1"),
+    (["--scored_after", "0"], "--scored_after must be at least 1"),
+    (["--kept", "0"], "--kept must be at least 1"),
+    (["--initial_size", "0"], "--initial_size must be positive"),
+    (["--initial_size", "-1"], "--initial_size must be positive"),
+    (["--up", "0", "0", "0"], "--up must be three finite numbers"),
+    (["--up", "0", "1"], "--up takes three numbers X Y Z"),
+])
+def test_predict_folder_refuses_bad_settings_before_reading_or_writing(options, message, tmp_path):
+    """--iterations_per_frame 0 was replaced by 2 silently; --fusion_size 0 failed after the estimates were written;
+    every option is checked before the checkpoint or the folder is read."""
     with pytest.raises(ValueError, match=message):
         cli.main(["predict_folder", "--checkpoint", str(tmp_path / "none.ckpt"), "--folder", str(tmp_path / "none"),
-                  "--out", str(tmp_path / "out"), argument, value])
+                  "--out", str(tmp_path / "out"), *options])
     assert not (tmp_path / "out").exists()
+
+
+def test_up_is_spelled_as_three_numbers():
+    assert command_line(["--up", "0", "0", "-1", "--starts", "8"]) == ["--up=[0,0,-1]", "--starts", "8"]
+    assert command_line(["--up", "[0,0,1]"]) == ["--up", "[0,0,1]"]
+    assert command_line(["--up", "null", "--kept", "1"]) == ["--up", "null", "--kept", "1"]
+
+
+def test_a_checkpoint_of_another_class_is_refused_naming_it(tmp_path):
+    path = tmp_path / "deepddf.ckpt"
+    deepddf = "lightning_modules.deepddf_module.DeepDDFModule"
+    torch.save({"state_dict": {}, "hyper_parameters": {"_class_path": deepddf}}, path)
+    with pytest.raises(ValueError, match=r"deepddf\.ckpt: a lightning_modules\.deepddf_module\.DeepDDFModule "
+                                         r"checkpoint; predict_folder needs a TransPoser one"):
+        cli.main(["predict_folder", "--checkpoint", str(path), "--folder", str(tmp_path / "none"),
+                  "--out", str(tmp_path / "out")])
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.fixture(scope="module")
+def fine_tuned(deepddf_checkpoint, tmp_path_factory):
+    """A Scan2CAD fine-tuned checkpoint, fitted from the command line (one batch of the fixture scene, tiny
+    settings) from an untrained synthetic TransPoser over the tiny DeepDDF fixture."""
+    root = tmp_path_factory.mktemp("finetune")
+    scene = write_scan2cad_fixture(root / "scene")
+    module = TransPoserModule(deepddf_checkpoint, network=TINY_TRANSPOSER, crop_size=32, iterations=2)
+    start = root / "pretrained.ckpt"
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+                "pytorch-lightning_version": lightning.__version__}, start)
+    cli.main(["fit", "--config", "configs/finetune_scan2cad_chair.yaml", f"--trainer.default_root_dir={root / 'run'}",
+              "--trainer.logger=false", "--trainer.enable_progress_bar=false", "--trainer.max_epochs=1",
+              "--trainer.limit_train_batches=1", "--trainer.limit_val_batches=0",
+              f"--model.init_args.pretrained_checkpoint={start}", f"--model.init_args.cad_latent_dir={root / 'z'}",
+              "--model.init_args.cad_fit_steps=2", "--model.init_args.iterations=2",
+              "--model.init_args.fusion_views_size=16", "--model.init_args.chamfer_points=300",
+              "--model.init_args.shape_points=300", "--data.init_args.num_workers=0",
+              *[f"--data.init_args.{k}={v}" for k, v in data_arguments(scene, root / "frames").items()]])
+    return root / "run" / "checkpoints" / "last.ckpt"
+
+
+def test_a_scan2cad_fine_tuned_checkpoint_predicts_a_folder(fine_tuned, frames_folder, tmp_path):
+    """Was refused: the checkpoint records Scan2CADModule as its class (Lightning refuses it unimported) and
+    TransPoserModule.load_from_checkpoint cannot read its hyper-parameters."""
+    from lightning_modules.scan2cad_module import Scan2CADModule
+
+    saved = torch.load(fine_tuned, map_location="cpu", weights_only=True, mmap=True)["hyper_parameters"]
+    assert saved["_class_path"] == "lightning_modules.scan2cad_module.Scan2CADModule"
+    folder, frames = frames_folder
+    report = run_predict_folder(fine_tuned, folder, tmp_path / "out", "--initial_size", "2")
+    estimator = Scan2CADModule.load_from_checkpoint(fine_tuned, map_location="cpu").online_estimator(
+        initial_scale=2.0)
+    assert report["iterations_per_frame"] == estimator.iterations_per_frame == 2
+    for frame, record in zip(frames, report["estimates"], strict=True):
+        expected = estimator.add_frame(*frame)
+        for field in ("translation", "rotation", "scale", "latent"):
+            torch.testing.assert_close(torch.tensor(record[field]), getattr(expected, field), rtol=1e-5, atol=1e-6)
+        assert record["score"] == pytest.approx(expected.score, rel=1e-5, abs=1e-6)
+    assert (tmp_path / "out" / "shape.ply").is_file()
 
 
 def test_online_estimator_keeps_an_explicit_iteration_count(checkpoint):
