@@ -161,6 +161,26 @@ def success_table(reports: dict[str, dict]) -> str:
                       "|---|---|---|---|---|---|---|", *rows]) + "\n"
 
 
+def confidence_table(reports: dict[str, dict]) -> str:
+    """Per method: the score's AUROC for its success definition and the recommended threshold (the largest score
+    at which ≥ 90 % of the estimates below it succeed), from ``test_errors.json``'s ``score_calibration``
+    (methods whose report predates it are left out). Empty when no report has it."""
+    rows = []
+    for name, report in reports.items():
+        calibration = report.get("score_calibration")
+        if calibration is None:
+            continue
+        threshold = calibration["threshold"]
+        kept = "—" if threshold is None else (f"score ≤ {threshold['score']:.3f}: {threshold['precision']:.0%} "
+                                              f"succeed, {threshold['accepted']:.0%} of estimates kept")
+        rows.append(f"| {name} | {calibration['auroc']:.2f} | {calibration['success_rate']:.0%} | {kept} |")
+    if not rows:
+        return ""
+    success = next(r["score_calibration"]["success"] for r in reports.values() if "score_calibration" in r)
+    return "\n".join([f"| method | score AUROC ({success}) | success rate | recommended threshold |",
+                      "|---|---|---|---|", *rows]) + "\n"
+
+
 def _link(path: Path, out: Path) -> str:
     """``path`` relative to the report's folder ``out``, with forward slashes (a Markdown link target)."""
     return Path(os.path.relpath(path, out)).as_posix()
@@ -239,6 +259,15 @@ def write_demo_report(out: Path, deepddf_run: Path, methods: dict[str, Path], on
             "rotation, the true translation plus noise): the median rotation error and the fraction of trajectories "
             "whose rotation (symmetry-aware) and translation lie within each bound. An estimate is useful to a robot "
             "only within such bounds; the means below hide how many are.", "", successes] if successes else []
+    confidence = confidence_table(reports)
+    if confidence:
+        figures = [f"![{name}: score reliability]({_link(run / 'summary' / 'test_score_reliability.png', out)})"
+                   for name, run in methods.items() if (run / "summary" / "test_score_reliability.png").is_file()]
+        lead += ["## Can an estimate be trusted?", "",
+                 "Every estimate carries a score computed from the observations alone: how well DeepDDF's rendering at "
+                 "the estimate explains the observed depth and silhouettes (0 best, 1 worst; docs/confidence.md). The "
+                 "AUROC says how well it separates right estimates from wrong ones (0.5 chance, 1 perfect).", "",
+                 confidence, *figures, ""]
     lines = ["# TransPoser + DeepDDF: the main job", "", *provenance, "", *lead,
              "| stage | time |", "|---|---|", *[f"| {name} | {seconds:.0f} s |" for name, seconds in stages], "",
              "## The data", "",

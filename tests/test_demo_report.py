@@ -213,6 +213,21 @@ def test_the_report_alone_from_run_files(tmp_path):
         write_demo_report(tmp_path, deepddf.parent, methods, [], [], [], [])
 
 
+def test_the_confidence_table_gives_each_methods_auroc_and_threshold():
+    from lightning_modules.demo_report import confidence_table
+
+    calibration = {"success": "R_within_15deg and t_within_5cm", "auroc": 0.912, "success_rate": 0.4,
+                   "threshold": {"score": 0.1234, "precision": 0.92, "recall": 0.5, "accepted": 0.25},
+                   "reliability": []}
+    table = confidence_table({"TransPoser": {"score_calibration": calibration},
+                              "Baseline": {"score_calibration": {**calibration, "threshold": None}}, "Old": {}})
+    lines = table.splitlines()
+    assert "R_within_15deg and t_within_5cm" in lines[0] and len(lines) == 4
+    assert lines[2] == "| TransPoser | 0.91 | 40% | score ≤ 0.123: 92% succeed, 25% of estimates kept |"
+    assert lines[3] == "| Baseline | 0.91 | 40% | — |"
+    assert confidence_table({"Old": {}}) == ""
+
+
 def test_the_report_leads_with_each_methods_success_rates(tmp_path):
     """The distributions of test_errors.json, last iteration, per method (an older report without them: no row)."""
     from lightning_modules.demo_report import success_table
