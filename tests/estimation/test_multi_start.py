@@ -14,6 +14,7 @@ from benchmarks.time_to_accuracy import load_test_batches
 from estimation.estimate_score import estimate_score, silhouette_depth_cost
 from estimation.loop import active_views, estimate_shape_and_pose, render_views
 from estimation.multi_start import MultiStart, best_rows, estimate_with_starts, pick_best, repeat_views
+from geometry.rotations import geodesic_angle
 from lightning_modules.transposer_module import TransPoserModule
 from networks.estimate import Estimate
 from networks.transposer import TransPoser
@@ -152,3 +153,21 @@ def test_bad_schedules_and_row_counts_are_refused(shipped):
     with pytest.raises(ValueError, match="initial: need"):
         estimate_with_starts(module.net, module.deepddf, views, module.initial_estimate(batch, fixed=True),
                              MultiStart(2), 3, crop_size=64)
+
+
+@pytest.mark.parametrize("method", ["adam", "lm"])
+def test_the_classical_optimisers_keep_the_start_at_the_truth_too(shipped, method):
+    """Adam and LM take the same H starts (all run to the end, the best-scored kept): the true pose is kept."""
+    from estimation.classical import ClassicalSettings
+    from lightning_modules.classical_module import ClassicalModule
+
+    module, batch, views = shipped
+    classical = ClassicalModule("weights/tiny/deepddf_tiny.ckpt", ClassicalSettings(
+        method=method, steps_per_iteration=1, pixels_per_view=64), iterations=2,
+        multi_start=MultiStart(4, scored_after=None))
+    initial = starts_with_the_truth_at(module, batch, 3)
+    scored = classical.optimise(views, initial)
+    assert scored.start.tolist() == [3] * len(batch["rotation"])
+    angle = torch.rad2deg(geodesic_angle(scored.result.estimates[-1].rotation(), batch["rotation"]))
+    assert (angle < 10).all()  # two small steps from the truth
+    assert len(classical.iteration_seconds) == 1 and len(scored.result.estimates) == 3
