@@ -82,10 +82,15 @@ def category_source(category: str, source: str, shapenet_root: Path | str | None
     return ShapeNetSource(shapenet_root, SYNSET_IDS[category], split=split)
 
 
+def _where(source: str, shapenet_root: Path | str | None, num_procedural: int) -> str:
+    """Where a split's shapes came from, as the refusals name it."""
+    return f"shapenet_root={shapenet_root}" if source == "shapenet" else \
+        f"the {num_procedural} procedural instances (data.init_args.num_procedural)"
+
+
 def empty_test_split(category: str, source: str, shapenet_root: Path | str | None, num_procedural: int) -> str:
     """The message for a test split without instances, naming the split rule and where the shapes came from."""
-    where = f"shapenet_root={shapenet_root}" if source == "shapenet" else \
-        f"the {num_procedural} procedural instances (data.init_args.num_procedural)"
+    where = _where(source, shapenet_root, num_procedural)
     return (f"no test instances of {category!r} in {where}: each instance's split is a hash of its key "
             f"(shapes.splits), and every one fell in train or val; test needs more instances")
 
@@ -97,7 +102,10 @@ def training_source(model: str, category: str, source: str, shapenet_root: Path 
     logger.info("%s data: %d training %s instances from %s", model, len(train), category,
                 shapenet_root if source == "shapenet" else f"the procedural generator (seed {seed})")
     if len(train) == 0:
-        raise ValueError(f"no training instances for {category!r} (shapenet_root={shapenet_root})")
+        raise ValueError(f"no training instances of {category!r} in {_where(source, shapenet_root, num_procedural)}: "
+                         f"the DeepDDF latent table (one row per training instance) and the data's latent indices "
+                         f"are built from them in every stage, test included; each instance's split is a hash of "
+                         f"its key (shapes.splits), so this category needs more instances")
     return train
 
 

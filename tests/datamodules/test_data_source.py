@@ -91,6 +91,17 @@ def test_a_count_below_its_minimum_is_refused_naming_the_setting(config, setting
         cli._cli_class()(args=args, run=False)
 
 
+def test_a_category_without_training_instances_is_refused_saying_why_test_needs_them(monkeypatch):
+    """A ShapeNet copy whose tables all hash to val/test (stood in for by an empty training source): the
+    refusal names the category, where the shapes came from, and why even test needs training instances."""
+    from datamodules import deepddf_views
+
+    monkeypatch.setattr(deepddf_views, "category_source", lambda *args: [])
+    with pytest.raises(ValueError, match=r"no training instances of 'table' in shapenet_root=/data/ShapeNet: the "
+                                         r"DeepDDF latent table .* test included"):
+        deepddf_views.training_source("DeepDDF", "table", "shapenet", "/data/ShapeNet", 0, 0)
+
+
 def test_testing_an_empty_test_split_is_refused_naming_the_split(tmp_path):
     """Four procedural chairs all hash to the training split: DeepDDF's test tested nothing and exited 0 (the
     same with a ShapeNet copy whose chairs all fall in train)."""
