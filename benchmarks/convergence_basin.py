@@ -191,16 +191,31 @@ def main(argv: list[str] | None = None) -> dict:
     return result
 
 
-def parse_arguments(argv: list[str]) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.convergence_basin", description=__doc__.splitlines()[0])
+def add_test_set_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--checkpoint``, ``--config``, ``--trajectories``, ``--batch-size``, ``--threads``: what
+    :func:`load_module_and_test_batches` reads (this benchmark's and ``benchmarks.multi_start``'s)."""
     parser.add_argument("--checkpoint", type=Path, required=True, help="a TransPoser (or baseline) checkpoint")
     parser.add_argument("--config", type=Path, default=cli.TRANSPOSER_DEMO_CONFIG,
                         help="whose data settings (under the checkpoint's stored ones) give the test trajectories")
-    parser.add_argument("--starts", nargs="+", default=list(DEFAULT_STARTS),
-                        help="angles in degrees (0 … 180) and/or 'haar', 'yaw'")
     parser.add_argument("--trajectories", type=int, default=None, help="the first N test items (default all)")
     parser.add_argument("--batch-size", type=int, default=None, help="default the config's")
     parser.add_argument("--threads", type=int, default=1)
+
+
+def check_test_set_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Usage errors for a missing checkpoint file and counts below 1."""
+    if not args.checkpoint.is_file():
+        parser.error(f"--checkpoint: no file {args.checkpoint}")
+    for name in ("trajectories", "batch_size", "threads"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be at least 1")
+
+
+def parse_arguments(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.convergence_basin", description=__doc__.splitlines()[0])
+    add_test_set_arguments(parser)
+    parser.add_argument("--starts", nargs="+", default=list(DEFAULT_STARTS),
+                        help="angles in degrees (0 … 180) and/or 'haar', 'yaw'")
     parser.add_argument("--no-shape", action="store_true", help="skip S (DeepDDF's shape fusion, the slow part)")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
@@ -213,13 +228,8 @@ def parse_arguments(argv: list[str]) -> argparse.Namespace:
                 parser.error(f"--starts: {start!r} is neither an angle in degrees nor one of {NAMED_STARTS}")
             if not 0.0 <= angle <= 180.0:
                 parser.error(f"--starts: {start}° lies outside [0, 180]")
-    if not args.checkpoint.is_file():
-        parser.error(f"--checkpoint: no file {args.checkpoint}")
-    for name in ("trajectories", "batch_size", "threads"):
-        if getattr(args, name) is not None and getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be at least 1")
+    check_test_set_arguments(parser, args)
     return args
-
 
 if __name__ == "__main__":
     main()

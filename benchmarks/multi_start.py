@@ -27,9 +27,8 @@ from pathlib import Path
 
 import torch
 
-import cli
 import shapes.rendering  # noqa: F401  (selects the EGL platform before anything imports PyOpenGL)
-from benchmarks.convergence_basin import load_module_and_test_batches
+from benchmarks.convergence_basin import add_test_set_arguments, check_test_set_arguments, load_module_and_test_batches
 from benchmarks.timing import machine_description
 from estimation.multi_start import MultiStart
 from lightning_modules.error_distributions import ErrorDistributions, rotation_degrees
@@ -145,16 +144,11 @@ def main(argv: list[str] | None = None) -> dict:
 
 def parse_arguments(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.multi_start", description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", type=Path, required=True, help="a TransPoser (or baseline) checkpoint")
-    parser.add_argument("--config", type=Path, default=cli.TRANSPOSER_DEMO_CONFIG,
-                        help="whose data settings (under the checkpoint's stored ones) give the test trajectories")
+    add_test_set_arguments(parser)
     parser.add_argument("--init-rotations", nargs="+", default=["haar", "yaw"], choices=["haar", "yaw", "axis_angle"])
     parser.add_argument("--starts", nargs="+", type=int, default=[1, 4, 8, 16])
     parser.add_argument("--schedules", nargs="+", default=["2:2", "end"], help="k:m (prune after k iterations to "
                                                                              "the m best) or end")
-    parser.add_argument("--trajectories", type=int, default=None, help="the first N test items (default all)")
-    parser.add_argument("--batch-size", type=int, default=None, help="default the config's")
-    parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
     args = parser.parse_args(argv)
@@ -165,10 +159,8 @@ def parse_arguments(argv: list[str]) -> argparse.Namespace:
             parser.error(f"--schedules: {schedule!r}: {error}")
     if min(args.starts) < 1:
         parser.error("--starts must be at least 1")
-    if not args.checkpoint.is_file():
-        parser.error(f"--checkpoint: no file {args.checkpoint}")
+    check_test_set_arguments(parser, args)
     return args
-
 
 if __name__ == "__main__":
     main()
