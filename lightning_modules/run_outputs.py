@@ -124,7 +124,14 @@ def log_latent_pca(module: LightningModule, latents: torch.Tensor, key: str = "l
     axis.set_ylabel(f"PC 2 ({explained[1]:.0%})")
     axis.set_title(f"latent codes, epoch {module.current_epoch}")
     figure.tight_layout()
-    path = summary_dir(module) / f"{key}.png"
+    return save_and_log_figure(module, figure, f"{key}.png", key)
+
+
+def save_and_log_figure(module: LightningModule, figure, name: str, key: str) -> Path:
+    """Save ``figure`` as ``summary/<name>`` (whole or not at all), close it, and log it to wandb as ``key``."""
+    import matplotlib.pyplot as plt
+
+    path = summary_dir(module) / name
     try:
         save_figure_atomic(figure, path, dpi=100)
     finally:

@@ -10,24 +10,8 @@ from pathlib import Path
 
 import numpy as np
 from lightning.pytorch import LightningModule
-from lightning.pytorch.loggers import WandbLogger
 
-from lightning_modules.run_outputs import save_figure_atomic, summary_dir, write_text_atomic
-
-
-def _save_and_log(module: LightningModule, figure, name: str, key: str) -> Path:
-    """Save ``figure`` as ``summary/<name>`` (whole or not at all), close it, and log it to wandb as ``key``."""
-    import matplotlib.pyplot as plt
-
-    path = summary_dir(module) / name
-    try:
-        save_figure_atomic(figure, path, dpi=100)
-    finally:
-        plt.close(figure)
-    if isinstance(module.logger, WandbLogger):
-        module.logger.log_image(key=key, images=[str(path)], step=module.global_step)
-    return path
-
+from lightning_modules.run_outputs import save_and_log_figure, summary_dir, write_text_atomic
 
 LABELS = {"T": "translation MSE (×10⁻²)", "R": "rotation, Riemannian (×10⁻¹ rad)", "S": "shape, Chamfer (×10⁻³)"}
 
@@ -60,7 +44,7 @@ def write_convergence_report(module: LightningModule, curves: dict[str, list[flo
         axis.grid(alpha=0.3)
     figure.suptitle(title)
     figure.tight_layout()
-    return _save_and_log(module, figure, "test_convergence.png", "test/convergence")
+    return save_and_log_figure(module, figure, "test_convergence.png", "test/convergence")
 
 
 def write_attention_report(module: LightningModule, attention: list[list[float]], example_depth: np.ndarray,
@@ -101,7 +85,7 @@ def write_attention_report(module: LightningModule, attention: list[list[float]]
     figure.colorbar(image, ax=axis, label="mean attention")
     figure.suptitle(title)
     figure.tight_layout()
-    return _save_and_log(module, figure, "test_attended_views.png", "test/attended_views")
+    return save_and_log_figure(module, figure, "test_attended_views.png", "test/attended_views")
 
 
 def input_panel(observed: np.ndarray, predicted: np.ndarray, difference: np.ndarray) -> np.ndarray:
@@ -152,4 +136,4 @@ def write_score_report(module: LightningModule, calibration: dict, title: str) -
     axis.legend(fontsize=7)
     axis.grid(alpha=0.3, axis="y")
     figure.tight_layout()
-    return _save_and_log(module, figure, "test_score_reliability.png", "test/score_reliability")
+    return save_and_log_figure(module, figure, "test_score_reliability.png", "test/score_reliability")
