@@ -30,7 +30,8 @@ class IdentityEstimates(LightningModule):
         size = len(batch)
         return {"key": [f"chair/{int(i)}" for i in batch], "instance": batch, "trajectory": batch,
                 "rotation": torch.eye(3).expand(size, 3, 3, 3), "translation": torch.full((size, 3, 3), self.offset),
-                "scale": torch.ones(size, 3, 3), "latent": torch.zeros(size, 4)}
+                "scale": torch.ones(size, 3, 3), "latent": torch.zeros(size, 4), "score": torch.full((size,), 0.5),
+                "start": torch.zeros(size, dtype=torch.long)}
 
 
 class KillAtBatch(Callback):
