@@ -23,6 +23,7 @@ from pathlib import Path
 import torch
 from torch.utils.data import default_collate
 
+from estimation.estimate_score import estimate_score
 from estimation.loop import active_views, prepare_step
 from estimation.online import OnlineEstimate
 from geometry.rotations import geodesic_angle
@@ -62,8 +63,9 @@ def write_trajectory_figure(module: TransPoserModule, item: dict, path: Path) ->
             with torch.no_grad():
                 inputs = prepare_step(module.deepddf, estimate, views, active, h.crop_size, module.config.use_nocs)
             mismatch = inputs.difference[0, active[0], -1].flatten(1).mean(1)
+            score = float(estimate_score(module.deepddf, estimate, views, active)[0])
             shown = OnlineEstimate(estimate.p[0], estimate.rotation()[0], estimate.s[0], estimate.z[0], mismatch,
-                                   int(active.sum()), t)
+                                   score, int(active.sum()), t)
             depth, mask, intrinsics, world_from_camera = (batch[key][0, newest] for key in
                                                           ("depth", "mask", "intrinsics", "cam_to_world"))
             rendered = render_estimate(module.deepddf, shown, intrinsics, world_from_camera, *depth.shape)
