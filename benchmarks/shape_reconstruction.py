@@ -3,8 +3,8 @@ by sphere tracing), on the same test shapes, in one run.
 
     python -m benchmarks.shape_reconstruction --deepddf weights/tiny/deepddf_tiny.ckpt
         --deepsdf weights/tiny/deepsdf_tiny.ckpt [--shapes 8] [--size 64] [--render-size 256]
-        [--steps 200] [--lr 1e-3] [--fusion-size 64] [--chamfer-points 5000] [--dist-levels 4 2 1]
-        [--dist-max-step 0.1] [--repeats 3] [--threads 1] [--device cpu|cuda] [--json OUT]
+        [--steps 200] [--lr 1e-3] [--fusion-size 64] [--chamfer-points 5000] [--tracer dist|exact]
+        [--dist-omega W] [--dist-max-step 0.1] [--repeats 3] [--threads 1] [--device cpu|cuda] [--json OUT]
 
 Both checkpoints must have been trained on the same shapes (their ``data_identity``: category, count and the
 hash of the shapes' keys); the test shapes are the DeepDDF run's test split (the DeepSDF data module splits
@@ -15,15 +15,17 @@ For each shape and model, supplement A.4: the latent starts at the model's mean 
 (``--lr``, ``--steps``; the paper: 1e-3, 200) minimises ``10 · mean |I_est − I_obs| + ‖z‖`` over inverse ray
 distances, the camera pose known. DeepDDF: :func:`estimation.shape_inference.infer_latent`; DIST:
 :func:`estimation.sdf_shape_inference.infer_sdf_latent` (DIST's tracer, K = 1 sample per pixel as the paper
-used, no normal term; :data:`estimation.sdf_shape_inference.DEEPSDF_TRACING`: steps clamped to the DeepSDF's
-training clamp, ``--dist-max-step``). Then each model's surface is seen from the 6 octahedron viewpoints at
+used, no normal term, steps clamped to the DeepSDF's training clamp, ``--dist-max-step``; ``--tracer dist``, the
+default, is DIST's own step schedule, :data:`estimation.sdf_shape_inference.DEEPSDF_TRACING`, and ``exact`` traces
+every level to convergence, :data:`estimation.sdf_shape_inference.DEEPSDF_EXACT_TRACING`; ``--dist-omega``: the
+over-relaxation). Then each model's surface is seen from the 6 octahedron viewpoints at
 ``--fusion-size``² (DeepDDF rendered, DeepSDF traced), the points are fused, and the Chamfer distance to
 ``--chamfer-points`` points sampled on the true mesh is taken (squared, normalised by the true bounding-box
 diagonal, reported ×10⁻³: the paper's metric).
 
 Columns: **s / render** the median of ``--repeats`` renders of one ``--render-size``² depth image with the
 first test shape's fitted latent, after one warm-up (depth only: DeepDDF's direct output; the tracer's march
-and final steps, no normals; its SDF evaluations are in the JSON); **peak MiB / render** the growth of the
+without gradient steps or normals; its SDF evaluations are in the JSON); **peak MiB / render** the growth of the
 resident set (CPU) or ``torch.cuda.max_memory_allocated`` (CUDA) during the first render;
 **s / reconstruction** the mean time of one shape's latent fit; **Chamfer** mean and median over the shapes.
 A model that sees no surface of a shape (empty cloud) is counted in ``empty`` and left out of its Chamfer
@@ -43,6 +45,7 @@ import torch
 from benchmarks.timing import machine_description, peak_memory_on, timed_on
 from datamodules.deepddf_views import DeepDDFDataModule
 from estimation.sdf_shape_inference import (
+    DEEPSDF_EXACT_TRACING,
     DEEPSDF_TRACING,
     frozen_for_inference,
     infer_sdf_latent,
@@ -57,6 +60,9 @@ from lightning_modules.frozen_deepddf import load_frozen_deepddf
 from lightning_modules.run_outputs import write_text_atomic
 from metrics.chamfer import ChamferDistance
 from networks.deepddf_rendering import render_depth
+
+TRACERS = {"dist": DEEPSDF_TRACING, "exact": DEEPSDF_EXACT_TRACING}
+"""``--tracer``'s settings for the DeepSDF (module docstring)."""
 
 DATA_SETTINGS = ("category", "shapenet_root", "num_procedural", "seed", "source", "fov_degrees")
 """The DeepDDF run's data-module settings that choose and view the shapes."""
@@ -128,7 +134,7 @@ def reconstruct(args: argparse.Namespace, device: torch.device) -> dict:
     ddf_start, sdf_start = ddf_latents.mean(0).to(device), sdf_latents.mean(0).to(device)
     data = test_data(args.deepddf, args.size)
     count = min(args.shapes, len(data.test_views))
-    settings = replace(DEEPSDF_TRACING, levels=tuple(args.dist_levels), max_step=args.dist_max_step)
+    settings = replace(TRACERS[args.tracer], omega=args.dist_omega, max_step=args.dist_max_step)
     seconds = {"DeepDDF": [], "DIST": []}
     chamfer = {"DeepDDF": [], "DIST": []}
     latents = {}
@@ -167,7 +173,8 @@ def time_renders(deepddf, deepsdf, latents: dict[str, torch.Tensor], data: DeepD
 
     def dist_render() -> None:
         with frozen_for_inference(deepsdf):
-            traced = trace_depth(deepsdf.sdf_of(latents["DIST"]), intrinsics, pose, size, size, settings)
+            traced = trace_depth(deepsdf.sdf_of(latents["DIST"]), intrinsics, pose, size, size,
+                                 replace(settings, grad_steps=0))
         traced_points.append(traced.sdf_points)
 
     results = {}
@@ -183,7 +190,8 @@ def time_renders(deepddf, deepsdf, latents: dict[str, torch.Tensor], data: DeepD
 def report(result: dict, args: argparse.Namespace) -> str:
     """The table of :func:`main` as markdown, with the DIST / DeepDDF ratios."""
     lines = [f"{result['shapes']} test shapes, {args.size}² observed view, {args.steps} Adam steps at lr {args.lr}; "
-             f"renders {args.render_size}²; {result['machine']}",
+             f"renders {args.render_size}²; DIST's tracer: {args.tracer}, omega {args.dist_omega}, "
+             f"{result['DIST']['sdf_points_per_render']:,} SDF points per render; {result['machine']}",
              "| model | s / render | peak MiB / render | s / reconstruction | Chamfer x1e-3 mean | median | empty |",
              "|---|---|---|---|---|---|---|"]
     for name in ("DeepDDF", "DIST"):
@@ -238,8 +246,10 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--fusion-size", type=int, default=64)
     parser.add_argument("--chamfer-points", type=int, default=5000)
-    parser.add_argument("--dist-levels", type=int, nargs="+", default=list(DEEPSDF_TRACING.levels),
-                        help="the tracer's coarse-to-fine strides (DIST: 4 2 1; 1 = full resolution only)")
+    parser.add_argument("--tracer", choices=tuple(TRACERS), default="dist",
+                        help="DIST's step schedule (dist) or every level to convergence (exact)")
+    parser.add_argument("--dist-omega", type=float, default=DEEPSDF_TRACING.omega,
+                        help="the tracer's over-relaxation, in [1, 2)")
     parser.add_argument("--dist-max-step", type=float, default=DEEPSDF_TRACING.max_step,
                         help="the tracer's step clamp (the DeepSDF's training clamp)")
     parser.add_argument("--repeats", type=int, default=3)
@@ -250,6 +260,8 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
     if min(args.shapes, args.size, args.render_size, args.steps, args.fusion_size, args.chamfer_points,
            args.repeats, args.threads) < 1:
         parser.error("counts and sizes must be positive")
+    if not 1.0 <= args.dist_omega < 2.0:
+        parser.error(f"--dist-omega must lie in [1, 2), got {args.dist_omega}")
     if args.device == "cuda" and not torch.cuda.is_available():
         parser.error("--device cuda: no CUDA device")
     return args

@@ -7,9 +7,11 @@ sphere-traced (:func:`estimation.sphere_tracing.trace_depth`) instead of DeepDDF
 paper, DIST's normal term is left out. A pixel the tracer misses has ``I_est = 0`` and no gradient (the
 silhouette is not differentiable in sphere tracing; DIST's own answer to it is not part of the comparison).
 
-The tracer's settings default to :data:`DEEPSDF_TRACING`: DIST's, with every step clamped to DeepSDF's training
-clamp δ = 0.1 (a learned SDF's values beyond it are extrapolation: the tiny DeepSDF overestimates 84 % of the
-distances beyond 0.1, docs/deepsdf.md) and no normals (neither the depth objective nor the point clouds use them).
+The tracer's settings default to :data:`DEEPSDF_TRACING`: DIST's step schedule (50 steps in all, 3/3/44 over the
+strides 4/2/1), with every step clamped to DeepSDF's training clamp δ = 0.1 (a learned SDF's values beyond it are
+extrapolation: the tiny DeepSDF overestimates 84 % of the distances beyond 0.1, docs/deepsdf.md) and no normals
+(neither the depth objective nor the point clouds use them). :data:`DEEPSDF_EXACT_TRACING` traces every level to
+convergence instead (the reference setting; docs/sphere_tracing.md compares the two).
 """
 
 from __future__ import annotations
@@ -27,11 +29,14 @@ from estimation.shape_inference import (
     sphere_cameras,
 )
 from estimation.sphere_tracing import trace_depth
-from estimation.sphere_tracing_settings import TracingSettings
+from estimation.sphere_tracing_settings import DIST_LEVEL_STEPS, TracingSettings
 from networks.deepsdf import DeepSDF
 
-DEEPSDF_TRACING = TracingSettings(max_step=0.1, normals="none")
-"""DIST's tracing settings for a DeepSDF trained with clamp 0.1, depth only (module docstring)."""
+DEEPSDF_EXACT_TRACING = TracingSettings(max_step=0.1, normals="none")
+"""Every level traced to convergence, for a DeepSDF trained with clamp 0.1, depth only (module docstring)."""
+
+DEEPSDF_TRACING = TracingSettings(max_step=0.1, normals="none", level_steps=DIST_LEVEL_STEPS)
+"""DIST's step schedule for a DeepSDF trained with clamp 0.1, depth only (module docstring)."""
 
 
 @contextmanager

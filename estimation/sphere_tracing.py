@@ -4,7 +4,8 @@ al., CVPR 2020), the paper's Table 2 baseline for single-view shape reconstructi
 One ray per pixel centre (DIST's sampling parameter K = 1, which the paper used) leaves the camera centre, is
 intersected with the bounding sphere (:attr:`TracingSettings.radius`) and marched from its entry by enhanced
 sphere tracing (over-relaxed steps, undone where the unbounding spheres of two points do not overlap), coarse
-to fine, evaluating only the rays still marching. The march runs without autograd; the last
+to fine (each level to convergence, or DIST's few steps per coarse level: :attr:`TracingSettings.level_steps`),
+evaluating only the rays still marching. The march runs without autograd; the last
 :attr:`TracingSettings.grad_steps` steps are then recomputed with it, so the depth is differentiable w.r.t. the
 SDF's parameters, e.g. a latent code. Rays that miss the sphere, leave it, or do not converge within
 ``max_steps`` are background. Settings and defaults: :mod:`estimation.sphere_tracing_settings`; the method and
@@ -54,16 +55,20 @@ def trace_depth(sdf: SDF, intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, he
     linear = torch.linalg.svdvals(cam_to_obj[:3, :3].detach())
     with torch.no_grad():
         start, coarse = None, None
-        for stride in settings.levels:
+        for level, stride in enumerate(settings.levels):
             rays = _level_rays(intrinsics, cam_to_obj, height, width, stride, settings.radius)
             if coarse is not None:
-                coarse_safe, coarse_shape, coarse_stride = coarse
-                start = _start_from_coarse(coarse_safe, coarse_shape, coarse_stride // stride, rays)
+                coarse_start, coarse_shape, coarse_stride = coarse
+                start = _start_from_coarse(coarse_start, coarse_shape, coarse_stride // stride, rays,
+                                           neighbourhood=settings.level_steps is None)
             # the next level's rays pass within gap_per_distance · t of this level's (in the object frame)
             gap_per_distance = settings.start_margin * stride / focal * float(linear[0] / linear[-1])
-            distance, hit, safe, level_steps = _march(field, rays, start, gap_per_distance, settings)
+            distance, hit, safe, level_steps = _march(field, rays, start, gap_per_distance, settings,
+                                                      settings.steps_of_level(level))
             steps += level_steps
-            coarse = (safe, rays.shape, stride)
+            # the exact setting starts the next level where it is proven safe, DIST's where this level stopped
+            reached = safe if settings.level_steps is None else torch.where(rays.crosses, distance, 0.0)
+            coarse = (reached, rays.shape, stride)
     rays = _level_rays(intrinsics, cam_to_obj, height, width, 1, settings.radius)  # now with autograd
     hits = hit.nonzero()[:, 0]
     directions = rays.directions[hits]
@@ -137,17 +142,21 @@ def _level_rays(intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, height: int,
                  shape)
 
 
-def _start_from_coarse(safe: torch.Tensor, coarse_shape: tuple[int, int], ratio: int, rays: _Rays) -> torch.Tensor:
-    """(N,) start distances of a level's rays: the smallest covered distance ``safe`` (N_coarse,) of the coarser
-    level's rays in its coarse pixel's 3 × 3 neighbourhood, and at least the ray's sphere entry."""
-    nearest = -F.max_pool2d(-safe.reshape(1, 1, *coarse_shape), 3, stride=1, padding=1)  # the padding is ignored
+def _start_from_coarse(reached: torch.Tensor, coarse_shape: tuple[int, int], ratio: int, rays: _Rays,
+                       neighbourhood: bool) -> torch.Tensor:
+    """(N,) start distances of a level's rays from the coarser level's (N_coarse,) distances ``reached``: the
+    smallest in the coarse pixel's 3 × 3 neighbourhood (``neighbourhood``) or the coarse pixel's own, and at
+    least the ray's sphere entry."""
+    nearest = reached.reshape(1, 1, *coarse_shape)
+    if neighbourhood:
+        nearest = -F.max_pool2d(-nearest, 3, stride=1, padding=1)  # the padding is ignored
     nearest = nearest[0, 0].repeat_interleave(ratio, 0).repeat_interleave(ratio, 1)
     return torch.maximum(nearest[:rays.shape[0], :rays.shape[1]].reshape(-1), rays.entry)
 
 
 def _march(field: _CountedField, rays: _Rays, start: torch.Tensor | None, gap_per_distance: float,
-           settings: TracingSettings) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
-    """Enhanced sphere tracing of one level's rays (no autograd).
+           settings: TracingSettings, max_steps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """Enhanced sphere tracing of one level's rays (no autograd), at most ``max_steps`` steps.
 
     Besides the distances it returns how far each ray's unbounding spheres, narrowed by the gap
     ``gap_per_distance · t`` to the next level's rays, cover the ray without a break (``safe``): a ray of the
@@ -173,7 +182,7 @@ def _march(field: _CountedField, rays: _Rays, start: torch.Tensor | None, gap_pe
     omega = torch.full_like(t, settings.omega)
     frozen = directions.new_zeros(0, 3)  # the finished rays' last points, evaluated again without pruning
     steps = 0
-    while len(index) and steps < settings.max_steps:
+    while len(index) and steps < max_steps:
         points = rays.origin + t[:, None] * directions
         d = field(points if settings.prune else torch.cat([points, frozen]))[:len(points)]
         if settings.max_step is not None:

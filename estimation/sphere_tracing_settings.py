@@ -22,8 +22,16 @@ class TracingSettings:
     Table 2); nothing here changes that.
 
     Attributes:
-        max_steps: marching steps per ray and resolution level (50, DIST's ``march_step``). A ray that has not
-            converged after them is background.
+        max_steps: marching steps per ray and resolution level (50, DIST's ``march_step``) when
+            ``level_steps`` is None. A ray that has not converged after them is background.
+        level_steps: the marching steps of each level, coarsest first, one per entry of ``levels``, or None
+            (None). None traces every level to convergence (up to ``max_steps``) and starts the next level's
+            rays where the coarse level's unbounding spheres prove it safe (``levels``, below): the exact
+            setting. A tuple is DIST's schedule (:data:`DIST_LEVEL_STEPS`, its 50 steps in all split 3/3/44):
+            a coarse level marches only its few steps, and a ray of the next level starts where its coarse
+            pixel's ray stopped (nearest coarse pixel, no margin; at least its own sphere entry). A surface that
+            the coarse ray stepped past (thin parts, silhouettes) is then lost, which DIST accepts for the
+            saved evaluations: docs/sphere_tracing.md measures both against a converged reference.
         omega: over-relaxation ω of enhanced sphere tracing (1.5, DIST's ``ray_marching_ratio``): a ray steps
             ``ω·d``; where the unbounding spheres of two consecutive points do not overlap
             (``|d_new| + |d_old| < ω·|d_old|``) a surface may lie in the gap, so the ray goes back to
@@ -31,20 +39,21 @@ class TracingSettings:
         threshold: a ray has converged where ``|sdf| < threshold`` (5e-5, DIST's value; here it is 1 % of a
             pixel's footprint at distance 1 in a 256² image with a 60° field of view, 4.5e-3, and far below
             what a learned SDF resolves).
-        levels: coarse-to-fine pixel strides, coarsest first, ending with 1, each a multiple of the next
-            ((4, 2, 1), DIST's ``scale_list``; ``(1,)`` traces the full image only). Every level is traced to
-            convergence. Its unbounding spheres, narrowed by the lateral gap to the next level's rays
-            (``start_margin``), cover each of its rays up to a distance without a break (to just before the
-            surface for a hit, often to the sphere exit for a miss); a ray of the next level starts at the
-            smallest such distance in its coarse pixel's 3 × 3 neighbourhood, or at its own sphere entry if
-            that is farther, and one that would start beyond its sphere exit is background without an SDF
-            evaluation. (A ray that an inexact SDF lets start inside the object steps back to its surface on
-            the negative values, as every ray that finds itself inside does.)
+        levels: coarse-to-fine pixel strides, coarsest first, ending with 1, each a multiple of the next ((4, 2, 1),
+            DIST's ``scale_list``; ``(1,)`` traces the full image only). With ``level_steps`` None, every level is
+            traced to convergence; its unbounding spheres, narrowed by the lateral gap to the next level's rays
+            (``start_margin``), cover each of its rays up to a distance without a break (to just before the surface
+            for a hit, often to the sphere exit for a miss); a ray of the next level starts at the smallest such
+            distance in its coarse pixel's 3 × 3 neighbourhood, or at its own sphere entry if that is farther, and
+            one that would start beyond its sphere exit is background without an SDF evaluation. (A ray that an
+            inexact SDF lets start inside the object steps back to its surface on the negative values, as every ray
+            that finds itself inside does.)
         start_margin: the lateral gap between the rays of consecutive levels, in footprints of the coarser
             level's pixels, ``start_margin · stride / min(fx, fy)`` times the distance (× the condition number
             of ``cam_to_obj``'s linear part) (1.0). A finer ray lies at most ``(1 − 1/ratio)/√2`` coarse
             footprints from its coarse pixel's ray (0.35 for the stride ratio 2), so 1.0 leaves a factor of ~3.
-            Not in DIST, which marches its coarse levels 3 steps each and lets the finer rays continue from there.
+            Not in DIST, which marches its coarse levels 3 steps each and lets the finer rays continue from there
+            (``level_steps``, which does not use the margin).
         prune: evaluate only the rays still marching at each step (True). False evaluates, at every step,
             every ray the level marches (the finished ones again at their last point) until all have finished:
             the cost without pruning.
@@ -52,7 +61,8 @@ class TracingSettings:
             then ``grad_steps`` plain (ω = 1) steps ``t ← t + sdf(o + t·d)`` from the converged distance make
             the depth differentiable w.r.t. the SDF's parameters (and the camera). Their derivative is the
             exact implicit one times ``1 − (1 − cos α)^grad_steps``, α the angle between the ray and the
-            surface normal: 2.5 % short at 45°, 12.5 % at 60°, exact head-on.
+            surface normal: 2.5 % short at 45°, 12.5 % at 60°, exact head-on. A render that needs no gradient
+            (timing, display) sets 0, as DIST does outside its optimisation.
         max_step: the largest step, or None (None). DIST clamps every step to DeepSDF's training clamp (0.1 in
             its unit-sphere units): a learned SDF's values beyond its clamp are extrapolation. Give a learned
             SDF its training clamp δ here; leave None for exact SDFs.
@@ -66,6 +76,7 @@ class TracingSettings:
     """
 
     max_steps: int = 50
+    level_steps: tuple[int, ...] | None = None
     omega: float = 1.5
     threshold: float = 5e-5
     levels: tuple[int, ...] = (4, 2, 1)
@@ -79,6 +90,11 @@ class TracingSettings:
 
     def __post_init__(self):
         object.__setattr__(self, "levels", tuple(int(level) for level in self.levels))
+        if self.level_steps is not None:
+            object.__setattr__(self, "level_steps", tuple(int(steps) for steps in self.level_steps))
+            if len(self.level_steps) != len(self.levels) or min(self.level_steps) < 1:
+                raise ValueError("TracingSettings.level_steps must give a positive step count for each of the "
+                                 f"{len(self.levels)} levels {self.levels}, got {self.level_steps}")
         if self.max_steps < 1:
             raise ValueError(f"TracingSettings.max_steps must be at least 1, got {self.max_steps}")
         if not 1.0 <= self.omega < 2.0:
@@ -99,6 +115,15 @@ class TracingSettings:
                 coarse <= fine or coarse % fine for coarse, fine in zip(levels, levels[1:], strict=False)):
             raise ValueError("TracingSettings.levels must be decreasing strides ending with 1, each a multiple "
                              f"of the next, e.g. (4, 2, 1); got {levels}")
+
+
+    def steps_of_level(self, level: int) -> int:
+        """The marching steps of level ``level`` (0 = the coarsest)."""
+        return self.max_steps if self.level_steps is None else self.level_steps[level]
+
+
+DIST_LEVEL_STEPS = (3, 3, 44)
+"""DIST's step schedule over its levels (4, 2, 1): ``march_step_list`` [3, 3, -1] of its 50 ``march_step``."""
 
 
 @dataclass

@@ -11,7 +11,7 @@ from scipy.ndimage import binary_erosion, maximum_filter, minimum_filter
 
 from estimation.shape_inference import sphere_cameras
 from estimation.sphere_tracing import trace_depth
-from estimation.sphere_tracing_settings import TracingSettings
+from estimation.sphere_tracing_settings import DIST_LEVEL_STEPS, TracingSettings
 from geometry.cameras import intrinsics_from_fov, look_at
 from geometry.rotations import random_rotations
 from geometry.sphere import ray_sphere_intersection
@@ -231,6 +231,63 @@ def test_coarse_to_fine_equals_single_level_tracing(direction):
     assert torch.equal(sphere.mask, sphere_single.mask)
 
 
+def naive_dist_schedule_evaluations(sdf, K, pose, size, radius, level_steps):
+    """SDF evaluations of plain sphere tracing (ω = 1) with DIST's schedule on levels (2, 1), one ray at a time:
+    each coarse ray (2 × 2 block centres) marches ``level_steps[0]`` steps from its sphere entry, each full-
+    resolution ray then starts where its block's ray stopped (at least at its own entry)."""
+    def ray(u, v):
+        direction = torch.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], torch.ones_like(u)])
+        direction = pose[:3, :3] @ (direction / direction.norm())
+        return direction / direction.norm()
+
+    def march(direction, start, steps):
+        t_near, t_far, crosses = ray_sphere_intersection(pose[:3, 3], direction, radius)
+        t, count = max(float(start), float(t_near.clamp_min(0.0))), 0
+        if not crosses or t >= t_far:
+            return 0.0 if not crosses else t, 0
+        for _ in range(steps):
+            d, count = float(sdf(pose[:3, 3] + t * direction)), count + 1
+            if abs(d) < TAU:
+                break
+            t += d
+            if t > t_far or t < t_near.clamp_min(0.0):
+                break
+        return t, count
+
+    total, reached = 0, {}
+    for i in range(size // 2):
+        for j in range(size // 2):
+            reached[i, j], count = march(ray(torch.tensor(2.0 * j + 0.5), torch.tensor(2.0 * i + 0.5)), 0.0,
+                                         level_steps[0])
+            total += count
+    for i in range(size):
+        for j in range(size):
+            total += march(ray(torch.tensor(float(j)), torch.tensor(float(i))), reached[i // 2, j // 2],
+                           level_steps[1])[1]
+    return total
+
+
+def test_dist_schedule_starts_each_ray_where_its_coarse_pixel_stopped():
+    K, pose = camera((0.3, 0.5, 0.8), height=12, width=12)
+    sdf = sphere_sdf(0.3)
+    settings = TracingSettings(levels=(2, 1), level_steps=(2, 50), omega=1.0, grad_steps=0, normals="none")
+    traced = trace_depth(sdf, K, pose, 12, 12, settings)
+    assert traced.sdf_points == naive_dist_schedule_evaluations(sdf, K, pose, 12, DEFAULT.radius, (2, 50))
+    assert traced.steps <= 52
+
+
+def test_dist_schedule_traces_the_sphere_with_fewer_evaluations():
+    K, pose = camera((0.3, 0.5, 0.8), height=32, width=32)
+    hit, depth, _, cos = sphere_closed_form(K, pose, 32, 32, 0.35)
+    exact = trace_depth(sphere_sdf(0.35), K, pose, 32, 32, TracingSettings(normals="none"))
+    dist = trace_depth(sphere_sdf(0.35), K, pose, 32, 32, TracingSettings(level_steps=DIST_LEVEL_STEPS,
+                                                                          normals="none"))
+    keep = torch.from_numpy(interior(hit))
+    assert torch.equal(dist.mask[keep], hit[keep]) and (keep & hit).sum() > 100
+    assert ((dist.depth - depth).abs()[keep & hit] <= TAU / cos[keep & hit]).all()
+    assert dist.steps <= sum(DIST_LEVEL_STEPS) and dist.sdf_points < exact.sdf_points
+
+
 def test_pruning_changes_the_cost_only():
     chair = generate("chair", 3)
     K, poses = sphere_cameras(32, directions=torch.tensor([CHAIR_VIEWS[0]], dtype=torch.float64))
@@ -359,6 +416,7 @@ def test_bad_inputs_name_what_was_wrong():
     with pytest.raises(RuntimeError, match="inference_mode"), torch.inference_mode():
         trace_depth(sdf, K, pose, 8, 8)
     for bad in (dict(omega=2.0), dict(levels=(4, 3, 1)), dict(levels=(2,)), dict(normals="sobel"),
-                dict(threshold=0.0), dict(max_steps=0), dict(grad_steps=-1), dict(max_step=0.0)):
+                dict(threshold=0.0), dict(max_steps=0), dict(grad_steps=-1), dict(max_step=0.0),
+                dict(level_steps=(3, 44)), dict(level_steps=(3, 0, 44))):
         with pytest.raises(ValueError, match="TracingSettings"):
             TracingSettings(**bad)
