@@ -3,7 +3,7 @@ by a given angle?
 
     python -m benchmarks.convergence_basin --checkpoint C [--config configs/transposer_tiny.yaml]
         [--starts 0 15 30 45 90 135 haar] [--trajectories N] [--batch-size B] [--threads 1]
-        [--json out.json] [--plot out.png]
+        [--test-instances test|val|train] [--json out.json] [--plot out.png]
 
 An optimiser started at the answer must stay there, and one started near it must get there; a regressor ends
 where it ends whatever the start. This runs one checkpoint on the same unseen test trajectories (``--config``'s
@@ -20,8 +20,15 @@ and the same for every start. Per start it reports after the last iteration (the
 the rotation error's median and mean in degrees (symmetry-aware, as the test's R), the fractions within
 5°/15°/30°, the translation's median Euclidean error (cm) and the fractions within 2/5 cm, the test's T (mean
 translation MSE ×10⁻²) and, unless ``--no-shape``, S (mean Chamfer ×10⁻³ of DeepDDF's fused shape); and per
-iteration the median rotation error. ``--json`` writes them with the command; ``--plot`` draws the final median
-rotation error and the 15° success rate against the starting angle.
+iteration the median rotation error.
+
+``--test-instances val`` (or ``train``) tests known chairs instead, whose true latents DeepDDF has: then, with the
+shape, S at the initial (mean) latent and at the true latents too, and the fraction of the gap between them that
+the estimate closes, ``(S₀ − S_final) / (S₀ − S_true)`` from the means, over all trajectories and over those
+whose final rotation is within 15° (the shape cannot improve while the rotation is wrong).
+
+``--json`` writes them with the command; ``--plot`` draws the final median rotation error and the 15° success
+rate against the starting angle.
 """
 
 from __future__ import annotations
@@ -82,7 +89,7 @@ def measure_start(module: TransPoserModule, data, batches: list[dict], start: st
     """The final errors and the per-iteration median rotation error from one start (module docstring)."""
     h = module.hparams
     distributions = ErrorDistributions(h.iterations + 1)
-    final = {"R": [], "t": [], "T": [], "S": []}
+    final = {"R": [], "t": [], "T": [], "S": [], "S_initial": [], "S_true_latent": []}
     with torch.inference_mode():
         for batch in batches:
             views = module.views(batch)
@@ -100,6 +107,9 @@ def measure_start(module: TransPoserModule, data, batches: list[dict], start: st
                 truth = [sample_surface(data.test_mesh(int(i)), h.chamfer_points, seed=int(i))
                          for i in batch["instance"]]
                 final["S"].append(module.shape_error(last.z, truth))
+                if data.hparams.test_instances != "test":
+                    final["S_initial"].append(module.shape_error(initial.z, truth))
+                    final["S_true_latent"].append(module.shape_error(module.target(batch)["latent"], truth))
     summary = distributions.summary()
     rotation, distance, mse = (torch.cat(final[name]).double() for name in ("R", "t", "T"))
     row = {"R_median_deg": float(rotation.quantile(0.5)), "R_mean_deg": float(rotation.mean()),
@@ -109,6 +119,27 @@ def measure_start(module: TransPoserModule, data, batches: list[dict], start: st
     if with_shape:
         shape = torch.cat(final["S"]).double()
         row["S"] = float(shape[torch.isfinite(shape)].mean()) / 1e-3
+    if final["S_initial"]:
+        row |= known_shape_gap(*(torch.cat(final[name]).double() for name in ("S_initial", "S", "S_true_latent")),
+                               rotation)
+    return row
+
+
+def known_shape_gap(initial: torch.Tensor, last: torch.Tensor, floor: torch.Tensor, rotation_deg: torch.Tensor
+                    ) -> dict[str, float | int | None]:
+    """S (×10⁻³) at the initial latent, at the estimate and at the true latents, and the gap closed
+    ``(S₀ − S) / (S₀ − S_true)`` of the means, over the trajectories where all three are finite, and again over
+    those of them whose final rotation error ``rotation_deg`` is within 15° (None where none is, or no gap).
+    All inputs (N,)."""
+    finite = torch.isfinite(initial) & torch.isfinite(last) & torch.isfinite(floor)
+    row = {}
+    for suffix, keep in (("", finite), ("_R_within_15deg", finite & (rotation_deg <= 15.0))):
+        start, end, best = (float(values[keep].mean()) / 1e-3 if keep.any() else math.nan
+                            for values in (initial, last, floor))
+        gap = start - best
+        row |= {f"S_initial{suffix}": start, f"S_true_latent{suffix}": best,
+                f"S_gap_closed{suffix}": (start - end) / gap if gap > 0 else None,
+                f"S_trajectories{suffix}": int(keep.sum())}
     return row
 
 
@@ -122,7 +153,18 @@ def table(rows: dict[str, dict]) -> str:
         lines.append(f"| {label} | {row['R_median_deg']:.1f} | {row['R_mean_deg']:.1f} | {row['R_within_5deg']:.0%} | "
                      f"{row['R_within_15deg']:.0%} | {row['R_within_30deg']:.0%} | {row['t_median_cm']:.1f} | "
                      f"{row['t_within_5cm']:.0%} | {row['T']:.2f} | {shape} |")
+    for start, row in rows.items():
+        if "S_gap_closed" in row:
+            closed, within = row["S_gap_closed"], row["S_gap_closed_R_within_15deg"]
+            lines.append(f"known shapes from {start}: S {row['S_initial']:.2f} at the mean latent, "
+                         f"{row['S_true_latent']:.2f} at the true ones; gap closed {_percent(closed)} over "
+                         f"{row['S_trajectories']} trajectories, {_percent(within)} over the "
+                         f"{row['S_trajectories_R_within_15deg']} within 15°")
     return "\n".join(lines) + "\n"
+
+
+def _percent(fraction: float | None) -> str:
+    return "—" if fraction is None else f"{fraction:.0%}"
 
 
 def plot(rows: dict[str, dict], path: Path, title: str) -> Path:
@@ -160,7 +202,7 @@ def load_module_and_test_batches(args: argparse.Namespace) -> tuple[TransPoserMo
     torch.set_num_threads(args.threads)
     module = TransPoserModule.load_from_checkpoint(args.checkpoint, map_location="cpu").eval()
     data, batches = load_test_batches(args.config, args.checkpoint, args.trajectories, args.batch_size,
-                                      torch.device("cpu"))
+                                      torch.device("cpu"), args.test_instances)
     return module, data, batches
 
 
@@ -192,7 +234,7 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 def add_test_set_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--checkpoint``, ``--config``, ``--trajectories``, ``--batch-size``, ``--threads``: what
+    """``--checkpoint``, ``--config``, ``--trajectories``, ``--batch-size``, ``--threads``, ``--test-instances``: what
     :func:`load_module_and_test_batches` reads (this benchmark's and ``benchmarks.multi_start``'s)."""
     parser.add_argument("--checkpoint", type=Path, required=True, help="a TransPoser (or baseline) checkpoint")
     parser.add_argument("--config", type=Path, default=cli.TRANSPOSER_DEMO_CONFIG,
@@ -200,6 +242,8 @@ def add_test_set_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trajectories", type=int, default=None, help="the first N test items (default all)")
     parser.add_argument("--batch-size", type=int, default=None, help="default the config's")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--test-instances", choices=("test", "val", "train"), default="test",
+                        help="unseen test chairs, or known ones (with latents: the shape's gap closed)")
 
 
 def check_test_set_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:

@@ -172,11 +172,11 @@ def load_models(weights: Path, device: torch.device) -> tuple[dict[str, TransPos
 
 
 def load_test_batches(config: Path, checkpoint: Path, trajectories: int | None, batch_size: int | None,
-                 device: torch.device) -> tuple[TrajectoryDataModule, list[dict]]:
-    """The datamodule (``config``'s data settings, ``checkpoint``'s stored ones on top) and its first
-    ``trajectories`` test items (module docstring: trajectory 0 of every chair first), rendered, batched and on
-    ``device``."""
-    settings = checkpoint_data_settings(config, checkpoint)
+                 device: torch.device, test_instances: str = "test") -> tuple[TrajectoryDataModule, list[dict]]:
+    """The datamodule (``config``'s data settings, ``checkpoint``'s stored ones on top, ``test_instances`` the
+    test chairs: ``"test"`` unseen, ``"val"``/``"train"`` known ones with latents) and its first ``trajectories``
+    test items (module docstring: trajectory 0 of every chair first), rendered, batched and on ``device``."""
+    settings = checkpoint_data_settings(config, checkpoint) | {"test_instances": test_instances}
     data = TrajectoryDataModule(**settings)
     data.setup("test")
     per_instance = data.test_set.trajectories_per_instance

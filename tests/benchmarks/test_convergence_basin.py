@@ -68,6 +68,28 @@ def test_named_starts_are_the_modules_own_draws(standing_still):
     torch.testing.assert_close(yaw.rotation()[:, :, 1], batch["rotation"][:, :, 1], atol=1e-5, rtol=0)
 
 
+def test_the_known_shape_gap_is_taken_from_the_means_over_finite_trajectories():
+    nan = math.nan
+    initial, last, floor = (torch.tensor(v) * 1e-3 for v in ([10.0, 10, 10, nan], [6.0, 10, 8, 1], [2.0, 2, 2, 2]))
+    row = basin.known_shape_gap(initial, last, floor, torch.tensor([5.0, 20.0, 10.0, 1.0]))
+    assert row["S_trajectories"] == 3 and row["S_trajectories_R_within_15deg"] == 2
+    assert row["S_gap_closed"] == pytest.approx((10 - 8) / (10 - 2))
+    assert row["S_gap_closed_R_within_15deg"] == pytest.approx((10 - 7) / (10 - 2))
+    assert row["S_initial"] == pytest.approx(10.0) and row["S_true_latent"] == pytest.approx(2.0)
+    none_within = basin.known_shape_gap(initial, last, floor, torch.tensor([50.0, 20.0, 30.0, 1.0]))
+    assert none_within["S_gap_closed_R_within_15deg"] is None and none_within["S_trajectories_R_within_15deg"] == 0
+
+
+def test_on_known_shapes_an_optimiser_that_never_moves_closes_none_of_the_gap(standing_still):
+    module = standing_still[0]
+    data, batches = load_test_batches(CONFIG, CHECKPOINT, 2, 2, torch.device("cpu"), "val")
+    assert (batches[0]["latent_index"] >= 0).all()
+    row = basin.measure_start(module, data, batches, "0", with_shape=True)
+    assert row["S_trajectories"] == 2 and row["S_trajectories_R_within_15deg"] == 2
+    assert row["S_gap_closed"] == pytest.approx(0.0, abs=1e-6) and row["S_initial"] == pytest.approx(row["S"])
+    assert 0 < row["S_true_latent"] < row["S_initial"]
+
+
 def test_the_command_writes_the_table_json_and_plot(tmp_path, capsys):
     result = basin.main(["--checkpoint", CHECKPOINT, "--config", CONFIG, "--trajectories", "2", "--starts", "0",
                          "haar", "--json", str(tmp_path / "new" / "basin.json"), "--plot", str(tmp_path / "basin.png")])
