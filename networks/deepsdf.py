@@ -13,6 +13,15 @@ radius 0.5 of the origin, cameras on the unit sphere; docs/conventions.md), the 
 units, negative inside. The tanh bounds the output to (-1, 1), enough for the unit ball. Training clamps the
 loss at ±δ (0.1), so beyond that distance the output is no bound on the true distance (it overshoots it at most
 such points, docs/deepsdf.md): a sphere tracer caps its steps at δ.
+
+Evaluation: :meth:`DeepSDF.forward` (training) concatenates ``[z, x]`` for every point and weight-normalises
+every hidden layer on every call. :meth:`DeepSDF.sdf_of`, the field a sphere tracer evaluates many times for one
+fixed latent, is folded instead: it computes the hidden layers' effective weights once, and the latent's part
+of the first layer and of each skip layer, ``W[:, z] z + b``, once, so that a call computes
+``x W_x^T + c`` for the first layer, ``h W_h^T + x W_x^T + c`` for a skip layer and plain layers as usual:
+the same values (up to float rounding) and gradients, without the per-call weight normalisation and the
+latent's ``Z`` columns. The field therefore holds the network and latent of its creation (re-create it after
+an optimiser step).
 """
 
 from __future__ import annotations
@@ -118,18 +127,61 @@ class DeepSDF(nn.Module):
         return torch.tanh(x) if self.config.final_tanh else x
 
     def sdf_of(self, latent: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
-        """The field of one shape: a function ``points (N, 3) → (N,)`` signed distances for ``latent`` (Z,).
+        """The field of one shape: a function ``points (N, 3) → (N,)`` signed distances for ``latent`` (Z,),
+        equal to ``self(latent[None], points[None])[0]`` up to float rounding.
 
-        Gradients flow to ``latent`` and the network (a tracer may optimise the latent through it); dropout
-        follows the module's mode, so call ``eval()`` first for a deterministic field.
+        The field is folded for the latent (module docstring): every hidden layer's effective weight (weight
+        normalised or plain) and the latent's contribution, with the bias, to the first layer and to each skip
+        layer are computed here, once, so a call only multiplies the points and the features. Those quantities
+        are computed with autograd on, so gradients flow to ``latent`` and the network through them (a tracer
+        may optimise the latent through it), while each call's own graph follows the autograd mode of the call.
+        Because of the folding:
+
+        - the field captures the network and the latent as they are now: re-create it after anything changes
+          them in place (an optimiser step on the latent or the network, ``load_state_dict``);
+        - all of a field's values share the graph of its folded quantities, and a backward pass frees it: one
+          backward pass through the latent or the network per field (or ``retain_graph=True``). Gradients
+          w.r.t. the points alone (``torch.autograd.grad(values, points)``, a tracer's normals) leave it intact;
+        - a field made under ``torch.inference_mode()`` holds inference tensors: call it there or without autograd.
+
+        Dropout follows the module's mode at each call, as in :meth:`forward`, so call ``eval()`` first for a
+        deterministic field.
         """
         if latent.shape != (self.config.latent_dim,):
             raise ValueError(f"DeepSDF.sdf_of takes one latent ({self.config.latent_dim},), "
                              f"got {tuple(latent.shape)}")
+        config = self.config
+        skips = set(config.skip_layers)
+        point_weights, latent_terms, feature_weights = [], [], []
+        with torch.enable_grad():
+            for index, layer in enumerate(self.hidden):
+                weight = layer.weight  # weight-normalised once here (the parametrisation recomputes it on access)
+                # [z, x] is the first layer's whole input and the last Z + 3 of a skip layer's
+                latent_columns = slice(0, config.latent_dim) if index == 0 else slice(-3 - config.latent_dim, -3)
+                if index == 0 or index in skips:
+                    latent_terms.append(weight[:, latent_columns] @ latent + layer.bias)
+                    point_weights.append(weight[:, -3:].contiguous())
+                    feature_weights.append(None if index == 0 else weight[:, :-3 - config.latent_dim].contiguous())
+                else:
+                    latent_terms.append(layer.bias)
+                    point_weights.append(None)
+                    feature_weights.append(weight)
+        layers = tuple(zip(point_weights, latent_terms, feature_weights, strict=True))
+        output_weight, output_bias = self.output.weight, self.output.bias
 
         def sdf(points: torch.Tensor) -> torch.Tensor:
             if points.ndim != 2 or points.shape[-1] != 3:
                 raise ValueError(f"the DeepSDF field takes points (N, 3), got {tuple(points.shape)}")
-            return self(latent[None], points[None])[0]
+            x = points
+            for point_weight, latent_term, feature_weight in layers:
+                if point_weight is None:
+                    x = F.linear(x, feature_weight, latent_term)
+                elif feature_weight is None:
+                    x = F.linear(points, point_weight, latent_term)
+                else:
+                    x = F.linear(x, feature_weight, latent_term) + F.linear(points, point_weight)
+                x = F.dropout(F.relu(x), config.dropout, self.training)
+            x = F.linear(x, output_weight, output_bias).squeeze(-1)
+            return torch.tanh(x) if config.final_tanh else x
 
         return sdf

@@ -114,3 +114,98 @@ def test_bad_sizes_are_refused_naming_the_field():
         DeepSDFConfig(num_layers=4, skip_layers=(4,))
     with pytest.raises(ValueError, match="latent must be"):
         DeepSDF(SMALL)(torch.zeros(2, 4), torch.zeros(2, 3, 3))
+
+
+PLAIN_TWO_SKIPS = DeepSDFConfig(latent_dim=5, hidden_dim=16, num_layers=6, skip_layers=(1, 4), weight_norm=False,
+                                final_tanh=False)
+
+
+def perturbed(config, seed):
+    """A network whose weight norms' gains differ from the directions' norms (at initialisation they are
+    equal, which would hide a field that skipped the normalisation), in eval mode."""
+    torch.manual_seed(seed)
+    model = DeepSDF(config).eval()
+    with torch.no_grad():
+        for parameter in model.parameters():
+            parameter.mul_(1.5 + torch.rand_like(parameter))
+    return model
+
+
+@pytest.mark.parametrize("config", [TINY_DEEPSDF, PLAIN_TWO_SKIPS], ids=["tiny", "plain_two_skips"])
+def test_the_folded_field_equals_the_network(config):
+    model = perturbed(config, 5)
+    latent, points = torch.randn(config.latent_dim), torch.randn(500, 3) * 0.5
+    values = model.sdf_of(latent)(points)
+    expected = model(latent[None], points[None])[0]
+    assert expected.std() > 1e-2  # not a constant field
+    # rtol: the plain network's values, without the tanh, reach ~2, where 1e-6 is a few float32 steps
+    torch.testing.assert_close(values, expected, atol=1e-6, rtol=1e-6)
+
+
+def test_the_folded_field_drops_out_as_the_network_does_in_training_mode():
+    model = perturbed(SMALL, 6).train()
+    latent, points = torch.randn(5), torch.randn(300, 3) * 0.5
+    sdf = model.sdf_of(latent)
+    torch.manual_seed(7)
+    expected = model(latent[None], points[None])[0]
+    torch.manual_seed(7)
+    torch.testing.assert_close(sdf(points), expected, atol=1e-6, rtol=0)  # the same masks, drawn in the same order
+    model.eval()
+    torch.testing.assert_close(sdf(points), model(latent[None], points[None])[0], atol=1e-6, rtol=0)
+
+
+@pytest.mark.parametrize("config", [TINY_DEEPSDF, PLAIN_TWO_SKIPS], ids=["tiny", "plain_two_skips"])
+def test_the_folded_field_passes_the_networks_gradients(config):
+    model = perturbed(config, 8)
+    latent, points = torch.randn(config.latent_dim), torch.randn(400, 3) * 0.5
+    weights = torch.randn(400)
+
+    def gradients(values_of):
+        model.zero_grad()
+        leaf = latent.clone().requires_grad_(True)
+        (values_of(leaf) * weights).sum().backward()
+        return leaf.grad, {name: p.grad.clone() for name, p in model.named_parameters()}
+
+    folded_latent, folded = gradients(lambda leaf: model.sdf_of(leaf)(points))
+    latent_grad, expected = gradients(lambda leaf: model(leaf[None], points[None])[0])
+    assert latent_grad.abs().sum() > 0
+    torch.testing.assert_close(folded_latent, latent_grad, atol=1e-5, rtol=0)
+    assert folded.keys() == expected.keys()
+    for name in expected:  # every layer: the folded first and skip layers, the plain ones, the output
+        # rtol: sums over 400 points, these gradients reach ~15
+        torch.testing.assert_close(folded[name], expected[name], atol=1e-5, rtol=1e-5, msg=name)
+
+
+def test_the_folded_fields_latent_graph_survives_point_gradients_and_no_grad_creation():
+    """A tracer takes normals by a gradient w.r.t. the points, then back-propagates its loss to the latent; a
+    field created under no_grad still passes gradients to the latent when called with autograd on."""
+    model = perturbed(SMALL, 9)
+    latent = torch.randn(5, requires_grad=True)
+    points = torch.randn(50, 3, requires_grad=True)
+    sdf = model.sdf_of(latent)
+    (normals,) = torch.autograd.grad(sdf(points).sum(), points)  # frees its graph, not the folded quantities'
+    assert normals.abs().sum() > 0
+    sdf(points.detach()).sum().backward()
+    expected = torch.autograd.grad(model(latent[None], points[None].detach())[0].sum(), latent)[0]
+    torch.testing.assert_close(latent.grad, expected, atol=1e-5, rtol=0)
+    with torch.no_grad():
+        late = model.sdf_of(latent)
+        assert not late(points).requires_grad
+    latent.grad = None
+    late(points.detach()).sum().backward()
+    torch.testing.assert_close(latent.grad, expected, atol=1e-5, rtol=0)
+
+
+def test_the_folded_field_normalises_the_weights_once_not_per_call(monkeypatch):
+    calls = []
+    weight_norm = torch._weight_norm
+    monkeypatch.setattr(torch, "_weight_norm", lambda *args: calls.append(1) or weight_norm(*args))
+    model = perturbed(SMALL, 10)
+    latent, points = torch.randn(5), torch.randn(20, 3)
+    model(latent[None], points[None])
+    assert len(calls) == SMALL.num_layers  # the patch sees the parametrisation: forward normalises every layer
+    sdf = model.sdf_of(latent)
+    assert len(calls) == 2 * SMALL.num_layers
+    for _ in range(3):
+        sdf(points)
+    assert len(calls) == 2 * SMALL.num_layers
