@@ -4,7 +4,8 @@ by sphere tracing), on the same test shapes, in one run.
     python -m benchmarks.shape_reconstruction --deepddf weights/tiny/deepddf_tiny.ckpt
         --deepsdf weights/tiny/deepsdf_tiny.ckpt [--shapes 8] [--size 64] [--render-size 256]
         [--steps 200] [--lr 1e-3] [--fusion-size 64] [--chamfer-points 5000] [--tracer dist|exact]
-        [--dist-omega W] [--dist-max-step 0.1] [--repeats 3] [--threads 1] [--device cpu|cuda] [--json OUT]
+        [--dist-omega W] [--dist-max-step 0.1] [--chunk 16384] [--repeats 3] [--threads 1] [--device cpu|cuda]
+        [--json OUT]
 
 Both checkpoints must have been trained on the same shapes (their ``data_identity``: category, count and the
 hash of the shapes' keys); the test shapes are the DeepDDF run's test split (the DeepSDF data module splits
@@ -26,7 +27,9 @@ diagonal, reported ×10⁻³: the paper's metric).
 Columns: **s / render** the median of ``--repeats`` renders of one ``--render-size``² depth image with the
 first test shape's fitted latent, after one warm-up (depth only: DeepDDF's direct output; the tracer's march
 without gradient steps or normals; its SDF evaluations are in the JSON); **peak MiB / render** the growth of the
-resident set (CPU) or ``torch.cuda.max_memory_allocated`` (CUDA) during the first render;
+resident set (CPU) or ``torch.cuda.max_memory_allocated`` (CUDA) during the first render, both renderers evaluating
+their network on at most ``--chunk`` inputs at a time (DeepDDF's rays per chunk, the tracer's points per SDF call:
+the same number of network evaluations, so the memory compares the methods, not their chunk sizes);
 **s / reconstruction** the mean time of one shape's latent fit; **Chamfer** mean and median over the shapes.
 A model that sees no surface of a shape (empty cloud) is counted in ``empty`` and left out of its Chamfer
 mean, never silently averaged in.
@@ -169,12 +172,13 @@ def time_renders(deepddf, deepsdf, latents: dict[str, torch.Tensor], data: DeepD
 
     def deepddf_render() -> None:
         with torch.inference_mode():
-            render_depth(deepddf, latents["DeepDDF"][None], intrinsics[None], pose[None], size, size)
+            render_depth(deepddf, latents["DeepDDF"][None], intrinsics[None], pose[None], size, size,
+                         chunk_rays=args.chunk)
 
     def dist_render() -> None:
         with frozen_for_inference(deepsdf):
             traced = trace_depth(deepsdf.sdf_of(latents["DIST"]), intrinsics, pose, size, size,
-                                 replace(settings, grad_steps=0))
+                                 replace(settings, grad_steps=0, chunk_points=args.chunk))
         traced_points.append(traced.sdf_points)
 
     results = {}
@@ -252,13 +256,15 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
                         help="the tracer's over-relaxation, in [1, 2)")
     parser.add_argument("--dist-max-step", type=float, default=DEEPSDF_TRACING.max_step,
                         help="the tracer's step clamp (the DeepSDF's training clamp)")
+    parser.add_argument("--chunk", type=int, default=16384,
+                        help="network evaluations per chunk in the timed renders, the same for both models")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     if min(args.shapes, args.size, args.render_size, args.steps, args.fusion_size, args.chamfer_points,
-           args.repeats, args.threads) < 1:
+           args.chunk, args.repeats, args.threads) < 1:
         parser.error("counts and sizes must be positive")
     if not 1.0 <= args.dist_omega < 2.0:
         parser.error(f"--dist-omega must lie in [1, 2), got {args.dist_omega}")

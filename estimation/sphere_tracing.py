@@ -49,7 +49,7 @@ def trace_depth(sdf: SDF, intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, he
     """
     settings = settings or TracingSettings()
     _check_inputs(sdf, intrinsics, cam_to_obj, height, width)
-    field = _CountedField(sdf)
+    field = _CountedField(sdf, settings.chunk_points)
     steps = 0
     focal = float(torch.min(intrinsics[0, 0], intrinsics[1, 1]))
     linear = torch.linalg.svdvals(cam_to_obj[:3, :3].detach())
@@ -90,12 +90,15 @@ def trace_depth(sdf: SDF, intrinsics: torch.Tensor, cam_to_obj: torch.Tensor, he
 
 
 class _CountedField:
-    """The user's SDF with its output checked and cast to the points' dtype and device, counting points."""
+    """The user's SDF with its output checked and cast to the points' dtype and device, counting points, called
+    on at most ``chunk_points`` points at a time (None: all at once)."""
 
-    def __init__(self, sdf: SDF):
-        self.sdf, self.points = sdf, 0
+    def __init__(self, sdf: SDF, chunk_points: int | None = None):
+        self.sdf, self.chunk_points, self.points = sdf, chunk_points, 0
 
     def __call__(self, points: torch.Tensor) -> torch.Tensor:
+        if self.chunk_points is not None and len(points) > self.chunk_points:
+            return torch.cat([self(chunk) for chunk in points.split(self.chunk_points)])
         values = self.sdf(points)
         if not isinstance(values, torch.Tensor) or values.shape != (len(points),):
             shape = tuple(values.shape) if isinstance(values, torch.Tensor) else type(values).__name__

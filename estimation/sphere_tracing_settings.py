@@ -73,6 +73,9 @@ class TracingSettings:
             ``"none"`` (depth only: :attr:`TracedDepth.normals` is None; what a depth-only renderer such as
             DeepDDF is timed against, and what a depth objective needs).
         normal_step: the central differences' half step (1e-4).
+        chunk_points: the most points per call of the SDF, or None (None: all of a marching step's points in one
+            call). A network SDF's memory grows with the points per call, so a bound makes its peak memory
+            comparable with a renderer that works in chunks of as many evaluations (DeepDDF's ``chunk_rays``).
     """
 
     max_steps: int = 50
@@ -87,6 +90,7 @@ class TracingSettings:
     radius: float = 0.5
     normals: str = "autograd"
     normal_step: float = 1e-4
+    chunk_points: int | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "levels", tuple(int(level) for level in self.levels))
@@ -106,6 +110,8 @@ class TracingSettings:
             raise ValueError(f"TracingSettings.start_margin must be non-negative, got {self.start_margin}")
         if self.max_step is not None and not self.max_step > 0.0:
             raise ValueError(f"TracingSettings.max_step must be positive or None, got {self.max_step}")
+        if self.chunk_points is not None and self.chunk_points < 1:
+            raise ValueError(f"TracingSettings.chunk_points must be positive or None, got {self.chunk_points}")
         if self.grad_steps < 0:
             raise ValueError(f"TracingSettings.grad_steps must be non-negative, got {self.grad_steps}")
         if self.normals not in NORMAL_METHODS:

@@ -298,6 +298,23 @@ def test_pruning_changes_the_cost_only():
     assert pruned.steps == full.steps and pruned.sdf_points < full.sdf_points / 2
 
 
+def test_chunking_bounds_the_points_per_call_and_changes_nothing_else():
+    K, pose = camera((0.3, 0.5, 0.8), height=24, width=24)
+    sizes = []
+
+    def recorded(points):
+        sizes.append(len(points))
+        return sphere_sdf(0.35)(points)
+
+    whole = trace_depth(recorded, K, pose, 24, 24)
+    largest = max(sizes)
+    sizes.clear()
+    chunked = trace_depth(recorded, K, pose, 24, 24, TracingSettings(chunk_points=100))
+    assert largest > 300 and max(sizes) == 100
+    assert torch.equal(chunked.mask, whole.mask) and torch.equal(chunked.depth, whole.depth)
+    assert torch.allclose(chunked.normals, whole.normals, atol=1e-12) and chunked.sdf_points == whole.sdf_points
+
+
 def test_chair_matches_its_mesh_rendered_by_pyrender():
     """The exact SDF of the primitives against pyrender's depth and face normals of their mesh.
 
@@ -417,6 +434,6 @@ def test_bad_inputs_name_what_was_wrong():
         trace_depth(sdf, K, pose, 8, 8)
     for bad in (dict(omega=2.0), dict(levels=(4, 3, 1)), dict(levels=(2,)), dict(normals="sobel"),
                 dict(threshold=0.0), dict(max_steps=0), dict(grad_steps=-1), dict(max_step=0.0),
-                dict(level_steps=(3, 44)), dict(level_steps=(3, 0, 44))):
+                dict(level_steps=(3, 44)), dict(level_steps=(3, 0, 44)), dict(chunk_points=0)):
         with pytest.raises(ValueError, match="TracingSettings"):
             TracingSettings(**bad)
