@@ -137,6 +137,8 @@ def parse_arguments(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--trajectories", type=int, default=32)
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--test-instances", choices=("test", "val", "train"), default="test",
+                        help="unseen test chairs, or known ones")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     if args.start not in NAMED_STARTS:

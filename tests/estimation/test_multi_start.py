@@ -125,10 +125,11 @@ def test_every_kept_hypothesis_runs_as_it_would_alone(shipped):
         alone = estimate_shape_and_pose(module.net, module.deepddf, views, initial.rows(rows), 4, crop_size=64)
         final = alone.estimates[-1]
         score = estimate_score(module.deepddf, final, views, active_views(views, 3, 2))
-    # float32 sums over a batch of 12 rows or 3 differ by ~3e-5; another row's estimate differs by > 1e-2
+    # float32 sums over a batch of 12 rows or 3 differ by ~3e-5, which 4 iterations of a trained network amplify
+    # up to ~1e-3; another row's estimate differs by > 1e-2
     for mine, theirs in zip(scored.result.estimates, alone.estimates, strict=True):
         for a, b in zip(mine.as_tuple(), theirs.as_tuple(), strict=True):
-            torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-3)
+            torch.testing.assert_close(a, b, atol=3e-3, rtol=0)
     torch.testing.assert_close(scored.score, score, atol=1e-4, rtol=1e-3)
     differs = (scored.result.inputs.difference - alone.inputs.difference).abs() > 1e-3  # a few silhouette-edge pixels
     assert float(differs.float().mean()) < 1e-3

@@ -165,8 +165,9 @@ def test_three_starts_write_the_best_scored_hypothesis_after_every_frame(frames_
             running = [best]
         assert record["hypotheses"] == len(running)
     assert [r["hypotheses"] for r in report["estimates"]] == [3, 1, 1]
-    assert max(scores[0].values()) - min(scores[0].values()) > 1e-2  # the yaws differ: keeping another one fails,
-    assert min(scores[0], key=scores[0].get) != 0  # and so does reporting the first start
+    # the yaws differ, so keeping another hypothesis fails the record checks above (which start wins depends on
+    # the shipped weights; that a later row is picked when it scores best: tests/estimation/test_multi_start.py)
+    assert max(scores[0].values()) - min(scores[0].values()) > 1e-2
 
 
 def test_up_and_initial_size_set_the_first_estimate(untrained, frames_folder, tmp_path):
