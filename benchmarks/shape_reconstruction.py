@@ -27,7 +27,8 @@ diagonal, reported ×10⁻³: the paper's metric).
 Columns: **s / render** the median of ``--repeats`` renders of one ``--render-size``² depth image with the
 first test shape's fitted latent, after one warm-up (depth only: DeepDDF's direct output; the tracer's march
 without gradient steps or normals; its SDF evaluations are in the JSON); **peak MiB / render** the growth of the
-resident set (CPU) or ``torch.cuda.max_memory_allocated`` (CUDA) during the first render, both renderers evaluating
+resident set during the first render in a freshly spawned process (CPU: what the fits before it freed would
+hide it otherwise) or ``torch.cuda.max_memory_allocated`` (CUDA), both renderers evaluating
 their network on at most ``--chunk`` inputs at a time (DeepDDF's rays per chunk, the tracer's points per SDF call:
 the same number of network evaluations, so the memory compares the methods, not their chunk sizes);
 **s / reconstruction** the mean time of one shape's latent fit; **Chamfer** mean and median over the shapes.
@@ -40,12 +41,13 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
 import torch
 
-from benchmarks.timing import machine_description, peak_memory_on, timed_on
+from benchmarks.timing import machine_description, peak_memory_in_fresh_process, peak_memory_on, timed_on
 from datamodules.deepddf_views import DeepDDFDataModule
 from estimation.sdf_shape_inference import (
     DEEPSDF_EXACT_TRACING,
@@ -56,7 +58,7 @@ from estimation.sdf_shape_inference import (
 )
 from estimation.shape_inference import fuse_point_cloud, infer_latent, sample_surface
 from estimation.sphere_tracing import trace_depth
-from estimation.sphere_tracing_settings import TracingSettings
+from estimation.sphere_tracing_settings import TracedDepth, TracingSettings
 from geometry.cameras import intrinsics_from_fov
 from lightning_modules.deepsdf_module import load_deepsdf
 from lightning_modules.frozen_deepddf import load_frozen_deepddf
@@ -157,37 +159,60 @@ def reconstruct(args: argparse.Namespace, device: torch.device) -> dict:
         print(f"shape {index + 1}/{count} ({data.test_key(instance)}): "
               + ", ".join(f"{name} {seconds[name][-1]:.1f} s, Chamfer x1e-3 {chamfer[name][-1]}" for name in seconds),
               flush=True)
-    renders = time_renders(deepddf, deepsdf, latents, data, settings, args, device)
+    renders = time_renders(latents, data, settings, args, device)
     return {name: {"seconds_per_reconstruction": statistics.fmean(seconds[name]), "chamfer_x1e3": summary_of(
         chamfer[name]), **renders[name]} for name in seconds} | {"shapes": count}
 
 
-def time_renders(deepddf, deepsdf, latents: dict[str, torch.Tensor], data: DeepDDFDataModule,
-                 settings: TracingSettings, args: argparse.Namespace, device: torch.device) -> dict[str, dict]:
-    """Seconds and peak memory of one ``--render-size``² depth image per model (module docstring)."""
+def deepddf_renderer(checkpoint: str, latent: torch.Tensor, intrinsics: torch.Tensor, pose: torch.Tensor,
+                     size: int, chunk: int) -> Callable[[], object]:
+    """One timed DeepDDF render: the ``size``² depth image of the (Z,) ``latent`` seen by (3, 3) ``intrinsics``
+    from the (4, 4) camera-to-object ``pose``, the DeepDDF of ``checkpoint`` queried in chunks of ``chunk`` rays."""
+    deepddf = load_frozen_deepddf(checkpoint)[0].to(latent.device).eval()
+
+    def render() -> object:
+        with torch.inference_mode():
+            return render_depth(deepddf, latent[None], intrinsics[None], pose[None], size, size, chunk_rays=chunk)
+
+    return render
+
+
+def dist_renderer(checkpoint: str, latent: torch.Tensor, intrinsics: torch.Tensor, pose: torch.Tensor, size: int,
+                  settings: TracingSettings) -> Callable[[], TracedDepth]:
+    """One timed DIST render: the same image of the DeepSDF of ``checkpoint`` sphere-traced with ``settings``."""
+    deepsdf = load_deepsdf(checkpoint)[0].to(latent.device)
+
+    def render() -> TracedDepth:
+        with frozen_for_inference(deepsdf):
+            return trace_depth(deepsdf.sdf_of(latent), intrinsics, pose, size, size, settings)
+
+    return render
+
+
+def time_renders(latents: dict[str, torch.Tensor], data: DeepDDFDataModule, settings: TracingSettings,
+                 args: argparse.Namespace, device: torch.device) -> dict[str, dict]:
+    """Seconds and peak memory of one ``--render-size``² depth image per model (module docstring): the peak of
+    the first render in a fresh process on the CPU (the fits before it leave memory behind), in this one on
+    CUDA; then the median time of ``--repeats`` renders here."""
     size = args.render_size
     intrinsics = intrinsics_from_fov(data.hparams.fov_degrees, size, size).to(device)
     pose = data.test_views[0]["cam_to_world"].to(device)  # the first shape's test viewpoint
-    traced_points = []
-
-    def deepddf_render() -> None:
-        with torch.inference_mode():
-            render_depth(deepddf, latents["DeepDDF"][None], intrinsics[None], pose[None], size, size,
-                         chunk_rays=args.chunk)
-
-    def dist_render() -> None:
-        with frozen_for_inference(deepsdf):
-            traced = trace_depth(deepsdf.sdf_of(latents["DIST"]), intrinsics, pose, size, size,
-                                 replace(settings, grad_steps=0, chunk_points=args.chunk))
-        traced_points.append(traced.sdf_points)
-
-    results = {}
-    for name, render in (("DeepDDF", deepddf_render), ("DIST", dist_render)):
-        peak, method = peak_memory_on(device, render)  # also the warm-up
+    builders = {"DeepDDF": (deepddf_renderer, (args.deepddf, latents["DeepDDF"], intrinsics, pose, size, args.chunk)),
+                "DIST": (dist_renderer, (args.deepsdf, latents["DIST"], intrinsics, pose, size,
+                                         replace(settings, grad_steps=0, chunk_points=args.chunk)))}
+    results, renders = {}, {}
+    for name, (build, build_args) in builders.items():
+        render = renders[name] = build(*build_args)
+        if device.type == "cuda":
+            peak, method = peak_memory_on(device, render)  # also the warm-up
+        else:
+            peak, method = peak_memory_in_fresh_process(build, *(a.detach() if torch.is_tensor(a) else a
+                                                                 for a in build_args))
+            render()  # the warm-up
         times = [timed_on(device, render) for _ in range(args.repeats)]
         results[name] = {"seconds_per_render": statistics.median(times), "peak_mib_per_render": peak / 2**20,
                          "peak_method": method}
-    results["DIST"]["sdf_points_per_render"] = traced_points[-1]
+    results["DIST"]["sdf_points_per_render"] = renders["DIST"]().sdf_points
     return results
 
 

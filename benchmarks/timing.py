@@ -7,6 +7,7 @@ helpers make the measurements comparable between harnesses.
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import os
 import platform
 import resource
@@ -107,6 +108,21 @@ def peak_memory_growth(function: Callable[[], object]) -> tuple[int, str]:
         return _peak_rss_bytes() - before, "VmHWM reset"
     function()
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - before, "ru_maxrss"
+
+
+def peak_memory_in_fresh_process(build: Callable[..., Callable[[], object]], *args: object) -> tuple[int, str]:
+    """:func:`peak_memory_growth` of the first call of ``build(*args)()``, in a freshly spawned process with this
+    one's thread count: memory that earlier work in this process freed but kept (the allocator's) cannot hide
+    or inflate it, so two functions measured this way compare alike. ``build`` (module level) and ``args`` must be
+    picklable; ``build``'s own allocations (loading a model) come before the measurement."""
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        grown, method = pool.apply(_first_call_growth, (build, args, torch.get_num_threads()))
+    return grown, f"{method}, fresh process"
+
+
+def _first_call_growth(build: Callable[..., Callable[[], object]], args: tuple, threads: int) -> tuple[int, str]:
+    torch.set_num_threads(threads)
+    return peak_memory_growth(build(*args))
 
 
 def machine_description() -> str:
