@@ -4,7 +4,9 @@
         [--init-rotations haar yaw] [--starts 1 4 8 16] [--schedules 2:2 end] [--trajectories N]
         [--batch-size B] [--threads 1] [--json out.json] [--plot out.png]
 
-For each initial rotation mode (``haar``: anywhere on SO(3); ``yaw``: upright, the yaw unknown), each count H
+For each initial rotation mode (``haar``: anywhere on SO(3); ``yaw``: upright, the yaw unknown; ``yaw_kept_up``:
+the same starts, each hypothesis keeping its start's up axis through the iterations, ``MultiStart.keep_up``), each
+count H
 of starts and each schedule (``k:m``: every start runs k iterations, the m best-scored per trajectory go on;
 ``end``: every start runs to the end, one pick there; :class:`estimation.multi_start.MultiStart`), the
 checkpoint runs on the same unseen test trajectories as ``benchmarks.convergence_basin`` (the test's fixed
@@ -36,6 +38,9 @@ from lightning_modules.run_outputs import save_figure_atomic, write_text_atomic
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from lightning_modules.transposer_module import TransPoserModule
 
+KEPT_UP = "_kept_up"
+"""The suffix of an ``--init-rotations`` mode whose hypotheses keep their start's up axis."""
+
 
 def parse_schedule(text: str) -> tuple[int | None, int]:
     """``"k:m"`` → (k, m); ``"end"`` → (None, 1)."""
@@ -48,8 +53,8 @@ def parse_schedule(text: str) -> tuple[int | None, int]:
 def measure(module: TransPoserModule, batches: list[dict], mode: str, starts: int, schedule: str) -> dict:
     """One row (module docstring): ``module`` runs ``starts`` starts drawn by ``mode`` under ``schedule``."""
     scored_after, kept = parse_schedule(schedule)
-    module.hparams.init_rotation = mode
-    module.multi_start = MultiStart(starts, scored_after, kept)
+    module.hparams.init_rotation = mode.removesuffix(KEPT_UP)
+    module.multi_start = MultiStart(starts, scored_after, kept, keep_up=mode.endswith(KEPT_UP))
     distributions = ErrorDistributions(module.hparams.iterations + 1)
     seconds = 0.0
     with torch.inference_mode():
@@ -145,7 +150,8 @@ def main(argv: list[str] | None = None) -> dict:
 def parse_arguments(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.multi_start", description=__doc__.splitlines()[0])
     add_test_set_arguments(parser)
-    parser.add_argument("--init-rotations", nargs="+", default=["haar", "yaw"], choices=["haar", "yaw", "axis_angle"])
+    parser.add_argument("--init-rotations", nargs="+", default=["haar", "yaw"],
+                        choices=["haar", "yaw", "axis_angle", "yaw" + KEPT_UP])
     parser.add_argument("--starts", nargs="+", type=int, default=[1, 4, 8, 16])
     parser.add_argument("--schedules", nargs="+", default=["2:2", "end"], help="k:m (prune after k iterations to "
                                                                              "the m best) or end")

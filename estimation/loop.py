@@ -145,17 +145,20 @@ def prepare_step(deepddf: DeepDDF, estimate: Estimate, views: Views, active: tor
 class LoopState:
     """What one iteration hands to the next: the detached (B, ·) estimate and this step's decoder-query inputs
     (B, K', query_input_dim) with their (B, K') mask (the learned momentum; None before the first step and
-    for networks without a decoder)."""
+    for networks without a decoder), and ``up``: (B, 3) world-frame up axes every updated estimate is given as
+    its ``d_g`` (the direction of gravity known: its rotation only turns about it), or None."""
 
     estimate: Estimate
     query_inputs: torch.Tensor | None = None
     query_mask: torch.Tensor | None = None
+    up: torch.Tensor | None = None
 
     def rows(self, index: torch.Tensor) -> LoopState:
         """The state of the trajectories at ``index`` (a (N,) long tensor): multi-start keeps its best."""
+        up = None if self.up is None else self.up[index]
         if self.query_inputs is None:
-            return LoopState(self.estimate.rows(index))
-        return LoopState(self.estimate.rows(index), self.query_inputs[index], self.query_mask[index])
+            return LoopState(self.estimate.rows(index), up=up)
+        return LoopState(self.estimate.rows(index), self.query_inputs[index], self.query_mask[index], up)
 
 
 @dataclass
@@ -175,8 +178,8 @@ def estimation_step(network: torch.nn.Module, deepddf: DeepDDF, views: Views, st
     """One iteration of the loop on the (B, K) ``active`` views: render, build the inputs (and, for a network
     with ``config.latent_gradient_step`` > 0, the latent descent direction), run the network, apply its update
     (scale and translation clamped by :mod:`estimation.guards` to the active views' observations, non-finite values
-    named with ``iteration``). The batch loop (:func:`estimate_shape_and_pose`) and the online estimator
-    (:mod:`estimation.online`) both step with it."""
+    named with ``iteration``; the up axis replaced by ``state.up`` where given). The batch loop
+    (:func:`estimate_shape_and_pose`) and the online estimator (:mod:`estimation.online`) both step with it."""
     inputs = prepare_step(deepddf, state.estimate, views, active, crop_size, network.config.use_nocs, sections)
     gradient_step = {}  # a network without the step is called without the argument
     if getattr(network.config, "latent_gradient_step", 0.0) > 0:
@@ -189,9 +192,11 @@ def estimation_step(network: torch.nn.Module, deepddf: DeepDDF, views: Views, st
                          **gradient_step)
     bounds = observed_bounds(views.depth, views.mask, views.intrinsics, views.cam_to_world, active)
     updated = guarded(apply_update(state.estimate, output.update), iteration, bounds)
+    if state.up is not None:  # Estimate.rotation() keeps d_g exact and makes d_r orthogonal to it
+        updated = Estimate(updated.p, state.up, updated.d_r, updated.s, updated.z)
     query_inputs = None if output.query_inputs is None else output.query_inputs.detach()
     attention = None if output.attention is None else output.attention.detach()
-    return StepResult(updated, LoopState(updated.detach(), query_inputs, active), attention, inputs)
+    return StepResult(updated, LoopState(updated.detach(), query_inputs, active, state.up), attention, inputs)
 
 
 @dataclass

@@ -43,12 +43,21 @@ class MultiStart:
             count: all starts run to the end and one pick is made there).
         kept: the hypotheses each trajectory keeps after ``scored_after`` iterations (at most H).
         depth_tolerance: the score's residual scale (:data:`estimation.estimate_score.DEPTH_TOLERANCE`).
+        keep_up: every hypothesis keeps its start's up axis through the iterations, turning only about it
+            (False). For upright starts where gravity is known (``yaw`` starts, a scan's or robot's up
+            direction): the network's tilt is then discarded, not only its first one.
     """
 
     starts: int = 1
     scored_after: int | None = 2
     kept: int = 2
     depth_tolerance: float = DEPTH_TOLERANCE
+    keep_up: bool = False
+
+    def initial_state(self, initial: Estimate) -> LoopState:
+        """The loop's state at the (N, ·) starts ``initial``: detached, with their up axes when ``keep_up``."""
+        initial = initial.detach()
+        return LoopState(initial, up=initial.d_g if self.keep_up else None)
 
     def __post_init__(self):
         if self.starts < 1 or self.kept < 1:
@@ -123,7 +132,7 @@ def estimate_with_starts(network: torch.nn.Module, deepddf: DeepDDF, views: View
     wide = repeat_views(views, starts) if starts > 1 else views
     split = iterations if schedule.scored_after is None else min(schedule.scored_after, iterations)
     prune = split < iterations and schedule.kept < starts
-    first, state = run_iterations(network, deepddf, wide, LoopState(initial.detach()),
+    first, state = run_iterations(network, deepddf, wide, schedule.initial_state(initial),
                                   range(split if prune else iterations), views_every, crop_size, sections=sections)
     kept_rows = torch.arange(batch * starts, device=wide.depth.device)
     final_views = wide

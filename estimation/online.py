@@ -178,7 +178,7 @@ class OnlineEstimator:
         if self.state is None:
             start = self.initial_estimate(depth, mask, intrinsics, world_from_camera) if initial is None else \
                 self._starts_from(self._to_first_camera(initial, first_from_world))
-            self.state = LoopState(start)
+            self.state = self.multi_start.initial_state(start)
         rows = len(self.state.estimate.p)
         views = repeat_views(views, rows) if rows > 1 else views
         for _ in range(self.iterations_per_frame):

@@ -74,6 +74,9 @@ class ClassicalModule(TransPoserModule):
                       seed=seed,
                       deepddf_network=deepddf_network, num_latents=num_latents, deepddf_data=deepddf_data)
         super().__init__(**parent)
+        if self.multi_start.keep_up:
+            raise ValueError("multi_start.keep_up: the classical optimisers (estimation/classical.py) do not keep an "
+                             "up axis; set it false for them")
         # TransPoserModule reads its settings from hparams, which LightningCLI fills with this class's arguments
         defaults = {name: p.default for name, p in inspect.signature(TransPoserModule.__init__).parameters.items()
                     if p.default is not inspect.Parameter.empty}

@@ -34,3 +34,11 @@ def test_bad_schedules_are_usage_errors(capsys):
     assert "--schedules: '0:2'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         multi_start.parse_arguments(["--checkpoint", CHECKPOINT, "--schedules", "two"])
+
+
+def test_the_kept_up_mode_runs_yaw_starts_that_keep_their_up_axis():
+    module, _, batches = basin.load_module_and_test_batches(
+        multi_start.parse_arguments(["--checkpoint", CHECKPOINT, "--trajectories", "2"]))
+    row = multi_start.measure(module, batches, "yaw" + multi_start.KEPT_UP, 2, "end")
+    assert module.hparams.init_rotation == "yaw" and module.multi_start.keep_up
+    assert row["init_rotation"] == "yaw_kept_up" and 0 <= row["R_median_deg"] <= 180

@@ -156,6 +156,32 @@ def test_bad_schedules_and_row_counts_are_refused(shipped):
                              MultiStart(2), 3, crop_size=64)
 
 
+@pytest.mark.parametrize("schedule", [MultiStart(4, scored_after=1, kept=2, keep_up=True),
+                                      MultiStart(4, scored_after=None, keep_up=True)])
+def test_keep_up_turns_every_hypothesis_only_about_its_starts_up_axis(shipped, schedule):
+    module, batch, views = shipped
+    initial = starts_with_the_truth_at(module, batch, 1)
+    with torch.inference_mode():
+        scored = estimate_with_starts(module.net, module.deepddf, views, initial, schedule, 4, crop_size=64)
+        free = estimate_with_starts(module.net, module.deepddf, views, initial,
+                                    MultiStart(4, schedule.scored_after, schedule.kept), 4, crop_size=64)
+    rows = torch.arange(len(batch["rotation"])) * 4 + scored.start
+    for estimate in scored.result.estimates:
+        torch.testing.assert_close(estimate.rotation()[:, :, 1], initial.rows(rows).d_g, atol=1e-6, rtol=0)
+    free_rows = torch.arange(len(batch["rotation"])) * 4 + free.start
+    moved = (free.result.estimates[-1].d_g - initial.rows(free_rows).d_g).norm(dim=-1)
+    assert moved.max() > 1e-2  # without keep_up the network tilts the up axis
+
+
+def test_the_classical_optimisers_refuse_keep_up():
+    from estimation.classical import ClassicalSettings
+    from lightning_modules.classical_module import ClassicalModule
+
+    with pytest.raises(ValueError, match="keep_up"):
+        ClassicalModule("weights/tiny/deepddf_tiny.ckpt", ClassicalSettings(method="adam"),
+                        multi_start=MultiStart(2, keep_up=True))
+
+
 @pytest.mark.parametrize("method", ["adam", "lm"])
 def test_the_classical_optimisers_keep_the_start_at_the_truth_too(shipped, method):
     """Adam and LM take the same H starts (all run to the end, the best-scored kept): the true pose is kept."""

@@ -169,3 +169,16 @@ def test_an_up_vector_starts_every_hypothesis_upright_in_the_callers_world(setti
     assert result.hypotheses == 4 and 0 < result.score <= 1
     with pytest.raises(ValueError, match="up must be"):
         OnlineEstimator(network, deepddf, torch.zeros(deepddf.config.latent_dim), up=torch.zeros(3))
+
+
+def test_keep_up_keeps_every_estimate_upright_in_the_callers_world(setting):
+    network, deepddf, scene = setting
+    world_up = torch.tensor([0.0, 0.0, 1.0])
+    online = OnlineEstimator(network, deepddf, torch.zeros(deepddf.config.latent_dim), PER_FRAME, crop_size=SIZE,
+                             multi_start=MultiStart(3, scored_after=None, keep_up=True), up=world_up)
+    free = OnlineEstimator(network, deepddf, torch.zeros(deepddf.config.latent_dim), PER_FRAME, crop_size=SIZE,
+                           multi_start=MultiStart(3, scored_after=None), up=world_up)
+    for frame in frames(scene):
+        kept, moved = online.add_frame(*frame), free.add_frame(*frame)
+        torch.testing.assert_close(kept.rotation[:, 1], world_up, atol=1e-5, rtol=0)
+    assert (moved.rotation[:, 1] - world_up).norm() > 1e-3  # the random heads tilt it otherwise
