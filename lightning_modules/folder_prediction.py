@@ -16,9 +16,10 @@
 Options: ``--starts H`` yaw hypotheses side by side while the first frames arrive, pruned to the ``--kept M``
 best-scored once ``--scored_after K`` iterations have run (:class:`estimation.multi_start.MultiStart`); ``--up X Y
 Z``, the world up of the folder's poses (ScanNet: ``--up 0 0 1``; default: the first camera's up), so every start
-stands upright; ``--initial_size D``, the first estimate's bounding-box diagonal in metres (the paper's real data: 1
-for chairs and displays, 2 for tables and cabinets). Every estimate carries its score
-(:mod:`estimation.estimate_score`: 0 best, 1 worst), a confidence signal (docs/confidence.md).
+stands upright, and ``--keep_up true`` keeps every estimate upright along it; ``--initial_size D``, the first
+estimate's bounding-box diagonal in metres (the paper's real data: 1 for chairs and displays, 2 for tables and
+cabinets). Every estimate carries its score (:mod:`estimation.estimate_score`: 0 best, 1 worst), a confidence signal
+(docs/confidence.md).
 
 Checkpoints: a TransPoser one, or a Scan2CAD fine-tune (:func:`checkpoint_class` reads which class it records).
 Every file is written whole or not at all (:func:`lightning_modules.run_outputs.atomic_file`).
@@ -29,6 +30,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -94,7 +96,8 @@ def checkpoint_class(checkpoint: Path) -> type[TransPoserModule]:
 
 
 def check_options(iterations_per_frame: int | None, fusion_size: int, starts: int, scored_after: int | None,
-                  kept: int, up: Sequence[float] | None, initial_size: float) -> tuple[MultiStart, torch.Tensor | None]:
+                  kept: int, up: Sequence[float] | None, initial_size: float, keep_up: bool = False
+                  ) -> tuple[MultiStart, torch.Tensor | None]:
     """predict_folder's settings checked before anything is read: the multi-start schedule and the (3,) ``up``
     (None: the first camera's), or a ``ValueError`` naming the option."""
     if fusion_size < 2:
@@ -117,7 +120,7 @@ def check_options(iterations_per_frame: int | None, fusion_size: int, starts: in
             raise ValueError(f"--up must be three finite numbers X Y Z, not all 0 (the world's up direction in "
                              f"the folder's poses; ScanNet: --up 0 0 1), got {values}")
         up = torch.tensor(values, dtype=torch.float64)
-    return MultiStart(starts, scored_after, kept), up
+    return MultiStart(starts, scored_after, kept, keep_up=keep_up), up
 
 
 def command_line(arguments: list[str]) -> list[str]:
@@ -155,7 +158,7 @@ def object_to_world(estimate: OnlineEstimate) -> torch.Tensor:
 
 def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_frame: int | None = None,
                    fusion_size: int = 64, starts: int = 1, scored_after: int | None = 2, kept: int = 2,
-                   up: tuple[float, float, float] | None = None, initial_size: float = 1.0,
+                   up: tuple[float, float, float] | None = None, keep_up: bool = False, initial_size: float = 1.0,
                    device: str = "cpu") -> dict[str, Path | list[Path]]:
     """Estimate one object's shape and pose from the depth frames of ``folder``; write the results to ``out``.
 
@@ -175,6 +178,8 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
         kept: the best-scored hypotheses that go on once ``scored_after`` iterations have run.
         up: the world's up direction in the folder's poses, ``--up X Y Z`` (ScanNet: ``--up 0 0 1``); every start
             stands upright along it. Default: the first camera's up (−y).
+        keep_up: every estimate keeps the start's up axis, turning only about it (gravity known: a scan's or a
+            robot's poses; :attr:`estimation.multi_start.MultiStart.keep_up`).
         initial_size: the first estimate's bounding-box diagonal in metres (1: chairs and displays, 2: tables and
             cabinets, as the paper's real-data start).
         device: where to run, e.g. ``cpu`` or ``cuda``.
@@ -184,7 +189,8 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
         mesh), "overlays": [out/overlays/<frame>.png, …]}``, shapes in the world frame.
     """
     folder, out = Path(folder), Path(out)
-    multi_start, up = check_options(iterations_per_frame, fusion_size, starts, scored_after, kept, up, initial_size)
+    multi_start, up = check_options(iterations_per_frame, fusion_size, starts, scored_after, kept, up, initial_size,
+                                    keep_up)
     verify_if_listed(checkpoint)  # the shipped weights: checked against their SHA256SUMS, as the demo does
     module_class = checkpoint_class(checkpoint)
     names, frames = frame_names(folder), read_depth_folder(folder)  # read (and checked) before the model loads
@@ -207,8 +213,7 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
     estimates = write_text_atomic(out / "estimates.json", json.dumps({
         "format": ESTIMATES_FORMAT, "checkpoint": str(checkpoint), "folder": str(folder),
         "iterations_per_frame": estimator.iterations_per_frame,
-        "multi_start": {"starts": multi_start.starts, "scored_after": multi_start.scored_after,
-                        "kept": multi_start.kept, "depth_tolerance": multi_start.depth_tolerance},
+        "multi_start": asdict(multi_start),
         "up": None if up is None else up.tolist(), "initial_size": initial_size,
         "conventions": {
             "frame": "the folder's world frame (that of pose/<frame>.txt, T_world_cam); OpenCV cameras",

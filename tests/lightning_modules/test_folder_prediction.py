@@ -93,7 +93,8 @@ def test_predict_folder_writes_the_online_estimates_the_cloud_and_overlays(check
     assert "metres" in report["conventions"]["translation"] and "x_world" in report["conventions"]["pose"]
     score = report["conventions"]["score"]
     assert "lower is better" in score and "docs/confidence.md" in score
-    assert report["multi_start"] == {"starts": 1, "scored_after": 2, "kept": 2, "depth_tolerance": 0.05}
+    assert report["multi_start"] == {"starts": 1, "scored_after": 2, "kept": 2, "depth_tolerance": 0.05,
+                                     "keep_up": False}
     assert (report["up"], report["initial_size"]) == (None, 1.0)
     records = report["estimates"]
     assert [r["frame"] for r in records] == [f"{k:06d}" for k in range(views)]
@@ -140,7 +141,8 @@ def test_three_starts_write_the_best_scored_hypothesis_after_every_frame(frames_
     folder, frames = frames_folder
     report = run_predict_folder(SHIPPED, folder, tmp_path / "out", "--starts", "3", "--scored_after", "4",
                                 "--kept", "1")
-    assert report["multi_start"] == {"starts": 3, "scored_after": 4, "kept": 1, "depth_tolerance": 0.05}
+    assert report["multi_start"] == {"starts": 3, "scored_after": 4, "kept": 1, "depth_tolerance": 0.05,
+                                     "keep_up": False}
     module = TransPoserModule.load_from_checkpoint(SHIPPED, map_location="cpu")
     assert module.hparams.views_every == 2  # two iterations per frame: pruned after frame 1
     depth, mask, intrinsics, world_from_camera = frames[0]
@@ -186,6 +188,16 @@ def test_up_and_initial_size_set_the_first_estimate(untrained, frames_folder, tm
     assert float(torch.tensor(first_default["rotation"])[:, 1] @ up / up.norm()) < 0.99  # --up changed it
     torch.testing.assert_close(torch.tensor(first["scale"]), 2 * torch.tensor(first_default["scale"]))
     torch.testing.assert_close(torch.tensor(first_default["scale"]), torch.ones(3))
+
+
+def test_keep_up_keeps_every_estimate_of_the_trained_network_upright(frames_folder, tmp_path):
+    folder, _ = frames_folder
+    up = torch.tensor([0.3, -0.2, 0.9])
+    report = run_predict_folder(SHIPPED, folder, tmp_path / "kept", "--up", *map(str, up.tolist()), "--keep_up",
+                                "true", "--starts", "2")
+    assert report["multi_start"]["keep_up"] is True
+    for record in report["estimates"]:
+        torch.testing.assert_close(torch.tensor(record["rotation"])[:, 1], up / up.norm(), atol=1e-5, rtol=0)
 
 
 @pytest.mark.parametrize("options, message", [
