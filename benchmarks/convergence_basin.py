@@ -18,7 +18,8 @@ as in ``benchmarks.time_to_accuracy``) from each start in ``--starts``:
 Everything else of the initial estimate (translation noise, scale, the mean latent) is the test's fixed, seeded one
 and the same for every start. Per start it reports after the last iteration (the checkpoint's ``iterations``):
 the rotation error's median and mean in degrees (symmetry-aware, as the test's R), the fractions within
-5°/15°/30°, the translation's median Euclidean error (cm) and the fractions within 2/5 cm, the test's T (mean
+5°/15°/30°, the median tilt of the object's up axis (the part of the error that is not a turn about up), the
+translation's median Euclidean error (cm) and the fractions within 2/5 cm, the test's T (mean
 translation MSE ×10⁻²) and, unless ``--no-shape``, S (mean Chamfer ×10⁻³ of DeepDDF's fused shape); and per
 iteration the median rotation error.
 
@@ -89,7 +90,7 @@ def measure_start(module: TransPoserModule, data, batches: list[dict], start: st
     """The final errors and the per-iteration median rotation error from one start (module docstring)."""
     h = module.hparams
     distributions = ErrorDistributions(h.iterations + 1)
-    final = {"R": [], "t": [], "T": [], "S": [], "S_initial": [], "S_true_latent": []}
+    final = {"R": [], "tilt": [], "t": [], "T": [], "S": [], "S_initial": [], "S_true_latent": []}
     with torch.inference_mode():
         for batch in batches:
             views = module.views(batch)
@@ -101,6 +102,7 @@ def measure_start(module: TransPoserModule, data, batches: list[dict], start: st
             last = estimates[-1]
             final["R"].append(rotation_error(last.rotation(), batch["rotation"], labels, degrees=True,
                                              reduction="none"))
+            final["tilt"].append(up_axis_tilt_degrees(last.d_g, batch["rotation"][:, :, 1]))
             final["t"].append(translation_error(last.p, batch["translation"], "euclidean", "none"))
             final["T"].append(translation_error(last.p, batch["translation"], "mse", "none"))
             if with_shape:
@@ -113,6 +115,7 @@ def measure_start(module: TransPoserModule, data, batches: list[dict], start: st
     summary = distributions.summary()
     rotation, distance, mse = (torch.cat(final[name]).double() for name in ("R", "t", "T"))
     row = {"R_median_deg": float(rotation.quantile(0.5)), "R_mean_deg": float(rotation.mean()),
+           "up_tilt_median_deg": float(torch.cat(final["tilt"]).double().quantile(0.5)),
            **{name: values[-1] for name, values in summary["success_per_iteration"].items()},
            "t_median_cm": 100 * float(distance.quantile(0.5)), "T": float(mse.mean()) / 1e-2,
            "R_median_deg_per_iteration": [rotation_degrees(r) for r in summary["median_per_iteration"]["R"]]}
@@ -123,6 +126,13 @@ def measure_start(module: TransPoserModule, data, batches: list[dict], start: st
         row |= known_shape_gap(*(torch.cat(final[name]).double() for name in ("S_initial", "S", "S_true_latent")),
                                rotation)
     return row
+
+
+def up_axis_tilt_degrees(estimated_up: torch.Tensor, true_up: torch.Tensor) -> torch.Tensor:
+    """(B,) angle in degrees between (B, 3) estimated and true object up axes (``R[:, 1]``): the part of the
+    rotation error that is not a turn about up (the up axis is every symmetry's axis, so no symmetry changes it)."""
+    cosine = torch.nn.functional.cosine_similarity(estimated_up.double(), true_up.double(), dim=-1)
+    return torch.rad2deg(torch.arccos(cosine.clamp(-1.0, 1.0)))
 
 
 def known_shape_gap(initial: torch.Tensor, last: torch.Tensor, floor: torch.Tensor, rotation_deg: torch.Tensor
@@ -145,12 +155,13 @@ def known_shape_gap(initial: torch.Tensor, last: torch.Tensor, floor: torch.Tens
 
 def table(rows: dict[str, dict]) -> str:
     """The basin as a markdown table, one row per start."""
-    lines = ["| start | median R (°) | mean R (°) | R ≤ 5° | R ≤ 15° | R ≤ 30° | median t (cm) | t ≤ 5 cm | T | S |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| start | median R (°) | mean R (°) | up tilt (°) | R ≤ 5° | R ≤ 15° | R ≤ 30° | median t (cm) "
+             "| t ≤ 5 cm | T | S |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for start, row in rows.items():
         label = start if start in NAMED_STARTS else f"{start}°"
         shape = f"{row['S']:.2f}" if "S" in row else "—"
-        lines.append(f"| {label} | {row['R_median_deg']:.1f} | {row['R_mean_deg']:.1f} | {row['R_within_5deg']:.0%} | "
+        lines.append(f"| {label} | {row['R_median_deg']:.1f} | {row['R_mean_deg']:.1f} | "
+                     f"{row['up_tilt_median_deg']:.1f} | {row['R_within_5deg']:.0%} | "
                      f"{row['R_within_15deg']:.0%} | {row['R_within_30deg']:.0%} | {row['t_median_cm']:.1f} | "
                      f"{row['t_within_5cm']:.0%} | {row['T']:.2f} | {shape} |")
     for start, row in rows.items():

@@ -54,6 +54,16 @@ def test_an_optimiser_that_never_moves_ends_at_its_starting_angle(standing_still
     assert row["R_median_deg_per_iteration"] == pytest.approx([float(start)] * 3, abs=0.05)
     assert row["R_within_5deg"] == (1.0 if start == "0" else 0.0)
     assert row["R_within_30deg"] == (0.0 if start == "135" else 1.0)
+    assert row["up_tilt_median_deg"] <= row["R_median_deg"] + 1e-3  # part of the turn (all of it about a level axis)
+
+
+def test_the_up_axis_tilt_is_the_angle_between_the_axes_and_ignores_turns_about_up():
+    truth = torch.as_tensor(Rotation.random(5, random_state=3).as_matrix(), dtype=torch.float64)
+    about_up = torch.as_tensor(Rotation.from_rotvec([[0.0, 1.2, 0.0]] * 5).as_matrix(), dtype=torch.float64)
+    assert basin.up_axis_tilt_degrees((truth @ about_up)[:, :, 1], truth[:, :, 1]).max() < 1e-5
+    tilted = torch.as_tensor(Rotation.from_rotvec([[0.4, 0.0, 0.0]] * 5).as_matrix(), dtype=torch.float64)
+    np.testing.assert_allclose(basin.up_axis_tilt_degrees((truth @ tilted)[:, :, 1], truth[:, :, 1]).numpy(),
+                               np.degrees(0.4), atol=1e-6)
 
 
 def test_named_starts_are_the_modules_own_draws(standing_still):
