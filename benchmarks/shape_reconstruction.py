@@ -4,8 +4,8 @@ by sphere tracing), on the same test shapes, in one run.
     python -m benchmarks.shape_reconstruction --deepddf weights/tiny/deepddf_tiny.ckpt
         --deepsdf weights/tiny/deepsdf_tiny.ckpt [--shapes 8] [--size 64] [--render-size 256]
         [--steps 200] [--lr 1e-3] [--fusion-size 64] [--chamfer-points 5000] [--tracer dist|exact]
-        [--dist-omega W] [--dist-max-step 0.1] [--chunk 16384] [--repeats 3] [--threads 1] [--device cpu|cuda]
-        [--json OUT]
+        [--dist-omega W] [--dist-max-step 0.1] [--chunk 16384] [--repeats 3] [--threads 1] [--clock cpu|wall]
+        [--device cpu|cuda] [--json OUT]
 
 Both checkpoints must have been trained on the same shapes (their ``data_identity``: category, count and the
 hash of the shapes' keys); the test shapes are the DeepDDF run's test split (the DeepSDF data module splits
@@ -23,6 +23,9 @@ over-relaxation). Then each model's surface is seen from the 6 octahedron viewpo
 ``--fusion-size``² (DeepDDF rendered, DeepSDF traced), the points are fused, and the Chamfer distance to
 ``--chamfer-points`` points sampled on the true mesh is taken (squared, normalised by the true bounding-box
 diagonal, reported ×10⁻³: the paper's metric).
+
+Seconds are this process's CPU time with ``--clock cpu`` (the default on the CPU, robust to other jobs on the
+machine; meaningful with one thread) or wall-clock time (``--clock wall``, always on CUDA).
 
 Columns: **s / render** the median of ``--repeats`` renders of one ``--render-size``² depth image with the
 first test shape's fitted latent, after one warm-up (depth only: DeepDDF's direct output; the tracer's march
@@ -47,7 +50,7 @@ from pathlib import Path
 
 import torch
 
-from benchmarks.timing import machine_description, peak_memory_in_fresh_process, peak_memory_on, timed_on
+from benchmarks.timing import machine_description, peak_memory_in_fresh_process, peak_memory_on, set_clock, timed_on
 from datamodules.deepddf_views import DeepDDFDataModule
 from estimation.sdf_shape_inference import (
     DEEPSDF_EXACT_TRACING,
@@ -220,7 +223,8 @@ def report(result: dict, args: argparse.Namespace) -> str:
     """The table of :func:`main` as markdown, with the DIST / DeepDDF ratios."""
     lines = [f"{result['shapes']} test shapes, {args.size}² observed view, {args.steps} Adam steps at lr {args.lr}; "
              f"renders {args.render_size}²; DIST's tracer: {args.tracer}, omega {args.dist_omega}, "
-             f"{result['DIST']['sdf_points_per_render']:,} SDF points per render; {result['machine']}",
+             f"{result['DIST']['sdf_points_per_render']:,} SDF points per render; seconds: {args.clock} clock; "
+             f"{result['machine']}",
              "| model | s / render | peak MiB / render | s / reconstruction | Chamfer x1e-3 mean | median | empty |",
              "|---|---|---|---|---|---|---|"]
     for name in ("DeepDDF", "DIST"):
@@ -251,6 +255,7 @@ def ratios(result: dict) -> dict[str, float | None]:
 def main(argv: list[str] | None = None) -> dict:
     args = parse_arguments(argv)
     torch.set_num_threads(args.threads)
+    set_clock(args.clock)
     device = torch.device(args.device)
     result = reconstruct(args, device)
     result["machine"] = machine_description() + (
@@ -286,6 +291,8 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--clock", choices=("cpu", "wall"), default=None,
+                        help="CPU time of this process (default on the CPU) or wall-clock time (always on CUDA)")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     if min(args.shapes, args.size, args.render_size, args.steps, args.fusion_size, args.chamfer_points,
@@ -295,6 +302,9 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
         parser.error(f"--dist-omega must lie in [1, 2), got {args.dist_omega}")
     if args.device == "cuda" and not torch.cuda.is_available():
         parser.error("--device cuda: no CUDA device")
+    if args.device == "cuda" and args.clock == "cpu":
+        parser.error("--clock cpu would not see the GPU's time: use --clock wall with --device cuda")
+    args.clock = args.clock or ("wall" if args.device == "cuda" else "cpu")
     return args
 
 
