@@ -14,6 +14,8 @@ REPRODUCE_OUT ?= outputs/reproduce
 WEIGHTS ?= weights/tiny
 # more arguments for each fit, e.g. REPRODUCE_ARGS=--overwrite=true to train again into a used $(REPRODUCE_OUT)
 REPRODUCE_ARGS ?=
+# the TransPoser-side models' training recipe (bounded starts, 120 epochs: docs/benchmarks.md)
+RECIPE := configs/recipes/bounded_starts.yaml
 # the best validation checkpoint of a run (ModelCheckpoint keeps one best-epoch=N.ckpt), found when the fit is done
 BEST = $$(ls $(REPRODUCE_OUT)/$(1)/checkpoints/best-*.ckpt)
 
@@ -39,9 +41,10 @@ test: install
 reproduce: install
 	$(PY) cli.py fit --config configs/deepddf_tiny.yaml --trainer.default_root_dir=$(REPRODUCE_OUT)/deepddf_tiny \
 		$(REPRODUCE_ARGS)
-	$(PY) cli.py fit --config configs/transposer_tiny.yaml --trainer.default_root_dir=$(REPRODUCE_OUT)/transposer_tiny \
+	$(PY) cli.py fit --config configs/transposer_tiny.yaml --config $(RECIPE) \
+		--trainer.default_root_dir=$(REPRODUCE_OUT)/transposer_tiny \
 		--model.init_args.deepddf_checkpoint=$(call BEST,deepddf_tiny) $(REPRODUCE_ARGS)
-	$(PY) cli.py fit --config configs/transposer_tiny.yaml --config configs/ablations/baseline_ma.yaml \
+	$(PY) cli.py fit --config configs/transposer_tiny.yaml --config $(RECIPE) --config configs/ablations/baseline_ma.yaml \
 		--trainer.default_root_dir=$(REPRODUCE_OUT)/baseline_ma_tiny \
 		--model.init_args.deepddf_checkpoint=$(call BEST,deepddf_tiny) $(REPRODUCE_ARGS)
 	$(PY) -m lightning_modules.shipped_weights export $(call BEST,deepddf_tiny) $(WEIGHTS)/deepddf_tiny.ckpt

@@ -45,6 +45,9 @@ CONFIG_DIR = Path(__file__).resolve().with_name("configs")
 """The configs shipped with the package (found from here, not from the working directory)."""
 DEEPDDF_DEMO_CONFIG = CONFIG_DIR / "deepddf_tiny.yaml"
 TRANSPOSER_DEMO_CONFIG = CONFIG_DIR / "transposer_tiny.yaml"
+TRANSPOSER_RECIPE = CONFIG_DIR / "recipes" / "bounded_starts.yaml"
+"""The training recipe of the shipped TransPoser and baseline, added to their config for ``fit`` only (their tests
+start from the config's Haar-uniform rotation)."""
 
 
 SHIPPED_WEIGHTS = {"deepddf": "deepddf_tiny.ckpt", "transposer": "transposer_tiny.ckpt",
@@ -154,7 +157,8 @@ def _train_demo_models(runs: dict[str, Path], deepddf_epochs: int | None, transp
             checkpoints[model] = _fit_and_test(
                 DEMO_CONFIGS[model][0], runs[model], transposer_epochs,
                 *[a for c in DEMO_CONFIGS[model][1:] for a in ("--config", str(c))],
-                f"--model.init_args.deepddf_checkpoint={deepddf}", overwrite=overwrite, run_name=runs[model].name)
+                f"--model.init_args.deepddf_checkpoint={deepddf}", overwrite=overwrite, run_name=runs[model].name,
+                fit_only=("--config", str(TRANSPOSER_RECIPE)))
     return checkpoints
 
 
@@ -170,16 +174,18 @@ def _check_run_folders(runs: list[Path], overwrite: bool, command: str, alternat
 
 
 def _fit_and_test(config: Path, run: Path, epochs: int | None, *overrides: str, overwrite: bool = False,
-                  run_name: str | None = None, run_group: str | None = None, resume: bool = False) -> Path:
+                  run_name: str | None = None, run_group: str | None = None, resume: bool = False,
+                  fit_only: tuple[str, ...] = ()) -> Path:
     """``fit`` then ``test`` of ``config`` in the run folder ``run``; returns the tested checkpoint
     (:func:`best_checkpoint`). ``overwrite``: the fit starts over where ``run`` holds an earlier run; ``resume``:
     the fit continues from ``run/checkpoints/last.ckpt`` where there is one. ``run_name``/``run_group``: the wandb
-    runs are ``<run_name>-fit`` and ``<run_name>-test`` in ``run_group`` (``--run_name``, ``--run_group``)."""
+    runs are ``<run_name>-fit`` and ``<run_name>-test`` in ``run_group`` (``--run_name``, ``--run_group``).
+    ``fit_only``: arguments for the fit and not the test (a training recipe)."""
     common = ["--config", str(config), *overrides, f"--trainer.default_root_dir={run}",
               *_wandb_naming(run_name, run_group)]
     last = run / "checkpoints" / "last.ckpt"
     continued = [f"--ckpt_path={last}"] if resume and last.is_file() else []
-    main(["fit", *common, *([f"--trainer.max_epochs={epochs}"] if epochs is not None else []),
+    main(["fit", *common, *fit_only, *([f"--trainer.max_epochs={epochs}"] if epochs is not None else []),
           *(["--overwrite=true"] if overwrite else []), *continued])
     checkpoint = best_checkpoint(run)
     main(["test", *common, f"--ckpt_path={checkpoint}"])
