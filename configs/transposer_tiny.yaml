@@ -44,7 +44,7 @@ model:
       backbone_width: 8
       head_hidden: 64
       dropout: 0.0   # the paper's 0.1 slowed learning at this budget: val loss 13.6 vs 9.8 at epoch 39
-    lr: 1.0e-4   # the paper's; 1e-3 diverged within 8 epochs (docs/benchmarks.md)
+    lr: 1.0e-4   # the paper's; 1e-3 diverged within 8 epochs in an early tiny run (commit 3aeb11a)
     iterations: 6
     warmup_iterations: 4
     warmup_epochs: 21

@@ -5,4 +5,4 @@
 model:
   init_args:
     network:
-      latent_gradient_step: 0.1   # untrained, 6 such steps at the true pose close 41 % of the S gap (docs/latent_update.md)
+      latent_gradient_step: 0.1   # untrained, 6 such steps at the true pose close 38 % of the S gap (docs/latent_update.md)
