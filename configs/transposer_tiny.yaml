@@ -3,7 +3,8 @@
 #   python cli.py fit --config configs/transposer_tiny.yaml
 #   python cli.py test --config configs/transposer_tiny.yaml --ckpt_path outputs/transposer_tiny/checkpoints/best-epoch=N.ckpt
 # (`python cli.py demo` runs all three.) Budget: 30 epochs of 20 batches of 4 trajectories (4 iterations per
-# trajectory for 21 epochs, then 6: 2,760 optimiser steps); the measured time and errors: docs/benchmarks.md.
+# trajectory for 21 epochs, then 6: 2,760 optimiser steps). The shipped weights add the training recipe
+# configs/recipes/bounded_starts.yaml to the fit (`make reproduce`); the measured time and errors: docs/benchmarks.md.
 # data.num_procedural and data.seed must be the DeepDDF run's (its latent table indexes those instances).
 seed_everything: 0
 trainer:
