@@ -15,8 +15,8 @@ from lightning_modules.transposer_module import TransPoserModule
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "tiny"
 DOCUMENTED = {  # last iteration of the shipped models' test (docs/benchmarks.md), T ×1e-2, R ×1e-1, S ×1e-3
-    "transposer": {"T": 1.092, "R": 15.234, "S": 13.339},
-    "baseline": {"T": 0.902, "R": 14.705, "S": 14.212},
+    "transposer": {"T": 0.191, "R": 3.078, "S": 14.340},
+    "baseline": {"T": 0.165, "R": 3.326, "S": 13.807},
 }
 
 
@@ -31,6 +31,25 @@ def test_the_shipped_weights_match_their_checksums_and_load():
         assert module.deepddf.state_dict().keys() == deepddf.network.state_dict().keys()
     _, latents, identity = load_deepsdf(WEIGHTS / "deepsdf_tiny.ckpt")  # the DIST baseline's, on the same shapes
     assert len(latents) == 106 and identity == deepddf.hparams.data_identity
+
+
+STAYS_AT_THE_TRUTH_DEG = 20.0
+"""The most the shipped TransPoser's median final rotation error may be when it starts at the true pose (11.8°
+on 30 trajectories, docs/benchmarks.md; the aim is a few degrees)."""
+
+
+def test_the_shipped_transposer_stays_near_the_truth_when_it_starts_there():
+    """Started at the true rotation (the test's translation noise, scale and mean latent otherwise), an optimiser
+    must stay close; the weights shipped before the bounded-starts recipe walked 70° away."""
+    from benchmarks.convergence_basin import measure_start
+    from benchmarks.time_to_accuracy import load_test_batches
+
+    checkpoint = WEIGHTS / cli.SHIPPED_WEIGHTS["transposer"]
+    module = TransPoserModule.load_from_checkpoint(checkpoint, map_location="cpu").eval()
+    data, batches = load_test_batches(cli.TRANSPOSER_DEMO_CONFIG, checkpoint, 10, 10, module.device)
+    row = measure_start(module, data, batches, "0", with_shape=False)
+    assert row["R_median_deg"] < STAYS_AT_THE_TRUTH_DEG, row
+    assert row["R_median_deg_per_iteration"][0] == pytest.approx(0.0, abs=1e-3)
 
 
 @pytest.mark.slow
