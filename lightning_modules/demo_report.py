@@ -163,6 +163,18 @@ def success_table(reports: dict[str, dict]) -> str:
                       "|---|---|---|---|---|---|---|", *rows]) + "\n"
 
 
+def start_description(start: dict | None) -> str:
+    """The initial rotation of a test, in words, from ``test_errors.json``'s ``start`` (None: not recorded)."""
+    if start is None:
+        return "a random rotation"
+    mode = start["init_rotation"]
+    words = {"haar": "a uniformly random rotation",
+             "axis_angle": f"the true rotation turned by up to {start['init_rotation_max_deg']:g}° about a random axis",
+             "yaw": "upright, with a random yaw"}.get(mode, mode)
+    starts = start.get("multi_start", {}).get("starts", 1)
+    return words + (f", {starts} starts per trajectory, the best-scored kept" if starts > 1 else "")
+
+
 def confidence_table(reports: dict[str, dict]) -> str:
     """Per method: the score's AUROC for its success definition and the recommended threshold (the largest score
     at which ≥ 90 % of the estimates below it succeed), from ``test_errors.json``'s ``score_calibration``
@@ -257,10 +269,11 @@ def write_demo_report(out: Path, deepddf_run: Path, methods: dict[str, Path], on
     sheet = out / "contact_sheet.png"
     successes = success_table(reports)
     lead = ["## How often the estimate is right", "",
-            "After the last iteration on the unseen test trajectories (from the test's initial estimates: a random "
-            "rotation, the true translation plus noise): the median rotation error and the fraction of trajectories "
-            "whose rotation (symmetry-aware) and translation lie within each bound. An estimate is useful to a robot "
-            "only within such bounds; the means below hide how many are.", "", successes] if successes else []
+            "After the last iteration on the unseen test trajectories (from the test's initial estimates: "
+            f"{start_description(next(iter(reports.values())).get('start'))}, the true translation plus noise): the "
+            "median rotation error and the fraction of trajectories whose rotation (symmetry-aware) and translation "
+            "lie within each bound. An estimate is useful to a robot only within such bounds; the means below hide "
+            "how many are.", "", successes] if successes else []
     confidence = confidence_table(reports)
     if confidence:
         figures = [f"![{name}: score reliability]({_link(run / 'summary' / 'test_score_reliability.png', out)})"

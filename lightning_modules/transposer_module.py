@@ -423,7 +423,10 @@ class TransPoserModule(LightningModule):
         self.log_dict({f"test/{m}": values[-1] for m, values in curves.items()})
         self.log_dict({f"test/{m}_initial": values[0] for m, values in curves.items()})
         category = self.trainer.datamodule.category
-        summary = {"category": category, "mode": self.hparams.mode, "network": asdict(self.config),
+        h = self.hparams
+        start = {"init_rotation": h.init_rotation, "init_rotation_max_deg": h.init_rotation_max_deg,
+                 "multi_start": asdict(self.multi_start)}
+        summary = {"category": category, "mode": self.hparams.mode, "network": asdict(self.config), "start": start,
                    "units": "T: translation MSE x1e-2, R: Riemannian distance x1e-1 rad, S: Chamfer x1e-3", **summary}
         title = f"{category}: {self.hparams.mode}"
         write_convergence_report(self, curves, title=title)

@@ -269,3 +269,14 @@ def test_the_convergence_plot_draws_each_method_on_three_labelled_panels(tmp_pat
     for axis, metric in zip(axes, ("T", "R", "S"), strict=True):
         assert [list(line.get_ydata()) for line in axis.get_lines()] == [curves["A"][metric], curves["B"][metric]]
     assert [text.get_text() for text in axes[0].get_legend().get_texts()] == ["A", "B"]
+
+
+def test_the_report_says_where_the_tests_started():
+    from lightning_modules.demo_report import start_description
+
+    assert start_description(None) == "a random rotation"
+    assert start_description({"init_rotation": "haar", "init_rotation_max_deg": 180.0,
+                              "multi_start": {"starts": 1}}) == "a uniformly random rotation"
+    bounded = {"init_rotation": "axis_angle", "init_rotation_max_deg": 90.0, "multi_start": {"starts": 8}}
+    assert start_description(bounded) == ("the true rotation turned by up to 90° about a random axis, 8 starts per "
+                                          "trajectory, the best-scored kept")

@@ -118,6 +118,8 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     again.test(resumed, datamodule=small_data())
     report = json.loads((tmp_path / "summary" / "test_errors.json").read_text())
     assert set(report["per_iteration"]) == {"T", "R", "S"}
+    assert report["start"]["init_rotation"] == resumed.hparams.init_rotation  # what the test started from
+    assert report["start"]["multi_start"]["starts"] == 1
     assert all(len(values) == 5 for values in report["per_iteration"].values())  # initial + 4 iterations
     assert set(report["median_per_iteration"]) == {"T", "R", "S"}
     assert set(report["success_per_iteration"]) == {"R_within_5deg", "R_within_15deg", "R_within_30deg",
