@@ -22,6 +22,7 @@ per-iteration estimates (:meth:`TransPoserModule.predict_step`).
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -41,6 +42,7 @@ from estimation.shape_inference import fuse_point_cloud, sample_surface
 from estimation.synthetic_shapes import synthetic_shape_views
 from estimation.transposer_losses import LossWeights, transposer_loss
 from lightning_modules.frozen_deepddf import check_latent_data, load_frozen_deepddf
+from lightning_modules.network_start import load_network_start
 from lightning_modules.nonfinite_guard import NonFiniteGuard, check_finite_state, finite_gradients
 from lightning_modules.run_outputs import append_json_line, log_images, write_json
 from lightning_modules.settings_checks import check_learning_rates
@@ -59,6 +61,7 @@ from networks.estimate import Estimate
 from networks.transposer import TransPoser
 from networks.transposer_config import TransPoserConfig
 
+logger = logging.getLogger(__name__)
 PAPER_SIZES = TransPoserConfig()
 """The paper's network with the latent size left to the DeepDDF."""
 MODES = ("transposer", "baseline_ma")
@@ -120,6 +123,9 @@ class TransPoserModule(LightningModule):
             ``deepddf_checkpoint`` and stored in this module's checkpoint, so ``test``/``predict`` (and
             ``load_from_checkpoint``) rebuild the DeepDDF from the TransPoser checkpoint alone, and data of
             another category or shape set is refused; leave unset.
+        init_weights: fine-tuning: a TransPoser checkpoint of the same mode, sizes and DeepDDF whose network
+            weights start this fit (read when a fit starts without ``--ckpt_path``; the optimiser, epochs and
+            curriculum start afresh, so set ``warmup_epochs`` for the new run). None: a fresh network.
     """
 
     def __init__(self, deepddf_checkpoint: str | Path | None = None, network: TransPoserConfig = PAPER_SIZES,
@@ -130,7 +136,8 @@ class TransPoserModule(LightningModule):
                  init_rotation: str = "haar", init_rotation_max_deg: float = 90.0, chamfer_points: int = 10000,
                  fusion_views_size: int = 64, synthetic_shape_fraction: float = 0.0,
                  multi_start: MultiStart = SINGLE_START, seed: int = 0, deepddf_network: DeepDDFConfig | None = None,
-                 num_latents: int | None = None, deepddf_data: dict | None = None, max_nonfinite_steps: int = 10):
+                 num_latents: int | None = None, deepddf_data: dict | None = None, max_nonfinite_steps: int = 10,
+                 init_weights: str | Path | None = None):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -140,6 +147,8 @@ class TransPoserModule(LightningModule):
             raise ValueError(f"synthetic_shape_fraction must lie in [0, 1], got {synthetic_shape_fraction}")
         if deepddf_checkpoint is not None:
             deepddf_checkpoint = str(deepddf_checkpoint)  # a plain string in the checkpoint's hyper-parameters
+        if init_weights is not None:
+            init_weights = str(init_weights)
         self.save_hyperparameters()
         self.automatic_optimization = False
         if (deepddf_network is None) != (num_latents is None):
@@ -211,6 +220,11 @@ class TransPoserModule(LightningModule):
 
     def on_fit_start(self) -> None:
         self._require_deepddf()
+        if self.hparams.init_weights is not None and self.trainer.ckpt_path is None:
+            steps = load_network_start(self.net, self.hparams.init_weights, self.hparams.mode,
+                                       self.hparams.deepddf_data)
+            logger.info("network weights from %s (%d optimiser steps); the optimiser starts afresh",
+                     self.hparams.init_weights, steps)
 
     def on_validation_start(self) -> None:
         self._require_deepddf()
