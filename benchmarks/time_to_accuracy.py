@@ -3,7 +3,7 @@ classical optimisation through the same trained DeepDDF, on the same test trajec
 
     python -m benchmarks.time_to_accuracy [--weights weights/tiny] [--config configs/transposer_tiny.yaml]
         [--trajectories N] [--iterations T] [--classical-iterations C] [--batch-size B] [--threads 1]
-        [--device cpu|cuda] [--out outputs/time_to_accuracy]
+        [--device cpu|cuda] [--classical NAME ...] [--out outputs/time_to_accuracy]
 
 ``benchmarks.classical_speed`` measures seconds per iteration with untrained networks; this measures how long
 each method takes to reach a given accuracy with the shipped trained models (``--weights``: ``cli.SHIPPED_WEIGHTS``,
@@ -22,9 +22,10 @@ those same views, a view added every ``views_every`` iterations (:func:`estimati
 under ``torch.inference_mode``, ``--iterations`` iterations (default the checkpoint's, 6). Classical:
 :func:`estimation.classical.optimise_shape_and_pose` through the DeepDDF of ``deepddf_tiny.ckpt`` (checked equal to
 the one frozen inside both learned checkpoints) with the settings of ``configs/classical_adam_tiny.yaml`` (Adam lr
-0.01, 8 steps per iteration, every pixel) and ``configs/classical_lm_tiny.yaml`` (Levenberg–Marquardt, 2 steps per
-iteration, 256 rays per view), ``--classical-iterations`` iterations (default 4 × ``--iterations``, so that they
-run to convergence or well past the learned methods' time).
+0.01, 8 steps per iteration, every pixel; and "Adam, 256 px per view", the same on 256 rays per view, drawn once
+per run) and ``configs/classical_lm_tiny.yaml`` (Levenberg–Marquardt, 2 steps per iteration, 256 rays per view),
+``--classical-iterations`` iterations (default 4 × ``--iterations``, so that they run to convergence or well past
+the learned methods' time); ``--classical`` runs a subset (:data:`CLASSICAL`'s names).
 
 **What is timed.** The estimation call only, per batch: the clock is read before it and in its ``on_iteration``
 callback after every iteration (:func:`benchmarks.timing.now`, wall clock; on CUDA after
@@ -93,9 +94,12 @@ from networks.estimate import Estimate
 
 LEARNED = {"TransPoser": "transposer", "Baseline (Ma et al.)": "baseline"}
 """The learned methods: their keys in ``cli.SHIPPED_WEIGHTS``."""
-CLASSICAL = {"Adam": cli.CONFIG_DIR / "classical_adam_tiny.yaml",
-             "Levenberg–Marquardt": cli.CONFIG_DIR / "classical_lm_tiny.yaml"}
-"""The classical methods: the configs whose ``model.init_args.settings`` they run with."""
+CLASSICAL = {"Adam": (cli.CONFIG_DIR / "classical_adam_tiny.yaml", {}),
+             "Adam, 256 px per view": (cli.CONFIG_DIR / "classical_adam_tiny.yaml", {"pixels_per_view": 256}),
+             "Levenberg–Marquardt": (cli.CONFIG_DIR / "classical_lm_tiny.yaml", {})}
+"""The classical methods: the config whose ``model.init_args.settings`` each runs with, and what it changes of
+them (Adam on every pixel, as the config, and on 256 rays per view: one costs about what a TransPoser iteration
+does)."""
 WARMUP_ITERATIONS = 2
 TIME_AXES = ("seconds", "cpu_seconds")
 """The curves' time axes: wall clock, and this process's CPU time (a check on other processes' load: with one
@@ -190,8 +194,9 @@ def load_test_batches(config: Path, checkpoint: Path, trajectories: int | None, 
 
 
 def build_methods(modules: dict[str, TransPoserModule], deepddf: DeepDDF, iterations: int,
-                  classical_iterations: int) -> dict[str, Method]:
-    """The learned methods (under ``torch.inference_mode``) and the classical ones (:data:`CLASSICAL`), by name."""
+                  classical_iterations: int, classical: list[str]) -> dict[str, Method]:
+    """The learned methods (under ``torch.inference_mode``) and the ``classical`` ones (names in
+    :data:`CLASSICAL`), by name."""
     views_every = next(iter(modules.values())).hparams.views_every
     methods = {}
     for name, module in modules.items():
@@ -201,15 +206,16 @@ def build_methods(modules: dict[str, TransPoserModule], deepddf: DeepDDF, iterat
                                                module.hparams.crop_size, on_iteration).estimates
         methods[name] = Method(iterations, learned, {"mode": module.hparams.mode, "network": asdict(module.config),
                                                      "crop_size": module.hparams.crop_size})
-    for name, config in CLASSICAL.items():
-        settings = ClassicalSettings(**yaml.safe_load(config.read_text())["model"]["init_args"]["settings"])
+    for name in classical:
+        config, changes = CLASSICAL[name]
+        settings = ClassicalSettings(**yaml.safe_load(config.read_text())["model"]["init_args"]["settings"] | changes)
 
         def classical(views, initial, count, on_iteration, settings=settings):
             return optimise_shape_and_pose(deepddf, views, initial, count, views_every, settings,
                                            on_iteration).estimates
         methods[name] = Method(classical_iterations, classical,
                                {"config": config.relative_to(cli.CONFIG_DIR.parent).as_posix(),
-                                "settings": asdict(settings)})
+                                "changed": changes, "settings": asdict(settings)})
     return methods
 
 
@@ -303,7 +309,7 @@ def main(argv: list[str] | None = None) -> dict:
     classical_iterations = args.classical_iterations or 4 * iterations
     data, batches = load_test_batches(args.config, checkpoints["transposer"], args.trajectories, args.batch_size,
                                       device)
-    methods = build_methods(modules, deepddf, iterations, classical_iterations)
+    methods = build_methods(modules, deepddf, iterations, classical_iterations, args.classical)
     count = sum(len(batch["depth"]) for batch in batches)
     print(f"{count} test trajectories in {len(batches)} batches; {', '.join(methods)}; {args.threads} thread(s) "
           f"on {device}", flush=True)
@@ -311,7 +317,8 @@ def main(argv: list[str] | None = None) -> dict:
     evaluation_started = time.perf_counter()
     errors = evaluate(estimates, reference, data, batches)
     curves = {name: {**seconds[name], **errors[name]} for name in methods}
-    comparisons = [row for learned in LEARNED for classical in CLASSICAL for row in compare(learned, classical, curves)]
+    comparisons = [row for learned in LEARNED for classical in args.classical
+                   for row in compare(learned, classical, curves)]
     command = "python -m benchmarks.time_to_accuracy " + shlex.join(arguments)
     machine = machine_description() + (f"; GPU {torch.cuda.get_device_name(device)}" if device.type == "cuda" else "")
     date = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
@@ -353,6 +360,8 @@ def parse_arguments(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=None, help="default the config's")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--classical", nargs="+", choices=list(CLASSICAL), default=list(CLASSICAL),
+                        help="the classical methods to run (default all)")
     parser.add_argument("--out", type=Path, default=Path("outputs/time_to_accuracy"))
     args = parser.parse_args(argv)
     for name in ("iterations", "classical_iterations", "batch_size", "threads"):

@@ -93,7 +93,8 @@ def test_the_timer_reads_the_clock_after_every_iteration_and_starts_at_zero():
 
 
 def test_bad_arguments_are_refused():
-    for argument in ("--iterations=0", "--classical-iterations=0", "--threads=0", "--batch-size=0"):
+    for argument in ("--iterations=0", "--classical-iterations=0", "--threads=0", "--batch-size=0",
+                     "--classical=Newton"):
         with pytest.raises(SystemExit):
             tta.parse_arguments([argument])
 
@@ -141,6 +142,7 @@ def test_the_command_writes_consistent_curves(measured):
     assert all(item.endswith("trajectory 0") for item in result["items"])  # a subset spreads over the chairs
     check_curves(result)
     assert result["methods"]["Adam"]["settings"]["pixels_per_view"] is None
+    assert result["methods"]["Adam, 256 px per view"]["settings"]["pixels_per_view"] == 256
     assert result["methods"]["Levenberg–Marquardt"]["settings"]["method"] == "lm"
     assert result["command"].endswith("--classical-iterations 1 --out " + str(out))
 
