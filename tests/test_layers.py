@@ -51,3 +51,13 @@ def test_the_checker_finds_an_upward_import_and_lightning(tmp_path):
     (tmp_path / "estimation" / "upward.py").write_text(source)
     bad = "/".join(["estimation", "upward.py"])  # a path of the temporary tree, not of the repository
     assert violations("estimation", tmp_path) == [f"{bad}:2 imports lightning_modules", f"{bad}:3 imports lightning"]
+
+
+def test_every_package_is_collected_so_its_doctests_run():
+    """pytest collects doctests only under its ``testpaths``: a package left out has doctests that cannot fail."""
+    import tomllib
+
+    testpaths = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["testpaths"])
+    packages = {path.parent.name for path in ROOT.glob("*/__init__.py") if path.parent.name != "tests"}
+    assert packages <= testpaths, f"pyproject.toml testpaths misses {sorted(packages - testpaths)}"
+    assert "cli.py" in testpaths
