@@ -55,8 +55,7 @@ def test_the_checker_finds_an_upward_import_and_lightning(tmp_path):
 
 def test_every_package_is_collected_so_its_doctests_run():
     """pytest collects doctests only under its ``testpaths``: a package left out has doctests that cannot fail."""
-    import tomllib
-
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
     testpaths = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["testpaths"])
     packages = {path.parent.name for path in ROOT.glob("*/__init__.py") if path.parent.name != "tests"}
     assert packages <= testpaths, f"pyproject.toml testpaths misses {sorted(packages - testpaths)}"
