@@ -9,7 +9,7 @@ DEMO_OUT ?= outputs/demo
 DEMO_ARGS ?=
 PYTEST_ARGS ?=
 # `make reproduce`: the demo's three tiny models (and the DIST baseline's DeepSDF) trained from scratch with their committed configs, then exported
-# (weights only: lightning_modules/shipped_weights.py) into $(WEIGHTS) with their SHA256SUMS.
+# (weights only: app/shipped_weights.py) into $(WEIGHTS) with their SHA256SUMS.
 REPRODUCE_OUT ?= outputs/reproduce
 WEIGHTS ?= weights/tiny
 # more arguments for each fit, e.g. REPRODUCE_ARGS=--overwrite=true to train again into a used $(REPRODUCE_OUT)
@@ -47,13 +47,13 @@ reproduce: install
 	$(PY) cli.py fit --config configs/transposer_tiny.yaml --config $(RECIPE) --config configs/ablations/baseline_ma.yaml \
 		--trainer.default_root_dir=$(REPRODUCE_OUT)/baseline_ma_tiny \
 		--model.init_args.deepddf_checkpoint=$(call BEST,deepddf_tiny) $(REPRODUCE_ARGS)
-	$(PY) -m lightning_modules.shipped_weights export $(call BEST,deepddf_tiny) $(WEIGHTS)/deepddf_tiny.ckpt
-	$(PY) -m lightning_modules.shipped_weights export $(call BEST,transposer_tiny) $(WEIGHTS)/transposer_tiny.ckpt
-	$(PY) -m lightning_modules.shipped_weights export $(call BEST,baseline_ma_tiny) $(WEIGHTS)/baseline_ma_tiny.ckpt
+	$(PY) -m app.shipped_weights export $(call BEST,deepddf_tiny) $(WEIGHTS)/deepddf_tiny.ckpt
+	$(PY) -m app.shipped_weights export $(call BEST,transposer_tiny) $(WEIGHTS)/transposer_tiny.ckpt
+	$(PY) -m app.shipped_weights export $(call BEST,baseline_ma_tiny) $(WEIGHTS)/baseline_ma_tiny.ckpt
 	$(PY) cli.py fit --config configs/deepsdf_tiny.yaml --trainer.default_root_dir=$(REPRODUCE_OUT)/deepsdf_tiny \
 		$(REPRODUCE_ARGS)
-	$(PY) -m lightning_modules.shipped_weights export $(call BEST,deepsdf_tiny) $(WEIGHTS)/deepsdf_tiny.ckpt
-	$(PY) -m lightning_modules.shipped_weights checksums $(WEIGHTS)
+	$(PY) -m app.shipped_weights export $(call BEST,deepsdf_tiny) $(WEIGHTS)/deepsdf_tiny.ckpt
+	$(PY) -m app.shipped_weights checksums $(WEIGHTS)
 
 clean-venv:
 	rm -rf $(VENV)

@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Literal
 
 import shapes.rendering  # noqa: F401  (selects the EGL platform before anything imports PyOpenGL)
-from lightning_modules.cli_aliases import resolve_aliases
-from lightning_modules.demo_stages import (
+from app.cli_aliases import resolve_aliases
+from app.demo_stages import (
     data_overrides,
     remove_earlier_report,
     shipped_provenance,
@@ -27,8 +27,8 @@ from lightning_modules.demo_stages import (
     trajectory_figures,
     write_contact_sheet,
 )
-from lightning_modules.folder_prediction import command_line, predict_folder
-from lightning_modules.run_folders import (
+from app.folder_prediction import command_line, predict_folder
+from app.run_folders import (
     RunFolderInUse,
     UsageError,
     as_list,
@@ -38,8 +38,8 @@ from lightning_modules.run_folders import (
     prepare_run_folder,
     run_evidence,
 )
-from lightning_modules.subcommand_checks import check_subcommand
-from lightning_modules.sweep_outputs import KNOWN_SHAPES, write_ablation_table, write_slurm_array
+from app.subcommand_checks import check_subcommand
+from app.sweep_outputs import KNOWN_SHAPES, write_ablation_table, write_slurm_array
 
 CONFIG_DIR = Path(__file__).resolve().with_name("configs")
 """The configs shipped with the package (found from here, not from the working directory)."""
@@ -104,8 +104,8 @@ def demo(out: Path = Path("outputs/demo"), weights: Path = Path("weights/tiny"),
     Returns:
         The path of the report.
     """
-    from lightning_modules.demo_report import comparison_table, read_test_errors, write_demo_report
-    from lightning_modules.run_folders import clear_run
+    from app.demo_report import comparison_table, read_test_errors, write_demo_report
+    from app.run_folders import clear_run
 
     out, weights = Path(out), Path(weights)
     if size < 16 or instances < 1:
@@ -306,7 +306,7 @@ EXTRA_SPELLINGS = {"predict_folder": command_line}
 def _cli_class():
     from lightning.pytorch.cli import LightningCLI
 
-    from lightning_modules.run_config import RunConfigCallback
+    from app.run_config import RunConfigCallback
 
     class _TransPoserCLI(LightningCLI):
         """LightningCLI whose loggers and checkpoints go under ``trainer.default_root_dir`` unless a config
@@ -350,7 +350,7 @@ def _cli_class():
 
         def before_fit(self) -> None:
             """Every fit checkpoints the random states, so a resumed run repeats the uninterrupted one."""
-            from lightning_modules.random_state import RandomStateCheckpoint
+            from app.random_state import RandomStateCheckpoint
 
             self.trainer.callbacks.append(RandomStateCheckpoint())
 

@@ -35,12 +35,12 @@ import torch
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from torch.utils.data import default_collate
 
+from app.demo_stages import checkpoint_data_settings
 from datamodules.trajectories import TrajectoryDataModule
 from estimation.latent_gradient import latent_descent_direction
 from estimation.loop import active_views
 from estimation.shape_inference import sample_surface
 from geometry.rotations import geodesic_angle
-from lightning_modules.demo_stages import checkpoint_data_settings
 from lightning_modules.run_outputs import write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule, build_network
 from networks.estimate import Estimate

@@ -76,6 +76,7 @@ from torch.utils.data import Subset
 
 import cli
 import shapes.rendering  # noqa: F401  (selects the EGL platform before anything imports PyOpenGL)
+from app.demo_stages import checkpoint_data_settings, shipped_weights
 from benchmarks.time_to_accuracy_report import comparison_table, curves_table, summary_table, write_json, write_plot
 from benchmarks.timing import machine_description, now, synchronizer
 from datamodules.loaders import rendering_loader
@@ -83,7 +84,6 @@ from datamodules.trajectories import TrajectoryDataModule
 from estimation.classical import ClassicalSettings, optimise_shape_and_pose
 from estimation.loop import Views, estimate_shape_and_pose
 from estimation.shape_inference import sample_surface
-from lightning_modules.demo_stages import checkpoint_data_settings, shipped_weights
 from lightning_modules.frozen_deepddf import load_frozen_deepddf
 from lightning_modules.metric_figures import METRICS
 from lightning_modules.run_outputs import write_text_atomic

@@ -4,7 +4,7 @@ import pytest
 from PIL import Image
 
 import cli
-from lightning_modules.demo_stages import write_contact_sheet
+from app.demo_stages import write_contact_sheet
 
 
 def test_demo_writes_a_contact_sheet_and_the_instance_list(tmp_path):

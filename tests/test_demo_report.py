@@ -15,9 +15,9 @@ import pytest
 from PIL import Image
 
 import cli
-from lightning_modules.demo_report import comparison_table, write_convergence_comparison, write_demo_report
-from lightning_modules.folder_prediction import overlay_size
-from lightning_modules.shipped_weights import WeightsError, export_weights, write_checksums
+from app.demo_report import comparison_table, write_convergence_comparison, write_demo_report
+from app.folder_prediction import overlay_size
+from app.shipped_weights import WeightsError, export_weights, write_checksums
 
 SMALL_DEEPDDF = ["--config", "configs/deepddf_tiny.yaml", "--data.init_args.num_procedural=24",
                  "--data.init_args.image_size=24", "--data.init_args.test_image_size=24",
@@ -214,7 +214,7 @@ def test_the_report_alone_from_run_files(tmp_path):
 
 
 def test_the_confidence_table_gives_each_methods_auroc_and_threshold():
-    from lightning_modules.demo_report import confidence_table
+    from app.demo_report import confidence_table
 
     calibration = {"success": "R_within_15deg and t_within_5cm", "auroc": 0.912, "success_rate": 0.4,
                    "threshold": {"score": 0.1234, "precision": 0.92, "recall": 0.5, "accepted": 0.25},
@@ -230,7 +230,7 @@ def test_the_confidence_table_gives_each_methods_auroc_and_threshold():
 
 def test_the_report_leads_with_each_methods_success_rates(tmp_path):
     """The distributions of test_errors.json, last iteration, per method (an older report without them: no row)."""
-    from lightning_modules.demo_report import success_table
+    from app.demo_report import success_table
 
     def report(median_r, within_15):
         rates = {"R_within_5deg": [0.0, 0.1], "R_within_15deg": [0.0, within_15], "R_within_30deg": [0.0, 0.9],
@@ -272,7 +272,7 @@ def test_the_convergence_plot_draws_each_method_on_three_labelled_panels(tmp_pat
 
 
 def test_the_report_says_where_the_tests_started():
-    from lightning_modules.demo_report import start_description
+    from app.demo_report import start_description
 
     assert start_description(None) == "a random rotation"
     assert start_description({"init_rotation": "haar", "init_rotation_max_deg": 180.0,

@@ -14,6 +14,7 @@ ALLOWED = {  # package: the project packages it may import
     "datamodules": {"geometry", "shapes", "metrics"},
     "estimation": {"geometry", "shapes", "networks", "metrics"},
     "lightning_modules": {"geometry", "shapes", "networks", "metrics", "datamodules", "estimation"},
+    "app": {"geometry", "shapes", "networks", "metrics", "datamodules", "estimation", "lightning_modules"},
 }
 WITHOUT_LIGHTNING = ("geometry", "shapes", "networks", "metrics", "estimation")
 

@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 
 import cli
+from app.demo_stages import data_overrides
+from app.shipped_weights import verify_weights
 from lightning_modules.deepddf_module import DeepDDFModule
 from lightning_modules.deepsdf_module import load_deepsdf
-from lightning_modules.demo_stages import data_overrides
-from lightning_modules.shipped_weights import verify_weights
 from lightning_modules.transposer_module import TransPoserModule
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "tiny"

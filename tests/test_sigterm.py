@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from lightning_modules.demo_stages import data_overrides
+from app.demo_stages import data_overrides
 from tests.slow_batch_callback import ANNOUNCEMENT
 from tests.test_run_folders import TINY
 

@@ -12,13 +12,13 @@ import trimesh
 from PIL import Image
 
 import cli
+from app.folder_prediction import command_line, overlay_size
 from estimation.depth_folder import write_depth_folder
 from estimation.multi_start import MultiStart
 from estimation.online import OnlineEstimator
 from estimation.shape_inference import fuse_point_cloud
 from estimation.shape_meshing import shape_mesh
 from geometry.transforms import sim3_matrix
-from lightning_modules.folder_prediction import command_line, overlay_size
 from lightning_modules.transposer_module import TransPoserModule
 from networks.estimate import Estimate
 from networks.transposer_config import TINY_TRANSPOSER

@@ -1,4 +1,4 @@
-"""A fit refused in its module's setup leaves no ``config.yaml`` behind (lightning_modules/run_config.py): LightningCLI
+"""A fit refused in its module's setup leaves no ``config.yaml`` behind (app/run_config.py): LightningCLI
 wrote it first, and the corrected rerun into the same folder was refused as a used run folder."""
 
 from pathlib import Path
@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import pytest
 
 import cli
-from lightning_modules.run_config import RunConfigCallback
+from app.run_config import RunConfigCallback
 
 TRANSPOSER = ["--config", "configs/transposer_tiny.yaml", "--trainer.logger=false",
               "--trainer.enable_progress_bar=false", "--trainer.enable_model_summary=false", "--trainer.max_epochs=1",

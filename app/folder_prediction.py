@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from app.shipped_weights import verify_if_listed
 from estimation.depth_folder import frame_names, read_depth_folder
 from estimation.multi_start import MultiStart
 from estimation.online import OnlineEstimate, OnlineEstimator
@@ -43,7 +44,6 @@ from estimation.shape_inference import fuse_point_cloud
 from estimation.shape_meshing import shape_mesh
 from geometry.transforms import invert_affine, sim3_matrix, transform_points
 from lightning_modules.run_outputs import atomic_file, save_figure_atomic, write_ply_atomic, write_text_atomic
-from lightning_modules.shipped_weights import verify_if_listed
 from lightning_modules.transposer_module import TransPoserModule
 from networks.deepddf import DeepDDF
 from networks.deepddf_rendering import render_depth

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from lightning.pytorch.cli import SaveConfigCallback
 
-from lightning_modules.run_folders import run_evidence
+from app.run_folders import run_evidence
 from lightning_modules.run_outputs import summary_folder
 
 

@@ -63,7 +63,7 @@ def shipped_weights(folder: Path, names: dict[str, str]) -> dict[str, Path]:
     """The demo's checkpoints ``{model: file name}`` in ``folder``, each checked against ``folder/SHA256SUMS``; a
     missing or changed one stops the demo (:class:`WeightsError`) before anything runs, naming the file and how to
     make them."""
-    from lightning_modules.shipped_weights import CHECKSUMS, WeightsError, verify_weights
+    from app.shipped_weights import CHECKSUMS, WeightsError, verify_weights
 
     how = (f"`make reproduce` trains the three tiny models and exports them into weights/tiny/ (a few hours on "
            f"2 CPU cores), or `python cli.py demo --train true` trains them for this demo without {folder}")
@@ -83,7 +83,7 @@ def shipped_provenance(folder: Path, checkpoints: dict[str, Path]) -> list[str]:
     """Report lines: each shipped checkpoint, its sha256 and how long it trained."""
     import torch
 
-    from lightning_modules.shipped_weights import CHECKSUMS, read_checksums
+    from app.shipped_weights import CHECKSUMS, read_checksums
 
     listed = read_checksums(folder)
     lines = [f"Shipped weights from `{folder}` (each file's sha256 checked against `{folder / CHECKSUMS}`; "
@@ -125,8 +125,8 @@ def trajectory_figures(checkpoint: Path, folder: Path, config: Path, count: int)
     """``count`` test trajectories (of different chairs, on the checkpoint's own data) through
     the TransPoser ``checkpoint`` iteration by iteration, as ``folder/trajectory_<i>.png``, and the online
     estimator on the first of them (its printed lines)."""
+    from app.demo_report import online_estimates, write_trajectory_figure
     from datamodules.trajectories import TrajectoryDataModule
-    from lightning_modules.demo_report import online_estimates, write_trajectory_figure
     from lightning_modules.transposer_module import TransPoserModule
 
     settings = checkpoint_data_settings(config, checkpoint)

@@ -3,9 +3,9 @@
 ``make reproduce`` trains the tiny models and exports them into ``weights/tiny/``; ``make demo`` checks them
 against ``weights/tiny/SHA256SUMS`` before using them. From the command line::
 
-    python -m lightning_modules.shipped_weights export CHECKPOINT OUT   # OUT: the reduced checkpoint
-    python -m lightning_modules.shipped_weights checksums FOLDER        # FOLDER/SHA256SUMS of its *.ckpt
-    python -m lightning_modules.shipped_weights verify FOLDER           # every listed file present and matching
+    python -m app.shipped_weights export CHECKPOINT OUT   # OUT: the reduced checkpoint
+    python -m app.shipped_weights checksums FOLDER        # FOLDER/SHA256SUMS of its *.ckpt
+    python -m app.shipped_weights verify FOLDER           # every listed file present and matching
 
 An exported checkpoint keeps :data:`KEPT` (weights, hyper-parameters, the datamodule's hyper-parameters,
 DeepDDF's ``initial_latents``, and how far the run trained) and drops the optimiser states, loops,
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from lightning_modules.run_folders import UsageError
+from app.run_folders import UsageError
 from lightning_modules.run_outputs import atomic_file, write_text_atomic
 
 KEPT = ("state_dict", "hyper_parameters", "hparams_name", "datamodule_hyper_parameters", "datamodule_hparams_name",
@@ -121,7 +121,7 @@ def verify_if_listed(checkpoint: str | Path) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     """``export CHECKPOINT OUT``, ``checksums FOLDER``, ``verify FOLDER``."""
-    parser = argparse.ArgumentParser(prog="python -m lightning_modules.shipped_weights", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m app.shipped_weights", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True)
     export = commands.add_parser("export", help="a checkpoint without optimiser states, loops or callbacks")

@@ -2,7 +2,7 @@
 
 - :func:`write_trajectory_figure`: one test trajectory through a trained TransPoser (or the baseline), one row
   per iteration: the newest view it used, observed depth | the estimate's DeepDDF rendering | difference
-  (the overlays of :func:`lightning_modules.folder_prediction.write_overlay`, stacked);
+  (the overlays of :func:`app.folder_prediction.write_overlay`, stacked);
 - :func:`online_estimates`: the same network frame by frame (:class:`estimation.online.OnlineEstimator`), one
   printed line per frame with the estimate and the true pose;
 - :func:`write_convergence_comparison`: the per-iteration test errors of several methods in one plot;
@@ -23,12 +23,12 @@ from pathlib import Path
 import torch
 from torch.utils.data import default_collate
 
+from app.folder_prediction import render_estimate, write_overlay
 from estimation.estimate_score import estimate_score
 from estimation.loop import active_views, prepare_step
 from estimation.online import OnlineEstimate
 from geometry.rotations import geodesic_angle
 from lightning_modules.error_distributions import rotation_degrees
-from lightning_modules.folder_prediction import render_estimate, write_overlay
 from lightning_modules.metric_figures import METRICS, write_metric_panels
 from lightning_modules.run_outputs import atomic_file, write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule

@@ -11,8 +11,7 @@ import pytest
 import torch
 
 import cli
-from lightning_modules.deepddf_module import DeepDDFModule
-from lightning_modules.shipped_weights import (
+from app.shipped_weights import (
     CHECKSUMS,
     KEPT,
     WeightsError,
@@ -22,6 +21,7 @@ from lightning_modules.shipped_weights import (
     verify_weights,
     write_checksums,
 )
+from lightning_modules.deepddf_module import DeepDDFModule
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ["--config", "configs/deepddf_tiny.yaml", "--trainer.logger=false", "--trainer.enable_progress_bar=false",
@@ -121,7 +121,7 @@ def test_the_command_line_exports_lists_and_verifies(fitted, tmp_path, capsys):
     main(["verify", str(folder)])
     assert f"deepddf.ckpt: OK ({sha256(folder / 'deepddf.ckpt')})" in capsys.readouterr().out
     (folder / "deepddf.ckpt").write_bytes(b"truncated")
-    failed = subprocess.run([sys.executable, "-m", "lightning_modules.shipped_weights", "verify", str(folder)],
+    failed = subprocess.run([sys.executable, "-m", "app.shipped_weights", "verify", str(folder)],
                             cwd=ROOT, capture_output=True, text=True)
     assert failed.returncode != 0 and failed.stderr.startswith(f"error: {folder / 'deepddf.ckpt'}: sha256")
 
@@ -131,7 +131,7 @@ def test_a_tampered_listed_checkpoint_is_refused_by_predict_folder(tmp_path):
     import shutil
 
     import cli
-    from lightning_modules.shipped_weights import WeightsError, verify_if_listed
+    from app.shipped_weights import WeightsError, verify_if_listed
 
     shipped = Path(__file__).resolve().parents[2] / "weights" / "tiny"
     verify_if_listed(shipped / "transposer_tiny.ckpt")  # the shipped file as listed

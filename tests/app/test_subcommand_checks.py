@@ -3,9 +3,9 @@
 import pytest
 
 import cli
+from app.run_folders import UsageError
+from app.subcommand_checks import check_subcommand, supported_subcommands
 from lightning_modules.deepsdf_module import DeepSDFModule
-from lightning_modules.run_folders import UsageError
-from lightning_modules.subcommand_checks import check_subcommand, supported_subcommands
 from lightning_modules.transposer_module import TransPoserModule
 
 

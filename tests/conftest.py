@@ -1,4 +1,4 @@
-"""Shared fixtures of the LightningModule tests: a tiny untrained DeepDDF checkpoint and small data."""
+"""Shared fixtures of the module and application tests: a tiny untrained DeepDDF checkpoint and small data."""
 
 import lightning
 import pytest

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from importlib import import_module
 
-from lightning_modules.run_folders import UsageError
+from app.run_folders import UsageError
 
 STEPS = {"validate": "validation_step", "test": "test_step", "predict": "predict_step"}
 """The step each evaluation subcommand calls."""
