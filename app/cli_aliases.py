@@ -3,7 +3,9 @@ parses the arguments (``cli.py``)."""
 
 from __future__ import annotations
 
-ABLATION_SWITCHES = ("use_decoder", "use_nocs", "use_camera_pe", "use_current_view_token", "latent_gradient_step")
+from networks.transposer_config import ablation_switches
+
+ABLATION_SWITCHES = ablation_switches()
 """TransPoser's ablation switches (and the gradient-informed latent step's length, not in the paper): set in
 ``model.init_args.network`` (:class:`TransPoserConfig`), the one place they live; ``--model.<switch>`` and
 ``--model.init_args.<switch>`` are accepted as aliases."""

@@ -59,13 +59,13 @@ from networks.deepddf import DeepDDF
 from networks.deepddf_config import DeepDDFConfig
 from networks.estimate import Estimate
 from networks.transposer import TransPoser
-from networks.transposer_config import TransPoserConfig
+from networks.transposer_config import TransPoserConfig, ablation_switches
 
 logger = logging.getLogger(__name__)
 PAPER_SIZES = TransPoserConfig()
 """The paper's network with the latent size left to the DeepDDF."""
 MODES = ("transposer", "baseline_ma")
-TRANSPOSER_ONLY_SWITCHES = ("use_decoder", "use_camera_pe", "use_current_view_token")
+TRANSPOSER_ONLY_SWITCHES = ablation_switches(transposer_only=True)
 """Ablation switches of parts the Ma-et-al. baseline does not have: switching one off there is refused."""
 
 

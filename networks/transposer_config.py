@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 
 import torch
+
+ABLATION = "ablation"
+"""Field metadata key of an ablation switch; its value says which networks have the part it switches."""
+TRANSPOSER_ONLY, SHARED = "transposer_only", "shared"
+"""A part only TransPoser has (the Ma-et-al. baseline refuses switching it off), or one both networks have."""
 
 
 @dataclass(frozen=True)
@@ -45,11 +50,11 @@ class TransPoserConfig:
     backbone_width: int = 64
     head_hidden: int = 256
     negative_slope: float = 0.01
-    use_decoder: bool = True
-    use_nocs: bool = True
-    use_camera_pe: bool = True
-    use_current_view_token: bool = True
-    latent_gradient_step: float = 0.0
+    use_decoder: bool = field(default=True, metadata={ABLATION: TRANSPOSER_ONLY})
+    use_nocs: bool = field(default=True, metadata={ABLATION: SHARED})
+    use_camera_pe: bool = field(default=True, metadata={ABLATION: TRANSPOSER_ONLY})
+    use_current_view_token: bool = field(default=True, metadata={ABLATION: TRANSPOSER_ONLY})
+    latent_gradient_step: float = field(default=0.0, metadata={ABLATION: SHARED})
 
     def __post_init__(self):
         if self.d_model % self.attention_heads:
@@ -71,6 +76,17 @@ class TransPoserConfig:
     def builds_current_view_token(self) -> bool:
         """Whether the current-view token (and its projection) exists: it needs the decoder."""
         return self.use_decoder and self.use_current_view_token
+
+
+def ablation_switches(transposer_only: bool = False) -> tuple[str, ...]:
+    """The ablation switches of :class:`TransPoserConfig` in field order (the fields with :data:`ABLATION`
+    metadata), or only those of parts TransPoser alone has.
+
+    >>> ablation_switches(transposer_only=True)
+    ('use_decoder', 'use_camera_pe', 'use_current_view_token')
+    """
+    return tuple(f.name for f in fields(TransPoserConfig) if ABLATION in f.metadata and
+                 (not transposer_only or f.metadata[ABLATION] == TRANSPOSER_ONLY))
 
 
 # checkpoints store the config in their hyper-parameters; allow it under torch.load(weights_only=True)

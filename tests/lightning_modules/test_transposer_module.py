@@ -13,6 +13,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from torch.utils.data import default_collate
 
 import cli
+from app.cli_aliases import ABLATION_SWITCHES
 from datamodules.trajectories import TrajectoryDataModule
 from estimation.estimate_score import estimate_score
 from estimation.loop import active_views, prepare_step
@@ -308,6 +309,27 @@ def test_alias_resolution_of_the_ablation_switches():
         cli.resolve_aliases(["--model.use_decoder"])
     assert cli.resolve_aliases(["--model.latent_gradient_step", "0.1"]) == [
         "--model.init_args.network.latent_gradient_step=0.1"]
+
+
+def test_every_ablation_switch_has_its_config_and_the_baseline_refuses_the_transposer_only_ones(deepddf_checkpoint):
+    """The switches come from TransPoserConfig's field metadata; each has one file in configs/ablations that sets
+    it away from its default, and switching off a TransPoser-only part in baseline mode is refused."""
+    import yaml
+
+    switched = {}
+    for path in (cli.CONFIG_DIR / "ablations").glob("*.yaml"):
+        network = yaml.safe_load(path.read_text())["model"]["init_args"].get("network", {})
+        switched.update({name: path.name for name in network})
+    assert set(switched) == set(ABLATION_SWITCHES) == set(transposer_module.ablation_switches())
+    defaults = TINY_TRANSPOSER
+    for name in transposer_module.TRANSPOSER_ONLY_SWITCHES:
+        assert getattr(defaults, name) is True
+        with pytest.raises(ValueError, match=f"network.{name}=false applies to TransPoser only"):
+            TransPoserModule(deepddf_checkpoint, network=replace(defaults, **{name: False}), mode="baseline_ma")
+    shared = set(ABLATION_SWITCHES) - set(transposer_module.TRANSPOSER_ONLY_SWITCHES)
+    assert shared == {"use_nocs", "latent_gradient_step"}  # the baseline has both parts
+    for name, value in (("use_nocs", False), ("latent_gradient_step", 0.1)):
+        TransPoserModule(deepddf_checkpoint, network=replace(defaults, **{name: value}), mode="baseline_ma")
 
 
 def test_config_checkpoints_every_epoch_for_resuming(deepddf_checkpoint, tmp_path):
