@@ -38,11 +38,7 @@ model:
     lr: 5.0e-6
     iterations: 10
     views_every: 2
-    lambda_p: 10.0
-    lambda_g: 1.0
-    lambda_r: 1.0
-    lambda_s: 1.0
-    lambda_z: 1.0
+    # loss weights λ_p … λ_z: the paper's (PAPER_WEIGHTS in estimation/transposer_losses.py)
     cad_latent_dir: outputs/cad_latents
 data:
   class_path: datamodules.scan2cad.Scan2CADDataModule

@@ -38,11 +38,8 @@ model:
     lr: 1.0e-5
     iterations: 10
     views_every: 2
-    lambda_p: 10.0
-    lambda_g: 1.0
+    # loss weights λ_p … λ_z: the paper's (PAPER_WEIGHTS in estimation/transposer_losses.py), but λ_r 0.1 for tables
     lambda_r: 0.1
-    lambda_s: 1.0
-    lambda_z: 1.0
     cad_latent_dir: outputs/cad_latents
 data:
   class_path: datamodules.scan2cad.Scan2CADDataModule

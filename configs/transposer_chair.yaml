@@ -37,11 +37,7 @@ model:
     views_every: 2
     warmup_iterations: 5
     warmup_epochs: 80
-    lambda_p: 10.0
-    lambda_g: 1.0
-    lambda_r: 1.0
-    lambda_s: 1.0
-    lambda_z: 1.0
+    # loss weights λ_p … λ_z: the paper's (PAPER_WEIGHTS in estimation/transposer_losses.py)
     crop_size: 128
 data:
   class_path: datamodules.trajectories.TrajectoryDataModule

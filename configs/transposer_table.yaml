@@ -37,11 +37,8 @@ model:
     views_every: 2
     warmup_iterations: 5
     warmup_epochs: 80
-    lambda_p: 10.0
-    lambda_g: 1.0
+    # loss weights λ_p … λ_z: the paper's (PAPER_WEIGHTS in estimation/transposer_losses.py), but λ_r 0.1 for tables
     lambda_r: 0.1
-    lambda_s: 1.0
-    lambda_z: 1.0
     crop_size: 128
 data:
   class_path: datamodules.trajectories.TrajectoryDataModule

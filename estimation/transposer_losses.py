@@ -38,6 +38,10 @@ class LossWeights:
     z: float = 1.0
 
 
+PAPER_WEIGHTS = LossWeights()
+"""The paper's weights: the one place their defaults are set (the modules' ``lambda_*`` arguments default to them)."""
+
+
 def symmetric_red_targets(rotation: torch.Tensor, scale: torch.Tensor,
                           symmetry: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """All red-axis (and matching scale) targets the symmetry allows, padded to 4 per sample.
@@ -61,7 +65,7 @@ def symmetric_red_targets(rotation: torch.Tensor, scale: torch.Tensor,
 
 
 def transposer_loss(p: torch.Tensor, d_g: torch.Tensor, d_r: torch.Tensor, s: torch.Tensor, z: torch.Tensor,
-                    target: dict[str, torch.Tensor], weights: LossWeights = LossWeights()) -> dict[str, torch.Tensor]:
+                    target: dict[str, torch.Tensor], weights: LossWeights = PAPER_WEIGHTS) -> dict[str, torch.Tensor]:
     """The weighted loss of one iteration's estimate and its terms.
 
     Args:

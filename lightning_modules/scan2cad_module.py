@@ -34,6 +34,7 @@ from estimation.cad_latents import CadFitSettings, CadLatentCache
 from estimation.initial_estimate import INITIAL_DIAGONAL_METRES, observed_initial_estimate, sample_seed
 from estimation.multi_start import SINGLE_START, MultiStart
 from estimation.shape_inference import fuse_point_cloud, sample_surface
+from estimation.transposer_losses import PAPER_WEIGHTS
 from geometry.transforms import transform_points
 from lightning_modules.run_outputs import summary_dir, write_json, write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule
@@ -67,8 +68,9 @@ class Scan2CADModule(TransPoserModule):
     """
 
     def __init__(self, pretrained_checkpoint: str | None = None, lr: float = 1e-5, iterations: int = 10,
-                 views_every: int = 2, lambda_p: float = 10.0, lambda_g: float = 1.0, lambda_r: float = 1.0,
-                 lambda_s: float = 1.0, lambda_z: float = 1.0, chamfer_points: int = 10000,
+                 views_every: int = 2, lambda_p: float = PAPER_WEIGHTS.p, lambda_g: float = PAPER_WEIGHTS.g,
+                 lambda_r: float = PAPER_WEIGHTS.r, lambda_s: float = PAPER_WEIGHTS.s,
+                 lambda_z: float = PAPER_WEIGHTS.z, chamfer_points: int = 10000,
                  fusion_views_size: int = 64, cad_latent_dir: str = "outputs/cad_latents", cad_fit_steps: int = 200,
                  shape_points: int = 5000, seed: int = 0, max_nonfinite_steps: int = 10,
                  multi_start: MultiStart = SINGLE_START,

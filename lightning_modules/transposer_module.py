@@ -40,7 +40,7 @@ from estimation.observation_checks import LazySampleLabels, check_observations
 from estimation.online import OnlineEstimator
 from estimation.shape_inference import fuse_point_cloud, sample_surface
 from estimation.synthetic_shapes import synthetic_shape_views
-from estimation.transposer_losses import LossWeights, transposer_loss
+from estimation.transposer_losses import PAPER_WEIGHTS, LossWeights, transposer_loss
 from lightning_modules.frozen_deepddf import check_latent_data, load_frozen_deepddf
 from lightning_modules.network_start import load_network_start
 from lightning_modules.nonfinite_guard import NonFiniteGuard, check_finite_state, finite_gradients
@@ -130,8 +130,9 @@ class TransPoserModule(LightningModule):
 
     def __init__(self, deepddf_checkpoint: str | Path | None = None, network: TransPoserConfig = PAPER_SIZES,
                  mode: str = "transposer", iterations: int = 10, views_every: int = 2, warmup_iterations: int = 5,
-                 warmup_epochs: int = 80, lr: float = 1e-4, lambda_p: float = 10.0, lambda_g: float = 1.0,
-                 lambda_r: float = 1.0, lambda_s: float = 1.0, lambda_z: float = 1.0, crop_size: int = 128,
+                 warmup_epochs: int = 80, lr: float = 1e-4, lambda_p: float = PAPER_WEIGHTS.p,
+                 lambda_g: float = PAPER_WEIGHTS.g, lambda_r: float = PAPER_WEIGHTS.r,
+                 lambda_s: float = PAPER_WEIGHTS.s, lambda_z: float = PAPER_WEIGHTS.z, crop_size: int = 128,
                  init_translation_noise: float = 0.3, init_scale_range: tuple[float, float] = (0.7, 1.3),
                  init_rotation: str = "haar", init_rotation_max_deg: float = 90.0, chamfer_points: int = 10000,
                  fusion_views_size: int = 64, synthetic_shape_fraction: float = 0.0,
