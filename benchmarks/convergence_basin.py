@@ -3,7 +3,7 @@ by a given angle?
 
     python -m benchmarks.convergence_basin --checkpoint C [--config configs/transposer_tiny.yaml]
         [--starts 0 15 30 45 90 135 haar] [--trajectories N] [--batch-size B] [--threads 1]
-        [--test-instances test|val|train] [--json out.json] [--plot out.png]
+        [--test-instances test|val|train] [--exact-start] [--json out.json] [--plot out.png]
 
 An optimiser started at the answer must stay there, and one started near it must get there; a regressor ends
 where it ends whatever the start. This runs one checkpoint on the same unseen test trajectories (``--config``'s
@@ -16,7 +16,9 @@ as in ``benchmarks.time_to_accuracy``) from each start in ``--starts``:
 * ``yaw``: upright, with the test's random yaw about the object's up axis.
 
 Everything else of the initial estimate (translation noise, scale, the mean latent) is the test's fixed, seeded one
-and the same for every start. Per start it reports after the last iteration (the checkpoint's ``iterations``):
+and the same for every start; with ``--exact-start`` (known chairs) the true translation, scale and latent
+instead, so that only the rotation is off: what the network does when nothing else is. Per start it reports after
+the last iteration (the checkpoint's ``iterations``):
 the rotation error's median and mean in degrees (symmetry-aware, as the test's R), the fractions within
 5°/15°/30°, the median tilt of the object's up axis (the part of the error that is not a turn about up), the
 translation's median Euclidean error (cm) and the fractions within 2/5 cm, the test's T (mean
@@ -75,18 +77,26 @@ def start_rotation(truth: torch.Tensor, degrees: float, seeds: list[int]) -> tor
     return (turn @ truth.double()).to(truth.dtype)
 
 
-def initial_estimates(module: TransPoserModule, batch: dict, start: str) -> Estimate:
-    """The batch's fixed initial estimates with the rotation of ``start`` (module docstring)."""
+def initial_estimates(module: TransPoserModule, batch: dict, start: str, exact: bool = False) -> Estimate:
+    """The batch's fixed initial estimates with the rotation of ``start`` (module docstring); ``exact``: the true
+    translation, scale and latent instead of the test's noisy ones and the mean latent (known chairs only)."""
     if start in NAMED_STARTS:
-        return module.initial_estimate(batch, fixed=True, rotation_mode=start)
-    initial = module.initial_estimate(batch, fixed=True, rotation_mode="axis_angle", rotation_max_deg=0.0)
-    seeds = [sample_seed(module.hparams.seed + AXIS_SEED_OFFSET, int(i), int(t))
-             for i, t in zip(batch["instance"], batch["trajectory"], strict=True)]
-    rotation = start_rotation(batch["rotation"], float(start), seeds)
+        initial = module.initial_estimate(batch, fixed=True, rotation_mode=start)
+        rotation = initial.rotation()
+    else:
+        initial = module.initial_estimate(batch, fixed=True, rotation_mode="axis_angle", rotation_max_deg=0.0)
+        seeds = [sample_seed(module.hparams.seed + AXIS_SEED_OFFSET, int(i), int(t))
+                 for i, t in zip(batch["instance"], batch["trajectory"], strict=True)]
+        rotation = start_rotation(batch["rotation"], float(start), seeds)
+    if exact:
+        return Estimate.from_pose(rotation, batch["scale"], batch["translation"], module.target(batch)["latent"])
+    if start in NAMED_STARTS:
+        return initial
     return Estimate.from_pose(rotation, initial.s, initial.p, initial.z)
 
 
-def measure_start(module: TransPoserModule, data, batches: list[dict], start: str, with_shape: bool) -> dict:
+def measure_start(module: TransPoserModule, data, batches: list[dict], start: str, with_shape: bool,
+                  exact: bool = False) -> dict:
     """The final errors and the per-iteration median rotation error from one start (module docstring)."""
     h = module.hparams
     distributions = ErrorDistributions(h.iterations + 1)
@@ -94,7 +104,7 @@ def measure_start(module: TransPoserModule, data, batches: list[dict], start: st
     with torch.inference_mode():
         for batch in batches:
             views = module.views(batch)
-            initial = initial_estimates(module, batch, start)
+            initial = initial_estimates(module, batch, start, exact)
             estimates = estimate_shape_and_pose(module.net, module.deepddf, views, initial, h.iterations,
                                                 h.views_every, h.crop_size).estimates
             labels = batch_symmetry_labels(batch)
@@ -225,7 +235,7 @@ def main(argv: list[str] | None = None) -> dict:
     count = sum(len(batch["depth"]) for batch in batches)
     rows = {}
     for start in args.starts:
-        rows[start] = measure_start(module, data, batches, start, not args.no_shape)
+        rows[start] = measure_start(module, data, batches, start, not args.no_shape, args.exact_start)
         print(f"start {start}: median R {rows[start]['R_median_deg']:.1f}°, within 15° "
               f"{rows[start]['R_within_15deg']:.0%}", flush=True)
     command = "python -m benchmarks.convergence_basin " + shlex.join(arguments)
@@ -272,9 +282,13 @@ def parse_arguments(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--starts", nargs="+", default=list(DEFAULT_STARTS),
                         help="angles in degrees (0 … 180) and/or 'haar', 'yaw'")
     parser.add_argument("--no-shape", action="store_true", help="skip S (DeepDDF's shape fusion, the slow part)")
+    parser.add_argument("--exact-start", action="store_true",
+                        help="start at the true translation, scale and latent (only the rotation turned; known chairs)")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
     args = parser.parse_args(argv)
+    if args.exact_start and args.test_instances == "test":
+        parser.error("--exact-start needs the true latents: --test-instances val or train")
     for start in args.starts:
         if start not in NAMED_STARTS:
             try:

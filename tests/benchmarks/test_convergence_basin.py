@@ -118,3 +118,18 @@ def test_bad_arguments_are_refused(argv, message, capsys):
     with pytest.raises(SystemExit):
         basin.parse_arguments(["--checkpoint", CHECKPOINT, *argv])
     assert message in capsys.readouterr().err
+
+
+def test_an_exact_start_is_the_truth_but_for_the_turned_rotation(standing_still):
+    module = standing_still[0]
+    _, batches = load_test_batches(CONFIG, CHECKPOINT, 2, 2, torch.device("cpu"), "val")
+    batch = batches[0]
+    exact = basin.initial_estimates(module, batch, "30", exact=True)
+    noisy = basin.initial_estimates(module, batch, "30")
+    torch.testing.assert_close(exact.rotation(), noisy.rotation())
+    torch.testing.assert_close(exact.p, batch["translation"])
+    torch.testing.assert_close(exact.s, batch["scale"])
+    torch.testing.assert_close(exact.z, module.gt_latents[batch["latent_index"]])
+    assert (noisy.p - batch["translation"]).abs().max() > 1e-3  # the test's start is noisy
+    with pytest.raises(SystemExit):
+        basin.parse_arguments(["--checkpoint", CHECKPOINT, "--exact-start"])  # unseen chairs have no latent
