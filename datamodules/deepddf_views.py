@@ -28,7 +28,7 @@ from torch.utils.data import DataLoader, Sampler
 
 from datamodules.loaders import rendering_loader
 from datamodules.rendered_views import RenderedViewsDataset
-from shapes.furniture import SYNSET_IDS
+from shapes.furniture import SYNSET_IDS, check_category
 from shapes.sources import ProceduralSource, ShapeNetSource
 
 logger = logging.getLogger(__name__)
@@ -166,8 +166,7 @@ class DeepDDFDataModule(LightningDataModule):
                  num_workers: int = 0, source: Literal["shapenet", "procedural"] | None = None,
                  views_per_epoch: int = 1):
         super().__init__()
-        if category not in SYNSET_IDS:
-            raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
+        check_category(category)
         self.source = data_source(source, shapenet_root)
         check_counts(1, num_procedural=num_procedural, views_per_instance=views_per_instance, image_size=image_size,
                      test_image_size=test_image_size, batch_size=batch_size)

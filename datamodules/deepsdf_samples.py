@@ -33,7 +33,7 @@ from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset
 
 from datamodules.deepddf_views import ViewsPerInstanceSampler, category_source, data_source, training_source
-from shapes.furniture import SYNSET_IDS
+from shapes.furniture import check_category
 from shapes.sdf_samples import SURFACE_SAMPLES, SDFSamples, mesh_sdf_samples, primitive_sdf_samples
 from shapes.sources import ProceduralSource, ShapeNetSource
 
@@ -134,8 +134,7 @@ class DeepSDFDataModule(LightningDataModule):
                  val_samples_per_instance: int = 8192, batch_size: int = 8, surface_samples: int = SURFACE_SAMPLES,
                  num_workers: int = 0, source: Literal["shapenet", "procedural"] | None = None):
         super().__init__()
-        if category not in SYNSET_IDS:
-            raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
+        check_category(category)
         self.source = data_source(source, shapenet_root)
         self.save_hyperparameters()
         self.train_samples = self.val_samples = self.train_set = self.val_set = self.test_source = None

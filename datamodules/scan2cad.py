@@ -50,7 +50,7 @@ from datamodules.trajectory_dataset import EpochTrajectorySampler
 from geometry.crops import mask_box
 from geometry.rotations import SYMMETRY_LABELS
 from geometry.transforms import invert_rigid
-from shapes.furniture import SYNSET_IDS
+from shapes.furniture import check_category
 from shapes.rendering import DepthNormalRenderer
 from shapes.shapenet import ShapeNetModel, load_model
 
@@ -202,8 +202,7 @@ class Scan2CADDataModule(LightningDataModule):
                  num_workers: int = 0, seed: int = 0, train_split: str = "train", val_split: str = "val",
                  test_split: str = "val"):
         super().__init__()
-        if category not in SYNSET_IDS:
-            raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
+        check_category(category)
         self.save_hyperparameters()
         self.policy = MaskPolicy(mask_tolerance, min_mask_pixels)
         self.datasets: dict[str, Scan2CADObjectsDataset] = {}

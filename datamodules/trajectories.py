@@ -34,7 +34,7 @@ from datamodules.deepddf_views import check_counts, data_source, empty_test_spli
 from datamodules.loaders import rendering_loader
 from datamodules.trajectory_dataset import EpochTrajectorySampler, TrajectoryDataset
 from datamodules.trajectory_sampler import CameraPath, sample_camera_path
-from shapes.furniture import SYNSET_IDS
+from shapes.furniture import SYNSET_IDS, check_category
 from shapes.scan2cad_symmetries import load_symmetry_labels
 from shapes.sources import ProceduralSource, ShapeNetSource
 from shapes.splits import split_of
@@ -88,8 +88,7 @@ class TrajectoryDataModule(LightningDataModule):
                  num_workers: int = 0, scan2cad_annotations: Path | None = None, test_instances: str = "test",
                  source: Literal["shapenet", "procedural"] | None = None):
         super().__init__()
-        if category not in SYNSET_IDS:
-            raise ValueError(f"unknown category {category!r}; expected one of {sorted(SYNSET_IDS)}")
+        check_category(category)
         self.source = data_source(source, shapenet_root)
         check_counts(1, num_procedural=num_procedural, image_size=image_size, views_per_trajectory=views_per_trajectory,
                      test_trajectories_per_instance=test_trajectories_per_instance, batch_size=batch_size)

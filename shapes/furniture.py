@@ -111,9 +111,10 @@ class FurnitureInstance:
         return self._meshes[sections].copy()
 
 
-def _check_category(category: str) -> None:
-    if category not in _GENERATORS:
-        raise ValueError(f"unknown category {category!r}; valid categories are {CATEGORIES}")
+def check_category(category: str) -> None:
+    """Refuse a category that is not one of :data:`CATEGORIES` (the four of the paper), naming them."""
+    if category not in CATEGORIES:
+        raise ValueError(f"unknown category {category!r}; expected one of {CATEGORIES}")
 
 
 def _non_negative(value: int, name: str) -> int:
@@ -128,7 +129,7 @@ def sample_params(category: str, index: int, seed: int = 0) -> dict:
 
     The random stream is seeded by ``SeedSequence([seed, synset_id, index])``, stable across processes.
     """
-    _check_category(category)
+    check_category(category)
     entropy = [_non_negative(seed, "seed"), int(SYNSET_IDS[category]), _non_negative(index, "index")]
     return _GENERATORS[category].sample(np.random.default_rng(np.random.SeedSequence(entropy)))
 

@@ -165,8 +165,7 @@ class ProceduralSource(_CachedMeshes):
 
     def __init__(self, category: str, count: int, seed: int = 0, split: str | None = None,
                  fractions: tuple[float, float, float] = DEFAULT_FRACTIONS, validate: str = "auto"):
-        if category not in furniture.CATEGORIES:
-            raise ValueError(f"unknown category {category!r}; expected one of {furniture.CATEGORIES}")
+        furniture.check_category(category)
         self.category, self.seed, self.split = category, seed, split
         instances = [furniture.generate(category, index, seed) for index in range(count)]
         chosen = [item for item in instances if split is None or split_of(item.key, fractions) == split]
