@@ -43,7 +43,7 @@ from estimation.online import OnlineEstimate, OnlineEstimator
 from estimation.shape_inference import fuse_point_cloud
 from estimation.shape_meshing import shape_mesh
 from geometry.transforms import invert_affine, sim3_matrix, transform_points
-from lightning_modules.run_outputs import atomic_file, save_figure_atomic, write_ply_atomic, write_text_atomic
+from lightning_modules.run_outputs import atomic_file, write_ply_atomic, write_text_atomic, written_figure
 from lightning_modules.transposer_module import TransPoserModule
 from networks.deepddf import DeepDDF
 from networks.deepddf_rendering import render_depth
@@ -286,10 +286,6 @@ def render_estimate(deepddf: DeepDDF, estimate: OnlineEstimate, intrinsics: torc
 def write_overlay(path: Path, name: str, depth: np.ndarray, mask: np.ndarray, rendered: np.ndarray,
                   rendered_mask: np.ndarray, estimate: OnlineEstimate) -> Path:
     """Observed | rendered | |difference| as one PNG of :func:`overlay_size` (atomically)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib import colormaps
 
     observed_mask = mask & (depth > 0)
@@ -299,7 +295,6 @@ def write_overlay(path: Path, name: str, depth: np.ndarray, mask: np.ndarray, re
     far = max(far, near + 1e-3)
     difference = np.where(both, np.abs(depth - rendered), np.nan)
     height_px, width_px = overlay_size(*depth.shape)
-    figure = plt.figure(figsize=(width_px / OVERLAY_DPI, height_px / OVERLAY_DPI), dpi=OVERLAY_DPI)
     image_px = height_px - OVERLAY_TOP_PX - OVERLAY_BOTTOM_PX
     mismatch = float(estimate.silhouette_mismatch[-1])
     panels = [
@@ -309,7 +304,7 @@ def write_overlay(path: Path, name: str, depth: np.ndarray, mask: np.ndarray, re
         (difference, "magma", (0.0, max(float(np.nanmax(difference)) if both.any() else 0.0, 1e-3)),
          f"|difference| (m); grey: mismatch {mismatch:.2f}"),
     ]
-    try:
+    with written_figure(path, dpi=OVERLAY_DPI, figsize=(width_px / OVERLAY_DPI, height_px / OVERLAY_DPI)) as figure:
         for index, (image, colour_map, (low, high), title) in enumerate(panels):
             left = (OVERLAY_GAP_PX + index * (OVERLAY_PANEL_PX + OVERLAY_GAP_PX)) / width_px
             axis = figure.add_axes((left, OVERLAY_BOTTOM_PX / height_px, OVERLAY_PANEL_PX / width_px,
@@ -325,6 +320,4 @@ def write_overlay(path: Path, name: str, depth: np.ndarray, mask: np.ndarray, re
             axis.set_title(title, fontsize=8)
             bar = figure.add_axes((left, 24 / height_px, OVERLAY_PANEL_PX / width_px, 10 / height_px))
             figure.colorbar(shown, cax=bar, orientation="horizontal").ax.tick_params(labelsize=7)
-        return save_figure_atomic(figure, path, dpi=OVERLAY_DPI)
-    finally:
-        plt.close(figure)
+    return Path(path)

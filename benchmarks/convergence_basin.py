@@ -53,7 +53,7 @@ from estimation.initial_estimate import sample_seed
 from estimation.loop import estimate_shape_and_pose
 from estimation.shape_inference import sample_surface
 from lightning_modules.error_distributions import ErrorDistributions, rotation_degrees
-from lightning_modules.run_outputs import save_figure_atomic, write_text_atomic
+from lightning_modules.run_outputs import write_text_atomic, written_figure
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from lightning_modules.transposer_module import TransPoserModule
 from metrics.functional.rotation import rotation_error
@@ -191,29 +191,23 @@ def _percent(fraction: float | None) -> str:
 def plot(rows: dict[str, dict], path: Path, title: str) -> Path:
     """The final median rotation error and the 15° success rate against the starting angle; named starts drawn
     as horizontal lines."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
-    angles = [start for start in rows if start not in NAMED_STARTS]
-    x = [float(a) for a in angles]
-    left.plot(x, [rows[a]["R_median_deg"] for a in angles], "o-", label="final")
-    left.plot(x, x, "k:", label="start (no change)")
-    right.plot(x, [rows[a]["R_within_15deg"] for a in angles], "o-", label="final")
-    for named, style in zip([s for s in rows if s in NAMED_STARTS], ("--", "-."), strict=False):
-        left.axhline(rows[named]["R_median_deg"], linestyle=style, color="gray", label=f"from {named}")
-        right.axhline(rows[named]["R_within_15deg"], linestyle=style, color="gray", label=f"from {named}")
-    left.set(xlabel="starting rotation error (°)", ylabel="median final rotation error (°)")
-    right.set(xlabel="starting rotation error (°)", ylabel="fraction within 15°", ylim=(0, 1))
-    for axis in (left, right):
-        axis.grid(alpha=0.3)
-        axis.legend(fontsize=8)
-    figure.suptitle(title, fontsize=10)
-    figure.tight_layout()
-    save_figure_atomic(figure, path, dpi=110)
-    plt.close(figure)
+    with written_figure(path, dpi=110, figsize=(10, 4)) as figure:
+        left, right = figure.subplots(1, 2)
+        angles = [start for start in rows if start not in NAMED_STARTS]
+        x = [float(a) for a in angles]
+        left.plot(x, [rows[a]["R_median_deg"] for a in angles], "o-", label="final")
+        left.plot(x, x, "k:", label="start (no change)")
+        right.plot(x, [rows[a]["R_within_15deg"] for a in angles], "o-", label="final")
+        for named, style in zip([s for s in rows if s in NAMED_STARTS], ("--", "-."), strict=False):
+            left.axhline(rows[named]["R_median_deg"], linestyle=style, color="gray", label=f"from {named}")
+            right.axhline(rows[named]["R_within_15deg"], linestyle=style, color="gray", label=f"from {named}")
+        left.set(xlabel="starting rotation error (°)", ylabel="median final rotation error (°)")
+        right.set(xlabel="starting rotation error (°)", ylabel="fraction within 15°", ylim=(0, 1))
+        for axis in (left, right):
+            axis.grid(alpha=0.3)
+            axis.legend(fontsize=8)
+        figure.suptitle(title, fontsize=10)
+        figure.tight_layout()
     return path
 
 

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from lightning_modules.error_distributions import rotation_degrees
-from lightning_modules.run_outputs import save_figure_atomic, write_text_atomic
+from lightning_modules.run_outputs import write_text_atomic, written_figure
 
 CURVES = {"R_median_deg": "median R after the last iteration (°)", "R_within_15deg": "fraction within 15°",
           "R_within_30deg": "fraction within 30°", "loss": "validation loss"}
@@ -49,21 +49,15 @@ def read_curves(run: Path) -> dict[str, list[float]]:
 
 def plot(curves: dict[str, dict[str, list[float]]], path: Path) -> Path:
     """One panel per quantity of :data:`CURVES` against the optimiser steps, one line per run."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, axes = plt.subplots(1, len(CURVES), figsize=(4 * len(CURVES), 3.6))
-    for axis, (name, label) in zip(axes, CURVES.items(), strict=True):
-        for run, values in curves.items():
-            axis.plot(values["step"], values[name], "o-", markersize=3, label=run)
-        axis.set(xlabel="optimiser steps", ylabel=label)
-        axis.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    figure.tight_layout()
-    save_figure_atomic(figure, path, dpi=110)
-    plt.close(figure)
+    with written_figure(path, dpi=110, figsize=(4 * len(CURVES), 3.6)) as figure:
+        axes = figure.subplots(1, len(CURVES))
+        for axis, (name, label) in zip(axes, CURVES.items(), strict=True):
+            for run, values in curves.items():
+                axis.plot(values["step"], values[name], "o-", markersize=3, label=run)
+            axis.set(xlabel="optimiser steps", ylabel=label)
+            axis.grid(alpha=0.3)
+        axes[0].legend(fontsize=8)
+        figure.tight_layout()
     return path
 
 

@@ -34,7 +34,7 @@ from benchmarks.convergence_basin import add_test_set_arguments, check_test_set_
 from benchmarks.timing import machine_description
 from estimation.multi_start import MultiStart
 from lightning_modules.error_distributions import ErrorDistributions, rotation_degrees
-from lightning_modules.run_outputs import save_figure_atomic, write_text_atomic
+from lightning_modules.run_outputs import write_text_atomic, written_figure
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from lightning_modules.transposer_module import TransPoserModule
 
@@ -92,30 +92,25 @@ def table(rows: list[dict]) -> str:
 
 def plot(rows: list[dict], path: Path, title: str) -> Path:
     """Median final rotation error and the 15° success rate against H, one line per mode and schedule."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
-    groups = sorted({(row["init_rotation"], row["schedule"]) for row in rows})
-    for mode, schedule in groups:
-        chosen = [row for row in rows if row["init_rotation"] == mode and
-                  (row["schedule"] == schedule or row["starts"] == 1)]
-        chosen.sort(key=lambda row: row["starts"])
-        label = f"{mode}, {schedule}"
-        left.plot([r["starts"] for r in chosen], [r["R_median_deg"] for r in chosen], "o-", label=label)
-        right.plot([r["starts"] for r in chosen], [r["R_within_15deg"] for r in chosen], "o-", label=label)
-    left.set(xlabel="starts H", ylabel="median final rotation error (°)", xscale="log", xticks=[1, 2, 4, 8, 16, 24])
-    right.set(xlabel="starts H", ylabel="fraction within 15°", ylim=(0, 1), xscale="log", xticks=[1, 2, 4, 8, 16, 24])
-    for axis in (left, right):
-        axis.set_xticklabels([str(t) for t in axis.get_xticks()])
-        axis.grid(alpha=0.3)
-        axis.legend(fontsize=8)
-    figure.suptitle(title, fontsize=10)
-    figure.tight_layout()
-    save_figure_atomic(figure, path, dpi=110)
-    plt.close(figure)
+    with written_figure(path, dpi=110, figsize=(10, 4)) as figure:
+        left, right = figure.subplots(1, 2)
+        groups = sorted({(row["init_rotation"], row["schedule"]) for row in rows})
+        for mode, schedule in groups:
+            chosen = [row for row in rows if row["init_rotation"] == mode and
+                      (row["schedule"] == schedule or row["starts"] == 1)]
+            chosen.sort(key=lambda row: row["starts"])
+            label = f"{mode}, {schedule}"
+            left.plot([r["starts"] for r in chosen], [r["R_median_deg"] for r in chosen], "o-", label=label)
+            right.plot([r["starts"] for r in chosen], [r["R_within_15deg"] for r in chosen], "o-", label=label)
+        ticks = [1, 2, 4, 8, 16, 24]
+        left.set(xlabel="starts H", ylabel="median final rotation error (°)", xscale="log", xticks=ticks)
+        right.set(xlabel="starts H", ylabel="fraction within 15°", ylim=(0, 1), xscale="log", xticks=ticks)
+        for axis in (left, right):
+            axis.set_xticklabels([str(t) for t in axis.get_xticks()])
+            axis.grid(alpha=0.3)
+            axis.legend(fontsize=8)
+        figure.suptitle(title, fontsize=10)
+        figure.tight_layout()
     return path
 
 

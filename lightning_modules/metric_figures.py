@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from lightning_modules.run_outputs import save_figure_atomic
+from lightning_modules.run_outputs import written_figure
 from lightning_modules.transposer_reports import LABELS
 
 METRICS = ("T", "R", "S")
@@ -19,13 +19,8 @@ def write_metric_panels(path: Path, title: str, figsize: tuple[float, float],
     """A PNG at ``path`` with one panel per metric of :data:`METRICS` side by side: ``draw(axis, metric)`` plots
     into each (lines with labels) and sets its x axis; the y label, a grid, the legend (first panel) and the
     ``title`` are added here; the file is written whole or not at all."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, axes = plt.subplots(1, len(METRICS), figsize=figsize)
-    try:
+    with written_figure(path, figsize=figsize) as figure:
+        axes = figure.subplots(1, len(METRICS))
         for axis, metric in zip(axes, METRICS, strict=True):
             draw(axis, metric)
             axis.set_ylabel(AXIS_LABELS[metric])
@@ -33,6 +28,4 @@ def write_metric_panels(path: Path, title: str, figsize: tuple[float, float],
         axes[0].legend(fontsize=8)
         figure.suptitle(title)
         figure.tight_layout()
-        return save_figure_atomic(figure, path, dpi=100)
-    finally:
-        plt.close(figure)
+    return Path(path)

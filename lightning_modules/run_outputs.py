@@ -64,6 +64,24 @@ def save_figure_atomic(figure, path: str | Path, **kwargs) -> Path:
     return Path(path)
 
 
+@contextlib.contextmanager
+def written_figure(path: str | Path, dpi: int = 100, **figure_settings) -> Iterator:
+    """A matplotlib figure (``pyplot.figure(**figure_settings)``, Agg backend) for the block to draw into (e.g.
+    ``axes = figure.subplots(1, 3)``); when the block ends the figure is written to ``path`` as a PNG
+    (:func:`save_figure_atomic`: whole or not at all) and closed; when it raises, closed without writing."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure = plt.figure(**figure_settings)
+    try:
+        yield figure
+        save_figure_atomic(figure, path, dpi=dpi)
+    finally:
+        plt.close(figure)
+
+
 def summary_folder(trainer) -> Path:
     """``<log dir>/summary`` of ``trainer`` (not created): see :func:`summary_dir`."""
     folder = None
@@ -105,37 +123,27 @@ def log_images(module: LightningModule, key: str, images: list[np.ndarray], capt
 
 def log_latent_pca(module: LightningModule, latents: torch.Tensor, key: str = "latent_pca") -> Path | None:
     """The latent codes' 2-D PCA scatter (the paper's Fig. 5), as a PNG and to wandb. latents: (N, Z)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     if not module.trainer.is_global_zero or latents.shape[0] < 3:
         return None
     centred = latents.detach().float().cpu() - latents.detach().float().cpu().mean(0)
     _, singular, basis = torch.linalg.svd(centred, full_matrices=False)
     coordinates = centred @ basis[:2].T
     explained = (singular[:2] ** 2 / (singular**2).sum()).tolist()
-    figure, axis = plt.subplots(figsize=(4, 4))
-    axis.scatter(coordinates[:, 0], coordinates[:, 1], s=12)
-    for index, (x, y) in enumerate(coordinates.tolist()):
-        axis.annotate(str(index), (x, y), fontsize=6)
-    axis.set_xlabel(f"PC 1 ({explained[0]:.0%})")
-    axis.set_ylabel(f"PC 2 ({explained[1]:.0%})")
-    axis.set_title(f"latent codes, epoch {module.current_epoch}")
-    figure.tight_layout()
-    return save_and_log_figure(module, figure, f"{key}.png", key)
+    path = summary_dir(module) / f"{key}.png"
+    with written_figure(path, figsize=(4, 4)) as figure:
+        axis = figure.subplots()
+        axis.scatter(coordinates[:, 0], coordinates[:, 1], s=12)
+        for index, (x, y) in enumerate(coordinates.tolist()):
+            axis.annotate(str(index), (x, y), fontsize=6)
+        axis.set_xlabel(f"PC 1 ({explained[0]:.0%})")
+        axis.set_ylabel(f"PC 2 ({explained[1]:.0%})")
+        axis.set_title(f"latent codes, epoch {module.current_epoch}")
+        figure.tight_layout()
+    return log_figure(module, path, key)
 
 
-def save_and_log_figure(module: LightningModule, figure, name: str, key: str) -> Path:
-    """Save ``figure`` as ``summary/<name>`` (whole or not at all), close it, and log it to wandb as ``key``."""
-    import matplotlib.pyplot as plt
-
-    path = summary_dir(module) / name
-    try:
-        save_figure_atomic(figure, path, dpi=100)
-    finally:
-        plt.close(figure)
+def log_figure(module: LightningModule, path: Path, key: str) -> Path:
+    """Log the written figure at ``path`` to wandb as ``key`` (when the module logs to wandb); returns ``path``."""
     if isinstance(module.logger, WandbLogger):
         module.logger.log_image(key=key, images=[str(path)], step=module.global_step)
     return path

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from lightning.pytorch import LightningModule
 
-from lightning_modules.run_outputs import save_and_log_figure, summary_dir, write_text_atomic
+from lightning_modules.run_outputs import log_figure, summary_dir, write_text_atomic, written_figure
 
 LABELS = {"T": "translation MSE (×10⁻²)", "R": "rotation, Riemannian (×10⁻¹ rad)", "S": "shape, Chamfer (×10⁻³)"}
 
@@ -27,24 +27,20 @@ def convergence_table(curves: dict[str, list[float]]) -> str:
 
 def write_convergence_report(module: LightningModule, curves: dict[str, list[float]], title: str) -> Path | None:
     """Write ``summary/test_convergence.{md,png}`` (rank 0) and log the plot to wandb."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     if not module.trainer.is_global_zero:
         return None
     folder = summary_dir(module)
     write_text_atomic(folder / "test_convergence.md", f"# {title}\n\n" + convergence_table(curves))
-    figure, axes = plt.subplots(1, len(curves), figsize=(4 * len(curves), 3.2))
-    for axis, (name, values) in zip(axes, curves.items(), strict=True):
-        axis.plot(range(len(values)), values, marker="o")
-        axis.set_xlabel("iteration")
-        axis.set_ylabel(LABELS.get(name, name))
-        axis.grid(alpha=0.3)
-    figure.suptitle(title)
-    figure.tight_layout()
-    return save_and_log_figure(module, figure, "test_convergence.png", "test/convergence")
+    with written_figure(folder / "test_convergence.png", figsize=(4 * len(curves), 3.2)) as figure:
+        axes = figure.subplots(1, len(curves), squeeze=False)[0]
+        for axis, (name, values) in zip(axes, curves.items(), strict=True):
+            axis.plot(range(len(values)), values, marker="o")
+            axis.set_xlabel("iteration")
+            axis.set_ylabel(LABELS.get(name, name))
+            axis.grid(alpha=0.3)
+        figure.suptitle(title)
+        figure.tight_layout()
+    return log_figure(module, folder / "test_convergence.png", "test/convergence")
 
 
 def write_attention_report(module: LightningModule, attention: list[list[float]], example_depth: np.ndarray,
@@ -60,32 +56,28 @@ def write_attention_report(module: LightningModule, attention: list[list[float]]
         example_depth: (K, H, W) the example trajectory's observed depth (0 = no object).
         example_attention: (T, K) the example's attention.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     if not module.trainer.is_global_zero:
         return None
     matrix = np.asarray(attention, dtype=float)
     iterations, views = matrix.shape
-    figure = plt.figure(figsize=(max(6.0, 1.6 * views), 2.2 + 0.35 * iterations))
-    grid = figure.add_gridspec(2, views, height_ratios=[1.6, 0.35 * iterations])
-    for k in range(views):
-        axis = figure.add_subplot(grid[0, k])
-        depth = np.ma.masked_where(example_depth[k] <= 0, example_depth[k])
-        axis.imshow(depth, cmap="viridis")
-        axis.set_title(f"view {k}: {example_attention[-1, k]:.2f}", fontsize=8)
-        axis.axis("off")
-    axis = figure.add_subplot(grid[1, :])
-    image = axis.imshow(matrix, cmap="magma", vmin=0.0, vmax=1.0, aspect="auto")
-    axis.set_xticks(range(views), [f"view {k}" for k in range(views)])
-    axis.set_yticks(range(iterations), [str(t + 1) for t in range(iterations)])
-    axis.set_ylabel("iteration")
-    figure.colorbar(image, ax=axis, label="mean attention")
-    figure.suptitle(title)
-    figure.tight_layout()
-    return save_and_log_figure(module, figure, "test_attended_views.png", "test/attended_views")
+    path = summary_dir(module) / "test_attended_views.png"
+    with written_figure(path, figsize=(max(6.0, 1.6 * views), 2.2 + 0.35 * iterations)) as figure:
+        grid = figure.add_gridspec(2, views, height_ratios=[1.6, 0.35 * iterations])
+        for k in range(views):
+            axis = figure.add_subplot(grid[0, k])
+            depth = np.ma.masked_where(example_depth[k] <= 0, example_depth[k])
+            axis.imshow(depth, cmap="viridis")
+            axis.set_title(f"view {k}: {example_attention[-1, k]:.2f}", fontsize=8)
+            axis.axis("off")
+        axis = figure.add_subplot(grid[1, :])
+        image = axis.imshow(matrix, cmap="magma", vmin=0.0, vmax=1.0, aspect="auto")
+        axis.set_xticks(range(views), [f"view {k}" for k in range(views)])
+        axis.set_yticks(range(iterations), [str(t + 1) for t in range(iterations)])
+        axis.set_ylabel("iteration")
+        figure.colorbar(image, ax=axis, label="mean attention")
+        figure.suptitle(title)
+        figure.tight_layout()
+    return log_figure(module, path, "test/attended_views")
 
 
 def input_panel(observed: np.ndarray, predicted: np.ndarray, difference: np.ndarray) -> np.ndarray:
@@ -115,25 +107,22 @@ def write_score_report(module: LightningModule, calibration: dict, title: str) -
     """Write ``summary/test_score_reliability.png`` (rank 0): the success rate of each score group (deciles of
     the final estimates' scores, best first), with the AUROC and the recommended threshold
     (:func:`metrics.functional.score_calibration.score_calibration`'s ``calibration``), and log it to wandb."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     if not module.trainer.is_global_zero or not calibration["reliability"]:
         return None
     rows = calibration["reliability"]
-    figure, axis = plt.subplots(figsize=(6, 3.4))
-    axis.bar(range(len(rows)), [row["success_rate"] for row in rows], color="tab:blue")
-    axis.set_xticks(range(len(rows)), [f"≤{row['score_max']:.2f}" for row in rows], rotation=45, fontsize=7)
-    axis.axhline(calibration["success_rate"], color="gray", linestyle=":", label="all estimates")
-    threshold = calibration["threshold"]
-    if threshold is not None:
-        axis.plot([], [], " ", label=f"score ≤ {threshold['score']:.3f}: {threshold['precision']:.0%} succeed, "
-                                    f"{threshold['accepted']:.0%} kept")
-    axis.set(xlabel="score group (largest score in it)", ylabel=f"fraction with {calibration['success']}",
-             ylim=(0, 1), title=f"{title}: score AUROC {calibration['auroc']:.2f}")
-    axis.legend(fontsize=7)
-    axis.grid(alpha=0.3, axis="y")
-    figure.tight_layout()
-    return save_and_log_figure(module, figure, "test_score_reliability.png", "test/score_reliability")
+    path = summary_dir(module) / "test_score_reliability.png"
+    with written_figure(path, figsize=(6, 3.4)) as figure:
+        axis = figure.subplots()
+        axis.bar(range(len(rows)), [row["success_rate"] for row in rows], color="tab:blue")
+        axis.set_xticks(range(len(rows)), [f"≤{row['score_max']:.2f}" for row in rows], rotation=45, fontsize=7)
+        axis.axhline(calibration["success_rate"], color="gray", linestyle=":", label="all estimates")
+        threshold = calibration["threshold"]
+        if threshold is not None:
+            axis.plot([], [], " ", label=f"score ≤ {threshold['score']:.3f}: {threshold['precision']:.0%} succeed, "
+                                        f"{threshold['accepted']:.0%} kept")
+        axis.set(xlabel="score group (largest score in it)", ylabel=f"fraction with {calibration['success']}",
+                 ylim=(0, 1), title=f"{title}: score AUROC {calibration['auroc']:.2f}")
+        axis.legend(fontsize=7)
+        axis.grid(alpha=0.3, axis="y")
+        figure.tight_layout()
+    return log_figure(module, path, "test/score_reliability")

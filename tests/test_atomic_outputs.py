@@ -126,3 +126,17 @@ def test_a_report_interrupted_while_saving_its_plot_leaves_the_previous_plot(mod
         transposer_reports.write_convergence_report(module, curves, "third")
     assert table.read_text().startswith("# second") and plot.read_bytes() == previous_plot
     assert sorted(p.name for p in plot.parent.iterdir()) == ["test_convergence.md", "test_convergence.png"]
+
+
+def test_a_written_figure_is_saved_when_its_block_ends_and_closed_either_way(tmp_path):
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    before = len(plt.get_fignums())
+    with run_outputs.written_figure(tmp_path / "ok.png", dpi=50, figsize=(2, 1)) as figure:
+        figure.subplots().plot([0, 1], [1, 0])
+    assert Image.open(tmp_path / "ok.png").size == (100, 50)
+    with pytest.raises(RuntimeError, match="drawing failed"):
+        with run_outputs.written_figure(tmp_path / "failed.png") as figure:
+            raise RuntimeError("drawing failed")
+    assert not (tmp_path / "failed.png").exists() and len(plt.get_fignums()) == before
