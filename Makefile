@@ -14,8 +14,10 @@ REPRODUCE_OUT ?= outputs/reproduce
 WEIGHTS ?= weights/tiny
 # more arguments for each fit, e.g. REPRODUCE_ARGS=--overwrite=true to train again into a used $(REPRODUCE_OUT)
 REPRODUCE_ARGS ?=
-# the TransPoser-side models' training recipe (bounded starts, 120 epochs: docs/benchmarks.md)
+# the TransPoser-side models' training recipe (bounded starts, 120 epochs: docs/benchmarks.md), and the shipped
+# TransPoser's second stage on top of it (60 epochs from the first stage's network, rotation losses x10)
 RECIPE := configs/recipes/bounded_starts.yaml
+FINETUNE := configs/recipes/rotation_finetune.yaml
 # the best validation checkpoint of a run (ModelCheckpoint keeps one best-epoch=N.ckpt), found when the fit is done
 BEST = $$(ls $(REPRODUCE_OUT)/$(1)/checkpoints/best-*.ckpt)
 
@@ -44,11 +46,15 @@ reproduce: install
 	$(PY) cli.py fit --config configs/transposer_tiny.yaml --config $(RECIPE) \
 		--trainer.default_root_dir=$(REPRODUCE_OUT)/transposer_tiny \
 		--model.init_args.deepddf_checkpoint=$(call BEST,deepddf_tiny) $(REPRODUCE_ARGS)
+	$(PY) cli.py fit --config configs/transposer_tiny.yaml --config $(RECIPE) --config $(FINETUNE) \
+		--trainer.default_root_dir=$(REPRODUCE_OUT)/transposer_tiny_finetune \
+		--model.init_args.deepddf_checkpoint=$(call BEST,deepddf_tiny) \
+		--model.init_args.init_weights=$(call BEST,transposer_tiny) $(REPRODUCE_ARGS)
 	$(PY) cli.py fit --config configs/transposer_tiny.yaml --config $(RECIPE) --config configs/ablations/baseline_ma.yaml \
 		--trainer.default_root_dir=$(REPRODUCE_OUT)/baseline_ma_tiny \
 		--model.init_args.deepddf_checkpoint=$(call BEST,deepddf_tiny) $(REPRODUCE_ARGS)
 	$(PY) -m app.shipped_weights export $(call BEST,deepddf_tiny) $(WEIGHTS)/deepddf_tiny.ckpt
-	$(PY) -m app.shipped_weights export $(call BEST,transposer_tiny) $(WEIGHTS)/transposer_tiny.ckpt
+	$(PY) -m app.shipped_weights export $(call BEST,transposer_tiny_finetune) $(WEIGHTS)/transposer_tiny.ckpt
 	$(PY) -m app.shipped_weights export $(call BEST,baseline_ma_tiny) $(WEIGHTS)/baseline_ma_tiny.ckpt
 	$(PY) cli.py fit --config configs/deepsdf_tiny.yaml --trainer.default_root_dir=$(REPRODUCE_OUT)/deepsdf_tiny \
 		$(REPRODUCE_ARGS)

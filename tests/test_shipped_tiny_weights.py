@@ -15,7 +15,7 @@ from lightning_modules.transposer_module import TransPoserModule
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "tiny"
 DOCUMENTED = {  # last iteration of the shipped models' test (docs/benchmarks.md), T ×1e-2, R ×1e-1, S ×1e-3
-    "transposer": {"T": 0.191, "R": 3.078, "S": 14.340},
+    "transposer": {"T": 0.166, "R": 2.375, "S": 12.349},
     "baseline": {"T": 0.165, "R": 3.326, "S": 13.807},
 }
 
