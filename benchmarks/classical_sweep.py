@@ -36,6 +36,7 @@ import shapes.rendering  # noqa: F401  (selects the EGL platform before anything
 from benchmarks.time_to_accuracy import load_test_batches
 from benchmarks.timing import machine_description
 from estimation.classical import ClassicalSettings, optimise_shape_and_pose
+from lightning_modules.error_distributions import SCORED_SUCCESS, SUCCESS_THRESHOLDS
 from lightning_modules.run_outputs import write_text_atomic
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from lightning_modules.transposer_module import TransPoserModule
@@ -45,6 +46,8 @@ from metrics.functional.translation import translation_error
 DEFAULT_VARY = ("steps_per_iteration=1,2,4", "pixels_per_view=128,256,512", "damping=0.1,1,10",
                 "damping_floor=0,0.1,1", "residual_floor=0.003,0.01,0.03")
 """Levenberg–Marquardt's settings around ``configs/classical_lm_tiny.yaml``."""
+ROTATION_SUCCESS, TRANSLATION_SUCCESS = SCORED_SUCCESS
+"""The joint success's parts (R within 15°, t within 5 cm: their thresholds from ``SUCCESS_THRESHOLDS``)."""
 
 
 def parse_variations(items: list[str]) -> dict[str, list]:
@@ -86,11 +89,14 @@ def measure(settings: ClassicalSettings, module: TransPoserModule, batches: list
         seconds += time.process_time() - started
         rotations.append(rotation_error(last.rotation(), batch["rotation"], batch_symmetry_labels(batch),
                                         degrees=True, reduction="none"))
-        distances.append(100 * translation_error(last.p, batch["translation"], "euclidean", "none"))
+        distances.append(translation_error(last.p, batch["translation"], "euclidean", "none"))
     rotation, distance = torch.cat(rotations).double(), torch.cat(distances).double()
-    return {"R_median_deg": float(rotation.quantile(0.5)), "R_within_15deg": float((rotation <= 15).double().mean()),
-            "t_median_cm": float(distance.quantile(0.5)), "t_within_5cm": float((distance <= 5).double().mean()),
-            "success": float(((rotation <= 15) & (distance <= 5)).double().mean()),
+    # the thresholds in their own units (radians, metres), as ErrorDistributions compares them
+    within = {"R": torch.deg2rad(rotation) <= SUCCESS_THRESHOLDS[ROTATION_SUCCESS][1],
+              "t": distance <= SUCCESS_THRESHOLDS[TRANSLATION_SUCCESS][1]}
+    return {"R_median_deg": float(rotation.quantile(0.5)), ROTATION_SUCCESS: float(within["R"].double().mean()),
+            "t_median_cm": 100 * float(distance.quantile(0.5)), TRANSLATION_SUCCESS: float(within["t"].double().mean()),
+            "success": float((within["R"] & within["t"]).double().mean()),
             "cpu_seconds_per_trajectory": seconds / len(rotation)}
 
 

@@ -82,6 +82,8 @@ def initial_estimates(module: TransPoserModule, batch: dict, start: str, exact: 
     translation, scale and latent instead of the test's noisy ones and the mean latent (known chairs only)."""
     if start in NAMED_STARTS:
         initial = module.initial_estimate(batch, fixed=True, rotation_mode=start)
+        if not exact:
+            return initial
         rotation = initial.rotation()
     else:
         initial = module.initial_estimate(batch, fixed=True, rotation_mode="axis_angle", rotation_max_deg=0.0)
@@ -90,8 +92,6 @@ def initial_estimates(module: TransPoserModule, batch: dict, start: str, exact: 
         rotation = start_rotation(batch["rotation"], float(start), seeds)
     if exact:
         return Estimate.from_pose(rotation, batch["scale"], batch["translation"], module.target(batch)["latent"])
-    if start in NAMED_STARTS:
-        return initial
     return Estimate.from_pose(rotation, initial.s, initial.p, initial.z)
 
 
