@@ -150,16 +150,19 @@ class ClassicalResult:
         return [None] * len(self.seconds)
 
 
-def sample_pixels(views: Views, pixels_per_view: int | None, seed: int = 0) -> PixelSample:
+def sample_pixels(views: Views, pixels_per_view: int | None, seed: int = 0,
+                  per_view_position: bool = False) -> PixelSample:
     """Draw ``pixels_per_view`` pixels of every view, uniformly without replacement (None, or at least H·W: all,
-    in order)."""
+    in order). ``per_view_position``: the same pixels in the k-th view of every trajectory, so that what a
+    trajectory gets does not depend on the other trajectories of its batch (else each view draws its own)."""
     batch, count, height, width = views.depth.shape
     if pixels_per_view is None or pixels_per_view >= height * width:
         pixels = torch.arange(height * width, device=views.depth.device).expand(batch * count, -1)
     else:
         generator = torch.Generator().manual_seed(seed)
-        pixels = torch.rand(batch * count, height * width, generator=generator).argsort(-1)[:, :pixels_per_view]
-        pixels = pixels.to(views.depth.device)
+        rows = count if per_view_position else batch * count
+        pixels = torch.rand(rows, height * width, generator=generator).argsort(-1)[:, :pixels_per_view]
+        pixels = (pixels.repeat(batch, 1) if per_view_position else pixels).to(views.depth.device)
     intrinsics = views.intrinsics.reshape(-1, 3, 3)
     directions, _ = pixel_rays(intrinsics, height, width)
     target = inverse_ray_distance(views.depth.reshape(-1, height, width), views.mask.reshape(-1, height, width),
@@ -247,6 +250,14 @@ def residual_jacobian(deepddf: DeepDDF, estimate: Estimate, views: Views, sample
     return residual.reshape(batch, -1), jacobian.reshape(batch, count * rays, -1)
 
 
+def autograd_copies(views: Views, estimate: Estimate) -> tuple[Views, Estimate]:
+    """Copies of ``views`` and of the detached ``estimate`` that autograd may use (tensors made inside
+    ``torch.inference_mode``, as Lightning's test and predict loops make them, cannot enter a graph). Call
+    inside ``torch.inference_mode(False)``."""
+    return (Views(*(getattr(views, field.name).clone() for field in fields(Views))),
+            Estimate(*(value.clone() for value in estimate.detach().as_tuple())))
+
+
 def _clock(device: torch.device) -> float:
     """``time.perf_counter()`` once the device's queued work is done."""
     if device.type == "cuda":
@@ -272,8 +283,7 @@ def optimise_shape_and_pose(deepddf: DeepDDF, views: Views, initial: Estimate, i
     if iterations < 1 or views_every < 1:
         raise ValueError(f"iterations and views_every must be at least 1, got {iterations} and {views_every}")
     with torch.inference_mode(False), torch.enable_grad():
-        views = Views(*(getattr(views, field.name).clone() for field in fields(Views)))
-        estimate = Estimate(*(value.clone() for value in initial.detach().as_tuple()))
+        views, estimate = autograd_copies(views, initial)
         sample = sample_pixels(views, settings.pixels_per_view, settings.seed)
         method = _adam if settings.method == "adam" else _levenberg_marquardt
         step = method(deepddf, estimate, settings)

@@ -82,11 +82,13 @@ class TransPoserEvaluation(nn.Module):
     Args:
         iterations: T. views_every: a view is added every this many iterations (so at most
             ``1 + (T − 1) // views_every`` views are used, the attention table's width).
+        refined_estimates: estimates the test appends after the last iteration's (1 with the pose refinement,
+            :mod:`estimation.pose_refinement`): the test's per-iteration errors have T + 1 + this many entries.
     """
 
-    def __init__(self, iterations: int, views_every: int):
+    def __init__(self, iterations: int, views_every: int, refined_estimates: int = 0):
         super().__init__()
-        steps = iterations + 1
+        steps, test_steps = iterations + 1, iterations + 1 + refined_estimates
         self.max_views = 1 + (iterations - 1) // views_every
         self.val_errors = nn.ModuleDict({"T": PerIteration(TranslationError, steps),
                                          "R": PerIteration(RotationError, steps)})
@@ -94,15 +96,15 @@ class TransPoserEvaluation(nn.Module):
         self.val_distributions = ErrorDistributions(steps)
         self.val_latent_error = PerIteration(MeanMetric, steps)
         self.val_latent_steps = LatentSteps(iterations)
-        self.test_errors = nn.ModuleDict({"T": PerIteration(TranslationError, steps),
-                                          "R": PerIteration(RotationError, steps),
-                                          "S": PerIteration(MeanMetric, steps)})
+        self.test_errors = nn.ModuleDict({"T": PerIteration(TranslationError, test_steps),
+                                          "R": PerIteration(RotationError, test_steps),
+                                          "S": PerIteration(MeanMetric, test_steps)})
         self.test_attention = PerIteration(lambda: PerIteration(MeanMetric, self.max_views), iterations)
-        self.test_distributions = ErrorDistributions(steps, with_shape=True)
-        self.test_shape_missing = PerIteration(SumMetric, steps)  # S values dropped: DeepDDF drew no surface
+        self.test_distributions = ErrorDistributions(test_steps, with_shape=True)
+        self.test_shape_missing = PerIteration(SumMetric, test_steps)  # S values dropped: DeepDDF drew no surface
         self.test_shape_floor = MeanMetric()  # S of the true latents, for test items that have one
-        self.test_latent_error = PerIteration(MeanMetric, steps)
-        self.test_latent_steps = LatentSteps(iterations)
+        self.test_latent_error = PerIteration(MeanMetric, test_steps)
+        self.test_latent_steps = LatentSteps(test_steps - 1)
         self.attention_example: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------------------------ validation

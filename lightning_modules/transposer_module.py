@@ -33,11 +33,13 @@ from lightning.pytorch.strategies import DDPStrategy
 from torch import nn
 
 from datamodules.contracts import TrajectoryData, check_contract, latent_table_identity
+from estimation.estimate_score import estimate_score
 from estimation.initial_estimate import check_rotation_mode, initial_estimate, sample_seed
-from estimation.loop import Views, estimate_shape_and_pose
+from estimation.loop import EstimationResult, Views, active_views, estimate_shape_and_pose
 from estimation.multi_start import SINGLE_START, MultiStart, ScoredResult, estimate_with_starts
 from estimation.observation_checks import LazySampleLabels, check_observations
 from estimation.online import OnlineEstimator
+from estimation.pose_refinement import NO_REFINEMENT, PoseRefinement, refine_pose
 from estimation.shape_inference import fuse_point_cloud, sample_surface
 from estimation.synthetic_shapes import synthetic_shape_views
 from estimation.transposer_losses import PAPER_WEIGHTS, LossWeights, transposer_loss
@@ -115,6 +117,10 @@ class TransPoserModule(LightningModule):
             (:class:`estimation.multi_start.MultiStart`: ``starts``, ``scored_after``, ``kept``; 1 start by default,
             e.g. ``--model.init_args.multi_start.starts=16``); every test and predict estimate comes with its
             score (:mod:`estimation.estimate_score`). Training and validation run one start.
+        refinement: test and predict only: Adam steps on the pose alone through DeepDDF after the last
+            iteration (:class:`estimation.pose_refinement.PoseRefinement`; 0 steps, off, by default, e.g.
+            ``--model.init_args.refinement.steps=60``); the refined estimate is appended after the last
+            iteration's (the per-iteration errors get one more entry) and its score replaces the loop's.
         seed: seeds the fixed initial estimates of validation and test.
         max_nonfinite_steps: optimiser steps with a non-finite loss or gradient are skipped (and counted); this
             many in a row stop the run (:mod:`lightning_modules.nonfinite_guard`).
@@ -136,8 +142,9 @@ class TransPoserModule(LightningModule):
                  init_translation_noise: float = 0.3, init_scale_range: tuple[float, float] = (0.7, 1.3),
                  init_rotation: str = "haar", init_rotation_max_deg: float = 90.0, chamfer_points: int = 10000,
                  fusion_views_size: int = 64, synthetic_shape_fraction: float = 0.0,
-                 multi_start: MultiStart = SINGLE_START, seed: int = 0, deepddf_network: DeepDDFConfig | None = None,
-                 num_latents: int | None = None, deepddf_data: dict | None = None, max_nonfinite_steps: int = 10,
+                 multi_start: MultiStart = SINGLE_START, refinement: PoseRefinement = NO_REFINEMENT, seed: int = 0,
+                 deepddf_network: DeepDDFConfig | None = None, num_latents: int | None = None,
+                 deepddf_data: dict | None = None, max_nonfinite_steps: int = 10,
                  init_weights: str | Path | None = None):
         super().__init__()
         if mode not in MODES:
@@ -168,9 +175,11 @@ class TransPoserModule(LightningModule):
         self.training_rows: torch.Tensor | None = None  # TransPoser's training instances' rows, set in setup
         self.multi_start = MultiStart(**multi_start) if isinstance(multi_start, dict) else multi_start
         self.hparams.multi_start = asdict(self.multi_start)  # a plain dict, as config.yaml and the CLI write it
+        self.refinement = PoseRefinement(**refinement) if isinstance(refinement, dict) else refinement
+        self.hparams.refinement = asdict(self.refinement)
         self.net, self.config = self.build_estimator(mode, network)
         self.weights = LossWeights(lambda_p, lambda_g, lambda_r, lambda_s, lambda_z)
-        self.evaluation = TransPoserEvaluation(iterations, views_every)
+        self.evaluation = TransPoserEvaluation(iterations, views_every, int(self.refinement.enabled))
         self.nonfinite = NonFiniteGuard(max_nonfinite_steps)
 
     def build_estimator(self, mode: str, network: TransPoserConfig) -> tuple[nn.Module | None, object]:
@@ -311,10 +320,19 @@ class TransPoserModule(LightningModule):
         return self.optimise(views, initial)
 
     def optimise(self, views: Views, initial: Estimate) -> ScoredResult:
-        """The (B·H) ``initial`` estimates optimised and the best-scored kept: the learned loop (a subclass with
-        another optimiser overrides this)."""
-        return estimate_with_starts(self.net, self.deepddf, views, initial, self.multi_start, self.hparams.iterations,
-                                    self.hparams.views_every, self.hparams.crop_size)
+        """The (B·H) ``initial`` estimates optimised and the best-scored kept: the learned loop, then the pose
+        refinement when ``refinement`` has steps (a subclass with another optimiser overrides this)."""
+        h = self.hparams
+        scored = estimate_with_starts(self.net, self.deepddf, views, initial, self.multi_start, h.iterations,
+                                      h.views_every, h.crop_size)
+        if not self.refinement.enabled:
+            return scored
+        result = scored.result
+        refined = refine_pose(self.deepddf, views, result.estimates[-1], self.refinement)
+        score = estimate_score(self.deepddf, refined, views, active_views(views, h.iterations - 1, h.views_every),
+                               self.multi_start.depth_tolerance)
+        return ScoredResult(EstimationResult([*result.estimates, refined], result.attention, result.inputs), score,
+                            scored.start)
 
     # ------------------------------------------------------------------------------------ fit
 
@@ -440,7 +458,7 @@ class TransPoserModule(LightningModule):
         category = self.trainer.datamodule.category
         h = self.hparams
         start = {"init_rotation": h.init_rotation, "init_rotation_max_deg": h.init_rotation_max_deg,
-                 "multi_start": asdict(self.multi_start)}
+                 "multi_start": asdict(self.multi_start), "refinement": asdict(self.refinement)}
         summary = {"category": category, "mode": self.hparams.mode, "network": asdict(self.config), "start": start,
                    "units": "T: translation MSE x1e-2, R: Riemannian distance x1e-1 rad, S: Chamfer x1e-3", **summary}
         title = f"{category}: {self.hparams.mode}"

@@ -415,6 +415,45 @@ def test_predict_with_multi_start_keeps_the_best_scored_start(deepddf_checkpoint
         torch.testing.assert_close(rotation, starts.rotation()[record["start"]], atol=1e-5, rtol=0)
 
 
+def test_the_pose_refinement_follows_the_last_iteration_in_test_and_predict(deepddf_checkpoint, tmp_path):
+    """``--model.init_args.refinement.steps=3``: the refined estimate is one more entry after the last iteration's
+    (the untrained network's identity updates keep the initial one until then), with its own score; the test's
+    per-iteration errors get the same extra entry and record the setting."""
+    from scipy.spatial.transform import Rotation
+
+    from estimation.pose_refinement import PoseRefinement, refine_pose
+
+    common = ["--config", "configs/transposer_tiny.yaml", f"--trainer.default_root_dir={tmp_path}",
+              f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}", *SMALL_RUN,
+              "--model.init_args.refinement.steps=3", "--model.init_args.refinement.rays_per_view=64"]
+    cli.main(["predict", *common])
+    records = [json.loads(line) for line in (tmp_path / "predictions" / "estimates_rank0.jsonl").read_text()
+               .splitlines()]
+    built = cli._cli_class()(args=common, run=False)
+    assert built.model.refinement == PoseRefinement(steps=3, rays_per_view=64)
+    built.datamodule.setup("predict")
+    model = built.model
+    for index, record in enumerate(records):
+        item = built.datamodule.test_set[index]
+        batch = {k: (v[None] if isinstance(v, torch.Tensor) else [v]) for k, v in item.items()}
+        assert len(record["per_iteration"]) == 4  # the initial estimate, 2 iterations, the refined estimate
+        assert record["per_iteration"][2] == record["per_iteration"][0] != record["per_iteration"][3]
+        views = model.views(batch)
+        with torch.inference_mode():
+            refined = refine_pose(model.deepddf, views, model.initial_estimate(batch, fixed=True), model.refinement)
+            score = estimate_score(model.deepddf, refined, views, active_views(views, 1, model.hparams.views_every))
+        w, x, y, z = record["per_iteration"][-1]["quaternion"]
+        rotation = torch.tensor(Rotation.from_quat([x, y, z, w]).as_matrix(), dtype=torch.float32)
+        torch.testing.assert_close(rotation, refined.rotation()[0], atol=1e-5, rtol=0)
+        torch.testing.assert_close(torch.tensor(record["per_iteration"][-1]["translation"]), refined.p[0])
+        assert record["score"] == pytest.approx(float(score), rel=1e-4)
+    cli.main(["test", *common])
+    report = json.loads((tmp_path / "summary" / "test_errors.json").read_text())
+    assert report["start"]["refinement"]["steps"] == 3
+    assert all(len(values) == 4 for values in report["per_iteration"].values())
+    assert all(len(values) == 4 for values in report["success_per_iteration"].values())
+
+
 def test_a_deepddf_of_other_instances_is_refused_with_both_counts(deepddf_checkpoint, tmp_path, fast):
     module = TransPoserModule(deepddf_checkpoint, **fast)
     other = TrajectoryDataModule(num_procedural=30, image_size=32, views_per_trajectory=3, batch_size=2)
