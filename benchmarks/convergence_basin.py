@@ -3,7 +3,8 @@ by a given angle?
 
     python -m benchmarks.convergence_basin --checkpoint C [--config configs/transposer_tiny.yaml]
         [--starts 0 15 30 45 90 135 haar] [--trajectories N] [--batch-size B] [--threads 1]
-        [--test-instances test|val|train] [--exact-start] [--json out.json] [--plot out.png]
+        [--test-instances test|val|train] [--exact-start] [--refine-steps N [--refine-rays M] [--refine-lr L]
+        [--refine-rotation-only]] [--json out.json] [--plot out.png]
 
 An optimiser started at the answer must stay there, and one started near it must get there; a regressor ends
 where it ends whatever the start. This runs one checkpoint on the same unseen test trajectories (``--config``'s
@@ -30,6 +31,9 @@ shape, S at the initial (mean) latent and at the true latents too, and the fract
 the estimate closes, ``(S₀ − S_final) / (S₀ − S_true)`` from the means, over all trajectories and over those
 whose final rotation is within 15° (the shape cannot improve while the rotation is wrong).
 
+``--refine-steps N`` adds the pose refinement after the last iteration (:mod:`estimation.pose_refinement`):
+the final errors are then the refined estimate's, and the per-iteration medians end with it.
+
 ``--json`` writes them with the command; ``--plot`` draws the final median rotation error and the 15° success
 rate against the starting angle.
 """
@@ -40,6 +44,7 @@ import argparse
 import math
 import shlex
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
@@ -51,6 +56,7 @@ from benchmarks.time_to_accuracy import load_test_batches
 from benchmarks.timing import machine_description
 from estimation.initial_estimate import sample_seed
 from estimation.loop import estimate_shape_and_pose
+from estimation.pose_refinement import PoseRefinement, refine_pose
 from estimation.shape_inference import sample_surface
 from lightning_modules.error_distributions import ErrorDistributions, rotation_degrees
 from lightning_modules.run_outputs import write_text_atomic, written_figure
@@ -98,8 +104,8 @@ def initial_estimates(module: TransPoserModule, batch: dict, start: str, exact: 
 def measure_start(module: TransPoserModule, data, batches: list[dict], start: str, with_shape: bool,
                   exact: bool = False) -> dict:
     """The final errors and the per-iteration median rotation error from one start (module docstring)."""
-    h = module.hparams
-    distributions = ErrorDistributions(h.iterations + 1)
+    h, refinement = module.hparams, module.refinement
+    distributions = ErrorDistributions(h.iterations + 1 + int(refinement.enabled))
     final = {"R": [], "tilt": [], "t": [], "T": [], "S": [], "S_initial": [], "S_true_latent": []}
     with torch.inference_mode():
         for batch in batches:
@@ -107,6 +113,8 @@ def measure_start(module: TransPoserModule, data, batches: list[dict], start: st
             initial = initial_estimates(module, batch, start, exact)
             estimates = estimate_shape_and_pose(module.net, module.deepddf, views, initial, h.iterations,
                                                 h.views_every, h.crop_size).estimates
+            if refinement.enabled:
+                estimates.append(refine_pose(module.deepddf, views, estimates[-1], refinement))
             labels = batch_symmetry_labels(batch)
             distributions.update(estimates, batch, labels)
             last = estimates[-1]
@@ -226,6 +234,7 @@ def main(argv: list[str] | None = None) -> dict:
     arguments = sys.argv[1:] if argv is None else argv
     args = parse_arguments(arguments)
     module, data, batches = load_module_and_test_batches(args)
+    module.refinement = PoseRefinement(args.refine_steps, args.refine_lr, args.refine_rays, args.refine_rotation_only)
     count = sum(len(batch["depth"]) for batch in batches)
     rows = {}
     for start in args.starts:
@@ -234,7 +243,8 @@ def main(argv: list[str] | None = None) -> dict:
               f"{rows[start]['R_within_15deg']:.0%}", flush=True)
     command = "python -m benchmarks.convergence_basin " + shlex.join(arguments)
     result = {"command": command, "machine": machine_description(), "checkpoint": str(args.checkpoint),
-              "trajectories": count, "iterations": module.hparams.iterations, "starts": rows,
+              "trajectories": count, "iterations": module.hparams.iterations,
+              "refinement": asdict(module.refinement), "starts": rows,
               "units": "R in degrees (symmetry-aware), t in cm (Euclidean), T: translation MSE x1e-2, "
                        "S: Chamfer x1e-3; success rates are fractions of trajectories"}
     print(table(rows), end="")
@@ -278,6 +288,11 @@ def parse_arguments(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--no-shape", action="store_true", help="skip S (DeepDDF's shape fusion, the slow part)")
     parser.add_argument("--exact-start", action="store_true",
                         help="start at the true translation, scale and latent (only the rotation turned; known chairs)")
+    parser.add_argument("--refine-steps", type=int, default=0,
+                        help="the pose refinement after the last iteration (estimation/pose_refinement.py; 0: none)")
+    parser.add_argument("--refine-rays", type=int, default=PoseRefinement.rays_per_view)
+    parser.add_argument("--refine-lr", type=float, default=PoseRefinement.lr)
+    parser.add_argument("--refine-rotation-only", action="store_true")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
     args = parser.parse_args(argv)

@@ -57,6 +57,24 @@ def test_an_optimiser_that_never_moves_ends_at_its_starting_angle(standing_still
     assert row["up_tilt_median_deg"] <= row["R_median_deg"] + 1e-3  # part of the turn (all of it about a level axis)
 
 
+def test_the_refinement_ends_the_rows_and_turns_towards_the_truth(standing_still):
+    """With the pose refinement after the (standing-still) iterations, the per-iteration medians get one more
+    entry, the final errors are the refined estimate's, and on the real observations it turns a 30° start
+    towards the truth although the latent is the mean one."""
+    from estimation.pose_refinement import NO_REFINEMENT, PoseRefinement
+
+    module, data, batches = standing_still
+    module.refinement = PoseRefinement(steps=20, rays_per_view=256)
+    try:
+        row = basin.measure_start(module, data, batches, "30", with_shape=False)
+    finally:
+        module.refinement = NO_REFINEMENT
+    assert row["R_median_deg_per_iteration"][:3] == pytest.approx([30.0] * 3, abs=0.05)
+    assert len(row["R_median_deg_per_iteration"]) == 4
+    assert row["R_median_deg"] == pytest.approx(row["R_median_deg_per_iteration"][-1], abs=1e-6)
+    assert row["R_median_deg"] < 28.0, row  # 26.5: Adam at lr 0.01 turns at most ~0.6° a step
+
+
 def test_the_up_axis_tilt_is_the_angle_between_the_axes_and_ignores_turns_about_up():
     truth = torch.as_tensor(Rotation.random(5, random_state=3).as_matrix(), dtype=torch.float64)
     about_up = torch.as_tensor(Rotation.from_rotvec([[0.0, 1.2, 0.0]] * 5).as_matrix(), dtype=torch.float64)
