@@ -38,11 +38,17 @@ STAYS_AT_THE_TRUTH_DEG = 20.0
 on 30 trajectories, docs/benchmarks.md; the aim is a few degrees)."""
 
 
+REFINED_NEAR_THE_TRUTH_DEG = 10.0
+"""The most that median may be after the pose refinement's 60 steps (7.0° on these 10 trajectories and on 30, 10.8°
+without it; docs/benchmarks.md)."""
+
+
 def test_the_shipped_transposer_stays_near_the_truth_when_it_starts_there():
     """Started at the true rotation (the test's translation noise, scale and mean latent otherwise), an optimiser
     must stay close; the weights shipped before the bounded-starts recipe walked 70° away."""
     from benchmarks.convergence_basin import measure_start
     from benchmarks.time_to_accuracy import load_test_batches
+    from estimation.pose_refinement import PoseRefinement
 
     checkpoint = WEIGHTS / cli.SHIPPED_WEIGHTS["transposer"]
     module = TransPoserModule.load_from_checkpoint(checkpoint, map_location="cpu").eval()
@@ -50,6 +56,10 @@ def test_the_shipped_transposer_stays_near_the_truth_when_it_starts_there():
     row = measure_start(module, data, batches, "0", with_shape=False)
     assert row["R_median_deg"] < STAYS_AT_THE_TRUTH_DEG, row
     assert row["R_median_deg_per_iteration"][0] == pytest.approx(0.0, abs=1e-3)
+    module.refinement = PoseRefinement(steps=60)  # the recommended refinement brings it nearer
+    refined = measure_start(module, data, batches, "0", with_shape=False)
+    assert refined["R_median_deg"] < REFINED_NEAR_THE_TRUTH_DEG, refined
+    assert refined["R_median_deg_per_iteration"][:-1] == row["R_median_deg_per_iteration"]
 
 
 @pytest.mark.slow
