@@ -18,8 +18,9 @@ best-scored once ``--scored_after K`` iterations have run (:class:`estimation.mu
 Z``, the world up of the folder's poses (ScanNet: ``--up 0 0 1``; default: the first camera's up), so every start
 stands upright, and ``--keep_up true`` keeps every estimate upright along it; ``--initial_size D``, the first
 estimate's bounding-box diagonal in metres (the paper's real data: 1 for chairs and displays, 2 for tables and
-cabinets). Every estimate carries its score (:mod:`estimation.estimate_score`: 0 best, 1 worst), a confidence signal
-(docs/confidence.md).
+cabinets); ``--refine_steps N``, the final estimate's pose refined over all frames through DeepDDF
+(:mod:`estimation.pose_refinement`). Every estimate carries its score (:mod:`estimation.estimate_score`: 0 best,
+1 worst), a confidence signal (docs/confidence.md).
 
 Checkpoints: a TransPoser one, or a Scan2CAD fine-tune (:func:`checkpoint_class` reads which class it records).
 Every file is written whole or not at all (:func:`lightning_modules.run_outputs.atomic_file`).
@@ -40,6 +41,7 @@ from app.shipped_weights import verify_if_listed
 from estimation.depth_folder import frame_names, read_depth_folder
 from estimation.multi_start import MultiStart
 from estimation.online import OnlineEstimate, OnlineEstimator
+from estimation.pose_refinement import PoseRefinement
 from estimation.shape_inference import fuse_point_cloud
 from estimation.shape_meshing import shape_mesh
 from geometry.transforms import invert_affine, sim3_matrix, transform_points
@@ -48,8 +50,9 @@ from lightning_modules.transposer_module import TransPoserModule
 from networks.deepddf import DeepDDF
 from networks.deepddf_rendering import render_depth
 
-ESTIMATES_FORMAT = "transposer.predict_folder.v2"
-"""v2: every record's ``score`` and ``hypotheses``; the run's ``multi_start``, ``up`` and ``initial_size``."""
+ESTIMATES_FORMAT = "transposer.predict_folder.v3"
+"""v2: every record's ``score`` and ``hypotheses``; the run's ``multi_start``, ``up`` and ``initial_size``. v3: the
+run's ``refinement`` and the ``refined`` record (null without refinement)."""
 TRANSPOSER_CLASS = "lightning_modules.transposer_module.TransPoserModule"
 SCAN2CAD_CLASS = "lightning_modules.scan2cad_module.Scan2CADModule"
 """The classes a checkpoint may record (LightningCLI's ``hyper_parameters["_class_path"]``) for predict_folder."""
@@ -159,7 +162,7 @@ def object_to_world(estimate: OnlineEstimate) -> torch.Tensor:
 def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_frame: int | None = None,
                    fusion_size: int = 64, starts: int = 1, scored_after: int | None = 2, kept: int = 2,
                    up: tuple[float, float, float] | None = None, keep_up: bool = False, initial_size: float = 1.0,
-                   device: str = "cpu") -> dict[str, Path | list[Path]]:
+                   refine_steps: int = 0, device: str = "cpu") -> dict[str, Path | list[Path]]:
     """Estimate one object's shape and pose from the depth frames of ``folder``; write the results to ``out``.
 
     Keyword arguments only, so that the command line spells them ``--checkpoint C --folder F --out O``.
@@ -182,6 +185,9 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
             robot's poses; :attr:`estimation.multi_start.MultiStart.keep_up`).
         initial_size: the first estimate's bounding-box diagonal in metres (1: chairs and displays, 2: tables and
             cabinets, as the paper's real-data start).
+        refine_steps: after the last frame, this many Adam steps on the final estimate's pose through DeepDDF over
+            all frames (:mod:`estimation.pose_refinement`, its other settings the recommended ones); the result is
+            ``estimates.json``'s ``refined`` record and places ``shape.ply`` and ``shape_mesh.ply``. 0: none.
         device: where to run, e.g. ``cpu`` or ``cuda``.
 
     Returns:
@@ -191,6 +197,9 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
     folder, out = Path(folder), Path(out)
     multi_start, up = check_options(iterations_per_frame, fusion_size, starts, scored_after, kept, up, initial_size,
                                     keep_up)
+    if refine_steps < 0:
+        raise ValueError(f"--refine_steps must be at least 0 (0: no refinement), got {refine_steps}")
+    refinement = PoseRefinement(steps=refine_steps)
     verify_if_listed(checkpoint)  # the shipped weights: checked against their SHA256SUMS, as the demo does
     module_class = checkpoint_class(checkpoint)
     names, frames = frame_names(folder), read_depth_folder(folder)  # read (and checked) before the model loads
@@ -210,11 +219,15 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
         rendered = render_estimate(module.deepddf, estimate, intrinsics, world_from_camera, *depth.shape)
         overlays.append(write_overlay(out / "overlays" / f"{name}.png", name, depth.cpu().numpy(),
                                       mask.cpu().numpy(), *rendered, estimate))
+    refined = estimator.refined(refinement) if refinement.enabled else None
+    if refined is not None:
+        estimate = refined
     estimates = write_text_atomic(out / "estimates.json", json.dumps({
         "format": ESTIMATES_FORMAT, "checkpoint": str(checkpoint), "folder": str(folder),
         "iterations_per_frame": estimator.iterations_per_frame,
         "multi_start": asdict(multi_start),
         "up": None if up is None else up.tolist(), "initial_size": initial_size,
+        "refinement": asdict(refinement),
         "conventions": {
             "frame": "the folder's world frame (that of pose/<frame>.txt, T_world_cam); OpenCV cameras",
             "pose": "x_world = rotation @ (scale * x_obj) + translation; x_obj in DeepDDF's canonical frame "
@@ -236,8 +249,12 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
             "up": "the world direction every start stands along (the object's +Y); null: the first camera's up (-y)",
             "initial_size": "the first estimate's bounding-box diagonal, metres (scale initial_size per axis: "
                             "canonical units have a unit diagonal)",
-            "frames": "frames seen so far", "iterations": "estimation iterations run so far"},
-        "estimates": records}, indent=1) + "\n")
+            "frames": "frames seen so far", "iterations": "estimation iterations run so far",
+            "refined": "the last estimate after the pose refinement over all frames (refinement.steps Adam steps "
+                       "on its translation, rotation and scale through DeepDDF; the latent kept); it places "
+                       "shape.ply and shape_mesh.ply; null: no refinement"},
+        "estimates": records,
+        "refined": None if refined is None else estimate_record(names[-1], refined)}, indent=1) + "\n")
     shape = write_world_cloud(out / "shape.ply", module.deepddf, estimate, fusion_size)
     mesh = write_world_mesh(out / "shape_mesh.ply", module.deepddf, estimate, fusion_size)
     print(f"{len(records)} frames (final score {estimate.score:.3f}, 0 best, 1 worst): wrote {estimates}, {shape}, "

@@ -31,9 +31,10 @@ import torch
 
 from estimation.estimate_score import estimate_score
 from estimation.initial_estimate import masked_points_median
-from estimation.loop import LoopState, Views, estimation_step
+from estimation.loop import LoopState, Views, estimation_step, prepare_step
 from estimation.multi_start import SINGLE_START, MultiStart, best_rows, repeat_views
 from estimation.observation_checks import check_observations
+from estimation.pose_refinement import PoseRefinement, refine_pose
 from geometry.rotations import spread_yaws, two_axis_to_matrix
 from geometry.transforms import invert_rigid, sim3_matrix
 from networks.deepddf import DeepDDF
@@ -109,6 +110,7 @@ class OnlineEstimator:
         self.frames: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]] = []
         self.world_from_first: torch.Tensor | None = None  # T_world_cam0 of the caller's world
         self.state: LoopState | None = None
+        self.best: Estimate | None = None  # the (1, ·) best-scored estimate after the last frame
         self.iterations = 0
 
     def initial_estimate(self, depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.Tensor,
@@ -173,8 +175,7 @@ class OnlineEstimator:
             self.world_from_first = world_from_camera
         first_from_world = invert_rigid(self.world_from_first)
         self.frames.append((depth, mask, intrinsics, first_from_world @ world_from_camera))
-        views = Views(*(torch.stack(parts)[None] for parts in zip(*self.frames, strict=True)),
-                      torch.ones(1, len(self.frames), dtype=torch.bool, device=depth.device))
+        views = self._views()
         if self.state is None:
             start = self.initial_estimate(depth, mask, intrinsics, world_from_camera) if initial is None else \
                 self._starts_from(self._to_first_camera(initial, first_from_world))
@@ -188,13 +189,36 @@ class OnlineEstimator:
         score = estimate_score(self.deepddf, self.state.estimate, views, views.valid,
                                self.multi_start.depth_tolerance)
         best = int(score.argmin())
-        estimate = self.state.estimate.rows(torch.tensor([best], device=score.device))
+        estimate = self.best = self.state.estimate.rows(torch.tensor([best], device=score.device))
         mismatch = step.inputs.difference[best, :, -1].flatten(1).mean(1)  # the XOR channel, per view
         schedule = self.multi_start
         if rows > schedule.kept and schedule.scored_after is not None and self.iterations >= schedule.scored_after:
             kept = best_rows(score[None], schedule.kept)
             self.state = self.state.rows(kept)
         return self._report(estimate, mismatch, float(score[best]))
+
+    def refined(self, settings: PoseRefinement) -> OnlineEstimate:
+        """The estimate after the last frame, refined over every frame so far (:func:`estimation.pose_refinement.
+        refine_pose`: Adam on its pose through DeepDDF, the latent kept), with its silhouette mismatch and score.
+        The trajectory goes on from the learned estimate: a later frame does not start from the refined one.
+
+        Raises:
+            ValueError: before the first frame.
+        """
+        if self.best is None:
+            raise ValueError("refined: no frame has been added yet")
+        views = self._views()
+        with torch.no_grad():
+            estimate = refine_pose(self.deepddf, views, self.best, settings)
+            inputs = prepare_step(self.deepddf, estimate, views, views.valid, self.crop_size,
+                                  self.network.config.use_nocs)
+            score = estimate_score(self.deepddf, estimate, views, views.valid, self.multi_start.depth_tolerance)
+        return self._report(estimate, inputs.difference[0, :, -1].flatten(1).mean(1), float(score[0]))
+
+    def _views(self) -> Views:
+        """The (1, K) views of the frames so far, in the first camera's frame."""
+        return Views(*(torch.stack(parts)[None] for parts in zip(*self.frames, strict=True)),
+                     torch.ones(1, len(self.frames), dtype=torch.bool, device=self.frames[0][0].device))
 
     def _starts_from(self, initial: Estimate) -> Estimate:
         """A caller's (1, ·) start turned by the H yaws about its up axis; (H, ·) hypotheses as they are."""

@@ -202,6 +202,33 @@ def test_keep_up_keeps_every_estimate_of_the_trained_network_upright(frames_fold
         torch.testing.assert_close(torch.tensor(record["rotation"])[:, 1], up / up.norm(), atol=1e-5, rtol=0)
 
 
+def test_the_refined_record_is_the_last_estimate_refined_over_every_frame(frames_folder, tmp_path):
+    """--refine_steps 20: the ``refined`` record is the online estimator's last estimate after the refinement (the
+    reference: one estimator fed the same frames, then :meth:`OnlineEstimator.refined`), with the same latent and
+    another pose; the shape file is placed by it."""
+    from app.folder_prediction import world_cloud
+    from estimation.pose_refinement import PoseRefinement
+
+    folder, frames = frames_folder
+    out = tmp_path / "out"
+    report = run_predict_folder(SHIPPED, folder, out, "--refine_steps", "20")
+    assert report["refinement"]["steps"] == 20
+    last, refined = report["estimates"][-1], report["refined"]
+    assert refined["latent"] == last["latent"] and refined["frames"] == last["frames"] == len(frames)
+    assert refined["rotation"] != last["rotation"] and 0 <= refined["score"] <= 1
+    module = TransPoserModule.load_from_checkpoint(SHIPPED, map_location="cpu")
+    estimator = module.online_estimator()
+    for frame in frames:
+        estimator.add_frame(*frame)
+    reference = estimator.refined(PoseRefinement(steps=20))
+    torch.testing.assert_close(torch.tensor(refined["rotation"]), reference.rotation, rtol=0, atol=1e-4)
+    torch.testing.assert_close(torch.tensor(refined["translation"]), reference.translation, rtol=0, atol=1e-4)
+    cloud = torch.from_numpy(np.asarray(trimesh.load(out / "shape.ply").vertices, dtype=np.float32))
+    torch.testing.assert_close(cloud.mean(0), world_cloud(module.deepddf, reference, FUSION_SIZE).mean(0), rtol=0,
+                               atol=1e-3)
+    assert report["refined"] is not None and run_predict_folder(SHIPPED, folder, tmp_path / "plain")["refined"] is None
+
+
 @pytest.mark.parametrize("options, message", [
     (["--iterations_per_frame", "0"], "--iterations_per_frame must be at least 1, got 0"),
     (["--fusion_size", "0"], "--fusion_size must be at least 2"),
@@ -212,6 +239,7 @@ def test_keep_up_keeps_every_estimate_of_the_trained_network_upright(frames_fold
     (["--initial_size", "-1"], "--initial_size must be positive"),
     (["--up", "0", "0", "0"], "--up must be three finite numbers"),
     (["--up", "0", "1"], "--up takes three numbers X Y Z"),
+    (["--refine_steps", "-1"], "--refine_steps must be at least 0"),
 ])
 def test_predict_folder_refuses_bad_settings_before_reading_or_writing(options, message, tmp_path):
     """--iterations_per_frame 0 was replaced by 2 silently; --fusion_size 0 failed after the estimates were written;

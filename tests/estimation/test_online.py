@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from benchmarks.synthetic_scene import build_networks, synthetic_scene
-from estimation.loop import estimate_shape_and_pose
+from estimation.loop import Views, estimate_shape_and_pose
 from estimation.multi_start import MultiStart
 from estimation.online import UPRIGHT_IN_CAMERA, OnlineEstimator
 from geometry.rotations import rotation_about_y
@@ -182,3 +182,32 @@ def test_keep_up_keeps_every_estimate_upright_in_the_callers_world(setting):
         kept, moved = online.add_frame(*frame), free.add_frame(*frame)
         torch.testing.assert_close(kept.rotation[:, 1], world_up, atol=1e-5, rtol=0)
     assert (moved.rotation[:, 1] - world_up).norm() > 1e-3  # the random heads tilt it otherwise
+
+
+def test_the_refined_estimate_is_the_batch_refinement_and_later_frames_go_on_from_the_learned_one(setting):
+    """``refined`` equals :func:`estimation.pose_refinement.refine_pose` of the batch loop's estimate on the same
+    frames, and refining does not change where the next frame starts."""
+    from estimation.pose_refinement import PoseRefinement, refine_pose
+
+    network, deepddf, scene = setting
+    settings = PoseRefinement(steps=5, rays_per_view=64)
+    online = OnlineEstimator(network, deepddf, torch.zeros(deepddf.config.latent_dim), PER_FRAME, crop_size=SIZE)
+    with pytest.raises(ValueError, match="no frame has been added yet"):
+        online.refined(settings)
+    plain = OnlineEstimator(network, deepddf, torch.zeros(deepddf.config.latent_dim), PER_FRAME, crop_size=SIZE)
+    first, second = frames(scene)[:2]
+    online.add_frame(*first, initial=scene.initial)
+    plain.add_frame(*first, initial=scene.initial)
+    refined = online.refined(settings)
+    one_view = Views(*(getattr(scene.views, name)[:, :1] for name in ("depth", "mask", "intrinsics", "cam_to_world",
+                                                                       "valid")))
+    with torch.no_grad():
+        learned = estimate_shape_and_pose(network, deepddf, one_view, scene.initial, iterations=PER_FRAME,
+                                          views_every=PER_FRAME, crop_size=SIZE).estimates[-1]
+    expected = refine_pose(deepddf, one_view, learned, settings)
+    torch.testing.assert_close(refined.rotation, expected.rotation()[0], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(refined.translation, expected.p[0], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(refined.latent, learned.z[0])
+    assert not torch.allclose(refined.rotation, learned.rotation()[0], atol=1e-6)  # it did move
+    after, reference = online.add_frame(*second), plain.add_frame(*second)
+    torch.testing.assert_close(after.rotation, reference.rotation, rtol=0, atol=0)
