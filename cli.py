@@ -60,8 +60,8 @@ DEMO_CONFIGS = {"deepddf": (DEEPDDF_DEMO_CONFIG,), "transposer": (TRANSPOSER_DEM
 DEMO_METHODS = {"transposer": "TransPoser", "baseline": "Baseline based on Ma et al."}
 DEMO_TESTS = {"deepddf": (("test", "2 to 4 minutes"), ("validate", "1 to 2 minutes")),
               "transposer": (("test", "2 to 3 minutes"),), "baseline": (("test", "2 to 3 minutes"),)}
-"""The shipped demo's Lightning stages per model, ``(subcommand, expected time)`` (measured at the tiny configs' sizes
-on 2 CPU cores shared with two training jobs: 257 s, 93 s, 184 s and 192 s)."""
+"""The shipped demo's Lightning stages per model, ``(subcommand, expected time)`` (the times measured:
+docs/benchmarks.md, "The shipped tiny models")."""
 DEMO_SIDE_BY_SIDE_ORDER = ("transposer", "baseline", "deepddf")
 """The order the demo's side-by-side tests start in: the longest first, so that the cores stay busy."""
 DEMO_TRAJECTORIES = 3

@@ -141,9 +141,8 @@ class DeepDDF(nn.Module):
 
         Two implementations with the same values and gradients (tests/benchmarks/test_deepddf_speed.py):
         the table lookup :meth:`_ray_features_table` (:mod:`networks.deepddf_cpu_kernels`) for CPU inference, where
-        ``grid_sample``'s 3-D kernel
-        runs on one core per image; ``grid_sample`` when gradients are needed (its backward was 2.3× faster
-        on a training batch: tiny config, B = 8, N = 768 rays, 0.056 s vs 0.13 s) and on accelerators.
+        ``grid_sample``'s 3-D kernel runs on one core per image; ``grid_sample`` when gradients are needed (its
+        backward is the faster one: docs/benchmarks.md) and on accelerators.
 
         Packed rays (``image`` (B', N): ray (b', n) samples the grid of image ``image[b', n]``) take the table
         lookup, so CPU inference only.
