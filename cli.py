@@ -11,7 +11,6 @@ jsonargparse turns into options; every other command goes to LightningCLI with O
 
 from __future__ import annotations
 
-import os
 import signal
 import sys
 from pathlib import Path
@@ -62,15 +61,13 @@ DEMO_TESTS = {"deepddf": (("test", "2 to 4 minutes"), ("validate", "1 to 2 minut
               "transposer": (("test", "2 to 3 minutes"),), "baseline": (("test", "2 to 3 minutes"),)}
 """The shipped demo's Lightning stages per model, ``(subcommand, expected time)`` (the times measured:
 docs/benchmarks.md, "The shipped tiny models")."""
-DEMO_SIDE_BY_SIDE_ORDER = ("transposer", "baseline", "deepddf")
-"""The order the demo's side-by-side tests start in: the longest first, so that the cores stay busy."""
 DEMO_TRAJECTORIES = 3
 """Test trajectories (of different chairs) shown iteration by iteration in the demo report."""
 
 
 def demo(out: Path = Path("outputs/demo"), weights: Path = Path("weights/tiny"), train: bool = False,
          instances: int = 6, size: int = 160, seed: int = 0, deepddf_epochs: int | None = None,
-         transposer_epochs: int | None = None, overwrite: bool = False, jobs: int | None = None) -> Path:
+         transposer_epochs: int | None = None, overwrite: bool = False) -> Path:
     """The main job on the embedded data, as a one-page report (``out/report.md``): the dataset's contact sheet,
     then the tiny DeepDDF, the tiny TransPoser and the tiny Ma-et-al. baseline on the procedural chairs, by
     default from the trained weights shipped in ``weights`` (their sha256 checked first):
@@ -103,14 +100,12 @@ def demo(out: Path = Path("outputs/demo"), weights: Path = Path("weights/tiny"),
             config*.yaml, each just before that run is tested or fitted); without it such a demo is refused before
             anything runs. An earlier ``report.md``, ``convergence.png`` and ``figures/`` are deleted before any
             run changes, so a demo killed midway leaves no report pointing at deleted results.
-        jobs: processes that test the shipped models side by side (the TransPoser's, the baseline's and
-            DeepDDF's tests are independent; :mod:`app.side_by_side`); None: one per core, at most 3; 1: one after
-            another in this process. Not used with ``train``.
 
     Returns:
         The path of the report.
     """
     from app.demo_report import comparison_table, read_test_errors, write_demo_report
+    from app.run_folders import clear_run
 
     out, weights = Path(out), Path(weights)
     if size < 16 or instances < 1:
@@ -130,7 +125,14 @@ def demo(out: Path = Path("outputs/demo"), weights: Path = Path("weights/tiny"),
                       ", ".join(f"`{path}`" for path in checkpoints.values()) + "."]
     else:
         provenance = shipped_provenance(weights, checkpoints)
-        _test_shipped_models(runs, checkpoints, overwrite, jobs, stages)
+        for model, subcommands in DEMO_TESTS.items():
+            if overwrite:  # no fit runs here to clear it; each run just before its own tests
+                clear_run(runs[model], [runs[model] / "checkpoints"])
+            for subcommand, expected in subcommands:
+                with stage(f"{subcommand} {model} ({checkpoints[model].name})", expected, stages):
+                    main([subcommand, *[a for c in DEMO_CONFIGS[model] for a in ("--config", str(c))],
+                          f"--ckpt_path={checkpoints[model]}", f"--trainer.default_root_dir={runs[model]}",
+                          f"--run_name={runs[model].name}", *data_overrides(checkpoints[model])])
     with stage(f"{DEMO_TRAJECTORIES} test trajectories iteration by iteration, then online", "under a minute",
                 stages):
         figures, online = trajectory_figures(checkpoints["transposer"], out / "figures", TRANSPOSER_DEMO_CONFIG,
@@ -141,36 +143,6 @@ def demo(out: Path = Path("outputs/demo"), weights: Path = Path("weights/tiny"),
           f"S ×10⁻³):\n")
     print(comparison_table({name: read_test_errors(run)["per_iteration"] for name, run in methods.items()}))
     return report
-
-
-def _test_shipped_models(runs: dict[str, Path], checkpoints: dict[str, Path], overwrite: bool, jobs: int | None,
-                         stages: list[tuple[str, float]]) -> None:
-    """The demo's Lightning stages on the shipped ``checkpoints`` (:data:`DEMO_TESTS`), into ``runs``: side by side
-    in ``jobs`` processes, the longest first (:data:`DEMO_SIDE_BY_SIDE_ORDER`), or one after another."""
-    from app.run_folders import clear_run
-    from app.side_by_side import Stage, run_side_by_side
-
-    workers = min(len(DEMO_TESTS), os.cpu_count() or 1) if jobs is None else jobs
-    if workers < 1:
-        raise UsageError(f"demo: --jobs must be at least 1, got {workers}")
-    quiet = ["--trainer.enable_progress_bar=false"] if workers > 1 else []  # bars of two processes interleave
-    work = {model: [Stage(f"{subcommand} {model} ({checkpoints[model].name})", expected,
-                          [subcommand, *[a for c in DEMO_CONFIGS[model] for a in ("--config", str(c))],
-                           f"--ckpt_path={checkpoints[model]}", f"--trainer.default_root_dir={runs[model]}",
-                           f"--run_name={runs[model].name}", *data_overrides(checkpoints[model]), *quiet])
-                    for subcommand, expected in subcommands] for model, subcommands in DEMO_TESTS.items()}
-    if workers > 1:
-        if overwrite:  # no fit runs here to clear them; all before the first test starts
-            for model in DEMO_TESTS:
-                clear_run(runs[model], [runs[model] / "checkpoints"])
-        run_side_by_side(main, [work[model] for model in DEMO_SIDE_BY_SIDE_ORDER], workers, stages)
-        return
-    for model in DEMO_TESTS:
-        if overwrite:  # each run just before its own tests
-            clear_run(runs[model], [runs[model] / "checkpoints"])
-        for job in work[model]:
-            with stage(job.name, job.expected, stages):
-                main(job.argv)
 
 
 def _train_demo_models(runs: dict[str, Path], deepddf_epochs: int | None, transposer_epochs: int | None,

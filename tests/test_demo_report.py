@@ -156,7 +156,7 @@ def test_an_overwriting_demo_killed_midway_leaves_no_report_pointing_at_deleted_
     monkeypatch.setattr(cli, "data_overrides", lambda checkpoint: [])
     monkeypatch.setattr(cli, "main", lambda argv: sys.exit(143))
     with pytest.raises(SystemExit):
-        cli.demo(out=out, weights=tmp_path, overwrite=True, jobs=1)  # in this process, where main is replaced
+        cli.demo(out=out, weights=tmp_path, overwrite=True)
     assert not (out / "deepddf_tiny" / "summary").exists()  # the run being tested was cleared
     for report in out.rglob("report.md"):
         for markdown, html in LINK.findall(report.read_text()):
