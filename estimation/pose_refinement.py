@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import torch
 
-from estimation.classical import POSE_DIMS, ClassicalSettings, autograd_copies, objective, retract, sample_pixels
+from estimation.classical import DEFAULT_SETTINGS, POSE_DIMS, autograd_copies, objective, retract, sample_pixels
 from estimation.guards import guarded, observed_bounds
 from estimation.loop import Views
 from networks.deepddf import DeepDDF
@@ -73,7 +73,6 @@ def refine_pose(deepddf: DeepDDF, views: Views, estimate: Estimate, settings: Po
     """
     if not settings.enabled:
         return estimate.detach()
-    terms = ClassicalSettings(pixels_per_view=settings.rays_per_view, lr=settings.lr, seed=settings.seed)
     with torch.inference_mode(False), torch.enable_grad():
         views, start = autograd_copies(views, estimate)
         sample = sample_pixels(views, settings.rays_per_view, settings.seed, per_view_position=True)
@@ -85,7 +84,7 @@ def refine_pose(deepddf: DeepDDF, views: Views, estimate: Estimate, settings: Po
         optimiser = torch.optim.Adam([pose], lr=settings.lr)
         for _ in range(settings.steps):
             value = objective(deepddf, retract(start, torch.cat([pose * moving, latent], 1)), views, sample,
-                              views.valid, terms).sum()
+                              views.valid, DEFAULT_SETTINGS).sum()  # its λ_d, λ_r: A.4's
             pose.grad, = torch.autograd.grad(value, [pose])
             optimiser.step()
         refined = retract(start, torch.cat([pose.detach() * moving, latent], 1))
