@@ -99,10 +99,10 @@ def checkpoint_class(checkpoint: Path) -> type[TransPoserModule]:
 
 
 def check_options(iterations_per_frame: int | None, fusion_size: int, starts: int, scored_after: int | None,
-                  kept: int, up: Sequence[float] | None, initial_size: float, keep_up: bool = False
-                  ) -> tuple[MultiStart, torch.Tensor | None]:
-    """predict_folder's settings checked before anything is read: the multi-start schedule and the (3,) ``up``
-    (None: the first camera's), or a ``ValueError`` naming the option."""
+                  kept: int, up: Sequence[float] | None, initial_size: float, keep_up: bool = False,
+                  refine_steps: int = 0) -> tuple[MultiStart, torch.Tensor | None, PoseRefinement]:
+    """predict_folder's settings checked before anything is read: the multi-start schedule, the (3,) ``up``
+    (None: the first camera's) and the pose refinement, or a ``ValueError`` naming the option."""
     if fusion_size < 2:
         raise ValueError(f"--fusion_size must be at least 2 (pixels of each fused DeepDDF view), got {fusion_size}")
     if iterations_per_frame is not None and iterations_per_frame < 1:
@@ -123,7 +123,9 @@ def check_options(iterations_per_frame: int | None, fusion_size: int, starts: in
             raise ValueError(f"--up must be three finite numbers X Y Z, not all 0 (the world's up direction in "
                              f"the folder's poses; ScanNet: --up 0 0 1), got {values}")
         up = torch.tensor(values, dtype=torch.float64)
-    return MultiStart(starts, scored_after, kept, keep_up=keep_up), up
+    if refine_steps < 0:
+        raise ValueError(f"--refine_steps must be at least 0 (0: no refinement), got {refine_steps}")
+    return MultiStart(starts, scored_after, kept, keep_up=keep_up), up, PoseRefinement(steps=refine_steps)
 
 
 def command_line(arguments: list[str]) -> list[str]:
@@ -195,11 +197,8 @@ def predict_folder(*, checkpoint: Path, folder: Path, out: Path, iterations_per_
         mesh), "overlays": [out/overlays/<frame>.png, …]}``, shapes in the world frame.
     """
     folder, out = Path(folder), Path(out)
-    multi_start, up = check_options(iterations_per_frame, fusion_size, starts, scored_after, kept, up, initial_size,
-                                    keep_up)
-    if refine_steps < 0:
-        raise ValueError(f"--refine_steps must be at least 0 (0: no refinement), got {refine_steps}")
-    refinement = PoseRefinement(steps=refine_steps)
+    multi_start, up, refinement = check_options(iterations_per_frame, fusion_size, starts, scored_after, kept, up,
+                                                initial_size, keep_up, refine_steps)
     verify_if_listed(checkpoint)  # the shipped weights: checked against their SHA256SUMS, as the demo does
     module_class = checkpoint_class(checkpoint)
     names, frames = frame_names(folder), read_depth_folder(folder)  # read (and checked) before the model loads
