@@ -442,7 +442,10 @@ class TransPoserModule(LightningModule):
         data = self.trainer.datamodule
         truth = [sample_surface(data.test_mesh(int(i)), self.hparams.chamfer_points, seed=int(i))
                  for i in batch["instance"]]
-        shape_errors = [self.shape_error(estimate.z, truth) for estimate in result.estimates]
+        shape_errors = []  # one fusion per latent: an unchanged latent (e.g. the pose refinement's) reuses its S
+        for t, estimate in enumerate(result.estimates):
+            unchanged = t > 0 and torch.equal(estimate.z, result.estimates[t - 1].z)
+            shape_errors.append(shape_errors[-1] if unchanged else self.shape_error(estimate.z, truth))
         target = self.target(batch)
         floor = self.shape_error(target["latent"], truth) if target["has_latent"].any() else None
         self.evaluation.update_test(result.estimates, shape_errors, batch, target, floor, scored.score)
