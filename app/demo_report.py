@@ -52,16 +52,16 @@ def write_trajectory_figure(module: TransPoserModule, item: dict, path: Path) ->
 
     batch = default_collate([item])
     views = module.views(batch)
-    h = module.hparams
+    schedule = module.schedule
     with torch.no_grad():
-        estimates = module.run(batch, fixed=True, iterations=h.iterations, views=views).estimates
+        estimates = module.run(batch, fixed=True, iterations=schedule.iterations, views=views).estimates
     with tempfile.TemporaryDirectory() as scratch:
         rows = []
         for t, estimate in enumerate(estimates):
-            active = active_views(views, max(t - 1, 0), h.views_every)  # the views iteration t used
+            active = active_views(views, max(t - 1, 0), schedule.views_every)  # the views iteration t used
             newest = int(active[0].nonzero().max())
             with torch.no_grad():
-                inputs = prepare_step(module.deepddf, estimate, views, active, h.crop_size, module.config.use_nocs)
+                inputs = prepare_step(module.deepddf, estimate, views, active, module.crop_size, module.config.use_nocs)
             mismatch = inputs.difference[0, active[0], -1].flatten(1).mean(1)
             score = float(estimate_score(module.deepddf, estimate, views, active)[0])
             shown = OnlineEstimate(estimate.p[0], estimate.rotation()[0], estimate.s[0], estimate.z[0], mismatch,

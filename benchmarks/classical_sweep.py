@@ -84,7 +84,7 @@ def measure(settings: ClassicalSettings, module: TransPoserModule, batches: list
     for batch in batches:
         views, initial = module.views(batch), module.initial_estimate(batch, fixed=True)
         started = time.process_time()
-        last = optimise_shape_and_pose(module.deepddf, views, initial, iterations, module.hparams.views_every,
+        last = optimise_shape_and_pose(module.deepddf, views, initial, iterations, module.schedule.views_every,
                                        settings).estimates[-1]
         seconds += time.process_time() - started
         rotations.append(rotation_error(last.rotation(), batch["rotation"], batch_symmetry_labels(batch),

@@ -93,7 +93,7 @@ def initial_estimates(module: TransPoserModule, batch: dict, start: str, exact: 
         rotation = initial.rotation()
     else:
         initial = module.initial_estimate(batch, fixed=True, rotation_mode="axis_angle", rotation_max_deg=0.0)
-        seeds = [sample_seed(module.hparams.seed + AXIS_SEED_OFFSET, int(i), int(t))
+        seeds = [sample_seed(module.initialisation.seed + AXIS_SEED_OFFSET, int(i), int(t))
                  for i, t in zip(batch["instance"], batch["trajectory"], strict=True)]
         rotation = start_rotation(batch["rotation"], float(start), seeds)
     if exact:
@@ -104,15 +104,15 @@ def initial_estimates(module: TransPoserModule, batch: dict, start: str, exact: 
 def measure_start(module: TransPoserModule, data, batches: list[dict], start: str, with_shape: bool,
                   exact: bool = False) -> dict:
     """The final errors and the per-iteration median rotation error from one start (module docstring)."""
-    h, refinement = module.hparams, module.refinement
-    distributions = ErrorDistributions(h.iterations + 1 + int(refinement.enabled))
+    schedule, refinement = module.schedule, module.refinement
+    distributions = ErrorDistributions(schedule.iterations + 1 + int(refinement.enabled))
     final = {"R": [], "tilt": [], "t": [], "T": [], "S": [], "S_initial": [], "S_true_latent": []}
     with torch.inference_mode():
         for batch in batches:
             views = module.views(batch)
             initial = initial_estimates(module, batch, start, exact)
-            estimates = estimate_shape_and_pose(module.net, module.deepddf, views, initial, h.iterations,
-                                                h.views_every, h.crop_size).estimates
+            estimates = estimate_shape_and_pose(module.net, module.deepddf, views, initial, schedule.iterations,
+                                                schedule.views_every, module.crop_size).estimates
             if refinement.enabled:
                 estimates.append(refine_pose(module.deepddf, views, estimates[-1], refinement))
             labels = batch_symmetry_labels(batch)
@@ -124,7 +124,7 @@ def measure_start(module: TransPoserModule, data, batches: list[dict], start: st
             final["t"].append(translation_error(last.p, batch["translation"], "euclidean", "none"))
             final["T"].append(translation_error(last.p, batch["translation"], "mse", "none"))
             if with_shape:
-                truth = [sample_surface(data.test_mesh(int(i)), h.chamfer_points, seed=int(i))
+                truth = [sample_surface(data.test_mesh(int(i)), module.shape_evaluation.chamfer_points, seed=int(i))
                          for i in batch["instance"]]
                 final["S"].append(module.shape_error(last.z, truth))
                 if data.hparams.test_instances != "test":
@@ -243,7 +243,7 @@ def main(argv: list[str] | None = None) -> dict:
               f"{rows[start]['R_within_15deg']:.0%}", flush=True)
     command = "python -m benchmarks.convergence_basin " + shlex.join(arguments)
     result = {"command": command, "machine": machine_description(), "checkpoint": str(args.checkpoint),
-              "trajectories": count, "iterations": module.hparams.iterations,
+              "trajectories": count, "iterations": module.schedule.iterations,
               "refinement": asdict(module.refinement), "starts": rows,
               "units": "R in degrees (symmetry-aware), t in cm (Euclidean), T: translation MSE x1e-2, "
                        "S: Chamfer x1e-3; success rates are fractions of trajectories"}
@@ -254,7 +254,7 @@ def main(argv: list[str] | None = None) -> dict:
         write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")
     if args.plot is not None:
         plot(rows, args.plot, f"{args.checkpoint.name}: {count} unseen test trajectories, "
-                              f"{module.hparams.iterations} iterations")
+                              f"{module.schedule.iterations} iterations")
     return result
 
 

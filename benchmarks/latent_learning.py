@@ -76,7 +76,7 @@ def latent_errors(module: TransPoserModule, items: list[dict], synthetic: bool, 
                 truth = true_pose(batch, target)
                 views, target, _ = synthetic_shape_views(module.deepddf, views, truth, module.mixing_latents(), 1.0,
                                                          generator=generator)
-            estimates = module.run(batch, fixed=True, iterations=module.hparams.iterations, views=views).estimates
+            estimates = module.run(batch, fixed=True, iterations=module.schedule.iterations, views=views).estimates
         errors.append(torch.stack([(estimates[t].z - target).pow(2).mean(-1) for t in REPORTED_ITERATIONS], 1))
     for buffer, value in zip(module.net.buffers(), saved, strict=True):
         buffer.copy_(value)
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     optimizer.step()
 
             optimizer.zero_grad()
-            module.run(batch, fixed=False, iterations=module.hparams.iterations, on_iteration=step, views=views)
+            module.run(batch, fixed=False, iterations=module.schedule.iterations, on_iteration=step, views=views)
             if not per_iteration:  # the iterations' estimates are detached between iterations: one sum of grads
                 optimizer.step()
         if (epoch + 1) % args.eval_every == 0 or epoch + 1 == args.epochs:

@@ -58,14 +58,14 @@ def probe_data(module: TransPoserModule, settings: dict, instances: str, traject
         raise ValueError(f"the data (num_procedural {settings.get('num_procedural')}) has {data.num_latents} DeepDDF "
                          f"training chairs, the checkpoint's DeepDDF {len(module.gt_latents)} latents")
     batch = default_collate([data.test_set[i] for i in range(min(trajectories, len(data.test_set)))])
-    truth = [sample_surface(data.test_mesh(int(i)), module.hparams.chamfer_points, seed=int(i))
+    truth = [sample_surface(data.test_mesh(int(i)), module.shape_evaluation.chamfer_points, seed=int(i))
              for i in batch["instance"]]
     return batch, truth
 
 
 def with_gradient_step(module: TransPoserModule, step: float) -> torch.nn.Module:
     """The module's trained network with the gradient step of length ``step`` added (gate untrained)."""
-    network, _ = build_network(module.hparams.mode, replace(module.config, latent_gradient_step=step),
+    network, _ = build_network(module.mode, replace(module.config, latent_gradient_step=step),
                                module.deepddf.config.latent_dim)
     missing, unexpected = network.load_state_dict(module.net.state_dict(), strict=False)
     if unexpected or any("latent_step_gate" not in name for name in missing):
@@ -87,8 +87,8 @@ def true_pose_steps(module: TransPoserModule, batch: dict, step: float, rotation
     estimate = Estimate.from_pose(turned(batch["rotation"], rotation_error), batch["scale"], batch["translation"],
                                   module.gt_latents.mean(0).expand(len(batch["scale"]), -1))
     estimates = [estimate]
-    for t in range(module.hparams.iterations):
-        active = active_views(views, t, module.hparams.views_every)
+    for t in range(module.schedule.iterations):
+        active = active_views(views, t, module.schedule.views_every)
         direction = latent_descent_direction(module.deepddf, estimate, views.depth, views.mask, views.intrinsics,
                                              views.cam_to_world, active)
         estimate = replace(estimate, z=estimate.z + step * direction)
@@ -167,7 +167,7 @@ def estimate_with(module: TransPoserModule, network: torch.nn.Module, batch: dic
     """The module's fixed-initial-estimate test run with ``network`` in place of its own."""
     trained, module.net = module.net, network
     try:
-        return module.run(batch, fixed=True, iterations=module.hparams.iterations).estimates
+        return module.run(batch, fixed=True, iterations=module.schedule.iterations).estimates
     finally:
         module.net = trained
 

@@ -25,6 +25,7 @@ import json
 import shlex
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -53,9 +54,9 @@ def parse_schedule(text: str) -> tuple[int | None, int]:
 def measure(module: TransPoserModule, batches: list[dict], mode: str, starts: int, schedule: str) -> dict:
     """One row (module docstring): ``module`` runs ``starts`` starts drawn by ``mode`` under ``schedule``."""
     scored_after, kept = parse_schedule(schedule)
-    module.hparams.init_rotation = mode.removesuffix(KEPT_UP)
+    module.initialisation = replace(module.initialisation, rotation=mode.removesuffix(KEPT_UP))
     module.multi_start = MultiStart(starts, scored_after, kept, keep_up=mode.endswith(KEPT_UP))
-    distributions = ErrorDistributions(module.hparams.iterations + 1)
+    distributions = ErrorDistributions(module.schedule.iterations + 1)
     seconds = 0.0
     with torch.inference_mode():
         for batch in batches:
@@ -131,7 +132,7 @@ def main(argv: list[str] | None = None) -> dict:
     count = sum(len(batch["depth"]) for batch in batches)
     result = {"command": "python -m benchmarks.multi_start " + shlex.join(arguments),
               "machine": machine_description(), "checkpoint": str(args.checkpoint), "trajectories": count,
-              "iterations": module.hparams.iterations, "rows": rows,
+              "iterations": module.schedule.iterations, "rows": rows,
               "units": "R in degrees (symmetry-aware), T: median translation MSE x1e-2, success rates and the "
                        "score's AUROC over trajectories, CPU seconds per estimate with one thread"}
     print(table(rows), end="")

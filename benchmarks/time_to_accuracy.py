@@ -197,15 +197,15 @@ def build_methods(modules: dict[str, TransPoserModule], deepddf: DeepDDF, iterat
                   classical_iterations: int, classical: list[str]) -> dict[str, Method]:
     """The learned methods (under ``torch.inference_mode``) and the ``classical`` ones (names in
     :data:`CLASSICAL`), by name."""
-    views_every = next(iter(modules.values())).hparams.views_every
+    views_every = next(iter(modules.values())).schedule.views_every
     methods = {}
     for name, module in modules.items():
         def learned(views, initial, count, on_iteration, module=module):
             with torch.inference_mode():
                 return estimate_shape_and_pose(module.net, module.deepddf, views, initial, count, views_every,
-                                               module.hparams.crop_size, on_iteration).estimates
-        methods[name] = Method(iterations, learned, {"mode": module.hparams.mode, "network": asdict(module.config),
-                                                     "crop_size": module.hparams.crop_size})
+                                               module.crop_size, on_iteration).estimates
+        methods[name] = Method(iterations, learned, {"mode": module.mode, "network": asdict(module.config),
+                                                     "crop_size": module.crop_size})
     for name in classical:
         config, changes = CLASSICAL[name]
         settings = ClassicalSettings(**yaml.safe_load(config.read_text())["model"]["init_args"]["settings"] | changes)
@@ -273,13 +273,13 @@ def evaluate(estimates: dict[str, list[list[Estimate]]], reference: TransPoserMo
     per-iteration mean errors of the stored estimates
     (:class:`TransPoserEvaluation`, S by the ``reference`` module's :meth:`~TransPoserModule.shape_error` against
     ``test_step``'s points on the true mesh) and per iteration the trajectories left out of S (no surface)."""
-    points = reference.hparams.chamfer_points
+    points = reference.shape_evaluation.chamfer_points
     truths = [[sample_surface(data.test_mesh(int(i)), points, seed=int(i)) for i in batch["instance"]]
               for batch in batches]
     results = {}
     with torch.inference_mode():
         for name, per_batch in estimates.items():
-            evaluation = TransPoserEvaluation(len(per_batch[0]) - 1, reference.hparams.views_every)
+            evaluation = TransPoserEvaluation(len(per_batch[0]) - 1, reference.schedule.views_every)
             evaluation = evaluation.to(batches[0]["depth"].device)
             for batch, truth, batch_estimates in zip(batches, truths, per_batch, strict=True):
                 shape_errors = [reference.shape_error(estimate.z, truth) for estimate in batch_estimates]
@@ -305,7 +305,7 @@ def main(argv: list[str] | None = None) -> dict:
     started = time.perf_counter()
     modules, deepddf, checkpoints = load_models(args.weights, device)
     reference = modules["TransPoser"]
-    iterations = args.iterations or reference.hparams.iterations
+    iterations = args.iterations or reference.schedule.iterations
     classical_iterations = args.classical_iterations or 4 * iterations
     data, batches = load_test_batches(args.config, checkpoints["transposer"], args.trajectories, args.batch_size,
                                       device)

@@ -76,8 +76,8 @@ def inference_iteration_seconds(checkpoint: Path, data: TrajectoryDataModule, ba
             if index == batches:
                 break
             started = time.process_time()
-            module.run(batch, fixed=True, iterations=module.hparams.iterations)
-            seconds.append((time.process_time() - started) / module.hparams.iterations)
+            module.run(batch, fixed=True, iterations=module.schedule.iterations)
+            seconds.append((time.process_time() - started) / module.schedule.iterations)
     return statistics.median(seconds)
 
 

@@ -70,8 +70,8 @@ def first_steps(module: TransPoserModule, batch: dict, start: str) -> tuple[Esti
     """``(initial, {variant: the estimate after the network's first step on that variant's inputs})``."""
     views = module.views(batch)
     initial = initial_estimates(module, batch, start)
-    active = active_views(views, 0, module.hparams.views_every)
-    inputs = prepare_step(module.deepddf, initial, views, active, module.hparams.crop_size, module.config.use_nocs)
+    active = active_views(views, 0, module.schedule.views_every)
+    inputs = prepare_step(module.deepddf, initial, views, active, module.crop_size, module.config.use_nocs)
     stepped = {}
     for variant in VARIANTS:
         changed = variant_inputs(inputs, variant)

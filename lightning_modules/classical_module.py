@@ -19,7 +19,6 @@ paper's speed claim (0.06 s per learned iteration) is measured against.
 
 from __future__ import annotations
 
-import inspect
 import statistics
 from pathlib import Path
 
@@ -37,6 +36,8 @@ from networks.estimate import Estimate
 from networks.transposer_config import TransPoserConfig
 
 REFUSED_STAGES = ("fit", "validate")
+FILLED_IN = ("deepddf_network", "num_latents", "deepddf_data", "multi_start")
+"""Arguments that :class:`TransPoserModule` fills in (from the DeepDDF checkpoint, as plain dicts)."""
 
 
 class ClassicalModule(TransPoserModule):
@@ -77,12 +78,11 @@ class ClassicalModule(TransPoserModule):
         if self.multi_start.keep_up:
             raise ValueError("multi_start.keep_up: the classical optimisers (estimation/classical.py) do not keep an "
                              "up axis; set it false for them")
-        # TransPoserModule reads its settings from hparams, which LightningCLI fills with this class's arguments
-        defaults = {name: p.default for name, p in inspect.signature(TransPoserModule.__init__).parameters.items()
-                    if p.default is not inspect.Parameter.empty}
-        for name, value in {**defaults, **parent}.items():
-            self.hparams.setdefault(name, value)
-        self.hparams.mode = f"classical_{settings.method}"
+        filled_in = {name: self.hparams[name] for name in FILLED_IN}
+        self.hparams.clear()  # save_hyperparameters adds to what is there: keep this class's arguments alone
+        self.save_hyperparameters()
+        self.hparams.update(filled_in)
+        self.mode = f"classical_{settings.method}"
         self.settings = self.config = settings
         if transposer_state is not None:
             self.load_state_dict({name: value for name, value in transposer_state.items()
@@ -111,10 +111,11 @@ class ClassicalModule(TransPoserModule):
         (:func:`estimation.multi_start.pick_best`); records the seconds per iteration per trajectory."""
         starts = self.multi_start.starts
         wide = repeat_views(views, starts) if starts > 1 else views
-        result = optimise_shape_and_pose(self.deepddf, wide, initial, self.hparams.iterations,
-                                         self.hparams.views_every, self.settings)
+        schedule = self.schedule
+        result = optimise_shape_and_pose(self.deepddf, wide, initial, schedule.iterations, schedule.views_every,
+                                         self.settings)
         score = estimate_score(self.deepddf, result.estimates[-1], wide,
-                               active_views(wide, self.hparams.iterations - 1, self.hparams.views_every),
+                               active_views(wide, schedule.iterations - 1, schedule.views_every),
                                self.multi_start.depth_tolerance)
         estimates, best, start = pick_best(result.estimates, score, starts)
         self.iteration_seconds.append([seconds / len(views.depth) for seconds in result.seconds])

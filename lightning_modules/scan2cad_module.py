@@ -22,7 +22,6 @@ Experiments with Real Data"; Tables 4 and 5).
 
 from __future__ import annotations
 
-import inspect
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -45,6 +44,8 @@ from metrics.scan2cad_tables import table5_markdown
 from metrics.shape_accuracy import ShapeAccuracy
 from networks.transposer_config import TransPoserConfig
 
+FILLED_IN = ("network", "mode", "crop_size", "deepddf_network", "num_latents", "deepddf_data", "multi_start")
+"""Arguments taken from ``pretrained_checkpoint`` (and ``multi_start`` as a plain dict)."""
 CONVENTIONS = {"with center": ("predictions_center", True), "no center": ("predictions_no_center", False)}
 
 
@@ -99,11 +100,13 @@ class Scan2CADModule(TransPoserModule):
                       max_nonfinite_steps=max_nonfinite_steps,
                       multi_start=multi_start if isinstance(multi_start, dict) else asdict(multi_start))
         super().__init__(**parent)
-        # TransPoserModule reads its own settings from hparams (LightningCLI records only this class's), and this
-        # module's checkpoints rebuild the network and DeepDDF without the pretrained file
-        defaults = {name: p.default for name, p in inspect.signature(TransPoserModule.__init__).parameters.items()
-                    if p.default is not inspect.Parameter.empty}
-        self.hparams.update({**defaults, **parent, **{k: v for k, v in self.hparams.items() if k not in parent}})
+        # this class's arguments, with what the pretrained file filled in: its checkpoints rebuild the network and
+        # DeepDDF without that file (and test --ckpt_path hands these back to this constructor)
+        self.hparams.clear()  # save_hyperparameters adds to what is there
+        self.save_hyperparameters()
+        self.hparams.update({name: parent[name] for name in FILLED_IN})
+        self.cad_latent_dir, self.cad_fit = cad_latent_dir, CadFitSettings(steps=cad_fit_steps)
+        self.shape_points = shape_points
         if pretrained is not None:
             self.load_state_dict(pretrained["state_dict"])
             self.deepddf_loaded = True
@@ -123,20 +126,12 @@ class Scan2CADModule(TransPoserModule):
         """The frozen DeepDDF is part of the state from the start (pretrained or restored); then each CAD's
         latent is fitted to it, or read from the cache."""
         data = self.trainer.datamodule
-        cache = CadLatentCache(self.hparams.cad_latent_dir, self.deepddf,
-                               CadFitSettings(steps=self.hparams.cad_fit_steps))
+        cache = CadLatentCache(self.cad_latent_dir, self.deepddf, self.cad_fit)
         mean = self.gt_latents.mean(0)
         latents = [cache.latent(key, data.cad_mesh(row), mean) for row, key in enumerate(data.cad_keys)]
         self.cad_latents = torch.stack(latents).to(self.gt_latents) if latents else self.cad_latents
         self.print(f"CAD latents: {cache.fitted} fitted, {cache.reused} from {cache.folder}")
 
-    def on_save_checkpoint(self, checkpoint: dict) -> None:
-        """Store only this class's arguments (and LightningCLI's ``_``-keys): ``test --ckpt_path`` hands the
-        checkpoint's hyper-parameters back to this class's constructor."""
-        super().on_save_checkpoint(checkpoint)
-        own = inspect.signature(Scan2CADModule.__init__).parameters
-        checkpoint["hyper_parameters"] = {k: v for k, v in checkpoint["hyper_parameters"].items()
-                                          if k in own or k.startswith("_")}
 
     def mixing_latents(self) -> torch.Tensor:
         raise NotImplementedError("synthetic shapes (synthetic_shape_fraction) are a synthetic-data option")
@@ -151,7 +146,7 @@ class Scan2CADModule(TransPoserModule):
 
     def initial_estimate(self, batch: dict[str, torch.Tensor], fixed: bool, starts: int = 1):
         """The real-data start (module docstring), ``starts`` evenly spaced yaws per object with multi-start."""
-        seeds = [sample_seed(self.hparams.seed, int(i), 0) for i in batch["instance"]] if fixed else None
+        seeds = [sample_seed(self.initialisation.seed, int(i), 0) for i in batch["instance"]] if fixed else None
         diagonal = torch.full((len(batch["up"]),), INITIAL_DIAGONAL_METRES[self.trainer.datamodule.category],
                               dtype=batch["depth"].dtype, device=batch["depth"].device)
         return observed_initial_estimate(batch["depth"][:, 0], batch["mask"][:, 0], batch["intrinsics"][:, 0],
@@ -163,7 +158,7 @@ class Scan2CADModule(TransPoserModule):
     def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         started = time.perf_counter()
         scored = super().test_step(batch, batch_idx)
-        self.iteration_seconds.append((time.perf_counter() - started) / (self.hparams.iterations * len(batch["up"])))
+        self.iteration_seconds.append((time.perf_counter() - started) / (self.schedule.iterations * len(batch["up"])))
         final = scored.result.estimates[-1]
         world_to_scan = batch["world_to_scan"].double()
         rotation = world_to_scan[:, :3, :3] @ final.rotation().double()
@@ -185,12 +180,12 @@ class Scan2CADModule(TransPoserModule):
         """The estimated shape (DeepDDF's fused cloud at the final latent, placed by the final pose) against the
         CAD's surface placed by the true pose, both in scan coordinates (metres)."""
         data = self.trainer.datamodule
-        clouds = fuse_point_cloud(self.deepddf, final.z, self.hparams.fusion_views_size)
+        clouds = fuse_point_cloud(self.deepddf, final.z, self.shape_evaluation.fusion_views_size)
         estimated, truth = [], []
         for b, cloud in enumerate(clouds):
-            points = cloud[torch.randperm(len(cloud))[:self.hparams.shape_points]] if len(cloud) else cloud
+            points = cloud[torch.randperm(len(cloud))[:self.shape_points]] if len(cloud) else cloud
             estimated.append((points.double() * final.s[b].double()) @ rotation[b].T + translation[b])
-            surface = sample_surface(data.test_mesh(int(batch["instance"][b])), self.hparams.shape_points, seed=b)
+            surface = sample_surface(data.test_mesh(int(batch["instance"][b])), self.shape_points, seed=b)
             surface = surface.to(rotation) * batch["scale"][b].double()
             truth.append(surface @ target_rotation[b].T + target_translation[b])
         self.shape_accuracy.update(estimated, truth, list(batch["catid"]))

@@ -34,7 +34,7 @@ from torch import nn
 
 from datamodules.contracts import TrajectoryData, check_contract, latent_table_identity
 from estimation.estimate_score import estimate_score
-from estimation.initial_estimate import check_rotation_mode, initial_estimate, sample_seed
+from estimation.initial_estimate import initial_estimate, sample_seed
 from estimation.loop import EstimationResult, Views, active_views, estimate_shape_and_pose
 from estimation.multi_start import SINGLE_START, MultiStart, ScoredResult, estimate_with_starts
 from estimation.observation_checks import LazySampleLabels, check_observations
@@ -55,6 +55,7 @@ from lightning_modules.transposer_reports import (
     write_convergence_report,
     write_score_report,
 )
+from lightning_modules.transposer_settings import Curriculum, Initialisation, Schedule, ShapeEvaluation
 from metrics.functional.chamfer import chamfer_distance
 from networks.baseline_ma import BaselineMA, BaselineMAConfig
 from networks.deepddf import DeepDDF
@@ -149,7 +150,6 @@ class TransPoserModule(LightningModule):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-        check_rotation_mode(init_rotation, init_rotation_max_deg)
         check_learning_rates(lr=lr)
         if not 0.0 <= synthetic_shape_fraction <= 1.0:
             raise ValueError(f"synthetic_shape_fraction must lie in [0, 1], got {synthetic_shape_fraction}")
@@ -163,9 +163,10 @@ class TransPoserModule(LightningModule):
             raise ValueError("deepddf_network and num_latents come together (from a TransPoser checkpoint)")
         self.deepddf_loaded = deepddf_network is None  # else the weights come from a checkpoint (or at start)
         if deepddf_network is None:
-            deepddf, latents, self.hparams.deepddf_data = load_frozen_deepddf(deepddf_checkpoint)
+            deepddf, latents, deepddf_data = load_frozen_deepddf(deepddf_checkpoint)
             # a plain dict: jsonargparse serialises it into config.yaml when the CLI reads the checkpoint's
             self.hparams.deepddf_network, self.hparams.num_latents = asdict(deepddf.config), len(latents)
+            self.hparams.deepddf_data = deepddf_data
         else:
             config = DeepDDFConfig(**deepddf_network) if isinstance(deepddf_network, dict) else deepddf_network
             deepddf = DeepDDF(config)
@@ -177,6 +178,14 @@ class TransPoserModule(LightningModule):
         self.hparams.multi_start = asdict(self.multi_start)  # a plain dict, as config.yaml and the CLI write it
         self.refinement = PoseRefinement(**refinement) if isinstance(refinement, dict) else refinement
         self.hparams.refinement = asdict(self.refinement)
+        self.mode, self.lr, self.crop_size = mode, lr, crop_size
+        self.deepddf_checkpoint, self.init_weights, self.deepddf_data = deepddf_checkpoint, init_weights, deepddf_data
+        self.schedule = Schedule(iterations, views_every)
+        self.curriculum = Curriculum(warmup_iterations, warmup_epochs)
+        self.initialisation = Initialisation(init_translation_noise, init_scale_range, init_rotation,
+                                             init_rotation_max_deg, seed)
+        self.shape_evaluation = ShapeEvaluation(chamfer_points, fusion_views_size)
+        self.synthetic_shape_fraction = synthetic_shape_fraction
         self.net, self.config = self.build_estimator(mode, network)
         self.weights = LossWeights(lambda_p, lambda_g, lambda_r, lambda_s, lambda_z)
         self.evaluation = TransPoserEvaluation(iterations, views_every, int(self.refinement.enabled))
@@ -201,11 +210,11 @@ class TransPoserModule(LightningModule):
         check_contract(data, TrajectoryData, "TransPoserModule")
         if data.num_latents != len(self.gt_latents):
             raise ValueError(
-                f"the DeepDDF ({self.hparams.deepddf_checkpoint}) holds {len(self.gt_latents)} latents, but the "
+                f"the DeepDDF ({self.deepddf_checkpoint}) holds {len(self.gt_latents)} latents, but the "
                 f"data has {data.num_latents} DeepDDF training instances: data.num_procedural, data.seed and "
                 f"data.shapenet_root must be those of the DeepDDF run")
-        check_latent_data(self.hparams.deepddf_data, latent_table_identity(data.category, data.latent_keys),
-                          self.hparams.deepddf_checkpoint)
+        check_latent_data(self.deepddf_data, latent_table_identity(data.category, data.latent_keys),
+                          self.deepddf_checkpoint)
         self.training_rows = torch.as_tensor(data.training_latent_rows)
 
     def check_strategy(self, stage: str) -> None:
@@ -222,7 +231,7 @@ class TransPoserModule(LightningModule):
         """Before a run: without a checkpoint to restore from, the frozen DeepDDF comes from ``deepddf_checkpoint``
         (only a config that was copied from a checkpoint's hyper-parameters gets here)."""
         if not self.deepddf_loaded:
-            deepddf, latents, _ = load_frozen_deepddf(self.hparams.deepddf_checkpoint, self.deepddf.config,
+            deepddf, latents, _ = load_frozen_deepddf(self.deepddf_checkpoint, self.deepddf.config,
                                                       len(self.gt_latents))
             self.deepddf.load_state_dict(deepddf.state_dict())
             self.gt_latents.copy_(latents)
@@ -230,11 +239,10 @@ class TransPoserModule(LightningModule):
 
     def on_fit_start(self) -> None:
         self._require_deepddf()
-        if self.hparams.init_weights is not None and self.trainer.ckpt_path is None:
-            steps = load_network_start(self.net, self.hparams.init_weights, self.hparams.mode,
-                                       self.hparams.deepddf_data)
+        if self.init_weights is not None and self.trainer.ckpt_path is None:
+            steps = load_network_start(self.net, self.init_weights, self.mode, self.deepddf_data)
             logger.info("network weights from %s (%d optimiser steps); the optimiser starts afresh",
-                     self.hparams.init_weights, steps)
+                        self.init_weights, steps)
 
     def on_validation_start(self) -> None:
         self._require_deepddf()
@@ -251,8 +259,8 @@ class TransPoserModule(LightningModule):
         and crop size; ``iterations_per_frame`` defaults to ``views_every`` (the training curriculum's view
         interval), ``multi_start`` to this module's, ``up`` (the world's up direction) to the first camera's.
         E.g. ``TransPoserModule.load_from_checkpoint(path).online_estimator()``."""
-        iterations = self.hparams.views_every if iterations_per_frame is None else iterations_per_frame
-        return OnlineEstimator(self.net, self.deepddf, self.gt_latents.mean(0), iterations, self.hparams.crop_size,
+        iterations = self.schedule.views_every if iterations_per_frame is None else iterations_per_frame
+        return OnlineEstimator(self.net, self.deepddf, self.gt_latents.mean(0), iterations, self.crop_size,
                                initial_scale, self.multi_start if multi_start is None else multi_start, up)
 
     def mixing_latents(self) -> torch.Tensor:
@@ -262,12 +270,11 @@ class TransPoserModule(LightningModule):
         return self.gt_latents if rows is None else self.gt_latents[rows.to(self.gt_latents.device)]
 
     def configure_optimizers(self):
-        return torch.optim.Adam(self.net.parameters(), lr=self.hparams.lr)
+        return torch.optim.Adam(self.net.parameters(), lr=self.lr)
 
     def iterations_now(self) -> int:
         """The curriculum: ``warmup_iterations`` during the first ``warmup_epochs`` epochs of fit."""
-        h = self.hparams
-        return h.warmup_iterations if self.current_epoch < h.warmup_epochs else h.iterations
+        return self.curriculum.iterations(self.current_epoch, self.schedule)
 
     def views(self, batch: dict[str, torch.Tensor], stage: str | None = None) -> Views:
         """The batch's observations, checked where they enter (:mod:`estimation.observation_checks`: bad depth in
@@ -295,15 +302,15 @@ class TransPoserModule(LightningModule):
         drawn by ``rotation_mode`` and ``rotation_max_deg`` (None: ``init_rotation`` and
         ``init_rotation_max_deg``), ``starts`` per trajectory (trajectory-major rows); ``fixed`` seeds it by
         (seed, instance, trajectory)."""
-        h = self.hparams
+        start = self.initialisation
         seeds = None
         if fixed:
-            seeds = [sample_seed(h.seed, int(i), int(t)) for i, t in zip(batch["instance"], batch["trajectory"],
-                                                                          strict=True)]
-        return initial_estimate(batch["translation"], self.gt_latents.mean(0), h.init_translation_noise,
-                                tuple(h.init_scale_range), seeds, rotation=batch["rotation"],
-                                rotation_mode=rotation_mode or h.init_rotation,
-                                rotation_max_deg=h.init_rotation_max_deg if rotation_max_deg is None else
+            seeds = [sample_seed(start.seed, int(i), int(t)) for i, t in zip(batch["instance"], batch["trajectory"],
+                                                                              strict=True)]
+        return initial_estimate(batch["translation"], self.gt_latents.mean(0), start.translation_noise,
+                                start.scale_range, seeds, rotation=batch["rotation"],
+                                rotation_mode=rotation_mode or start.rotation,
+                                rotation_max_deg=start.rotation_max_deg if rotation_max_deg is None else
                                 rotation_max_deg, starts=starts)
 
     def run(self, batch: dict[str, torch.Tensor], fixed: bool, iterations: int, on_iteration=None,
@@ -311,7 +318,7 @@ class TransPoserModule(LightningModule):
         """The estimation loop on ``views`` (default: the batch's own observations)."""
         views = self.views(batch) if views is None else views
         return estimate_shape_and_pose(self.net, self.deepddf, views, self.initial_estimate(batch, fixed),
-                                       iterations, self.hparams.views_every, self.hparams.crop_size, on_iteration)
+                                       iterations, self.schedule.views_every, self.crop_size, on_iteration)
 
     def scored_run(self, batch: dict[str, torch.Tensor], views: Views) -> ScoredResult:
         """Test and predict: the loop from ``multi_start.starts`` fixed starts per trajectory, the best-scored
@@ -322,14 +329,15 @@ class TransPoserModule(LightningModule):
     def optimise(self, views: Views, initial: Estimate) -> ScoredResult:
         """The (B·H) ``initial`` estimates optimised and the best-scored kept: the learned loop, then the pose
         refinement when ``refinement`` has steps (a subclass with another optimiser overrides this)."""
-        h = self.hparams
-        scored = estimate_with_starts(self.net, self.deepddf, views, initial, self.multi_start, h.iterations,
-                                      h.views_every, h.crop_size)
+        schedule = self.schedule
+        scored = estimate_with_starts(self.net, self.deepddf, views, initial, self.multi_start, schedule.iterations,
+                                      schedule.views_every, self.crop_size)
         if not self.refinement.enabled:
             return scored
         result = scored.result
         refined = refine_pose(self.deepddf, views, result.estimates[-1], self.refinement)
-        score = estimate_score(self.deepddf, refined, views, active_views(views, h.iterations - 1, h.views_every),
+        score = estimate_score(self.deepddf, refined, views,
+                               active_views(views, schedule.iterations - 1, schedule.views_every),
                                self.multi_start.depth_tolerance)
         return ScoredResult(EstimationResult([*result.estimates, refined], result.attention, result.inputs), score,
                             scored.start)
@@ -341,17 +349,17 @@ class TransPoserModule(LightningModule):
         trajectories' views and target latents are synthetic shapes (the (B,) bool ``replaced``)."""
         target, views = self.target(batch), self.views(batch, "train")
         replaced = torch.zeros(len(target["latent"]), dtype=torch.bool, device=target["latent"].device)
-        if self.hparams.synthetic_shape_fraction > 0:
+        if self.synthetic_shape_fraction > 0:
             truth = Estimate.from_pose(target["rotation"], target["scale"], target["translation"], target["latent"])
             views, target["latent"], replaced = synthetic_shape_views(
-                self.deepddf, views, truth, self.mixing_latents(), self.hparams.synthetic_shape_fraction)
+                self.deepddf, views, truth, self.mixing_latents(), self.synthetic_shape_fraction)
         return target, views, replaced
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         optimizer = self.optimizers()
         target, views, replaced = self.training_inputs(batch)
         size = len(batch["translation"])
-        if self.hparams.synthetic_shape_fraction > 0:
+        if self.synthetic_shape_fraction > 0:
             self.log("train/synthetic_shapes", replaced.float().mean(), batch_size=size)
         totals: dict[str, float] = {}
         taken = 0  # optimiser steps taken in this batch
@@ -397,7 +405,7 @@ class TransPoserModule(LightningModule):
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         target = self.target(batch)
-        result = self.run(batch, fixed=True, iterations=self.hparams.iterations, views=self.views(batch, "val"))
+        result = self.run(batch, fixed=True, iterations=self.schedule.iterations, views=self.views(batch, "val"))
         loss = sum(transposer_loss(*e.as_tuple(), target, self.weights)["loss"] for e in result.estimates[1:])
         if batch_idx == 0 and not self.trainer.sanity_checking:
             inputs, active = result.inputs, result.inputs.view_mask[0]
@@ -412,7 +420,7 @@ class TransPoserModule(LightningModule):
         curves, latent_errors = summary["per_iteration"], summary["latent_mse_per_iteration"]
         self.log("val/loss", summary["loss"], prog_bar=True)
         # the checkpoint choice: the validation loss only once training runs the final iteration count
-        full = self.current_epoch >= self.hparams.warmup_epochs
+        full = self.curriculum.finished(self.current_epoch)
         self.log("val/loss_after_curriculum", summary["loss"] if full else math.inf)
         self.log_dict({"val/R_median": summary["median_per_iteration"]["R"][-1],
                        "val/R_within_15deg": summary["success_per_iteration"]["R_within_15deg"][-1]})
@@ -426,7 +434,7 @@ class TransPoserModule(LightningModule):
     def shape_error(self, latent: torch.Tensor, truth: list[torch.Tensor]) -> torch.Tensor:
         """(B,) Chamfer distance of DeepDDF's fused shape for each (B, Z) latent to ``truth``; NaN where
         DeepDDF predicts no surface."""
-        clouds = fuse_point_cloud(self.deepddf, latent, self.hparams.fusion_views_size)
+        clouds = fuse_point_cloud(self.deepddf, latent, self.shape_evaluation.fusion_views_size)
         truth = [points.to(latent) for points in truth]
         empty = torch.tensor([c.shape[0] == 0 for c in clouds])
         clouds = [c if c.shape[0] else torch.zeros(1, 3, dtype=latent.dtype) for c in clouds]
@@ -440,7 +448,7 @@ class TransPoserModule(LightningModule):
         scored = self.scored_run(batch, views)
         result = scored.result
         data = self.trainer.datamodule
-        truth = [sample_surface(data.test_mesh(int(i)), self.hparams.chamfer_points, seed=int(i))
+        truth = [sample_surface(data.test_mesh(int(i)), self.shape_evaluation.chamfer_points, seed=int(i))
                  for i in batch["instance"]]
         shape_errors = []  # one fusion per latent: an unchanged latent (e.g. the pose refinement's) reuses its S
         for t, estimate in enumerate(result.estimates):
@@ -459,12 +467,12 @@ class TransPoserModule(LightningModule):
         self.log_dict({f"test/{m}": values[-1] for m, values in curves.items()})
         self.log_dict({f"test/{m}_initial": values[0] for m, values in curves.items()})
         category = self.trainer.datamodule.category
-        h = self.hparams
-        start = {"init_rotation": h.init_rotation, "init_rotation_max_deg": h.init_rotation_max_deg,
+        start = {"init_rotation": self.initialisation.rotation,
+                 "init_rotation_max_deg": self.initialisation.rotation_max_deg,
                  "multi_start": asdict(self.multi_start), "refinement": asdict(self.refinement)}
-        summary = {"category": category, "mode": self.hparams.mode, "network": asdict(self.config), "start": start,
+        summary = {"category": category, "mode": self.mode, "network": asdict(self.config), "start": start,
                    "units": "T: translation MSE x1e-2, R: Riemannian distance x1e-1 rad, S: Chamfer x1e-3", **summary}
-        title = f"{category}: {self.hparams.mode}"
+        title = f"{category}: {self.mode}"
         write_convergence_report(self, curves, title=title)
         if "score_calibration" in summary:
             write_score_report(self, summary["score_calibration"], title)

@@ -4,6 +4,7 @@ end to end on the shipped tiny weights at a tiny budget (4 trajectories)."""
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -39,7 +40,7 @@ def standing_still():
     module = TransPoserModule.load_from_checkpoint(CHECKPOINT, map_location="cpu").eval()
     torch.manual_seed(0)
     module.net = TransPoser(module.config).eval()
-    module.hparams.iterations = 2
+    module.schedule = replace(module.schedule, iterations=2)
     data, batches = load_test_batches(CONFIG, CHECKPOINT, 4, 4, torch.device("cpu"))
     return module, data, batches
 

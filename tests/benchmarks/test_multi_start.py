@@ -40,5 +40,5 @@ def test_the_kept_up_mode_runs_yaw_starts_that_keep_their_up_axis():
     module, _, batches = basin.load_module_and_test_batches(
         multi_start.parse_arguments(["--checkpoint", CHECKPOINT, "--trajectories", "2"]))
     row = multi_start.measure(module, batches, "yaw" + multi_start.KEPT_UP, 2, "end")
-    assert module.hparams.init_rotation == "yaw" and module.multi_start.keep_up
+    assert module.initialisation.rotation == "yaw" and module.multi_start.keep_up
     assert row["init_rotation"] == "yaw_kept_up" and 0 <= row["R_median_deg"] <= 180

@@ -1,6 +1,7 @@
 """ClassicalModule from the CLI: TransPoser's test outputs for a classical optimiser through the tiny (untrained)
 DeepDDF; a DeepDDF from a TransPoser checkpoint; fit refused."""
 
+import inspect
 import json
 
 import lightning
@@ -60,6 +61,16 @@ def test_the_deepddf_of_a_transposer_checkpoint_is_used(deepddf_checkpoint, tmp_
     for name, value in transposer.deepddf.state_dict().items():
         torch.testing.assert_close(module.deepddf.state_dict()[name], value)
     assert module.net is None and not any(p.requires_grad for p in module.parameters())  # nothing to train
+
+
+def test_its_settings_are_its_own_arguments(deepddf_checkpoint):
+    """The parent reads typed settings, not hparams: the classical module records only its own arguments."""
+    module = ClassicalModule(deepddf_checkpoint, iterations=3, views_every=1, seed=5)
+    assert (module.schedule.iterations, module.schedule.views_every, module.initialisation.seed) == (3, 1, 5)
+    assert module.mode == "classical_adam"
+    own = set(inspect.signature(ClassicalModule.__init__).parameters) - {"self"}
+    assert set(module.hparams) == own and module.hparams.iterations == 3
+    assert module.hparams.deepddf_network is not None and module.hparams.num_latents == len(module.gt_latents)
 
 
 def test_fit_is_refused(deepddf_checkpoint, tmp_path):

@@ -2,6 +2,7 @@
 initialisation, one fine-tuning epoch, test, the benchmark's CSVs, Table 5 and the shape accuracy, from the CLI;
 an oracle written through the same conversions scores 100 % in both conventions."""
 
+import inspect
 import json
 
 import lightning
@@ -10,6 +11,7 @@ import torch
 
 import cli
 from datamodules.scan2cad import Scan2CADDataModule
+from lightning_modules.scan2cad_module import Scan2CADModule
 from lightning_modules.transposer_module import TransPoserModule
 from metrics.scan2cad_benchmark import evaluate
 from metrics.scan2cad_predictions import AlignmentPrediction, raw_to_scan_from_canonical, write_prediction_csvs
@@ -113,6 +115,10 @@ def test_fine_tune_and_test_from_the_cli_write_the_benchmark_tables(fixture, pre
     cli.main(["fit", *common, "--trainer.max_epochs=1"])
     checkpoint = root / "checkpoints" / "last.ckpt"
     assert checkpoint.is_file() and list((tmp_path / "z").rglob("*.pt"))  # the CAD latents were cached
+    recorded = torch.load(checkpoint, map_location="cpu", weights_only=False)["hyper_parameters"]
+    own = set(inspect.signature(Scan2CADModule.__init__).parameters) - {"self"}
+    assert {name for name in recorded if not name.startswith("_")} <= own  # test --ckpt_path hands them back
+    assert recorded["deepddf_network"] is not None and recorded["network"] is not None  # from the pretrained file
     start.unlink()  # the fine-tuned checkpoint is self-contained
     cli.main(["test", *common, f"--ckpt_path={checkpoint}"])
     summary = root / "summary" / "scan2cad"
