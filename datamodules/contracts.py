@@ -107,7 +107,7 @@ def check_contract(datamodule, protocol: type, module: str) -> None:
     """Raise ``TypeError`` naming the missing members when ``datamodule`` does not implement ``protocol``.
 
     Looks the members up statically (``inspect.getattr_static``): a property is not evaluated, so checking
-    has no side effects (some properties set the datamodule up)."""
+    costs nothing (some properties list the training shapes, e.g. a ShapeNet folder, the first time)."""
     members = [name for name in vars(protocol) if not name.startswith("_")]
     missing = members if datamodule is None else [name for name in members if not _has_static(datamodule, name)]
     if missing:

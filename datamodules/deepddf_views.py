@@ -19,6 +19,7 @@ Worker processes are started with ``spawn`` (EGL contexts do not survive ``fork`
 from __future__ import annotations
 
 import logging
+from functools import cached_property
 from pathlib import Path
 from typing import Literal
 
@@ -178,13 +179,19 @@ class DeepDDFDataModule(LightningDataModule):
         h = self.hparams
         return category_source(h.category, self.source, h.shapenet_root, h.num_procedural, h.seed, split)
 
+    @cached_property
+    def _training_source(self):
+        """DeepDDF's training shapes (its latent table's rows), built once without setting up any dataset."""
+        h = self.hparams
+        return training_source("DeepDDF", h.category, self.source, h.shapenet_root, h.num_procedural, h.seed)
+
     def setup(self, stage: str | None = None) -> None:
         """The training and validation views (not at ``test``: it infers the test shapes' latents, and a
         checkpoint carries its latent table) and the test views. ``test`` with an empty test split is refused,
         naming the split and where it came from (it tested nothing and exited 0)."""
         h = self.hparams
         if self.train_views is None and stage != "test":
-            train = training_source("DeepDDF", h.category, self.source, h.shapenet_root, h.num_procedural, h.seed)
+            train = self._training_source
             self.train_views = RenderedViewsDataset(train, h.views_per_instance, h.image_size, h.image_size,
                                                     h.fov_degrees, seed=h.seed)
             # other viewpoints of the same instances: a different viewpoint seed
@@ -204,13 +211,11 @@ class DeepDDFDataModule(LightningDataModule):
 
     @property
     def num_train_instances(self) -> int:
-        self.setup("fit")
-        return len(self.train_views.source)
+        return len(self._training_source)
 
     @property
     def train_keys(self) -> list[str]:
-        self.setup("fit")
-        return list(self.train_views.source.keys)
+        return list(self._training_source.keys)
 
     def test_mesh(self, instance: int):
         """The canonical-frame mesh of test item ``instance``."""

@@ -24,6 +24,7 @@ they have computed, so a worker count multiplies that.
 from __future__ import annotations
 
 import zlib
+from functools import cached_property
 from pathlib import Path
 from typing import Literal
 
@@ -143,10 +144,16 @@ class DeepSDFDataModule(LightningDataModule):
         h = self.hparams
         return category_source(h.category, self.source, h.shapenet_root, h.num_procedural, h.seed, split)
 
+    @cached_property
+    def _training_source(self):
+        """DeepSDF's training shapes (its latent table's rows), built once without setting up any dataset."""
+        h = self.hparams
+        return training_source("DeepSDF", h.category, self.source, h.shapenet_root, h.num_procedural, h.seed)
+
     def setup(self, stage: str | None = None) -> None:
         h = self.hparams
         if self.train_samples is None:
-            train = training_source("DeepSDF", h.category, self.source, h.shapenet_root, h.num_procedural, h.seed)
+            train = self._training_source
             self.train_samples = InstanceSDFSamples(train, h.samples_per_instance, h.seed, TRAIN_STREAM,
                                                     h.surface_samples)
             self.val_samples = InstanceSDFSamples(train, h.val_samples_per_instance, h.seed, VAL_STREAM,
@@ -164,13 +171,11 @@ class DeepSDFDataModule(LightningDataModule):
 
     @property
     def num_train_instances(self) -> int:
-        self.setup("fit")
-        return len(self.train_samples)
+        return len(self._training_source)
 
     @property
     def train_keys(self) -> list[str]:
-        self.setup("fit")
-        return list(self.train_samples.source.keys)
+        return list(self._training_source.keys)
 
     def test_mesh(self, instance: int):
         """The canonical-frame mesh of test shape ``instance``."""

@@ -24,6 +24,7 @@ Rendering happens in the workers (``spawn``, persistent), as in :mod:`datamodule
 from __future__ import annotations
 
 import logging
+from functools import cached_property
 from pathlib import Path
 from typing import Literal
 
@@ -127,11 +128,17 @@ class TrajectoryDataModule(LightningDataModule):
                                  scale_range=tuple(h.scale_range), seed=seed, fresh_each_epoch=fresh,
                                  instances=instances, has_latents=has_latents)
 
+    @cached_property
+    def _deepddf_training(self) -> tuple[object, list[int], list[int]]:
+        """``(source, train, val)``: DeepDDF's training shapes (the latent table's rows) and the rows TransPoser
+        trains and validates on; built once, without setting up any dataset."""
+        source = self._source("train")
+        return (source, *transposer_split(source.keys, self.hparams.val_fraction))
+
     def setup(self, stage: str | None = None) -> None:
         h = self.hparams
         if self.train_set is None:
-            deepddf_train = self._source("train")
-            train, val = transposer_split(deepddf_train.keys, h.val_fraction)
+            deepddf_train, train, val = self._deepddf_training
             logger.info("TransPoser data: %d training / %d validation %s instances (of %d DeepDDF training "
                         "instances) from %s", len(train), len(val), h.category, len(deepddf_train),
                         h.shapenet_root if self.source == "shapenet" else f"the procedural generator (seed {h.seed})")
@@ -162,20 +169,17 @@ class TrajectoryDataModule(LightningDataModule):
     @property
     def num_latents(self) -> int:
         """Size of the DeepDDF latent table these indices point into (DeepDDF's training instances)."""
-        self.setup("fit")
-        return len(self.train_set.source)
+        return len(self._deepddf_training[0])
 
     @property
     def latent_keys(self) -> list[str]:
         """The keys of DeepDDF's training shapes in latent-row order."""
-        self.setup("fit")
-        return list(self.train_set.source.keys)
+        return list(self._deepddf_training[0].keys)
 
     @property
     def training_latent_rows(self) -> list[int]:
         """The latent rows of TransPoser's training instances (their index in DeepDDF's training source)."""
-        self.setup("fit")
-        return list(self.train_set.instances)
+        return list(self._deepddf_training[1])
 
     def test_mesh(self, instance: int):
         """The canonical-frame mesh of test item ``instance``."""

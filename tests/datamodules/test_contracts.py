@@ -12,8 +12,16 @@ def test_the_datamodules_implement_their_contracts():
     trajectories = TrajectoryDataModule(num_procedural=24)
     check_contract(trajectories, TrajectoryData, "TransPoserModule")
     assert trajectories.category == "chair"
-    assert sorted(trajectories.training_latent_rows) == sorted(trajectories.train_set.instances)
-    assert trajectories.num_latents == len(trajectories.train_set.source)
+    rows, count, keys = trajectories.training_latent_rows, trajectories.num_latents, trajectories.latent_keys
+    assert trajectories.train_set is None and trajectories.test_set is None  # reading them set nothing up
+    trajectories.setup("fit")
+    assert rows == list(trajectories.train_set.instances) and count == len(trajectories.train_set.source)
+    assert keys == list(trajectories.train_set.source.keys)
+    views = DeepDDFDataModule(num_procedural=8)
+    count, keys = views.num_train_instances, views.train_keys
+    assert views.train_views is None
+    views.setup("fit")
+    assert count == len(views.train_views.source) and keys == list(views.train_views.source.keys)
 
 
 def test_a_missing_member_is_named():

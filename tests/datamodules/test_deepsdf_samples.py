@@ -28,6 +28,7 @@ def test_the_shapes_are_deepddfs_shapes(seed):
     ddf = DeepDDFDataModule(num_procedural=24, seed=seed, image_size=16, test_image_size=16, views_per_instance=2)
     assert sdf.num_train_instances == ddf.num_train_instances > 0
     assert sdf.train_keys == ddf.train_keys
+    ddf.setup("test")
     test_count = len(ddf.test_views.source)
     assert test_count > 0
     assert [sdf.test_key(i) for i in range(test_count)] == [ddf.test_key(i) for i in range(test_count)]
@@ -91,6 +92,7 @@ def test_shapenet_meshes_get_mesh_distances_and_the_same_split_as_deepddf(tmp_pa
                              val_samples_per_instance=100, batch_size=2, surface_samples=20_000)
     ddf = DeepDDFDataModule(shapenet_root=tmp_path, image_size=16, test_image_size=16, views_per_instance=2)
     assert data.source == "shapenet" and data.train_keys == ddf.train_keys and len(data.train_keys) > 0
+    data.setup("fit")
     samples = data.train_samples[0]
     half = sizes[data.train_keys[0].split("/")[-1]] / 2
     local = np.abs(samples.points.astype(np.float64)) - half
