@@ -51,7 +51,7 @@ from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from torch.func import jacfwd, vmap
 
 from estimation.deepddf_losses import inverse_ray_distance
-from estimation.guards import SCALE_LIMITS, guarded, observed_bounds
+from estimation.guards import SCALE_LIMITS, bounds_of_views, guarded
 from estimation.loop import Views, active_views, object_to_world
 from estimation.shape_inference import inverse_distance_objective
 from geometry.cameras import pixel_rays
@@ -292,7 +292,7 @@ def optimise_shape_and_pose(deepddf: DeepDDF, views: Views, initial: Estimate, i
             started = _clock(views.depth.device)
             active = active_views(views, t, views_every)
             estimate = step(estimate, views, sample, active)
-            bounds = observed_bounds(views.depth, views.mask, views.intrinsics, views.cam_to_world, active)
+            bounds = bounds_of_views(views.boxes, active)
             estimate = guarded(estimate.detach(), t, bounds)
             seconds.append(_clock(views.depth.device) - started)
             if on_iteration is not None:

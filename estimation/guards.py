@@ -1,8 +1,8 @@
 """Guards on the estimate after every update, shared by the learned loop (:mod:`estimation.loop`) and the classical
 optimisers (:mod:`estimation.classical`): non-finite values are named, the scale is clamped to
 :data:`SCALE_LIMITS` and the translation to the box of the observed points widened by :data:`TRANSLATION_MARGIN`
-(:func:`observed_bounds`). Neither clamp is in the paper (docs/paper_map.md, departures); both bind only on
-estimates that have run away.
+(:func:`view_boxes`, :func:`bounds_of_views`). Neither clamp is in the paper (docs/paper_map.md, departures);
+both bind only on estimates that have run away.
 
 Frames: world = the first camera of each trajectory (as in the loop); ``x_world = R (s ⊙ x_obj) + p``.
 """
@@ -32,28 +32,35 @@ R (s ⊙ Δp)`` grows with a runaway scale (seen: a root-mean-square translation
 iterations in a validation epoch of the tiny TransPoser)."""
 
 
-def observed_bounds(depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.Tensor, cam_to_world: torch.Tensor,
-                    active: torch.Tensor) -> torch.Tensor:
-    """The world-frame box that the guard keeps ``p`` in, per trajectory.
+def view_boxes(depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.Tensor,
+               cam_to_world: torch.Tensor) -> torch.Tensor:
+    """(B, K, 2, 3) the world-frame lower and upper corners of each view's observed object points (mask set,
+    depth > 0), unwidened; ``(+inf, −inf)`` for a view with no such point. Computed once per trajectory batch
+    (:attr:`estimation.loop.Views.boxes`); :func:`bounds_of_views` combines the active ones.
 
     Args:
         depth, mask: (B, K, H, W) observed z-depth (0 = no measurement) and object mask.
-        intrinsics: (B, K, 3, 3). cam_to_world: (B, K, 4, 4) OpenCV cameras. active: (B, K) bool views to use.
-
-    Returns:
-        (B, 2, 3) the lower and upper corners of the box of the observed object points (mask set, depth > 0)
-        of the active views, each widened by ``TRANSLATION_MARGIN`` × its largest side; ``(−inf, +inf)`` for a
-        trajectory with no such point (nothing to guard against).
+        intrinsics: (B, K, 3, 3). cam_to_world: (B, K, 4, 4) OpenCV cameras.
     """
     batch, count, height, width = depth.shape
     points = depth_to_points(depth.reshape(-1, height, width), intrinsics.reshape(-1, 3, 3))
     points = transform_points(cam_to_world.reshape(-1, 4, 4), points.reshape(batch * count, -1, 3))
-    points = points.reshape(batch, count * height * width, 3)
-    observed = (mask & (depth > 0) & active[..., None, None]).reshape(batch, -1, 1)
-    lower = torch.where(observed, points, torch.inf).amin(1)
-    upper = torch.where(observed, points, -torch.inf).amax(1)
-    margin = TRANSLATION_MARGIN * (upper - lower).amax(1, keepdim=True)
-    seen = observed.any(1)
+    points = points.reshape(batch, count, height * width, 3)
+    observed = (mask & (depth > 0)).reshape(batch, count, -1, 1)
+    lower = torch.where(observed, points, torch.inf).amin(2)
+    upper = torch.where(observed, points, -torch.inf).amax(2)
+    return torch.stack([lower, upper], dim=2)
+
+
+def bounds_of_views(boxes: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+    """The world-frame box that the guard keeps ``p`` in, per trajectory: (B, 2, 3) the lower and upper corners
+    of the box of the (B, K) ``active`` views' observed points (their (B, K, 2, 3) :func:`view_boxes`), each
+    widened by ``TRANSLATION_MARGIN`` × its largest side; ``(−inf, +inf)`` for a trajectory with no such point
+    (nothing to guard against)."""
+    lower = torch.where(active[..., None], boxes[:, :, 0], torch.inf).amin(1)
+    upper = torch.where(active[..., None], boxes[:, :, 1], -torch.inf).amax(1)
+    seen = torch.isfinite(lower).all(1, keepdim=True)
+    margin = TRANSLATION_MARGIN * torch.where(seen, upper - lower, 0.0).amax(1, keepdim=True)
     lower = torch.where(seen, lower - margin, -torch.inf)
     upper = torch.where(seen, upper + margin, torch.inf)
     return torch.stack([lower, upper], dim=1)
@@ -61,13 +68,15 @@ def observed_bounds(depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.T
 
 def guarded(estimate: Estimate, iteration: int, bounds: torch.Tensor | None = None) -> Estimate:
     """The estimate with its scale clamped to :data:`SCALE_LIMITS` and, given the (B, 2, 3) ``bounds`` of
-    :func:`observed_bounds`, its translation clamped into them.
+    :func:`bounds_of_views`, its translation clamped into them.
 
     Raises:
         FloatingPointError: naming the iteration and the parameter, if any value is NaN or inf.
     """
-    for name, value in zip(("p", "d_g", "d_r", "s", "z"), estimate.as_tuple(), strict=True):
-        if not torch.isfinite(value).all():
-            raise FloatingPointError(f"iteration {iteration}: the estimate's {name} is not finite")
+    values = estimate.as_tuple()
+    if not torch.isfinite(torch.cat([value.flatten(1) for value in values], 1)).all():  # one read-back
+        name = next(name for name, value in zip(("p", "d_g", "d_r", "s", "z"), values, strict=True)
+                    if not torch.isfinite(value).all())
+        raise FloatingPointError(f"iteration {iteration}: the estimate's {name} is not finite")
     p = estimate.p if bounds is None else estimate.p.clamp(bounds[:, 0], bounds[:, 1])
     return replace(estimate, p=p, s=estimate.s.clamp(*SCALE_LIMITS))

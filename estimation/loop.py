@@ -24,10 +24,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 
-from estimation.guards import guarded, observed_bounds
+from estimation.guards import bounds_of_views, guarded, view_boxes
 from estimation.latent_gradient import latent_descent_direction
 from geometry.crops import crop_support, crop_to_boxes, mask_box
 from geometry.surface_maps import surface_map, surface_map_difference
@@ -56,13 +57,19 @@ def no_sections(name: str) -> AbstractContextManager:
 @dataclass
 class Views:
     """A batch of trajectories' observations. depth, mask: (B, K, H, W); intrinsics (B, K, 3, 3);
-    cam_to_world (B, K, 4, 4); valid (B, K) bool (False for padded views)."""
+    cam_to_world (B, K, 4, 4); valid (B, K) bool (False for padded views). Treated as read-only: ``boxes``
+    is computed once."""
 
     depth: torch.Tensor
     mask: torch.Tensor
     intrinsics: torch.Tensor
     cam_to_world: torch.Tensor
     valid: torch.Tensor
+
+    @cached_property
+    def boxes(self) -> torch.Tensor:
+        """(B, K, 2, 3) each view's box of observed object points (:func:`estimation.guards.view_boxes`)."""
+        return view_boxes(self.depth, self.mask, self.intrinsics, self.cam_to_world)
 
 
 @dataclass
@@ -190,7 +197,7 @@ def estimation_step(network: torch.nn.Module, deepddf: DeepDDF, views: Views, st
         output = network(inputs.observed, inputs.predicted, inputs.difference, inputs.condition, active,
                          state.estimate, previous_query_inputs=state.query_inputs, previous_mask=state.query_mask,
                          **gradient_step)
-    bounds = observed_bounds(views.depth, views.mask, views.intrinsics, views.cam_to_world, active)
+    bounds = bounds_of_views(views.boxes, active)
     updated = guarded(apply_update(state.estimate, output.update), iteration, bounds)
     if state.up is not None:  # Estimate.rotation() keeps d_g exact and makes d_r orthogonal to it
         updated = Estimate(updated.p, state.up, updated.d_r, updated.s, updated.z)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import torch
 
 from estimation.classical import DEFAULT_SETTINGS, POSE_DIMS, autograd_copies, objective, retract, sample_pixels
-from estimation.guards import guarded, observed_bounds
+from estimation.guards import bounds_of_views, guarded
 from estimation.loop import Views
 from networks.deepddf import DeepDDF
 from networks.estimate import Estimate
@@ -88,7 +88,7 @@ def refine_pose(deepddf: DeepDDF, views: Views, estimate: Estimate, settings: Po
             pose.grad, = torch.autograd.grad(value, [pose])
             optimiser.step()
         refined = retract(start, torch.cat([pose.detach() * moving, latent], 1))
-    bounds = observed_bounds(views.depth, views.mask, views.intrinsics, views.cam_to_world, views.valid)
+    bounds = bounds_of_views(views.boxes, views.valid)
     try:
         return guarded(refined, settings.steps, bounds)
     except FloatingPointError as error:

@@ -18,9 +18,13 @@ logger = logging.getLogger(__name__)
 
 
 def finite_gradients(parameters: Iterable[torch.nn.Parameter]) -> bool:
-    """Whether every existing gradient is finite."""
+    """Whether every existing gradient is finite, read back once: the gradients' total norm is finite (a norm
+    that overflows, from gradients beyond ~1e19, counts as non-finite too)."""
     gradients = [p.grad for p in parameters if p.grad is not None]
-    return all(bool(torch.isfinite(g).all()) for g in gradients)
+    if not gradients:
+        return True
+    norms = torch.stack([torch.linalg.vector_norm(g.detach(), dtype=torch.float32) for g in gradients])
+    return bool(torch.isfinite(torch.linalg.vector_norm(norms)))
 
 
 def nonfinite_tensors(state: dict) -> list[str]:

@@ -47,6 +47,7 @@ from networks.transposer_config import PAPER_TRANSPOSER, TransPoserConfig
 from networks.transposer_inputs import check_view_inputs
 from networks.transposer_layers import DecoderLayer, EncoderLayer, masked_mean, tfixup_initialize
 from networks.update_heads import UpdateHeads
+from networks.value_checks import value_checks_enabled
 from networks.view_features import ViewFeatures
 
 
@@ -175,7 +176,7 @@ class TransPoser(nn.Module):
             if view_condition is None or view_condition.shape != (*view_mask.shape, VIEW_CONDITION_DIM):
                 shape = None if view_condition is None else tuple(view_condition.shape)
                 raise ValueError(f"view_condition must be (B, K, 7) = {(*view_mask.shape, 7)}, got {shape}")
-            if not torch.isfinite(view_condition[view_mask]).all():
+            if value_checks_enabled() and not torch.isfinite(view_condition[view_mask]).all():
                 raise ValueError("view_condition contains NaN or inf in valid views")
             condition = torch.where(view_mask[..., None], view_condition, torch.zeros_like(view_condition))
 
@@ -224,7 +225,7 @@ class TransPoser(nn.Module):
         if previous_mask.shape != previous_query_inputs.shape[:2] or previous_mask.dtype != torch.bool:
             raise ValueError(f"previous_mask must be (B, K') = {tuple(previous_query_inputs.shape[:2])} bool, "
                              f"got {previous_mask.dtype} {tuple(previous_mask.shape)}")
-        if not torch.isfinite(previous_query_inputs[previous_mask]).all():
+        if value_checks_enabled() and not torch.isfinite(previous_query_inputs[previous_mask]).all():
             raise ValueError("previous_query_inputs contain NaN or inf in valid entries")
         queries, query_mask = self._decoder_tokens(previous_query_inputs, previous_mask), previous_mask
         if self.current_view_proj is not None:
@@ -235,6 +236,6 @@ class TransPoser(nn.Module):
             current = self._decoder_tokens(query_inputs[rows, newest][:, None], added[:, None], self.current_view_proj)
             queries = torch.cat([queries, current.to(queries.dtype)], dim=1)
             query_mask = torch.cat([query_mask, added[:, None]], dim=1)
-        if not query_mask.any(dim=1).all():
+        if value_checks_enabled() and not query_mask.any(dim=1).all():
             raise ValueError("decoder queries: a sample has no valid previous token and no newly added view")
         return queries, query_mask

@@ -1,4 +1,7 @@
-"""Shared fixtures of the module and application tests: a tiny untrained DeepDDF checkpoint and small data."""
+"""Shared fixtures of the module and application tests: a tiny untrained DeepDDF checkpoint and small data.
+The per-iteration value checks are on in every test (networks/value_checks.py; spawned processes inherit it)."""
+
+import os
 
 import lightning
 import pytest
@@ -8,6 +11,9 @@ from datamodules.trajectories import TrajectoryDataModule
 from lightning_modules.deepddf_module import DeepDDFModule
 from networks.deepddf_config import TINY_DEEPDDF
 from networks.transposer_config import TINY_TRANSPOSER
+from networks.value_checks import VARIABLE
+
+os.environ.setdefault(VARIABLE, "1")
 
 FAST = dict(network=TINY_TRANSPOSER, iterations=4, warmup_iterations=2, warmup_epochs=1, crop_size=32,
             fusion_views_size=16, chamfer_points=300)

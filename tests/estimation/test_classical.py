@@ -17,7 +17,7 @@ from estimation.classical import (
     retract,
     sample_pixels,
 )
-from estimation.guards import SCALE_LIMITS, observed_bounds
+from estimation.guards import SCALE_LIMITS, bounds_of_views
 from estimation.loop import Views, active_views
 from geometry.cameras import intrinsics_from_fov, look_at, pixel_rays
 from geometry.rotations import rotation_about_y
@@ -163,8 +163,7 @@ def test_a_runaway_translation_is_kept_in_the_box_of_the_active_views(setting):
                                         settings=settings).estimates
     at_the_wall = False
     for t, estimate in enumerate(estimates[1:]):
-        lower, upper = observed_bounds(views.depth, views.mask, views.intrinsics, views.cam_to_world,
-                                       active_views(views, t, 2))[0]
+        lower, upper = bounds_of_views(views.boxes, active_views(views, t, 2))[0]
         assert bool(((estimate.p[0] >= lower) & (estimate.p[0] <= upper)).all())
         at_the_wall |= bool(((estimate.p[0] == lower) | (estimate.p[0] == upper)).any())
     assert at_the_wall

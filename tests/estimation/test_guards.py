@@ -5,7 +5,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from estimation.guards import SCALE_LIMITS, TRANSLATION_MARGIN, guarded, observed_bounds
+from estimation.guards import SCALE_LIMITS, TRANSLATION_MARGIN, bounds_of_views, guarded, view_boxes
 from networks.estimate import Estimate
 
 HEIGHT, WIDTH = 7, 9
@@ -53,7 +53,8 @@ def test_observed_bounds_match_a_pixel_loop(active):
     depth, mask, intrinsics, cam_to_world = random_views()
     active = np.array(active)
     expected = naive_bounds(depth, mask, intrinsics, cam_to_world, active)
-    bounds = observed_bounds(*(torch.from_numpy(a) for a in (depth, mask, intrinsics, cam_to_world, active)))
+    bounds = bounds_of_views(view_boxes(*(torch.from_numpy(a) for a in (depth, mask, intrinsics, cam_to_world))),
+                             torch.from_numpy(active))
     assert bounds.shape == (2, 2, 3)
     np.testing.assert_allclose(bounds.numpy(), expected, rtol=1e-12, atol=1e-12)
     # a view more (or fewer) changes the box: the active views, not all of them, count

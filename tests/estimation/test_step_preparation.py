@@ -17,7 +17,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from estimation.guards import SCALE_LIMITS, guarded, observed_bounds
+from estimation.guards import SCALE_LIMITS, bounds_of_views, guarded
 from estimation.loop import Views, active_views, estimate_shape_and_pose, prepare_step
 from geometry.cameras import look_at
 from networks.deepddf import DeepDDF
@@ -407,11 +407,11 @@ def test_a_runaway_translation_is_kept_in_the_box_of_the_views_active_at_each_st
     result = estimate_shape_and_pose(StubNetwork(update), stand_in, views, initial, iterations=4, views_every=2,
                                      crop_size=CROP)
     states = [[value[b].numpy() for value in initial.as_tuple()] for b in range(2)]
-    every_view = observed_bounds(views.depth, views.mask, views.intrinsics, views.cam_to_world, views.valid).numpy()
+    every_view = bounds_of_views(views.boxes, views.valid).numpy()
     bound_by_the_active_views = False
     for t in range(4):
         active = active_views(views, t, 2)
-        bounds = observed_bounds(views.depth, views.mask, views.intrinsics, views.cam_to_world, active).numpy()
+        bounds = bounds_of_views(views.boxes, active).numpy()
         for b in range(2):
             p, *rest = naive_step(states[b], [value[b].numpy() for value in update.as_tuple()])
             states[b] = [np.clip(p, *bounds[b]), *rest]

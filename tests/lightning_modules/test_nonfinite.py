@@ -12,7 +12,7 @@ import cli
 from estimation import transposer_losses
 from lightning_modules import transposer_module
 from lightning_modules.deepddf_module import DeepDDFModule
-from lightning_modules.nonfinite_guard import NonFiniteGuard, check_finite_state, nonfinite_tensors
+from lightning_modules.nonfinite_guard import NonFiniteGuard, check_finite_state, finite_gradients, nonfinite_tensors
 from lightning_modules.transposer_module import TransPoserModule
 
 SMALL = ["--trainer.logger=false", "--trainer.enable_progress_bar=false", "--trainer.max_epochs=2",
@@ -164,3 +164,16 @@ def test_a_deepddf_checkpoint_records_its_shapes_and_refuses_to_fit_others(tmp_p
                                          rf"rows are keys_sha256 '[0-9a-f]{{16}}'"):  # other chairs, same count
         cli.main(["fit", *transposer, "--data.init_args.seed=9", "--model.init_args.seed=9",  # 19 chairs too
                   f"--trainer.default_root_dir={tmp_path / 'tp_other'}"])
+
+
+@pytest.mark.parametrize("bad", [None, math.nan, math.inf, -math.inf])
+def test_finite_gradients_agrees_with_a_check_of_every_entry(bad):
+    parameters = [torch.nn.Parameter(torch.randn(shape)) for shape in [(3, 4), (5,), (2, 2, 2)]]
+    parameters.append(torch.nn.Parameter(torch.ones(2)))  # no gradient: not checked
+    for parameter in parameters[:3]:
+        parameter.grad = torch.randn_like(parameter) * 1e3
+    if bad is not None:
+        parameters[1].grad[3] = bad
+    expected = all(bool(torch.isfinite(p.grad).all()) for p in parameters if p.grad is not None)
+    assert finite_gradients(parameters) is expected is (bad is None)
+    assert finite_gradients([torch.nn.Parameter(torch.ones(1))])  # nothing to check

@@ -7,11 +7,13 @@ import pytest
 import torch
 from torch import nn
 
+from estimation.guards import guarded
 from geometry.rotations import random_rotations
 from networks.estimate import Estimate, Update, apply_update
 from networks.resnet import ResNet18
 from networks.transposer import TransPoser, view_attention
 from networks.transposer_config import PAPER_TRANSPOSER, TINY_TRANSPOSER, TransPoserConfig
+from networks.value_checks import VARIABLE
 
 # small enough for the CPU, dropout off so train-mode outputs are deterministic
 SMALL = TransPoserConfig(latent_dim=8, d_model=32, d_ff=64, attention_heads=4, encoder_layers=2, decoder_layers=2,
@@ -377,6 +379,24 @@ def test_bad_input_gets_a_clear_error():
     with pytest.raises(ValueError, match="no valid previous token"):
         no_token(observed, predicted, difference, condition, mask, estimate, torch.randn(2, 2, model.query_input_dim),
                  torch.tensor([[True, True], [False, False]]))
+
+
+def test_without_the_value_checks_a_nan_input_is_still_caught_by_the_estimate_guard(monkeypatch):
+    """The switch (networks/value_checks.py) drops the per-iteration value checks, not the shape checks; a NaN
+    input then reaches the output, where the guard after the update names the iteration."""
+    monkeypatch.setenv(VARIABLE, "0")
+    model = model_of().eval()
+    observed, predicted, difference, condition = make_inputs(2, 2)
+    mask, estimate = torch.ones(2, 2, dtype=torch.bool), make_estimate(2)
+    broken = predicted.clone()
+    broken[1, 0] = float("nan")
+    with torch.no_grad():
+        update = model(observed, broken, difference, condition, mask, estimate).update
+    assert not torch.isfinite(update.p[1]).all()  # not checked on the way in
+    with pytest.raises(FloatingPointError, match="iteration 3: the estimate's p is not finite"):
+        guarded(apply_update(estimate, update), 3)
+    with pytest.raises(ValueError, match="view_condition"):  # shapes are still checked
+        model(observed, predicted, difference, condition[..., :6], mask, estimate)
 
 
 def test_forward_signature_is_documented_order():
