@@ -178,7 +178,8 @@ def start_description(start: dict | None) -> str:
 def confidence_table(reports: dict[str, dict]) -> str:
     """Per method: the score's AUROC for its success definition and the recommended threshold (the largest score
     at which ≥ 90 % of the estimates below it succeed), from ``test_errors.json``'s ``score_calibration``
-    (methods whose report predates it are left out). Empty when no report has it."""
+    (methods whose report predates it are left out), and its AUROC for the rotation within 30°
+    (``score_auroc_coarse``; "—" where the report predates it). Empty when no report has it."""
     rows = []
     for name, report in reports.items():
         calibration = report.get("score_calibration")
@@ -187,12 +188,14 @@ def confidence_table(reports: dict[str, dict]) -> str:
         threshold = calibration["threshold"]
         kept = "—" if threshold is None else (f"score ≤ {threshold['score']:.3f}: {threshold['precision']:.0%} "
                                               f"succeed, {threshold['accepted']:.0%} of estimates kept")
-        rows.append(f"| {name} | {calibration['auroc']:.2f} | {calibration['success_rate']:.0%} | {kept} |")
+        coarse = report.get("score_auroc_coarse")
+        coarse = "—" if coarse is None else f"{coarse:.2f}"
+        rows.append(f"| {name} | {calibration['auroc']:.2f} | {coarse} | {calibration['success_rate']:.0%} | {kept} |")
     if not rows:
         return ""
     success = next(r["score_calibration"]["success"] for r in reports.values() if "score_calibration" in r)
-    return "\n".join([f"| method | score AUROC ({success}) | success rate | recommended threshold |",
-                      "|---|---|---|---|", *rows]) + "\n"
+    return "\n".join([f"| method | score AUROC ({success}) | AUROC (R_within_30deg) | success rate | "
+                      "recommended threshold |", "|---|---|---|---|---|", *rows]) + "\n"
 
 
 def _link(path: Path, out: Path) -> str:

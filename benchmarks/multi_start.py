@@ -73,21 +73,23 @@ def measure(module: TransPoserModule, batches: list[dict], mode: str, starts: in
     return {"init_rotation": mode, "starts": starts, "schedule": schedule, "R_median_deg": rotation[-1],
             "R_within_15deg": success["R_within_15deg"][-1], "R_within_30deg": success["R_within_30deg"][-1],
             "t_within_5cm": success["t_within_5cm"][-1], "T_median": translation[-1],
-            "score_auroc": summary["score_auroc"], "score_calibration": summary["score_calibration"],
+            "score_auroc": summary["score_auroc"], "score_auroc_coarse": summary["score_auroc_coarse"],
+            "score_calibration": summary["score_calibration"],
             "cpu_seconds_per_estimate": seconds / count}
 
 
 def table(rows: list[dict]) -> str:
     """The rows as a markdown table, with each row's cost against H = 1 of its mode."""
     single = {row["init_rotation"]: row["cpu_seconds_per_estimate"] for row in rows if row["starts"] == 1}
-    lines = ["| start | H | schedule | median R (°) | R ≤ 15° | R ≤ 30° | t ≤ 5 cm | score AUROC | CPU s per estimate "
-             "| × one start |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| start | H | schedule | median R (°) | R ≤ 15° | R ≤ 30° | t ≤ 5 cm | score AUROC | AUROC (R ≤ 30°) "
+             "| CPU s per estimate | × one start |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in rows:
         base = single.get(row["init_rotation"])
         ratio = f"{row['cpu_seconds_per_estimate'] / base:.1f}×" if base else "—"
         lines.append(f"| {row['init_rotation']} | {row['starts']} | {row['schedule']} | {row['R_median_deg']:.1f} | "
                      f"{row['R_within_15deg']:.0%} | {row['R_within_30deg']:.0%} | {row['t_within_5cm']:.0%} | "
-                     f"{row['score_auroc']:.2f} | {row['cpu_seconds_per_estimate']:.2f} | {ratio} |")
+                     f"{row['score_auroc']:.2f} | {row['score_auroc_coarse']:.2f} | "
+                     f"{row['cpu_seconds_per_estimate']:.2f} | {ratio} |")
     return "\n".join(lines) + "\n"
 
 

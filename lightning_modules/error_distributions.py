@@ -11,7 +11,8 @@ keeps every trajectory's error (torchmetrics states concatenated across processe
   translation's Euclidean error within 2 cm and 5 cm (:data:`SUCCESS_THRESHOLDS`);
 * given each final estimate's score (:mod:`estimation.estimate_score`), ``score_auroc`` and
   ``score_calibration`` (:func:`metrics.functional.score_calibration.score_calibration`) for the success
-  :data:`SCORED_SUCCESS` of the final estimate.
+  :data:`SCORED_SUCCESS` of the final estimate, and ``score_auroc_coarse``: the AUROC for
+  :data:`COARSE_SUCCESS` (is the estimate turned grossly wrong?).
 """
 
 from __future__ import annotations
@@ -36,6 +37,10 @@ error in metres (the world frame's units)."""
 
 SCORED_SUCCESS = ("R_within_15deg", "t_within_5cm")
 """The success a score is calibrated for: the final estimate within both (a pose a robot can use)."""
+
+COARSE_SUCCESS = "R_within_30deg"
+"""The coarse success: the rotation within 30°, whatever the translation (a coarse failure, a chair turned the
+wrong way, is what a robot must not act on)."""
 
 METRIC_SCALES = {"T": 1e-2, "R": 1e-1, "S": 1e-3}
 """The paper's reporting units: values are divided by these (T ×10⁻², R ×10⁻¹, S ×10⁻³); the means of
@@ -98,7 +103,8 @@ class ErrorDistributions(nn.Module):
 
     def summary(self) -> dict:
         """``{"median_per_iteration": {T, R[, S]}, "success_per_iteration": {name: per-iteration fractions}}``
-        and, when scores were given, ``score_auroc`` and ``score_calibration``; then reset."""
+        and, when scores were given, ``score_auroc``, ``score_calibration`` and ``score_auroc_coarse``; then
+        reset."""
         values = {name: _values(metric) for name, metric in self.errors.items()}
         medians = {name: [_median(v) / METRIC_SCALES[name] for v in values[name]] for name in ("T", "R", "S")
                    if name in values}
@@ -111,8 +117,10 @@ class ErrorDistributions(nn.Module):
                 quantity, threshold = SUCCESS_THRESHOLDS[name]
                 final &= values[quantity][-1] <= threshold
             calibration = score_calibration(self.score.compute().flatten().cpu(), final)
+            coarse = values["R"][-1] <= SUCCESS_THRESHOLDS[COARSE_SUCCESS][1]
             result.update(score_auroc=calibration["auroc"],
-                          score_calibration={"success": " and ".join(SCORED_SUCCESS), **calibration})
+                          score_calibration={"success": " and ".join(SCORED_SUCCESS), **calibration},
+                          score_auroc_coarse=score_calibration(self.score.compute().flatten().cpu(), coarse)["auroc"])
         for metric in (*self.errors.values(), self.score):
             metric.reset()
         return result

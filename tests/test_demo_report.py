@@ -219,12 +219,12 @@ def test_the_confidence_table_gives_each_methods_auroc_and_threshold():
     calibration = {"success": "R_within_15deg and t_within_5cm", "auroc": 0.912, "success_rate": 0.4,
                    "threshold": {"score": 0.1234, "precision": 0.92, "recall": 0.5, "accepted": 0.25},
                    "reliability": []}
-    table = confidence_table({"TransPoser": {"score_calibration": calibration},
+    table = confidence_table({"TransPoser": {"score_calibration": calibration, "score_auroc_coarse": 0.876},
                               "Baseline": {"score_calibration": {**calibration, "threshold": None}}, "Old": {}})
     lines = table.splitlines()
     assert "R_within_15deg and t_within_5cm" in lines[0] and len(lines) == 4
-    assert lines[2] == "| TransPoser | 0.91 | 40% | score ≤ 0.123: 92% succeed, 25% of estimates kept |"
-    assert lines[3] == "| Baseline | 0.91 | 40% | — |"
+    assert lines[2] == "| TransPoser | 0.91 | 0.88 | 40% | score ≤ 0.123: 92% succeed, 25% of estimates kept |"
+    assert lines[3] == "| Baseline | 0.91 | — | 40% | — |"
     assert confidence_table({"Old": {}}) == ""
 
 

@@ -52,3 +52,26 @@ def test_medians_and_success_rates_match_numpy():
     assert summary["success_per_iteration"]["R_within_5deg"] == [0.6, 0.4]  # 5.0° exactly counts
     assert ErrorDistributions(2).summary()["median_per_iteration"]["R"] == pytest.approx([math.nan] * 2,
                                                                                         nan_ok=True)
+
+
+def pair_auroc(score, success):
+    """The fraction of (success, failure) pairs whose success scores lower (ties count half)."""
+    pairs = [(s, f) for s, ok in zip(score, success, strict=True) if ok
+             for f, bad in zip(score, success, strict=True) if not bad]
+    return sum(1.0 if s < f else 0.5 if s == f else 0.0 for s, f in pairs) / len(pairs)
+
+
+def test_the_score_aurocs_rank_the_final_estimates_for_both_successes():
+    truth_rotation = torch.eye(3, dtype=torch.float64).expand(5, 3, 3)
+    truth_translation = torch.zeros(5, 3, dtype=torch.float64)
+    distributions = ErrorDistributions(2)
+    score = [0.3, 0.1, 0.5, 0.45, 0.2]
+    distributions.update(estimates_for(truth_rotation, truth_translation),
+                         {"rotation": truth_rotation, "translation": truth_translation}, ["__SYM_NONE"] * 5,
+                         score=torch.tensor(score))
+    summary = distributions.summary()
+    angles, offsets = ANGLES_DEG[-1], OFFSETS_M[-1]
+    usable = [a <= 15 and t <= 0.05 for a, t in zip(angles, offsets, strict=True)]  # [F, T, T, F, F]
+    coarse = [a <= 30 for a in angles]  # [T, T, T, F, T]
+    assert summary["score_auroc"] == pytest.approx(pair_auroc(score, usable)) == pytest.approx(0.5)
+    assert summary["score_auroc_coarse"] == pytest.approx(pair_auroc(score, coarse)) == pytest.approx(0.75)
