@@ -32,25 +32,33 @@ class PoseRefinement:
     """How :func:`refine_pose` refines (module docstring).
 
     Attributes:
-        steps: Adam steps (0: no refinement, the learned estimate is final).
-        lr: Adam's learning rate.
-        rays_per_view: rays drawn uniformly without replacement per view, once per call, the same pixels in the
+        steps: Adam steps on the pose (0: no refinement, the learned estimate is final).
+        lr: Adam's learning rate for the pose.
+        rays_per_view: rays drawn uniformly without replacement per view, once per phase, the same pixels in the
             k-th view of every trajectory (a trajectory's result does not depend on its batch); None: every pixel.
         rotation_only: move the rotation alone (translation and scale stay the learned estimate's).
-        seed: seeds the rays drawn.
+        latent_rounds: after the first pose phase, this many rounds of ``latent_steps`` Adam steps on the latent
+            alone (at ``latent_lr``, the pose kept) followed by ``steps`` on the pose again (0: the latent is the
+            learned estimate's).
+        latent_steps, latent_lr: the latent phases' steps and learning rate.
+        seed: seeds the rays drawn (each phase its own draw).
     """
 
     steps: int = 0
     lr: float = 0.01
     rays_per_view: int | None = 512
     rotation_only: bool = False
+    latent_rounds: int = 0
+    latent_steps: int = 60
+    latent_lr: float = 0.003
     seed: int = 0
 
     def __post_init__(self):
-        if self.steps < 0:
-            raise ValueError(f"refinement steps must not be negative, got {self.steps}")
-        if not self.lr > 0:
-            raise ValueError(f"refinement lr must be positive, got {self.lr}")
+        if self.steps < 0 or self.latent_rounds < 0 or self.latent_steps < 0:
+            raise ValueError(f"refinement steps, latent_rounds and latent_steps must not be negative, got "
+                             f"{self.steps}, {self.latent_rounds} and {self.latent_steps}")
+        if not self.lr > 0 or not self.latent_lr > 0:
+            raise ValueError(f"refinement lr and latent_lr must be positive, got {self.lr} and {self.latent_lr}")
         if self.rays_per_view is not None and self.rays_per_view < 1:
             raise ValueError(f"refinement rays_per_view must be at least 1 (or None: every pixel), got "
                              f"{self.rays_per_view}")
@@ -64,9 +72,26 @@ NO_REFINEMENT = PoseRefinement()
 """No refinement: the learned loop's last estimate is the result."""
 
 
+def _adam_phase(deepddf: DeepDDF, views: Views, start: Estimate, moving: torch.Tensor, steps: int, lr: float,
+                rays_per_view: int | None, seed: int) -> Estimate:
+    """``start`` after ``steps`` Adam steps on the entries of its increment (δp, δω, δlog s, δz) where the
+    (9 + Z,) ``moving`` is 1, through A.4's objective (its default λ_d, λ_r) on freshly drawn rays. Needs
+    autograd-enabled copies of the views and estimate."""
+    sample = sample_pixels(views, rays_per_view, seed, per_view_position=True)
+    delta = start.p.new_zeros(len(start.p), len(moving), requires_grad=True)
+    optimiser = torch.optim.Adam([delta], lr=lr)
+    for _ in range(steps):
+        value = objective(deepddf, retract(start, delta * moving), views, sample, views.valid,
+                          DEFAULT_SETTINGS).sum()
+        delta.grad, = torch.autograd.grad(value, [delta])
+        optimiser.step()
+    return retract(start, delta.detach() * moving)
+
+
 def refine_pose(deepddf: DeepDDF, views: Views, estimate: Estimate, settings: PoseRefinement) -> Estimate:
     """The (B, ·) ``estimate`` after ``settings.steps`` Adam steps on its pose over all valid views (module
-    docstring), detached; its latent is ``estimate.z``. Runs with autograd also inside ``torch.inference_mode``.
+    docstring), and ``settings.latent_rounds`` rounds of latent then pose steps, detached; without rounds its
+    latent is ``estimate.z``. Runs with autograd also inside ``torch.inference_mode``.
 
     Raises:
         FloatingPointError: when the refined estimate is not finite (:func:`estimation.guards.guarded`).
@@ -74,22 +99,22 @@ def refine_pose(deepddf: DeepDDF, views: Views, estimate: Estimate, settings: Po
     if not settings.enabled:
         return estimate.detach()
     with torch.inference_mode(False), torch.enable_grad():
-        views, start = autograd_copies(views, estimate)
-        sample = sample_pixels(views, settings.rays_per_view, settings.seed, per_view_position=True)
-        pose = start.p.new_zeros(len(start.p), POSE_DIMS, requires_grad=True)
-        latent = torch.zeros_like(start.z)
-        moving = torch.ones(POSE_DIMS, dtype=pose.dtype, device=pose.device)  # δp, δω, δlog s
+        views, refined = autograd_copies(views, estimate)
+        pose = torch.zeros(POSE_DIMS + refined.z.shape[1], dtype=refined.p.dtype, device=refined.p.device)
+        pose[:POSE_DIMS] = 1.0  # δp, δω, δlog s
         if settings.rotation_only:
-            moving[:3], moving[6:] = 0.0, 0.0
-        optimiser = torch.optim.Adam([pose], lr=settings.lr)
-        for _ in range(settings.steps):
-            value = objective(deepddf, retract(start, torch.cat([pose * moving, latent], 1)), views, sample,
-                              views.valid, DEFAULT_SETTINGS).sum()  # its λ_d, λ_r: A.4's
-            pose.grad, = torch.autograd.grad(value, [pose])
-            optimiser.step()
-        refined = retract(start, torch.cat([pose.detach() * moving, latent], 1))
+            pose[:3], pose[6:] = 0.0, 0.0
+        latent = torch.zeros_like(pose)
+        latent[POSE_DIMS:] = 1.0
+        refined = _adam_phase(deepddf, views, refined, pose, settings.steps, settings.lr, settings.rays_per_view,
+                              settings.seed)
+        for round_ in range(1, settings.latent_rounds + 1):
+            refined = _adam_phase(deepddf, views, refined, latent, settings.latent_steps, settings.latent_lr,
+                                  settings.rays_per_view, settings.seed + 2 * round_ - 1)
+            refined = _adam_phase(deepddf, views, refined, pose, settings.steps, settings.lr,
+                                  settings.rays_per_view, settings.seed + 2 * round_)
     bounds = bounds_of_views(views.boxes, views.valid)
     try:
-        return guarded(refined, settings.steps, bounds)
+        return guarded(refined.detach(), settings.steps, bounds)
     except FloatingPointError as error:
         raise FloatingPointError(f"the pose refinement's estimate after {error}") from None

@@ -78,3 +78,23 @@ def test_rotation_only_keeps_the_translation_and_scale(setting):
     torch.testing.assert_close(refined.s, start.s, rtol=0, atol=1e-6)
     error = [rotation_error(e.rotation(), truth.rotation(), reduction="none") for e in (start, refined)]
     assert (error[1] < error[0]).all(), error
+
+
+def test_latent_rounds_fit_the_views_better_than_the_pose_alone(setting):
+    """With a latent that is not the truth's, rounds of latent then pose steps explain every pixel of the views
+    better than the pose phase alone, which keeps the latent."""
+    deepddf, views, truth = setting
+    start = perturbed(truth)
+    start = Estimate(start.p, start.d_g, start.d_r, start.s, truth.z + 0.05)
+    pose_only = PoseRefinement(steps=10, lr=0.01, rays_per_view=64)
+    with_rounds = PoseRefinement(steps=10, lr=0.01, rays_per_view=64, latent_rounds=1, latent_steps=10,
+                                 latent_lr=0.01)
+    with torch.inference_mode():
+        first, rounds = (refine_pose(deepddf, views, start, s) for s in (pose_only, with_rounds))
+    torch.testing.assert_close(first.z, start.z, rtol=0, atol=0)
+    assert not torch.equal(rounds.z, start.z)
+    sample = sample_pixels(views, None, 0)  # every pixel: not the rays either phase drew
+    terms = ClassicalSettings(pixels_per_view=None, lambda_latent=0.0)
+    with torch.no_grad():
+        fit = [objective(deepddf, e, views, sample, views.valid, terms) for e in (start, first, rounds)]
+    assert (fit[2] < fit[1]).all() and (fit[1] < fit[0]).all(), fit
