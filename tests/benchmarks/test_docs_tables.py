@@ -9,6 +9,8 @@ import pytest
 from benchmarks import docs_tables
 from benchmarks.docs_tables import MARKED, ROOT, documents, main, stale_tables
 
+PAGE = "/".join(["docs", "page.md"])  # a page of the temporary tree, not of the repository
+
 
 def test_every_marked_table_in_the_docs_matches_its_result_file():
     marked = [match for document in documents(ROOT) for match in MARKED.finditer(document.read_text())]
@@ -26,7 +28,7 @@ def test_a_hand_edited_table_is_named_and_rewritten(tmp_path):
     document = tmp_path / "docs" / "page.md"
     marked = "intro\n\n<!-- table: multi_start docs/results/r.json -->\n{}<!-- end table -->\nend\n"
     document.write_text(marked.format(edited))
-    assert stale_tables(tmp_path) == ["docs/page.md: multi_start docs/results/r.json"]
+    assert stale_tables(tmp_path) == [f"{PAGE}: multi_start docs/results/r.json"]
     assert main(["--root", str(tmp_path)]) == 1
     assert main(["--root", str(tmp_path), "--write"]) == 0
     assert document.read_text() == marked.format(good)
@@ -39,5 +41,5 @@ def test_a_hand_edited_table_is_named_and_rewritten(tmp_path):
 def test_a_wrong_marker_names_the_document(tmp_path, marker, message):
     (tmp_path / "docs").mkdir()
     (tmp_path / "docs" / "page.md").write_text(f"<!-- table: {marker} -->\n| x |\n<!-- end table -->\n")
-    with pytest.raises(ValueError, match=f"docs/page.md: {message}"):
+    with pytest.raises(ValueError, match=f"{PAGE}: {message}"):
         stale_tables(tmp_path)
