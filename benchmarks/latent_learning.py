@@ -134,7 +134,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             def step(t: int, estimate: Estimate, target: dict = target) -> None:
                 if per_iteration:
                     optimizer.zero_grad()
-                transposer_loss(*estimate.as_tuple(), target, module.weights)["loss"].backward()
+                transposer_loss(estimate, target, module.weights)["loss"].backward()
                 if per_iteration:
                     optimizer.step()
 

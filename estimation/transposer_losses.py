@@ -23,6 +23,7 @@ import torch
 from torch.nn import functional as F
 
 from geometry.rotations import SYMMETRY_LABELS, SYMMETRY_ORDERS, rotation_about_y
+from networks.estimate import Estimate
 
 INF_CODE = SYMMETRY_LABELS.index("__SYM_ROTATE_UP_INF")
 
@@ -64,18 +65,19 @@ def symmetric_red_targets(rotation: torch.Tensor, scale: torch.Tensor,
     return turned[..., :, 0], scales, k[None, :] < order[:, None]
 
 
-def transposer_loss(p: torch.Tensor, d_g: torch.Tensor, d_r: torch.Tensor, s: torch.Tensor, z: torch.Tensor,
-                    target: dict[str, torch.Tensor], weights: LossWeights = PAPER_WEIGHTS) -> dict[str, torch.Tensor]:
+def transposer_loss(estimate: Estimate, target: dict[str, torch.Tensor],
+                    weights: LossWeights = PAPER_WEIGHTS) -> dict[str, torch.Tensor]:
     """The weighted loss of one iteration's estimate and its terms.
 
     Args:
-        p, d_g, d_r, s: (B, 3) the estimate; z: (B, Z).
+        estimate: p, d_g, d_r, s (B, 3) and z (B, Z), as the network output them (d_g, d_r not normalised).
         target: ``translation`` (B, 3), ``rotation`` (B, 3, 3), ``scale`` (B, 3), ``latent`` (B, Z),
             ``symmetry`` (B,) label indices.
 
     Returns:
         ``{"loss", "p", "g", "r", "s", "z"}`` scalars (means over the batch).
     """
+    p, d_g, d_r, s, z = estimate.as_tuple()
     rotation, symmetry = target["rotation"], target["symmetry"]
     red, scales, valid = symmetric_red_targets(rotation, target["scale"], symmetry)
     red_loss = 1.0 - F.cosine_similarity(d_r[:, None], red, dim=-1)  # (B, 4)

@@ -367,7 +367,7 @@ class TransPoserModule(LightningModule):
 
         def step(t: int, estimate: Estimate) -> None:
             nonlocal taken
-            terms = transposer_loss(*estimate.as_tuple(), target, self.weights)
+            terms = transposer_loss(estimate, target, self.weights)
             optimizer.zero_grad()
             problem = None
             if not self.trainer.strategy.reduce_boolean_decision(bool(torch.isfinite(terms["loss"])), all=True):
@@ -406,7 +406,7 @@ class TransPoserModule(LightningModule):
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         target = self.target(batch)
         result = self.run(batch, fixed=True, iterations=self.schedule.iterations, views=self.views(batch, "val"))
-        loss = sum(transposer_loss(*e.as_tuple(), target, self.weights)["loss"] for e in result.estimates[1:])
+        loss = sum(transposer_loss(e, target, self.weights)["loss"] for e in result.estimates[1:])
         if batch_idx == 0 and not self.trainer.sanity_checking:
             inputs, active = result.inputs, result.inputs.view_mask[0]
             crops = [images[0, active].float().cpu().numpy()
