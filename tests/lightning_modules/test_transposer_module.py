@@ -231,8 +231,8 @@ def test_training_on_synthetic_shapes_uses_their_views_and_latents(deepddf_check
 
     monkeypatch.setattr(transposer_module, "synthetic_shape_views", marked_views)
     monkeypatch.setattr(transposer_module, "transposer_loss",
-                        lambda p, d_g, d_r, s, z, target, weights: (seen_latents.append(target["latent"]),
-                                                                     {"loss": p.sum() + z.sum()})[1])
+                        lambda estimate, target, weights: (seen_latents.append(target["latent"]),
+                                                           {"loss": estimate.p.sum() + estimate.z.sum()})[1])
     original_run = module.run
     module.run = lambda batch, fixed, iterations, on_iteration=None, views=None: (
         seen_views.append(views), original_run(batch, fixed, iterations, on_iteration, views))[1]
