@@ -2,8 +2,8 @@
 authors' baseline, or Levenberg–Marquardt), evaluated as TransPoser is: the fallback and reference that the
 paper's speed claim (0.06 s per learned iteration) is measured against.
 
-- **The same evaluation.** :class:`ClassicalModule` is a :class:`TransPoserModule` whose estimation loop
-  (:meth:`~TransPoserModule.run`) is :func:`estimation.classical.optimise_shape_and_pose`: the same data
+- **The same evaluation.** :class:`ClassicalModule` is a :class:`TransPoserModule` whose estimator
+  (:meth:`~TransPoserModule.estimator`) is :class:`estimation.estimators.ClassicalEstimator`: the same data
   (:class:`datamodules.contracts.TrajectoryData`), fixed initial estimates (``seed``, supplement B.4), view
   schedule (``iterations``, ``views_every``), per-iteration T, R (symmetry-aware) and S in
   ``summary/test_errors.json`` and ``summary/test_convergence.{md,png}``, and ``predict`` estimates
@@ -25,14 +25,12 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from estimation.classical import DEFAULT_SETTINGS, ClassicalSettings, optimise_shape_and_pose
-from estimation.estimate_score import estimate_score
-from estimation.loop import EstimationResult, Views, active_views
-from estimation.multi_start import SINGLE_START, MultiStart, ScoredResult, pick_best, repeat_views
+from estimation.classical import DEFAULT_SETTINGS, ClassicalSettings
+from estimation.estimators import ClassicalEstimator
+from estimation.multi_start import SINGLE_START, MultiStart
 from estimation.online import OnlineEstimator
 from lightning_modules.run_outputs import write_json
 from lightning_modules.transposer_module import TransPoserModule
-from networks.estimate import Estimate
 from networks.transposer_config import TransPoserConfig
 
 REFUSED_STAGES = ("fit", "validate")
@@ -105,21 +103,10 @@ class ClassicalModule(TransPoserModule):
                          multi_start: MultiStart | None = None, up: torch.Tensor | None = None) -> OnlineEstimator:
         raise NotImplementedError("the online estimator steps a learned network; ClassicalModule has none")
 
-    def optimise(self, views: Views, initial: Estimate) -> ScoredResult:
-        """:func:`~estimation.classical.optimise_shape_and_pose` from the (B·H) ``initial`` estimates (every start
-        runs to the end: a classical optimiser has no batch of hypotheses to prune), the best-scored start kept
-        (:func:`estimation.multi_start.pick_best`); records the seconds per iteration per trajectory."""
-        starts = self.multi_start.starts
-        wide = repeat_views(views, starts) if starts > 1 else views
-        schedule = self.schedule
-        result = optimise_shape_and_pose(self.deepddf, wide, initial, schedule.iterations, schedule.views_every,
-                                         self.settings)
-        score = estimate_score(self.deepddf, result.estimates[-1], wide,
-                               active_views(wide, schedule.iterations - 1, schedule.views_every),
-                               self.multi_start.depth_tolerance)
-        estimates, best, start = pick_best(result.estimates, score, starts)
-        self.iteration_seconds.append([seconds / len(views.depth) for seconds in result.seconds])
-        return ScoredResult(EstimationResult(estimates, result.attention, None), best, start)
+    def estimator(self) -> ClassicalEstimator:
+        """The classical optimiser (:class:`estimation.estimators.ClassicalEstimator`: every start runs to the
+        end, the best-scored kept), recording its seconds per iteration per trajectory for ``test_timing.json``."""
+        return ClassicalEstimator(self.settings, self.schedule, self.multi_start, self.iteration_seconds)
 
     def on_test_epoch_start(self) -> None:
         self.iteration_seconds = []

@@ -33,13 +33,13 @@ from lightning.pytorch.strategies import DDPStrategy
 from torch import nn
 
 from datamodules.contracts import TrajectoryData, check_contract, latent_table_identity
-from estimation.estimate_score import estimate_score
+from estimation.estimators import Estimator, LearnedEstimator, Schedule
 from estimation.initial_estimate import initial_estimate, sample_seed
-from estimation.loop import EstimationResult, Views, active_views, estimate_shape_and_pose
-from estimation.multi_start import SINGLE_START, MultiStart, ScoredResult, estimate_with_starts
+from estimation.loop import Views, estimate_shape_and_pose
+from estimation.multi_start import SINGLE_START, MultiStart, ScoredResult
 from estimation.observation_checks import LazySampleLabels, check_observations
 from estimation.online import OnlineEstimator
-from estimation.pose_refinement import NO_REFINEMENT, PoseRefinement, refine_pose
+from estimation.pose_refinement import NO_REFINEMENT, PoseRefinement
 from estimation.shape_inference import fuse_point_cloud, sample_surface
 from estimation.synthetic_shapes import synthetic_shape_views
 from estimation.transposer_losses import PAPER_WEIGHTS, LossWeights, transposer_loss
@@ -55,7 +55,7 @@ from lightning_modules.transposer_reports import (
     write_convergence_report,
     write_score_report,
 )
-from lightning_modules.transposer_settings import Curriculum, Initialisation, Schedule, ShapeEvaluation
+from lightning_modules.transposer_settings import Curriculum, Initialisation, ShapeEvaluation
 from metrics.functional.chamfer import chamfer_distance
 from networks.baseline_ma import BaselineMA, BaselineMAConfig
 from networks.deepddf import DeepDDF
@@ -321,26 +321,15 @@ class TransPoserModule(LightningModule):
                                        iterations, self.schedule.views_every, self.crop_size, on_iteration)
 
     def scored_run(self, batch: dict[str, torch.Tensor], views: Views) -> ScoredResult:
-        """Test and predict: the loop from ``multi_start.starts`` fixed starts per trajectory, the best-scored
-        kept (:func:`estimation.multi_start.estimate_with_starts`), with each estimate's score."""
+        """Test and predict: :meth:`estimator` from ``multi_start.starts`` fixed starts per trajectory, the
+        best-scored kept, with each estimate's score."""
         initial = self.initial_estimate(batch, fixed=True, starts=self.multi_start.starts)
-        return self.optimise(views, initial)
+        return self.estimator().estimate(self.deepddf, views, initial)
 
-    def optimise(self, views: Views, initial: Estimate) -> ScoredResult:
-        """The (B·H) ``initial`` estimates optimised and the best-scored kept: the learned loop, then the pose
-        refinement when ``refinement`` has steps (a subclass with another optimiser overrides this)."""
-        schedule = self.schedule
-        scored = estimate_with_starts(self.net, self.deepddf, views, initial, self.multi_start, schedule.iterations,
-                                      schedule.views_every, self.crop_size)
-        if not self.refinement.enabled:
-            return scored
-        result = scored.result
-        refined = refine_pose(self.deepddf, views, result.estimates[-1], self.refinement)
-        score = estimate_score(self.deepddf, refined, views,
-                               active_views(views, schedule.iterations - 1, schedule.views_every),
-                               self.multi_start.depth_tolerance)
-        return ScoredResult(EstimationResult([*result.estimates, refined], result.attention, result.inputs), score,
-                            scored.start)
+    def estimator(self) -> Estimator:
+        """What test and predict run (:mod:`estimation.estimators`): the learned loop with this module's network,
+        schedule, multi-start and refinement, built on each call (a benchmark may swap any of them)."""
+        return LearnedEstimator(self.net, self.schedule, self.crop_size, self.multi_start, self.refinement)
 
     # ------------------------------------------------------------------------------------ fit
 

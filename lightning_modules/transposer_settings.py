@@ -1,5 +1,6 @@
-"""The TransPoser module's settings, grouped and typed: the module reads these attributes, never its ``hparams``
-(which only record its constructor's arguments for checkpoints and configs).
+"""The TransPoser module's settings, grouped and typed (with :class:`estimation.estimators.Schedule`, the loss
+weights, the multi-start and the refinement): the module reads these attributes, never its ``hparams`` (which
+only record its constructor's arguments for checkpoints and configs).
 
 A module that builds on :class:`~lightning_modules.transposer_module.TransPoserModule` with other arguments
 (the classical optimisers, the Scan2CAD fine-tuning) passes its values to the parent's constructor, which turns
@@ -10,21 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from estimation.estimators import Schedule
 from estimation.initial_estimate import check_rotation_mode
-
-
-@dataclass(frozen=True)
-class Schedule:
-    """The estimation loop's length and views: ``iterations`` updates, the k-th view used from iteration
-    ``k · views_every`` on (:func:`estimation.loop.active_views`)."""
-
-    iterations: int = 10
-    views_every: int = 2
-
-    def __post_init__(self):
-        if self.iterations < 1 or self.views_every < 1:
-            raise ValueError(f"iterations and views_every must be at least 1, got {self.iterations} and "
-                             f"{self.views_every}")
 
 
 @dataclass(frozen=True)
@@ -36,6 +24,7 @@ class Curriculum:
     warmup_epochs: int = 80
 
     def iterations(self, epoch: int, schedule: Schedule) -> int:
+        """The iteration count of ``epoch``."""
         return self.warmup_iterations if epoch < self.warmup_epochs else schedule.iterations
 
     def finished(self, epoch: int) -> bool:

@@ -193,7 +193,7 @@ def test_the_classical_optimisers_keep_the_start_at_the_truth_too(shipped, metho
         method=method, steps_per_iteration=1, pixels_per_view=64), iterations=2,
         multi_start=MultiStart(4, scored_after=None))
     initial = starts_with_the_truth_at(module, batch, 3)
-    scored = classical.optimise(views, initial)
+    scored = classical.estimator().estimate(classical.deepddf, views, initial)
     assert scored.start.tolist() == [3] * len(batch["rotation"])
     angle = torch.rad2deg(geodesic_angle(scored.result.estimates[-1].rotation(), batch["rotation"]))
     assert (angle < 10).all()  # two small steps from the truth
