@@ -88,8 +88,8 @@ class ClassicalModule(TransPoserModule):
             self.deepddf_loaded = True
         self.iteration_seconds: list[list[float]] = []
 
-    def build_estimator(self, mode: str, network: TransPoserConfig) -> tuple[nn.Module | None, object]:
-        return None, None  # no network: optimise_shape_and_pose is the optimiser
+    def build_learned_network(self, mode: str, network: TransPoserConfig) -> tuple[nn.Module | None, object]:
+        return None, None  # no network: its estimator (ClassicalEstimator) optimises
 
     def setup(self, stage: str) -> None:
         if stage in REFUSED_STAGES:

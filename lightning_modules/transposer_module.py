@@ -186,12 +186,12 @@ class TransPoserModule(LightningModule):
                                              init_rotation_max_deg, seed)
         self.shape_evaluation = ShapeEvaluation(chamfer_points, fusion_views_size)
         self.synthetic_shape_fraction = synthetic_shape_fraction
-        self.net, self.config = self.build_estimator(mode, network)
+        self.net, self.config = self.build_learned_network(mode, network)
         self.weights = LossWeights(lambda_p, lambda_g, lambda_r, lambda_s, lambda_z)
         self.evaluation = TransPoserEvaluation(iterations, views_every, int(self.refinement.enabled))
         self.nonfinite = NonFiniteGuard(max_nonfinite_steps)
 
-    def build_estimator(self, mode: str, network: TransPoserConfig) -> tuple[nn.Module | None, object]:
+    def build_learned_network(self, mode: str, network: TransPoserConfig) -> tuple[nn.Module | None, object]:
         """``(net, config)``: the learned optimiser (:func:`build_network` with the frozen DeepDDF's latent size). A
         subclass that optimises without a network returns ``(None, None)`` and sets its own ``config``."""
         return build_network(mode, network, self.deepddf.config.latent_dim)
