@@ -132,7 +132,6 @@ class Scan2CADModule(TransPoserModule):
         self.cad_latents = torch.stack(latents).to(self.gt_latents) if latents else self.cad_latents
         self.print(f"CAD latents: {cache.fitted} fitted, {cache.reused} from {cache.folder}")
 
-
     def mixing_latents(self) -> torch.Tensor:
         raise NotImplementedError("synthetic shapes (synthetic_shape_fraction) are a synthetic-data option")
 
