@@ -7,9 +7,10 @@ within ~15° its gradient in the pose points the right way, so a few Adam steps 
 kept at the learned estimate's, take the rotation further towards the truth.
 
 **What moves.** An increment ``(δp, δω, δlog s)`` of :func:`estimation.classical.retract` (world-frame
-translation, a rotation about the object's own axes, the logarithm of the scale), from zero; the latent is not
-changed (moving it too was measured to undo part of the rotation's gain). All valid views of each trajectory
-are used. The result is guarded as every iteration's (:func:`estimation.guards.guarded`).
+translation, a rotation about the object's own axes, the logarithm of the scale), from zero; the latent stays
+the learned estimate's (moving it together with the pose undoes part of the rotation's gain: docs/benchmarks.md),
+unless ``latent_rounds`` asks for phases on the latent alone between pose phases. All valid views of each
+trajectory are used. The result is guarded as every iteration's (:func:`estimation.guards.guarded`).
 
 Shapes: B trajectories, K views, Z latent size. Frames: world = the first camera of each trajectory.
 """
