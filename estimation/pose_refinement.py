@@ -100,21 +100,21 @@ def refine_pose(deepddf: DeepDDF, views: Views, estimate: Estimate, settings: Po
     if not settings.enabled:
         return estimate.detach()
     with torch.inference_mode(False), torch.enable_grad():
-        views, refined = autograd_copies(views, estimate)
+        copies, refined = autograd_copies(views, estimate)
         pose = torch.zeros(POSE_DIMS + refined.z.shape[1], dtype=refined.p.dtype, device=refined.p.device)
         pose[:POSE_DIMS] = 1.0  # δp, δω, δlog s
         if settings.rotation_only:
             pose[:3], pose[6:] = 0.0, 0.0
         latent = torch.zeros_like(pose)
         latent[POSE_DIMS:] = 1.0
-        refined = _adam_phase(deepddf, views, refined, pose, settings.steps, settings.lr, settings.rays_per_view,
+        refined = _adam_phase(deepddf, copies, refined, pose, settings.steps, settings.lr, settings.rays_per_view,
                               settings.seed)
         for round_ in range(1, settings.latent_rounds + 1):
-            refined = _adam_phase(deepddf, views, refined, latent, settings.latent_steps, settings.latent_lr,
+            refined = _adam_phase(deepddf, copies, refined, latent, settings.latent_steps, settings.latent_lr,
                                   settings.rays_per_view, settings.seed + 2 * round_ - 1)
-            refined = _adam_phase(deepddf, views, refined, pose, settings.steps, settings.lr,
+            refined = _adam_phase(deepddf, copies, refined, pose, settings.steps, settings.lr,
                                   settings.rays_per_view, settings.seed + 2 * round_)
-    bounds = bounds_of_views(views.boxes, views.valid)
+    bounds = bounds_of_views(views.boxes, views.valid)  # the caller's views: their boxes may be computed already
     try:
         return guarded(refined.detach(), settings.steps, bounds)
     except FloatingPointError as error:

@@ -116,11 +116,12 @@ class ErrorDistributions(nn.Module):
             for name in SCORED_SUCCESS:
                 quantity, threshold = SUCCESS_THRESHOLDS[name]
                 final &= values[quantity][-1] <= threshold
-            calibration = score_calibration(self.score.compute().flatten().cpu(), final)
+            score = self.score.compute().flatten().cpu()  # gathered once (every process's scores)
+            calibration = score_calibration(score, final)
             coarse = values["R"][-1] <= SUCCESS_THRESHOLDS[COARSE_SUCCESS][1]
             result.update(score_auroc=calibration["auroc"],
                           score_calibration={"success": " and ".join(SCORED_SUCCESS), **calibration},
-                          score_auroc_coarse=score_calibration(self.score.compute().flatten().cpu(), coarse)["auroc"])
+                          score_auroc_coarse=score_calibration(score, coarse)["auroc"])
         for metric in (*self.errors.values(), self.score):
             metric.reset()
         return result
