@@ -73,11 +73,26 @@ NO_REFINEMENT = PoseRefinement()
 """No refinement: the learned loop's last estimate is the result."""
 
 
-def _adam_phase(deepddf: DeepDDF, views: Views, start: Estimate, moving: torch.Tensor, steps: int, lr: float,
-                rays_per_view: int | None, seed: int) -> Estimate:
+def pose_and_latent_masks(latent_size: int, rotation_only: bool = False, like: torch.Tensor | None = None
+                          ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The (9 + Z,) masks of :func:`adam_phase` that move the pose (δp, δω, δlog s; only δω with
+    ``rotation_only``) and the latent alone, with ``like``'s dtype and device."""
+    options = {} if like is None else {"dtype": like.dtype, "device": like.device}
+    pose = torch.zeros(POSE_DIMS + latent_size, **options)
+    pose[3:6] = 1.0
+    if not rotation_only:
+        pose[:POSE_DIMS] = 1.0
+    latent = torch.zeros_like(pose)
+    latent[POSE_DIMS:] = 1.0
+    return pose, latent
+
+
+def adam_phase(deepddf: DeepDDF, views: Views, start: Estimate, moving: torch.Tensor, steps: int, lr: float,
+               rays_per_view: int | None, seed: int) -> Estimate:
     """``start`` after ``steps`` Adam steps on the entries of its increment (δp, δω, δlog s, δz) where the
-    (9 + Z,) ``moving`` is 1, through A.4's objective (its default λ_d, λ_r) on freshly drawn rays. Needs
-    autograd-enabled copies of the views and estimate."""
+    (9 + Z,) ``moving`` is 1 (:func:`pose_and_latent_masks`), through A.4's objective (its default λ_d, λ_r) on
+    rays drawn once for the phase (:class:`PoseRefinement`'s ``rays_per_view``, ``seed``). Needs autograd-enabled
+    copies of the views and estimate (:func:`estimation.classical.autograd_copies`)."""
     sample = sample_pixels(views, rays_per_view, seed, per_view_position=True)
     delta = start.p.new_zeros(len(start.p), len(moving), requires_grad=True)
     optimiser = torch.optim.Adam([delta], lr=lr)
@@ -101,19 +116,14 @@ def refine_pose(deepddf: DeepDDF, views: Views, estimate: Estimate, settings: Po
         return estimate.detach()
     with torch.inference_mode(False), torch.enable_grad():
         copies, refined = autograd_copies(views, estimate)
-        pose = torch.zeros(POSE_DIMS + refined.z.shape[1], dtype=refined.p.dtype, device=refined.p.device)
-        pose[:POSE_DIMS] = 1.0  # δp, δω, δlog s
-        if settings.rotation_only:
-            pose[:3], pose[6:] = 0.0, 0.0
-        latent = torch.zeros_like(pose)
-        latent[POSE_DIMS:] = 1.0
-        refined = _adam_phase(deepddf, copies, refined, pose, settings.steps, settings.lr, settings.rays_per_view,
-                              settings.seed)
+        pose, latent = pose_and_latent_masks(refined.z.shape[1], settings.rotation_only, refined.p)
+        refined = adam_phase(deepddf, copies, refined, pose, settings.steps, settings.lr, settings.rays_per_view,
+                             settings.seed)
         for round_ in range(1, settings.latent_rounds + 1):
-            refined = _adam_phase(deepddf, copies, refined, latent, settings.latent_steps, settings.latent_lr,
-                                  settings.rays_per_view, settings.seed + 2 * round_ - 1)
-            refined = _adam_phase(deepddf, copies, refined, pose, settings.steps, settings.lr,
-                                  settings.rays_per_view, settings.seed + 2 * round_)
+            refined = adam_phase(deepddf, copies, refined, latent, settings.latent_steps, settings.latent_lr,
+                                 settings.rays_per_view, settings.seed + 2 * round_ - 1)
+            refined = adam_phase(deepddf, copies, refined, pose, settings.steps, settings.lr,
+                                 settings.rays_per_view, settings.seed + 2 * round_)
     bounds = bounds_of_views(views.boxes, views.valid)  # the caller's views: their boxes may be computed already
     try:
         return guarded(refined.detach(), settings.steps, bounds)
