@@ -5,6 +5,7 @@ from PIL import Image
 
 import cli
 from app.demo_stages import write_contact_sheet
+from app.lightning_cli import transposer_cli
 
 
 def test_demo_writes_a_contact_sheet_and_the_instance_list(tmp_path):
@@ -45,7 +46,7 @@ def test_demo_runs_the_whole_pipeline(tmp_path):
 def test_a_batch_count_on_the_command_line_stays_a_count(tmp_path):
     """``--trainer.limit_train_batches=1`` is one batch, not 100 %: without ``rich`` installed, this stack parsed
     it as the float 1.0 (a fresh environment trained whole epochs where a run asked for one batch)."""
-    built = cli._cli_class()(args=["--config", "configs/deepddf_tiny.yaml", "--trainer.logger=false",
+    built = transposer_cli()(args=["--config", "configs/deepddf_tiny.yaml", "--trainer.logger=false",
                                    "--trainer.limit_train_batches=1", "--trainer.limit_val_batches=0.5",
                                    f"--trainer.default_root_dir={tmp_path}"], run=False)
     assert built.trainer.limit_train_batches == 1 and isinstance(built.trainer.limit_train_batches, int)

@@ -7,15 +7,16 @@ import sys
 import pytest
 
 import cli
+from app.lightning_cli import name_wandb_run, transposer_cli
 
 
 def test_each_command_names_its_wandb_run_and_group(tmp_path):
     args = ["--config", "configs/deepddf_tiny.yaml", f"--trainer.default_root_dir={tmp_path}",
             "--run_name=no_decoder-seed1", "--run_group=sweepA"]
-    built = cli._cli_class()(args=args, run=False)
+    built = transposer_cli()(args=args, run=False)
     settings = built.trainer.logger._wandb_init
     assert (settings["name"], settings["group"], settings["dir"]) == ("no_decoder-seed1", "sweepA", str(tmp_path))
-    unnamed = cli._cli_class()(args=args[:3], run=False).trainer.logger._wandb_init
+    unnamed = transposer_cli()(args=args[:3], run=False).trainer.logger._wandb_init
     assert unnamed["name"] == "deepddf_tiny_chair" and unnamed["group"] is None  # the config's own name
 
 
@@ -26,7 +27,7 @@ def test_the_wandb_settings_of_a_subcommand_carry_its_stage():
     logger = Logger(class_path="lightning.pytorch.loggers.WandbLogger")
     logger.init_args = {"name": "x"}
     logger.dict_kwargs = None
-    cli.name_wandb_run(logger, "baseline_ma-seed2", "sweep", "test")
+    name_wandb_run(logger, "baseline_ma-seed2", "sweep", "test")
     assert logger.init_args["name"] == "baseline_ma-seed2-test"
     assert logger["dict_kwargs"] == {"group": "sweep", "job_type": "test"}
 

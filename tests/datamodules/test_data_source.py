@@ -5,6 +5,7 @@ read the procedural furniture."""
 import pytest
 
 import cli
+from app.lightning_cli import transposer_cli
 from datamodules.deepddf_views import DeepDDFDataModule, data_source
 from datamodules.trajectories import TrajectoryDataModule
 
@@ -13,7 +14,7 @@ PAPER_CONFIGS = [f"configs/{model}_{category}.yaml" for model in ("deepddf", "tr
 
 
 def build(config: str, *extra: str):
-    return cli._cli_class()(args=["--config", config, "--trainer.logger=false", *extra], run=False)
+    return transposer_cli()(args=["--config", config, "--trainer.logger=false", *extra], run=False)
 
 
 @pytest.mark.parametrize("config", PAPER_CONFIGS)
@@ -88,7 +89,7 @@ def test_a_count_below_its_minimum_is_refused_naming_the_setting(config, setting
             f"--data.init_args.{setting}={value}", "--model.init_args.deepddf_checkpoint=weights/tiny/deepddf_tiny.ckpt"
             if "transposer" in config else "--trainer.max_epochs=1"]
     with pytest.raises(ValueError, match=rf"data.init_args.{setting} must be at least {minimum}, got {value}"):
-        cli._cli_class()(args=args, run=False)
+        transposer_cli()(args=args, run=False)
 
 
 def test_a_category_without_training_instances_is_refused_saying_why_test_needs_them(monkeypatch):

@@ -9,7 +9,7 @@ from lightning.pytorch import Trainer, seed_everything
 from lightning.pytorch.callbacks import ModelCheckpoint
 from torch.utils.data import default_collate
 
-import cli
+from app.lightning_cli import transposer_cli
 from datamodules.deepddf_views import DeepDDFDataModule
 from lightning_modules.deepddf_module import DeepDDFModule
 from networks.deepddf_config import TINY_DEEPDDF
@@ -87,7 +87,7 @@ def test_fit_resume_and_test_write_their_outputs(tmp_path):
 def test_cli_builds_the_tiny_config_and_the_voxel_grid_ablation(tmp_path):
     args = ["--config", "configs/deepddf_tiny.yaml", f"--trainer.default_root_dir={tmp_path}",
             "--trainer.logger=false", "--model.init_args.network.use_voxel_grid=false"]
-    built = cli._cli_class()(args=args, run=False)
+    built = transposer_cli()(args=args, run=False)
     assert built.model.network.decoder is None
     assert not any(name.startswith("network.decoder") for name, _ in built.model.named_parameters())
     assert built.model.network.config == replace(TINY_DEEPDDF, use_voxel_grid=False)
@@ -98,7 +98,7 @@ def test_cli_builds_the_tiny_config_and_the_voxel_grid_ablation(tmp_path):
 def test_paper_configs_use_the_papers_network_and_the_users_shapenet(category, tmp_path, monkeypatch):
     monkeypatch.setenv("SHAPENET_ROOT", str(tmp_path))
     args = ["--config", f"configs/deepddf_{category}.yaml", "--trainer.logger=false"]
-    built = cli._cli_class()(args=args, run=False)
+    built = transposer_cli()(args=args, run=False)
     assert built.model.network.config == DeepDDFModule().network.config  # the paper's defaults
     assert str(built.datamodule.hparams.shapenet_root) == str(tmp_path)
     assert built.datamodule.hparams.image_size == 512 and built.datamodule.hparams.batch_size == 15

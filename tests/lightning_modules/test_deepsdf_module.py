@@ -10,6 +10,7 @@ from lightning.pytorch import Trainer, seed_everything
 from lightning.pytorch.callbacks import ModelCheckpoint
 
 import cli
+from app.lightning_cli import transposer_cli
 from datamodules.deepsdf_samples import DeepSDFDataModule
 from lightning_modules.deepsdf_module import DeepSDFModule, clamped_l1, load_deepsdf
 from lightning_modules.nonfinite_guard import nonfinite_tensors
@@ -159,14 +160,14 @@ def test_the_tiny_config_fits_one_epoch_through_the_cli(tmp_path):
 
 def test_the_tiny_config_reads_deepddfs_chairs_and_the_paper_config_shapenet(tmp_path, monkeypatch):
     monkeypatch.setenv("SHAPENET_ROOT", str(tmp_path))
-    tiny = cli._cli_class()(args=["--config", "configs/deepsdf_tiny.yaml", "--trainer.logger=false",
+    tiny = transposer_cli()(args=["--config", "configs/deepsdf_tiny.yaml", "--trainer.logger=false",
                                   f"--trainer.default_root_dir={tmp_path / 'tiny'}"], run=False)
-    ddf = cli._cli_class()(args=["--config", "configs/deepddf_tiny.yaml", "--trainer.logger=false",
+    ddf = transposer_cli()(args=["--config", "configs/deepddf_tiny.yaml", "--trainer.logger=false",
                                  f"--trainer.default_root_dir={tmp_path / 'ddf'}"], run=False)
     for field in ("category", "num_procedural", "seed"):
         assert tiny.datamodule.hparams[field] == ddf.datamodule.hparams[field], field
     assert tiny.datamodule.source == ddf.datamodule.source == "procedural"
-    paper = cli._cli_class()(args=["--config", "configs/deepsdf_chair.yaml", "--trainer.logger=false",
+    paper = transposer_cli()(args=["--config", "configs/deepsdf_chair.yaml", "--trainer.logger=false",
                                    f"--trainer.default_root_dir={tmp_path / 'paper'}"], run=False)
     assert paper.model.network.config == PAPER_DEEPSDF
     assert str(paper.datamodule.hparams.shapenet_root) == str(tmp_path)

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import cli
+from app.lightning_cli import transposer_cli
 from estimation import transposer_losses
 from lightning_modules import transposer_module
 from lightning_modules.deepddf_module import DeepDDFModule
@@ -158,7 +159,7 @@ def test_a_deepddf_checkpoint_records_its_shapes_and_refuses_to_fit_others(tmp_p
     # a TransPoser built by the CLI records the DeepDDF's key hash (the nested checkpoint load inside LightningCLI's
     # instantiation saw the TransPoser's hyper-parameters, so only category and count were recorded and compared)
     transposer = [*TRANSPOSER, f"--model.init_args.deepddf_checkpoint={last}"]
-    built = cli._cli_class()(args=[*transposer, f"--trainer.default_root_dir={tmp_path / 'tp'}"], run=False)
+    built = transposer_cli()(args=[*transposer, f"--trainer.default_root_dir={tmp_path / 'tp'}"], run=False)
     assert built.model.hparams.deepddf_data == identity
     with pytest.raises(ValueError, match=rf"trained on keys_sha256 '{identity['keys_sha256']}', the data's latent "
                                          rf"rows are keys_sha256 '[0-9a-f]{{16}}'"):  # other chairs, same count

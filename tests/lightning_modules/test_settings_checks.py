@@ -3,7 +3,7 @@ setting (a DeepDDF fitted with ``--model.init_args.lr_network=-0.001`` trained u
 
 import pytest
 
-import cli
+from app.lightning_cli import transposer_cli
 from lightning_modules.settings_checks import check_learning_rates
 
 
@@ -16,7 +16,7 @@ def test_a_bad_learning_rate_is_refused_at_construction(config, setting, value, 
     if "transposer" in config:
         args.append("--model.init_args.deepddf_checkpoint=weights/tiny/deepddf_tiny.ckpt")
     with pytest.raises(ValueError, match=f"{setting} must be a positive, finite learning rate"):
-        cli._cli_class()(args=args, run=False)
+        transposer_cli()(args=args, run=False)
 
 
 def test_positive_rates_pass_and_each_bad_one_is_named():

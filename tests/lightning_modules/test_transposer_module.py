@@ -14,6 +14,7 @@ from torch.utils.data import default_collate
 
 import cli
 from app.cli_aliases import ABLATION_SWITCHES
+from app.lightning_cli import transposer_cli
 from datamodules.trajectories import TrajectoryDataModule
 from estimation.estimate_score import estimate_score
 from estimation.loop import active_views, prepare_step
@@ -76,22 +77,22 @@ def test_the_network_config_is_the_one_source_of_its_sizes(deepddf_checkpoint, f
 def test_cli_flags_reach_the_module(deepddf_checkpoint, tmp_path):
     base = ["--config", "configs/transposer_tiny.yaml", f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}",
             "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}"]
-    full = cli._cli_class()(args=base, run=False).model
-    ablated = cli._cli_class()(args=[*base, "--config", "configs/ablations/no_decoder.yaml"], run=False).model
+    full = transposer_cli()(args=base, run=False).model
+    ablated = transposer_cli()(args=[*base, "--config", "configs/ablations/no_decoder.yaml"], run=False).model
     assert full.net.decoder_layers is not None and ablated.net.decoder_layers is None
     assert ablated.config.d_model == 64  # the tiny sizes survive the ablation config
-    flag = cli._cli_class()(args=[*base, "--model.use_decoder", "false"], run=False).model  # the alias
-    network_flag = cli._cli_class()(args=[*base, "--model.init_args.network.use_decoder=false"], run=False).model
+    flag = transposer_cli()(args=[*base, "--model.use_decoder", "false"], run=False).model  # the alias
+    network_flag = transposer_cli()(args=[*base, "--model.init_args.network.use_decoder=false"], run=False).model
     assert parameter_names(flag) == parameter_names(network_flag) == parameter_names(ablated)
     assert not any("decoder" in name for name in parameter_names(flag))
     assert any("decoder" in name for name in parameter_names(full))
-    baseline = cli._cli_class()(args=[*base, "--model.init_args.mode=baseline_ma"], run=False).model
+    baseline = transposer_cli()(args=[*base, "--model.init_args.mode=baseline_ma"], run=False).model
     assert type(baseline.net).__name__ == "BaselineMA"
     with pytest.raises(SystemExit):  # a conflicting pair of spellings is refused
-        cli._cli_class()(args=[*base, "--model.use_decoder=false", "--model.init_args.network.use_decoder", "true"],
+        transposer_cli()(args=[*base, "--model.use_decoder=false", "--model.init_args.network.use_decoder", "true"],
                          run=False)
     with pytest.raises(SystemExit):  # the switches no longer exist beside the network config
-        cli._cli_class()(args=[*base, "--model.init_args.use_decoder_typo=false"], run=False)
+        transposer_cli()(args=[*base, "--model.init_args.use_decoder_typo=false"], run=False)
 
 
 def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpoint, tmp_path, fast, small_data):
@@ -339,7 +340,7 @@ def test_config_checkpoints_every_epoch_for_resuming(deepddf_checkpoint, tmp_pat
     args = ["--config", "configs/transposer_tiny.yaml", f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}",
             f"--trainer.default_root_dir={tmp_path}", "--trainer.max_epochs=2", "--trainer.check_val_every_n_epoch=5",
             *SMALL_RUN]
-    built = cli._cli_class()(args=args, run=False)
+    built = transposer_cli()(args=args, run=False)
     seen = []
 
     class LastCheckpointProbe(lightning.pytorch.Callback):
@@ -363,7 +364,7 @@ def test_predict_writes_every_trajectorys_estimates(deepddf_checkpoint, tmp_path
     cli.main(args)
     lines = (tmp_path / "predictions" / "estimates_rank0.jsonl").read_text().splitlines()
     records = [json.loads(line) for line in lines]
-    built = cli._cli_class()(args=args[1:], run=False)
+    built = transposer_cli()(args=args[1:], run=False)
     built.datamodule.setup("predict")
     dataset = built.datamodule.test_set
     assert len(records) == len(dataset) > 0
@@ -397,7 +398,7 @@ def test_predict_with_multi_start_keeps_the_best_scored_start(deepddf_checkpoint
     cli.main(args)
     records = [json.loads(line) for line in (tmp_path / "predictions" / "estimates_rank0.jsonl").read_text()
                .splitlines()]
-    built = cli._cli_class()(args=args[1:], run=False)
+    built = transposer_cli()(args=args[1:], run=False)
     assert built.model.multi_start.starts == 3 and built.model.multi_start.kept == 2
     built.datamodule.setup("predict")
     model = built.model
@@ -429,7 +430,7 @@ def test_the_pose_refinement_follows_the_last_iteration_in_test_and_predict(deep
     cli.main(["predict", *common])
     records = [json.loads(line) for line in (tmp_path / "predictions" / "estimates_rank0.jsonl").read_text()
                .splitlines()]
-    built = cli._cli_class()(args=common, run=False)
+    built = transposer_cli()(args=common, run=False)
     assert built.model.refinement == PoseRefinement(steps=3, rays_per_view=64)
     built.datamodule.setup("predict")
     model = built.model
