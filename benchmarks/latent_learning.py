@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                               synthetic_shape_fraction=args.synthetic_fraction)
     module.training_rows = torch.as_tensor(data.training_latent_rows)
     if args.initial_pose == "true":
-        module.initial_estimate = lambda batch, fixed: true_pose(batch, module.gt_latents.mean(0))
+        module.initial_estimate = lambda batch, fixed: true_pose(batch, module.latent_table.mean(0))
     if args.freeze_pose:
         freeze_pose_heads(module)
     optimizer = torch.optim.Adam(parameter_groups(module.net, args.latent_head_lr), lr=args.lr)

@@ -54,9 +54,9 @@ def probe_data(module: TransPoserModule, settings: dict, instances: str, traject
     data = TrajectoryDataModule(**{**settings, "test_trajectories_per_instance": per_chair,
                                    "test_instances": instances})
     data.setup("test")
-    if data.num_latents != len(module.gt_latents):
+    if data.num_latents != len(module.latent_table):
         raise ValueError(f"the data (num_procedural {settings.get('num_procedural')}) has {data.num_latents} DeepDDF "
-                         f"training chairs, the checkpoint's DeepDDF {len(module.gt_latents)} latents")
+                         f"training chairs, the checkpoint's DeepDDF {len(module.latent_table)} latents")
     batch = default_collate([data.test_set[i] for i in range(min(trajectories, len(data.test_set)))])
     truth = [sample_surface(data.test_mesh(int(i)), module.shape_evaluation.chamfer_points, seed=int(i))
              for i in batch["instance"]]
@@ -85,7 +85,7 @@ def true_pose_steps(module: TransPoserModule, batch: dict, step: float, rotation
     degrees), from the mean latent, per iteration."""
     views = module.views(batch)
     estimate = Estimate.from_pose(turned(batch["rotation"], rotation_error), batch["scale"], batch["translation"],
-                                  module.gt_latents.mean(0).expand(len(batch["scale"]), -1))
+                                  module.latent_table.mean(0).expand(len(batch["scale"]), -1))
     estimates = [estimate]
     for t in range(module.schedule.iterations):
         active = active_views(views, t, module.schedule.views_every)

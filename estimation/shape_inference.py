@@ -13,6 +13,7 @@ Shapes: B instances, K views per instance, H W pixels, Z latent size.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ import trimesh
 from estimation.deepddf_losses import inverse_ray_distance
 from geometry.cameras import intrinsics_from_fov, look_at, pixel_rays
 from geometry.transforms import transform_points
+from metrics.functional.chamfer import chamfer_distance
 from networks.deepddf import DeepDDF
 from networks.deepddf_rendering import query_camera_rays, render_depth
 
@@ -139,6 +141,18 @@ def fuse_point_cloud(model: DeepDDF, latent: torch.Tensor, image_size: int = 128
         views = render_views(model, code, image_size, fov_degrees, directions)
         clouds.append(depth_views_to_points(views["depth"], views["mask"], views["intrinsics"], views["cam_to_obj"]))
     return clouds
+
+
+def fused_shape_errors(model: DeepDDF, latent: torch.Tensor, truth: list[torch.Tensor], image_size: int
+                       ) -> torch.Tensor:
+    """(B,) Chamfer distance of DeepDDF's fused shape (:func:`fuse_point_cloud` at ``image_size``) for each (B, Z)
+    latent to the (N_b, 3) ``truth`` clouds, in the canonical frame; NaN where DeepDDF predicts no surface."""
+    clouds = fuse_point_cloud(model, latent, image_size)
+    truth = [points.to(latent) for points in truth]
+    empty = torch.tensor([c.shape[0] == 0 for c in clouds])
+    clouds = [c if c.shape[0] else torch.zeros(1, 3, dtype=latent.dtype) for c in clouds]
+    errors = chamfer_distance(clouds, truth, reduction="none")
+    return torch.where(empty.to(errors.device), torch.full_like(errors, math.nan), errors)
 
 
 def depth_views_to_points(depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.Tensor,

@@ -29,6 +29,7 @@ from estimation.classical import DEFAULT_SETTINGS, ClassicalSettings
 from estimation.estimators import ClassicalEstimator
 from estimation.multi_start import SINGLE_START, MultiStart
 from estimation.online import OnlineEstimator
+from lightning_modules.frozen_deepddf import LATENT_TABLE_NAMES
 from lightning_modules.run_outputs import write_json
 from lightning_modules.transposer_module import TransPoserModule
 from networks.transposer_config import TransPoserConfig
@@ -84,7 +85,7 @@ class ClassicalModule(TransPoserModule):
         self.settings = self.config = settings
         if transposer_state is not None:
             self.load_state_dict({name: value for name, value in transposer_state.items()
-                                  if name.startswith("deepddf.") or name == "gt_latents"})
+                                  if name.startswith("deepddf.") or name in LATENT_TABLE_NAMES})
             self.deepddf_loaded = True
         self.iteration_seconds: list[list[float]] = []
 

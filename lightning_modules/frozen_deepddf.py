@@ -6,6 +6,7 @@ from pathlib import Path
 
 import torch
 
+from datamodules.contracts import latent_table_identity
 from lightning_modules.deepddf_module import DeepDDFModule
 from networks.deepddf import DeepDDF
 from networks.deepddf_config import DeepDDFConfig
@@ -56,3 +57,41 @@ def check_latent_data(recorded: dict | None, data: dict, checkpoint: str | Path 
                              f"are {field} {theirs!r} (DeepDDF {recorded}, data {data}): use the DeepDDF of this "
                              f"category and shape set, or the data settings (category, num_procedural, seed, "
                              f"shapenet_root) of the DeepDDF run")
+
+
+def frozen_deepddf(checkpoint: str | None, network: DeepDDFConfig | dict | None, num_latents: int | None
+                   ) -> tuple[DeepDDF, torch.Tensor, dict | None]:
+    """``(deepddf, latents, identity)`` for a TransPoser module: read from the DeepDDF ``checkpoint`` when
+    ``network`` and ``num_latents`` are unset (a fit starts), else a DeepDDF of that config with an (N, Z) table
+    of zeros and no identity, whose weights the module's own checkpoint (or :func:`load_frozen_deepddf` at the
+    start of a run) fills in."""
+    if (network is None) != (num_latents is None):
+        raise ValueError("deepddf_network and num_latents come together (from a TransPoser checkpoint)")
+    if network is None:
+        return load_frozen_deepddf(checkpoint)
+    deepddf = DeepDDF(DeepDDFConfig(**network) if isinstance(network, dict) else network)
+    return deepddf, torch.zeros(num_latents, deepddf.config.latent_dim), None
+
+
+def check_latent_table(data, latents: torch.Tensor, identity: dict | None, checkpoint: str | None) -> None:
+    """Refuse trajectory ``data`` whose latent indices do not point into this (N, Z) latent table: another count
+    of DeepDDF training instances, or other shapes (:func:`check_latent_data`)."""
+    if data.num_latents != len(latents):
+        raise ValueError(
+            f"the DeepDDF ({checkpoint}) holds {len(latents)} latents, but the data has {data.num_latents} DeepDDF "
+            f"training instances: data.num_procedural, data.seed and data.shapenet_root must be those of the "
+            f"DeepDDF run")
+    check_latent_data(identity, latent_table_identity(data.category, data.latent_keys), checkpoint)
+
+
+OLD_LATENT_TABLE_NAME = "gt_latents"
+"""The latent table's state-dict name in checkpoints written before 2026-12-24 (the shipped ones among them)."""
+LATENT_TABLE_NAMES = ("latent_table", OLD_LATENT_TABLE_NAME)
+
+
+def renamed_latent_table(module, state_dict: dict, prefix: str, *args) -> None:
+    """A ``load_state_dict`` pre-hook: a checkpoint's ``gt_latents`` (the table's old name) loads as
+    ``latent_table``."""
+    old = prefix + OLD_LATENT_TABLE_NAME
+    if old in state_dict:
+        state_dict[prefix + "latent_table"] = state_dict.pop(old)

@@ -10,7 +10,7 @@ tensor is refused before it is written (:func:`check_finite_state`), so the last
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 import torch
 
@@ -106,3 +106,32 @@ class SkipNonFiniteSteps:
             return
         optimizer.zero_grad(set_to_none=True)
         self.nonfinite.skip("loss" if not loss_finite else "gradient", where)
+
+
+def guarded_manual_step(module, optimizer: torch.optim.Optimizer, loss: torch.Tensor, net: torch.nn.Module,
+                        good_buffers: list[torch.Tensor], where: Callable[[], str]) -> bool:
+    """One manually optimised step of ``net`` under the policy (module docstring): backward and ``optimizer.step()``
+    when the loss and then the gradients are finite on every process, and ``good_buffers`` (copies of ``net``'s
+    buffers, e.g. BatchNorm statistics) updated to the new ones; otherwise no step, the buffers put back to
+    ``good_buffers`` and the skip counted by ``module.nonfinite`` (a :class:`NonFiniteGuard`) at ``where()``.
+    Returns whether the step was taken."""
+    optimizer.zero_grad()
+    decide = module.trainer.strategy.reduce_boolean_decision
+    problem = None
+    if not decide(bool(torch.isfinite(loss)), all=True):
+        problem = "loss"
+    else:
+        module.manual_backward(loss)
+        if not decide(finite_gradients(net.parameters()), all=True):
+            problem = "gradient"
+    if problem is not None:
+        optimizer.zero_grad()
+        for buffer, good in zip(net.buffers(), good_buffers, strict=True):
+            buffer.copy_(good)
+        module.nonfinite.skip(problem, where())
+        return False
+    optimizer.step()
+    module.nonfinite.step_taken()
+    for buffer, good in zip(net.buffers(), good_buffers, strict=True):
+        good.copy_(buffer)
+    return True

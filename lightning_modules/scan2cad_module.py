@@ -127,9 +127,9 @@ class Scan2CADModule(TransPoserModule):
         latent is fitted to it, or read from the cache."""
         data = self.trainer.datamodule
         cache = CadLatentCache(self.cad_latent_dir, self.deepddf, self.cad_fit)
-        mean = self.gt_latents.mean(0)
+        mean = self.latent_table.mean(0)
         latents = [cache.latent(key, data.cad_mesh(row), mean) for row, key in enumerate(data.cad_keys)]
-        self.cad_latents = torch.stack(latents).to(self.gt_latents) if latents else self.cad_latents
+        self.cad_latents = torch.stack(latents).to(self.latent_table) if latents else self.cad_latents
         self.print(f"CAD latents: {cache.fitted} fitted, {cache.reused} from {cache.folder}")
 
     def mixing_latents(self) -> torch.Tensor:
@@ -149,7 +149,7 @@ class Scan2CADModule(TransPoserModule):
         diagonal = torch.full((len(batch["up"]),), INITIAL_DIAGONAL_METRES[self.trainer.datamodule.category],
                               dtype=batch["depth"].dtype, device=batch["depth"].device)
         return observed_initial_estimate(batch["depth"][:, 0], batch["mask"][:, 0], batch["intrinsics"][:, 0],
-                                         batch["cam_to_world"][:, 0], batch["up"], diagonal, self.gt_latents.mean(0),
+                                         batch["cam_to_world"][:, 0], batch["up"], diagonal, self.latent_table.mean(0),
                                          seeds, starts)
 
     # ------------------------------------------------------------------------------------ test

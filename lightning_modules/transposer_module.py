@@ -24,15 +24,14 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 from lightning.pytorch import LightningModule
-from lightning.pytorch.strategies import DDPStrategy
 from torch import nn
 
-from datamodules.contracts import TrajectoryData, check_contract, latent_table_identity
+from datamodules.contracts import TrajectoryData, check_contract
 from estimation.estimators import Estimator, LearnedEstimator, Schedule
 from estimation.initial_estimate import initial_estimate, sample_seed
 from estimation.loop import Views, estimate_shape_and_pose
@@ -40,57 +39,30 @@ from estimation.multi_start import SINGLE_START, MultiStart, ScoredResult
 from estimation.observation_checks import LazySampleLabels, check_observations
 from estimation.online import OnlineEstimator
 from estimation.pose_refinement import NO_REFINEMENT, PoseRefinement
-from estimation.shape_inference import fuse_point_cloud, sample_surface
+from estimation.shape_inference import fused_shape_errors, sample_surface
 from estimation.synthetic_shapes import synthetic_shape_views
 from estimation.transposer_losses import PAPER_WEIGHTS, LossWeights, transposer_loss
-from lightning_modules.frozen_deepddf import check_latent_data, load_frozen_deepddf
-from lightning_modules.network_start import load_network_start
-from lightning_modules.nonfinite_guard import NonFiniteGuard, check_finite_state, finite_gradients
-from lightning_modules.run_outputs import append_json_line, log_images, write_json
-from lightning_modules.settings_checks import check_learning_rates
-from lightning_modules.transposer_evaluation import TransPoserEvaluation
-from lightning_modules.transposer_reports import (
-    input_panel,
-    write_attention_report,
-    write_convergence_report,
-    write_score_report,
+from lightning_modules.frozen_deepddf import (
+    check_latent_table,
+    frozen_deepddf,
+    load_frozen_deepddf,
+    renamed_latent_table,
 )
+from lightning_modules.network_start import load_network_start
+from lightning_modules.nonfinite_guard import NonFiniteGuard, check_finite_state, guarded_manual_step
+from lightning_modules.run_outputs import append_json_line
+from lightning_modules.settings_checks import check_learning_rates, check_per_iteration_strategy
+from lightning_modules.transposer_evaluation import TransPoserEvaluation
+from lightning_modules.transposer_reports import log_input_panel, write_test_reports
 from lightning_modules.transposer_settings import Curriculum, Initialisation, ShapeEvaluation
-from metrics.functional.chamfer import chamfer_distance
-from networks.baseline_ma import BaselineMA, BaselineMAConfig
-from networks.deepddf import DeepDDF
 from networks.deepddf_config import DeepDDFConfig
 from networks.estimate import Estimate
-from networks.transposer import TransPoser
-from networks.transposer_config import TransPoserConfig, ablation_switches
+from networks.learned_optimisers import MODES, build_network
+from networks.transposer_config import TransPoserConfig
 
 logger = logging.getLogger(__name__)
 PAPER_SIZES = TransPoserConfig()
 """The paper's network with the latent size left to the DeepDDF."""
-MODES = ("transposer", "baseline_ma")
-TRANSPOSER_ONLY_SWITCHES = ablation_switches(transposer_only=True)
-"""Ablation switches of parts the Ma-et-al. baseline does not have: switching one off there is refused."""
-
-
-def build_network(mode: str, network: TransPoserConfig, latent_dim: int) -> tuple[nn.Module, object]:
-    """``(net, config)``: TransPoser or the baseline at ``network``'s sizes, with DeepDDF's ``latent_dim``.
-
-    ``network.latent_dim`` is None (take DeepDDF's) or must equal it; in ``baseline_ma`` mode the
-    backbone, head and ``use_nocs`` fields apply and switching off a TransPoser-only part is an error."""
-    if network.latent_dim is not None and network.latent_dim != latent_dim:
-        raise ValueError(f"network.latent_dim is {network.latent_dim} but the DeepDDF's latents have {latent_dim} "
-                         f"entries; leave network.latent_dim unset (null) to take the DeepDDF's")
-    if mode == "transposer":
-        config = replace(network, latent_dim=latent_dim)
-        return TransPoser(config), config
-    switched_off = [name for name in TRANSPOSER_ONLY_SWITCHES if not getattr(network, name)]
-    if switched_off:
-        raise ValueError(f"mode baseline_ma has no decoder, camera PE or current-view token: "
-                         f"network.{switched_off[0]}=false applies to TransPoser only")
-    config = BaselineMAConfig(latent_dim=latent_dim, backbone_width=network.backbone_width,
-                              head_hidden=network.head_hidden, negative_slope=network.negative_slope,
-                              use_nocs=network.use_nocs, latent_gradient_step=network.latent_gradient_step)
-    return BaselineMA(config), config
 
 
 class TransPoserModule(LightningModule):
@@ -148,7 +120,7 @@ class TransPoserModule(LightningModule):
                  deepddf_data: dict | None = None, max_nonfinite_steps: int = 10,
                  init_weights: str | Path | None = None):
         super().__init__()
-        if mode not in MODES:
+        if mode not in MODES:  # before the DeepDDF is read
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         check_learning_rates(lr=lr)
         if not 0.0 <= synthetic_shape_fraction <= 1.0:
@@ -159,20 +131,14 @@ class TransPoserModule(LightningModule):
             init_weights = str(init_weights)
         self.save_hyperparameters()
         self.automatic_optimization = False
-        if (deepddf_network is None) != (num_latents is None):
-            raise ValueError("deepddf_network and num_latents come together (from a TransPoser checkpoint)")
         self.deepddf_loaded = deepddf_network is None  # else the weights come from a checkpoint (or at start)
-        if deepddf_network is None:
-            deepddf, latents, deepddf_data = load_frozen_deepddf(deepddf_checkpoint)
-            # a plain dict: jsonargparse serialises it into config.yaml when the CLI reads the checkpoint's
+        deepddf, latents, identity = frozen_deepddf(deepddf_checkpoint, deepddf_network, num_latents)
+        if deepddf_network is None:  # plain values: jsonargparse writes them into config.yaml from the checkpoint
             self.hparams.deepddf_network, self.hparams.num_latents = asdict(deepddf.config), len(latents)
-            self.hparams.deepddf_data = deepddf_data
-        else:
-            config = DeepDDFConfig(**deepddf_network) if isinstance(deepddf_network, dict) else deepddf_network
-            deepddf = DeepDDF(config)
-            latents = torch.zeros(num_latents, deepddf.config.latent_dim)
+            self.hparams.deepddf_data = deepddf_data = identity
         self.deepddf = deepddf.requires_grad_(False).eval()
-        self.register_buffer("gt_latents", latents)
+        self.register_buffer("latent_table", latents)  # DeepDDF's (N, Z) latents, one row per training shape
+        self.register_load_state_dict_pre_hook(renamed_latent_table)
         self.training_rows: torch.Tensor | None = None  # TransPoser's training instances' rows, set in setup
         self.multi_start = MultiStart(**multi_start) if isinstance(multi_start, dict) else multi_start
         self.hparams.multi_start = asdict(self.multi_start)  # a plain dict, as config.yaml and the CLI write it
@@ -208,33 +174,20 @@ class TransPoserModule(LightningModule):
         self.check_strategy(stage)
         data = self.trainer.datamodule
         check_contract(data, TrajectoryData, "TransPoserModule")
-        if data.num_latents != len(self.gt_latents):
-            raise ValueError(
-                f"the DeepDDF ({self.deepddf_checkpoint}) holds {len(self.gt_latents)} latents, but the "
-                f"data has {data.num_latents} DeepDDF training instances: data.num_procedural, data.seed and "
-                f"data.shapenet_root must be those of the DeepDDF run")
-        check_latent_data(self.deepddf_data, latent_table_identity(data.category, data.latent_keys),
-                          self.deepddf_checkpoint)
+        check_latent_table(data, self.latent_table, self.deepddf_data, self.deepddf_checkpoint)
         self.training_rows = torch.as_tensor(data.training_latent_rows)
 
     def check_strategy(self, stage: str) -> None:
-        """Refuse plain DDP for fit: an optimiser step after every iteration leaves parameters unused."""
-        strategy = self.trainer.strategy
-        if stage == "fit" and isinstance(strategy, DDPStrategy) and \
-                not getattr(strategy, "_ddp_kwargs", {}).get("find_unused_parameters", False):
-            raise ValueError("TransPoser steps the optimiser after every iteration, and the first iteration uses "
-                             "no decoder-token projection: train it with "
-                             "--trainer.strategy=ddp_find_unused_parameters_true (validate, test and predict run "
-                             "with plain ddp)")
+        check_per_iteration_strategy(self.trainer.strategy, stage)
 
     def _require_deepddf(self) -> None:
         """Before a run: without a checkpoint to restore from, the frozen DeepDDF comes from ``deepddf_checkpoint``
         (only a config that was copied from a checkpoint's hyper-parameters gets here)."""
         if not self.deepddf_loaded:
             deepddf, latents, _ = load_frozen_deepddf(self.deepddf_checkpoint, self.deepddf.config,
-                                                      len(self.gt_latents))
+                                                      len(self.latent_table))
             self.deepddf.load_state_dict(deepddf.state_dict())
-            self.gt_latents.copy_(latents)
+            self.latent_table.copy_(latents)
             self.deepddf_loaded = True
 
     def on_fit_start(self) -> None:
@@ -247,11 +200,7 @@ class TransPoserModule(LightningModule):
     def on_validation_start(self) -> None:
         self._require_deepddf()
 
-    def on_test_start(self) -> None:
-        self._require_deepddf()
-
-    def on_predict_start(self) -> None:
-        self._require_deepddf()
+    on_test_start = on_predict_start = on_validation_start
 
     def online_estimator(self, iterations_per_frame: int | None = None, initial_scale: float = 1.0,
                          multi_start: MultiStart | None = None, up: torch.Tensor | None = None) -> OnlineEstimator:
@@ -260,14 +209,14 @@ class TransPoserModule(LightningModule):
         interval), ``multi_start`` to this module's, ``up`` (the world's up direction) to the first camera's.
         E.g. ``TransPoserModule.load_from_checkpoint(path).online_estimator()``."""
         iterations = self.schedule.views_every if iterations_per_frame is None else iterations_per_frame
-        return OnlineEstimator(self.net, self.deepddf, self.gt_latents.mean(0), iterations, self.crop_size,
+        return OnlineEstimator(self.net, self.deepddf, self.latent_table.mean(0), iterations, self.crop_size,
                                initial_scale, self.multi_start if multi_start is None else multi_start, up)
 
     def mixing_latents(self) -> torch.Tensor:
         """(N, Z) the partners of synthetic shapes: the TransPoser-training instances' latents (all rows when
         no datamodule says which), so validation chairs' shapes never leak into training."""
         rows = self.training_rows
-        return self.gt_latents if rows is None else self.gt_latents[rows.to(self.gt_latents.device)]
+        return self.latent_table if rows is None else self.latent_table[rows.to(self.latent_table.device)]
 
     def configure_optimizers(self):
         return torch.optim.Adam(self.net.parameters(), lr=self.lr)
@@ -292,7 +241,7 @@ class TransPoserModule(LightningModule):
 
     def target(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         index = batch["latent_index"]
-        latent = self.gt_latents[index.clamp_min(0)]
+        latent = self.latent_table[index.clamp_min(0)]
         return {"translation": batch["translation"], "rotation": batch["rotation"], "scale": batch["scale"],
                 "latent": latent, "symmetry": batch["symmetry"], "has_latent": index >= 0}
 
@@ -307,7 +256,7 @@ class TransPoserModule(LightningModule):
         if fixed:
             seeds = [sample_seed(start.seed, int(i), int(t)) for i, t in zip(batch["instance"], batch["trajectory"],
                                                                               strict=True)]
-        return initial_estimate(batch["translation"], self.gt_latents.mean(0), start.translation_noise,
+        return initial_estimate(batch["translation"], self.latent_table.mean(0), start.translation_noise,
                                 start.scale_range, seeds, rotation=batch["rotation"],
                                 rotation_mode=rotation_mode or start.rotation,
                                 rotation_max_deg=start.rotation_max_deg if rotation_max_deg is None else
@@ -357,29 +306,12 @@ class TransPoserModule(LightningModule):
         def step(t: int, estimate: Estimate) -> None:
             nonlocal taken
             terms = transposer_loss(estimate, target, self.weights)
-            optimizer.zero_grad()
-            problem = None
-            if not self.trainer.strategy.reduce_boolean_decision(bool(torch.isfinite(terms["loss"])), all=True):
-                problem = "loss"
-            else:
-                self.manual_backward(terms["loss"])
-                if not self.trainer.strategy.reduce_boolean_decision(finite_gradients(self.net.parameters()),
-                                                                     all=True):
-                    problem = "gradient"
-            if problem is not None:  # no step; the forward's BatchNorm statistics are undone too
-                optimizer.zero_grad()
-                for buffer, good in zip(self.net.buffers(), good_buffers, strict=True):
-                    buffer.copy_(good)
-                self.nonfinite.skip(problem, f"epoch {self.current_epoch}, batch {batch_idx}, iteration {t}, "
-                                             f"instances {batch['instance'].tolist()}")
-                return
-            optimizer.step()
-            self.nonfinite.step_taken()
-            taken += 1
-            for buffer, good in zip(self.net.buffers(), good_buffers, strict=True):
-                good.copy_(buffer)
-            for name, value in terms.items():
-                totals[name] = totals.get(name, 0.0) + float(value.detach())
+            if guarded_manual_step(self, optimizer, terms["loss"], self.net, good_buffers,
+                                   lambda: f"epoch {self.current_epoch}, batch {batch_idx}, iteration {t}, "
+                                           f"instances {batch['instance'].tolist()}"):
+                taken += 1
+                for name, value in terms.items():
+                    totals[name] = totals.get(name, 0.0) + float(value.detach())
 
         iterations = self.iterations_now()
         self.run(batch, fixed=False, iterations=iterations, on_iteration=step, views=views)
@@ -397,11 +329,7 @@ class TransPoserModule(LightningModule):
         result = self.run(batch, fixed=True, iterations=self.schedule.iterations, views=self.views(batch, "val"))
         loss = sum(transposer_loss(e, target, self.weights)["loss"] for e in result.estimates[1:])
         if batch_idx == 0 and not self.trainer.sanity_checking:
-            inputs, active = result.inputs, result.inputs.view_mask[0]
-            crops = [images[0, active].float().cpu().numpy()
-                     for images in (inputs.observed, inputs.predicted, inputs.difference)]
-            log_images(self, "val/inputs", [input_panel(*crops)],
-                       [f"epoch {self.current_epoch}: observed | DeepDDF at the estimate | difference, last iteration"])
+            log_input_panel(self, result.inputs)
         self.evaluation.update_validation(result.estimates, batch, target["latent"], loss)
 
     def on_validation_epoch_end(self) -> None:
@@ -421,14 +349,8 @@ class TransPoserModule(LightningModule):
                                                          **summary})
 
     def shape_error(self, latent: torch.Tensor, truth: list[torch.Tensor]) -> torch.Tensor:
-        """(B,) Chamfer distance of DeepDDF's fused shape for each (B, Z) latent to ``truth``; NaN where
-        DeepDDF predicts no surface."""
-        clouds = fuse_point_cloud(self.deepddf, latent, self.shape_evaluation.fusion_views_size)
-        truth = [points.to(latent) for points in truth]
-        empty = torch.tensor([c.shape[0] == 0 for c in clouds])
-        clouds = [c if c.shape[0] else torch.zeros(1, 3, dtype=latent.dtype) for c in clouds]
-        errors = chamfer_distance(clouds, truth, reduction="none")
-        return torch.where(empty.to(errors.device), torch.full_like(errors, math.nan), errors)
+        """(B,) S of each (B, Z) latent against ``truth`` (:func:`estimation.shape_inference.fused_shape_errors`)."""
+        return fused_shape_errors(self.deepddf, latent, truth, self.shape_evaluation.fusion_views_size)
 
     def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int):
         """Per-iteration T, R, S of the batch (and attention) and the final estimates' scores; returns the scored
@@ -450,25 +372,16 @@ class TransPoserModule(LightningModule):
         return scored
 
     def on_test_epoch_end(self) -> None:
-        example = self.evaluation.attention_example
-        summary = self.evaluation.test_summary()
+        example, summary = self.evaluation.attention_example, self.evaluation.test_summary()
+        self.evaluation.attention_example = None
         curves = summary["per_iteration"]
         self.log_dict({f"test/{m}": values[-1] for m, values in curves.items()})
         self.log_dict({f"test/{m}_initial": values[0] for m, values in curves.items()})
-        category = self.trainer.datamodule.category
         start = {"init_rotation": self.initialisation.rotation,
                  "init_rotation_max_deg": self.initialisation.rotation_max_deg,
                  "multi_start": asdict(self.multi_start), "refinement": asdict(self.refinement)}
-        summary = {"category": category, "mode": self.mode, "network": asdict(self.config), "start": start,
-                   "units": "T: translation MSE x1e-2, R: Riemannian distance x1e-1 rad, S: Chamfer x1e-3", **summary}
-        title = f"{category}: {self.mode}"
-        write_convergence_report(self, curves, title=title)
-        if "score_calibration" in summary:
-            write_score_report(self, summary["score_calibration"], title)
-        if example is not None:
-            write_attention_report(self, summary["attention_per_iteration"], *example, title)
-            self.evaluation.attention_example = None
-        write_json(self, "test_errors.json", summary)
+        write_test_reports(self, {"category": self.trainer.datamodule.category, "mode": self.mode,
+                                  "network": asdict(self.config), "start": start, **summary}, example)
 
     def predict_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> dict:
         """The estimates of a batch of trajectories from the fixed initial estimates: ``key`` (B strings),

@@ -11,7 +11,14 @@ from pathlib import Path
 import numpy as np
 from lightning.pytorch import LightningModule
 
-from lightning_modules.run_outputs import log_figure, summary_dir, write_text_atomic, written_figure
+from lightning_modules.run_outputs import (
+    log_figure,
+    log_images,
+    summary_dir,
+    write_json,
+    write_text_atomic,
+    written_figure,
+)
 
 LABELS = {"T": "translation MSE (×10⁻²)", "R": "rotation, Riemannian (×10⁻¹ rad)", "S": "shape, Chamfer (×10⁻³)"}
 
@@ -126,3 +133,26 @@ def write_score_report(module: LightningModule, calibration: dict, title: str) -
         axis.grid(alpha=0.3, axis="y")
         figure.tight_layout()
     return log_figure(module, path, "test/score_reliability")
+
+
+def write_test_reports(module: LightningModule, summary: dict, attention_example: tuple | None) -> None:
+    """The test's ``summary/test_errors.json`` (``summary`` with its units), the convergence report, the score's
+    calibration (when the summary has one) and, given an example's ``(depth, attention)``, the attention report."""
+    summary = {**summary, "units": "T: translation MSE x1e-2, R: Riemannian distance x1e-1 rad, S: Chamfer x1e-3"}
+    title = f"{summary['category']}: {summary['mode']}"
+    write_convergence_report(module, summary["per_iteration"], title=title)
+    if "score_calibration" in summary:
+        write_score_report(module, summary["score_calibration"], title)
+    if attention_example is not None:
+        write_attention_report(module, summary["attention_per_iteration"], *attention_example, title)
+    write_json(module, "test_errors.json", summary)
+
+
+def log_input_panel(module: LightningModule, inputs) -> None:
+    """Log the first trajectory's last network inputs (``inputs``: the loop's ``NetworkInputs``; its active views'
+    observed, predicted and difference crops) as one image, ``val/inputs``."""
+    active = inputs.view_mask[0]
+    crops = [images[0, active].float().cpu().numpy()
+             for images in (inputs.observed, inputs.predicted, inputs.difference)]
+    log_images(module, "val/inputs", [input_panel(*crops)],
+               [f"epoch {module.current_epoch}: observed | DeepDDF at the estimate | difference, last iteration"])

@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 import cli
 from app.demo_stages import data_overrides
@@ -29,6 +30,9 @@ def test_the_shipped_weights_match_their_checksums_and_load():
         module = TransPoserModule.load_from_checkpoint(WEIGHTS / name, map_location="cpu")
         assert module.hparams.mode == mode
         assert module.deepddf.state_dict().keys() == deepddf.network.state_dict().keys()
+        # the latent table is stored under its old name in the shipped files, and loads as latent_table
+        stored = torch.load(WEIGHTS / name, map_location="cpu", weights_only=True)["state_dict"]["gt_latents"]
+        assert torch.equal(module.latent_table, stored) and torch.equal(stored, deepddf.latents.weight)
     _, latents, identity = load_deepsdf(WEIGHTS / "deepsdf_tiny.ckpt")  # the DIST baseline's, on the same shapes
     assert len(latents) == 106 and identity == deepddf.hparams.data_identity
 

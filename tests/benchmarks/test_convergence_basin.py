@@ -148,7 +148,7 @@ def test_an_exact_start_is_the_truth_but_for_the_turned_rotation(standing_still)
     torch.testing.assert_close(exact.rotation(), noisy.rotation())
     torch.testing.assert_close(exact.p, batch["translation"])
     torch.testing.assert_close(exact.s, batch["scale"])
-    torch.testing.assert_close(exact.z, module.gt_latents[batch["latent_index"]])
+    torch.testing.assert_close(exact.z, module.latent_table[batch["latent_index"]])
     assert (noisy.p - batch["translation"]).abs().max() > 1e-3  # the test's start is noisy
     with pytest.raises(SystemExit):
         basin.parse_arguments(["--checkpoint", CHECKPOINT, "--exact-start"])  # unseen chairs have no latent

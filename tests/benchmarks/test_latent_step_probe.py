@@ -52,7 +52,7 @@ def test_true_pose_steps_move_the_latent_by_eta_and_keep_the_pose(module):
     batch, _ = latent_step_probe.probe_data(module, SMALL_DATA, "val", 2)
     estimates = latent_step_probe.true_pose_steps(module, batch, 0.05)
     assert len(estimates) == module.hparams.iterations + 1
-    torch.testing.assert_close(estimates[0].z, module.gt_latents.mean(0).expand(2, -1))
+    torch.testing.assert_close(estimates[0].z, module.latent_table.mean(0).expand(2, -1))
     for before, after in zip(estimates[:-1], estimates[1:], strict=True):
         rms = (after.z - before.z).square().mean(-1).sqrt()
         torch.testing.assert_close(rms, torch.full_like(rms, 0.05))

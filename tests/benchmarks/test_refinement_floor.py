@@ -30,7 +30,7 @@ def test_the_start_is_the_true_pose_with_the_named_latent(known_chairs, latent):
     torch.testing.assert_close(start.rotation(), batch["rotation"], atol=1e-5, rtol=0)
     torch.testing.assert_close(start.p, batch["translation"], atol=1e-6, rtol=0)
     torch.testing.assert_close(start.s, batch["scale"], atol=1e-6, rtol=0)
-    expected = module.target(batch)["latent"] if latent == "true" else module.gt_latents.mean(0).expand_as(start.z)
+    expected = module.target(batch)["latent"] if latent == "true" else module.latent_table.mean(0).expand_as(start.z)
     torch.testing.assert_close(start.z, expected)
 
 

@@ -76,7 +76,7 @@ def starts_with_the_truth_at(module, batch, row: int) -> Estimate:
     rotation = torch.as_tensor(np.stack(rotations), dtype=torch.float32)
     scale, translation = (batch[name].repeat_interleave(4, dim=0) for name in ("scale", "translation"))
     return Estimate.from_pose(rotation, scale, translation,
-                              module.gt_latents.mean(0).expand(4 * size, -1))
+                              module.latent_table.mean(0).expand(4 * size, -1))
 
 
 def test_the_score_pools_the_union_pixels_of_a_trajectorys_views(shipped):

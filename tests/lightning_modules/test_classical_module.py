@@ -51,13 +51,13 @@ def test_the_initial_estimates_are_transposers(deepddf_checkpoint, small_data, f
 def test_the_deepddf_of_a_transposer_checkpoint_is_used(deepddf_checkpoint, tmp_path):
     transposer = TransPoserModule(deepddf_checkpoint, network=TINY_TRANSPOSER, crop_size=32, iterations=2)
     with torch.no_grad():
-        transposer.gt_latents.add_(1.0)  # unlike the DeepDDF checkpoint's
+        transposer.latent_table.add_(1.0)  # unlike the DeepDDF checkpoint's
         next(transposer.deepddf.parameters()).mul_(2.0)
     path = tmp_path / "transposer.ckpt"
     torch.save({"state_dict": transposer.state_dict(), "hyper_parameters": dict(transposer.hparams),
                 "pytorch-lightning_version": lightning.__version__}, path)
     module = ClassicalModule(str(path))
-    torch.testing.assert_close(module.gt_latents, transposer.gt_latents)
+    torch.testing.assert_close(module.latent_table, transposer.latent_table)
     for name, value in transposer.deepddf.state_dict().items():
         torch.testing.assert_close(module.deepddf.state_dict()[name], value)
     assert module.net is None and not any(p.requires_grad for p in module.parameters())  # nothing to train
@@ -70,7 +70,7 @@ def test_its_settings_are_its_own_arguments(deepddf_checkpoint):
     assert module.mode == "classical_adam"
     own = set(inspect.signature(ClassicalModule.__init__).parameters) - {"self"}
     assert set(module.hparams) == own and module.hparams.iterations == 3
-    assert module.hparams.deepddf_network is not None and module.hparams.num_latents == len(module.gt_latents)
+    assert module.hparams.deepddf_network is not None and module.hparams.num_latents == len(module.latent_table)
 
 
 def test_fit_is_refused(deepddf_checkpoint, tmp_path):

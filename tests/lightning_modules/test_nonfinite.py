@@ -10,6 +10,7 @@ import torch
 
 import cli
 from app.lightning_cli import transposer_cli
+from datamodules.contracts import latent_table_identity
 from estimation import transposer_losses
 from lightning_modules import transposer_module
 from lightning_modules.deepddf_module import DeepDDFModule
@@ -127,7 +128,7 @@ def deepddf_checkpoint_of(path: Path, source: Path, identity: dict) -> Path:
 def test_a_deepddf_of_another_category_or_shape_set_is_refused(deepddf_checkpoint, fast, small_data, tmp_path):
     data = small_data()
     truth = {"category": "chair", "instances": data.num_latents,
-             "keys_sha256": transposer_module.latent_table_identity("chair", data.latent_keys)["keys_sha256"]}
+             "keys_sha256": latent_table_identity("chair", data.latent_keys)["keys_sha256"]}
     trainer = SimpleNamespace(datamodule=data, strategy=None)
     matching = TransPoserModule(deepddf_checkpoint_of(tmp_path / "same.ckpt", deepddf_checkpoint, truth), **fast)
     matching.trainer = trainer

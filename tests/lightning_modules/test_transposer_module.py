@@ -13,7 +13,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from torch.utils.data import default_collate
 
 import cli
-from app.cli_aliases import ABLATION_SWITCHES
+from app.cli_aliases import ABLATION_SWITCHES, resolve_aliases
 from app.lightning_cli import transposer_cli
 from datamodules.trajectories import TrajectoryDataModule
 from estimation.estimate_score import estimate_score
@@ -21,9 +21,10 @@ from estimation.loop import active_views, prepare_step
 from estimation.multi_start import repeat_views
 from lightning_modules import transposer_module
 from lightning_modules.transposer_module import TransPoserModule
+from networks import learned_optimisers
 from networks.deepddf_config import TINY_DEEPDDF
 from networks.estimate import Estimate, apply_update
-from networks.transposer_config import TINY_TRANSPOSER
+from networks.transposer_config import TINY_TRANSPOSER, ablation_switches
 
 SINGLE_PROCESS = SimpleNamespace(current_epoch=0,
                                  strategy=SimpleNamespace(reduce_boolean_decision=lambda decision, all=True: decision))
@@ -144,7 +145,7 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     validation = small_data()
     validation.setup("fit")
     validated = validation.val_set.instances[:2]  # = their latent rows; limit_val_batches=1, batch 2
-    table = resumed.gt_latents
+    table = resumed.latent_table
     initial_error = (table.mean(0) - table[validated]).pow(2).mean(-1).mean()
     for record in history:  # iteration 0 is the mean training latent
         assert len(record["latent_mse_per_iteration"]) == 5
@@ -162,7 +163,7 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(deepddf_checkpo
     latent_mse = report["latent_mse_per_iteration"]
     assert len(latent_mse) == 5 and all(math.isfinite(v) for v in latent_mse)
     # iteration 0 is the mean training latent: its MSE to each known test instance's row of the table
-    table = resumed.gt_latents
+    table = resumed.latent_table
     tested = [int(known.test_set[i]["latent_index"]) for i in range(2)]  # limit_test_batches=1, batch 2
     expected = (table.mean(0) - table[tested]).pow(2).mean(-1).mean()
     assert latent_mse[0] == pytest.approx(float(expected), rel=1e-4)
@@ -198,7 +199,7 @@ def test_the_latent_update_fits_a_fixed_batch(deepddf_checkpoint, mode, fast, sm
     batch = default_collate([data.train_set[i] for i in range(4)])
     target = module.target(batch)["latent"]
     start = Estimate.from_pose(batch["rotation"], batch["scale"], batch["translation"],
-                               module.gt_latents.mean(0).expand(4, -1))
+                               module.latent_table.mean(0).expand(4, -1))
     active = torch.zeros(4, 3, dtype=torch.bool)
     active[:, 0] = True
     inputs = prepare_step(module.deepddf, start, module.views(batch), active, fast["crop_size"])
@@ -226,7 +227,7 @@ def test_training_on_synthetic_shapes_uses_their_views_and_latents(deepddf_check
 
     def marked_views(deepddf, views, truth, table, fraction):
         calls.append(fraction)
-        torch.testing.assert_close(truth.z, module.gt_latents[batch["latent_index"]])
+        torch.testing.assert_close(truth.z, module.latent_table[batch["latent_index"]])
         replaced = torch.tensor([True, False])
         return replace(views, depth=views.depth * 1.1), truth.z + 1.0, replaced
 
@@ -247,7 +248,7 @@ def test_training_on_synthetic_shapes_uses_their_views_and_latents(deepddf_check
     torch.testing.assert_close(seen_views[0].depth, batch["depth"] * 1.1)
     assert len(seen_latents) == module.iterations_now()
     for latent in seen_latents:
-        torch.testing.assert_close(latent, module.gt_latents[batch["latent_index"]] + 1.0)
+        torch.testing.assert_close(latent, module.latent_table[batch["latent_index"]] + 1.0)
     with pytest.raises(ValueError, match="synthetic_shape_fraction"):
         TransPoserModule(deepddf_checkpoint, **fast, synthetic_shape_fraction=1.5)
 
@@ -256,15 +257,15 @@ def test_synthetic_shapes_mix_only_transposer_training_latents(deepddf_checkpoin
     data = small_data()
     data.setup("fit")
     module = TransPoserModule(deepddf_checkpoint, **fast, synthetic_shape_fraction=0.5)
-    torch.testing.assert_close(module.mixing_latents(), module.gt_latents)  # not set up: every row
+    torch.testing.assert_close(module.mixing_latents(), module.latent_table)  # not set up: every row
     module.trainer = SimpleNamespace(datamodule=data, strategy=None)  # what setup reads of the trainer
     module.setup("fit")
     train_rows = {int(data.train_set[i]["latent_index"]) for i in range(len(data.train_set))}
     val_rows = {int(data.val_set[i]["latent_index"]) for i in range(len(data.val_set))}
     table = module.mixing_latents()
     assert len(table) == len(train_rows) and val_rows and not train_rows & val_rows
-    for row in range(len(module.gt_latents)):
-        present = (table == module.gt_latents[row]).all(-1).any()
+    for row in range(len(module.latent_table)):
+        present = (table == module.latent_table[row]).all(-1).any()
         assert bool(present) == (row in train_rows)
 
 
@@ -300,15 +301,15 @@ def test_ablations_are_the_yaml_files_named_by_their_first_line(tmp_path):
 
 
 def test_alias_resolution_of_the_ablation_switches():
-    assert cli.resolve_aliases(["fit", "--model.use_nocs", "false", "--model.init_args.use_camera_pe=False"]) == [
+    assert resolve_aliases(["fit", "--model.use_nocs", "false", "--model.init_args.use_camera_pe=False"]) == [
         "fit", "--model.init_args.network.use_nocs=false", "--model.init_args.network.use_camera_pe=False"]
-    assert cli.resolve_aliases(["--model.use_decoder=false", "--model.init_args.network.use_decoder", "FALSE"]) == [
+    assert resolve_aliases(["--model.use_decoder=false", "--model.init_args.network.use_decoder", "FALSE"]) == [
         "--model.init_args.network.use_decoder=false", "--model.init_args.network.use_decoder=FALSE"]
     with pytest.raises(ValueError, match="conflicting values for --model.init_args.network.use_decoder"):
-        cli.resolve_aliases(["--model.use_decoder=false", "--model.init_args.use_decoder=true"])
+        resolve_aliases(["--model.use_decoder=false", "--model.init_args.use_decoder=true"])
     with pytest.raises(ValueError, match="needs a value"):
-        cli.resolve_aliases(["--model.use_decoder"])
-    assert cli.resolve_aliases(["--model.latent_gradient_step", "0.1"]) == [
+        resolve_aliases(["--model.use_decoder"])
+    assert resolve_aliases(["--model.latent_gradient_step", "0.1"]) == [
         "--model.init_args.network.latent_gradient_step=0.1"]
 
 
@@ -321,13 +322,13 @@ def test_every_ablation_switch_has_its_config_and_the_baseline_refuses_the_trans
     for path in (cli.CONFIG_DIR / "ablations").glob("*.yaml"):
         network = yaml.safe_load(path.read_text())["model"]["init_args"].get("network", {})
         switched.update({name: path.name for name in network})
-    assert set(switched) == set(ABLATION_SWITCHES) == set(transposer_module.ablation_switches())
+    assert set(switched) == set(ABLATION_SWITCHES) == set(ablation_switches())
     defaults = TINY_TRANSPOSER
-    for name in transposer_module.TRANSPOSER_ONLY_SWITCHES:
+    for name in learned_optimisers.TRANSPOSER_ONLY_SWITCHES:
         assert getattr(defaults, name) is True
         with pytest.raises(ValueError, match=f"network.{name}=false applies to TransPoser only"):
             TransPoserModule(deepddf_checkpoint, network=replace(defaults, **{name: False}), mode="baseline_ma")
-    shared = set(ABLATION_SWITCHES) - set(transposer_module.TRANSPOSER_ONLY_SWITCHES)
+    shared = set(ABLATION_SWITCHES) - set(learned_optimisers.TRANSPOSER_ONLY_SWITCHES)
     assert shared == {"use_nocs", "latent_gradient_step"}  # the baseline has both parts
     for name, value in (("use_nocs", False), ("latent_gradient_step", 0.1)):
         TransPoserModule(deepddf_checkpoint, network=replace(defaults, **{name: value}), mode="baseline_ma")
@@ -375,7 +376,7 @@ def test_predict_writes_every_trajectorys_estimates(deepddf_checkpoint, tmp_path
         assert len(record["per_iteration"]) == 3  # the initial estimate + 2 iterations
         first = record["per_iteration"][0]
         assert all(step == first for step in record["per_iteration"])
-        assert len(record["latent"]) == built.model.gt_latents.shape[1]
+        assert len(record["latent"]) == built.model.latent_table.shape[1]
         batch = {k: (v[None] if isinstance(v, torch.Tensor) else [v]) for k, v in item.items()}
         initial = built.model.initial_estimate(batch, fixed=True)
         w, x, y, z = first["quaternion"]
@@ -458,7 +459,7 @@ def test_the_pose_refinement_follows_the_last_iteration_in_test_and_predict(deep
 def test_a_deepddf_of_other_instances_is_refused_with_both_counts(deepddf_checkpoint, tmp_path, fast):
     module = TransPoserModule(deepddf_checkpoint, **fast)
     other = TrajectoryDataModule(num_procedural=30, image_size=32, views_per_trajectory=3, batch_size=2)
-    with pytest.raises(ValueError, match=rf"holds {len(module.gt_latents)} latents.*has {other.num_latents} DeepDDF"):
+    with pytest.raises(ValueError, match=rf"holds {len(module.latent_table)} latents.*has {other.num_latents} DeepDDF"):
         trainer(tmp_path, 1).fit(module, other)
 
 
@@ -480,7 +481,7 @@ def test_a_checkpoint_tests_and_predicts_without_its_deepddf_file(deepddf_checkp
     loaded = TransPoserModule.load_from_checkpoint(last)
     for name, value in original.deepddf.state_dict().items():
         torch.testing.assert_close(loaded.deepddf.state_dict()[name], value)
-    torch.testing.assert_close(loaded.gt_latents, original.gt_latents)
+    torch.testing.assert_close(loaded.latent_table, original.latent_table)
     estimator = loaded.online_estimator()  # the online API from the checkpoint alone
     data = small_data()
     data.setup("test")

@@ -51,7 +51,7 @@ def test_validation_loss_sums_iterations_one_to_t(deepddf_checkpoint, fast, smal
     assert len(estimates) == fast["iterations"] + 1
     initial = module.initial_estimate(batch, fixed=True)
     torch.testing.assert_close(estimates[0].p, initial.p)  # t = 0 is the initial estimate
-    latent = module.gt_latents[batch["latent_index"]]
+    latent = module.latent_table[batch["latent_index"]]
     per_iteration = [naive_loss(e, batch, latent) for e in estimates]
     assert per_iteration[0] > 0.05  # the initial estimate is far off: including it would show
     assert len({round(value, 6) for value in per_iteration}) == len(per_iteration)  # every step moves
@@ -73,7 +73,7 @@ def test_logged_validation_loss_excludes_the_initial_estimate(deepddf_checkpoint
     data.setup("fit")
     batch = next(iter(data.val_dataloader()))
     initial = module.initial_estimate(batch, fixed=True)
-    first = naive_loss(initial, batch, module.gt_latents[batch["latent_index"]])
+    first = naive_loss(initial, batch, module.latent_table[batch["latent_index"]])
     iterations = fast["iterations"]
     assert math.isfinite(first) and first > 0.05
     assert logged["val/loss"] == pytest.approx(iterations * first, rel=1e-4)
