@@ -4,7 +4,8 @@ by a given angle?
     python -m benchmarks.convergence_basin --checkpoint C [--config configs/transposer_tiny.yaml]
         [--starts 0 15 30 45 90 135 haar] [--trajectories N] [--batch-size B] [--threads 1]
         [--test-instances test|val|train] [--exact-start] [--refine-steps N [--refine-rays M] [--refine-lr L]
-        [--refine-rotation-only] [--refine-latent-rounds R]] [--json out.json] [--plot out.png]
+        [--refine-rotation-only] [--refine-latent-rounds R [--refine-latent-steps N] [--refine-latent-lr L]]]
+        [--json out.json] [--plot out.png]
 
 An optimiser started at the answer must stay there, and one started near it must get there; a regressor ends
 where it ends whatever the start. This runs one checkpoint on the same unseen test trajectories (``--config``'s
@@ -234,8 +235,7 @@ def main(argv: list[str] | None = None) -> dict:
     arguments = sys.argv[1:] if argv is None else argv
     args = parse_arguments(arguments)
     module, data, batches = load_module_and_test_batches(args)
-    module.refinement = PoseRefinement(args.refine_steps, args.refine_lr, args.refine_rays, args.refine_rotation_only,
-                                       args.refine_latent_rounds)
+    module.refinement = refinement_of(args)
     count = sum(len(batch["depth"]) for batch in batches)
     rows = {}
     for start in args.starts:
@@ -257,6 +257,12 @@ def main(argv: list[str] | None = None) -> dict:
         plot(rows, args.plot, f"{args.checkpoint.name}: {count} unseen test trajectories, "
                               f"{module.schedule.iterations} iterations")
     return result
+
+
+def refinement_of(args: argparse.Namespace) -> PoseRefinement:
+    """The pose refinement the ``--refine-*`` options ask for."""
+    return PoseRefinement(args.refine_steps, args.refine_lr, args.refine_rays, args.refine_rotation_only,
+                          args.refine_latent_rounds, args.refine_latent_steps, args.refine_latent_lr)
 
 
 def add_test_set_arguments(parser: argparse.ArgumentParser) -> None:
@@ -296,6 +302,8 @@ def parse_arguments(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--refine-rotation-only", action="store_true")
     parser.add_argument("--refine-latent-rounds", type=int, default=PoseRefinement.latent_rounds,
                         help="rounds of latent-only then pose steps after the first pose phase")
+    parser.add_argument("--refine-latent-steps", type=int, default=PoseRefinement.latent_steps)
+    parser.add_argument("--refine-latent-lr", type=float, default=PoseRefinement.latent_lr)
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
     args = parser.parse_args(argv)

@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from benchmarks import convergence_basin as basin
 from benchmarks.time_to_accuracy import load_test_batches
+from estimation.pose_refinement import PoseRefinement
 from lightning_modules.transposer_module import TransPoserModule
 from networks.transposer import TransPoser
 
@@ -129,6 +130,14 @@ def test_the_command_writes_the_table_json_and_plot(tmp_path, capsys):
             "R_median_deg_per_iteration"]) == result["iterations"] + 1
     assert (tmp_path / "basin.png").stat().st_size > 10_000
     assert "| 0° |" in capsys.readouterr().out
+
+
+def test_the_refinement_options_reach_the_refinement():
+    args = basin.parse_arguments(["--checkpoint", CHECKPOINT, "--refine-steps", "7", "--refine-rays", "64",
+                                  "--refine-latent-rounds", "2", "--refine-latent-steps", "9", "--refine-latent-lr",
+                                  "0.02"])
+    assert basin.refinement_of(args) == PoseRefinement(steps=7, rays_per_view=64, latent_rounds=2, latent_steps=9,
+                                                       latent_lr=0.02)
 
 
 @pytest.mark.parametrize("argv, message", [(["--starts", "200"], "outside"), (["--starts", "uniform"], "neither"),
