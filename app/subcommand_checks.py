@@ -1,9 +1,10 @@
 """Which ``cli.py`` subcommands a LightningModule can run, checked before anything is built.
 
-``validate``, ``test`` and ``predict`` need the module to define ``validation_step``, ``test_step`` and
-``predict_step``. Without this check Lightning stops with a ``MisconfigurationException`` traceback after the
-trainer and the data are built; here the command is refused at once, naming the module and what it supports
-(e.g. ``DeepSDFModule``: fit and validate; its testing is ``benchmarks/shape_reconstruction.py``).
+``fit``, ``validate``, ``test`` and ``predict`` need the module to define ``training_step``,
+``validation_step``, ``test_step`` and ``predict_step``. Without this check Lightning stops with a
+``MisconfigurationException`` traceback after the trainer and the data are built; here the command is refused at
+once, naming the module and what it supports (e.g. ``DeepSDFModule``: fit and validate, its testing is
+``benchmarks/shape_reconstruction.py``; ``ClassicalModule``: test and predict, it has nothing to train).
 """
 
 from __future__ import annotations
@@ -12,16 +13,15 @@ from importlib import import_module
 
 from app.run_folders import UsageError
 
-STEPS = {"validate": "validation_step", "test": "test_step", "predict": "predict_step"}
-"""The step each evaluation subcommand calls."""
+STEPS = {"fit": "training_step", "validate": "validation_step", "test": "test_step", "predict": "predict_step"}
+"""The step each subcommand calls."""
 
 
 def supported_subcommands(module_class: type) -> list[str]:
-    """``fit`` and each subcommand of :data:`STEPS` whose step ``module_class`` overrides."""
+    """Each subcommand of :data:`STEPS` whose step ``module_class`` overrides."""
     from lightning.pytorch import LightningModule
 
-    return ["fit"] + [name for name, step in STEPS.items()
-                      if getattr(module_class, step) is not getattr(LightningModule, step)]
+    return [name for name, step in STEPS.items() if getattr(module_class, step) is not getattr(LightningModule, step)]
 
 
 def check_subcommand(class_path: str, subcommand: str | None) -> None:

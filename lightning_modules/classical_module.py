@@ -2,8 +2,9 @@
 authors' baseline, or Levenberg–Marquardt), evaluated as TransPoser is: the fallback and reference that the
 paper's speed claim (0.06 s per learned iteration) is measured against.
 
-- **The same evaluation.** :class:`ClassicalModule` is a :class:`TransPoserModule` whose estimator
-  (:meth:`~TransPoserModule.estimator`) is :class:`estimation.estimators.ClassicalEstimator`: the same data
+- **The same evaluation.** :class:`ClassicalModule` is an estimation module, as TransPoser's is
+  (:class:`~lightning_modules.estimation_module.EstimationModule`), whose estimator is
+  :class:`estimation.estimators.ClassicalEstimator`: the same data
   (:class:`datamodules.contracts.TrajectoryData`), fixed initial estimates (``seed``, supplement B.4), view
   schedule (``iterations``, ``views_every``), per-iteration T, R (symmetry-aware) and S in
   ``summary/test_errors.json`` and ``summary/test_convergence.{md,png}``, and ``predict`` estimates
@@ -12,7 +13,8 @@ paper's speed claim (0.06 s per learned iteration) is measured against.
 - **Timing.** ``summary/test_timing.json``: the wall-clock seconds of each iteration per trajectory (the batch's
   time over its trajectories; mean over this process's test batches, and the median of all), the method and
   the device. The first batch also pays one-time start-up costs (e.g. ``torch.func``'s first call).
-- **No network.** Nothing is trained: ``fit`` and ``validate`` are refused, and no checkpoint is written. The
+- **No network.** Nothing is trained: it has no training or validation step, so ``cli.py`` refuses ``fit`` and
+  ``validate`` (:mod:`app.subcommand_checks`), and no checkpoint is written. The
   frozen DeepDDF and its latent table (the mean latent starts every estimate) come from ``deepddf_checkpoint``:
   a DeepDDF checkpoint, or a TransPoser (or Scan2CAD) checkpoint, whose frozen DeepDDF is used.
 """
@@ -23,23 +25,19 @@ import statistics
 from pathlib import Path
 
 import torch
-from torch import nn
 
 from estimation.classical import DEFAULT_SETTINGS, ClassicalSettings
 from estimation.estimators import ClassicalEstimator
 from estimation.multi_start import SINGLE_START, MultiStart
-from estimation.online import OnlineEstimator
+from lightning_modules.estimation_module import EstimationModule
 from lightning_modules.frozen_deepddf import LATENT_TABLE_NAMES
 from lightning_modules.run_outputs import write_json
-from lightning_modules.transposer_module import TransPoserModule
-from networks.transposer_config import TransPoserConfig
 
-REFUSED_STAGES = ("fit", "validate")
 FILLED_IN = ("deepddf_network", "num_latents", "deepddf_data", "multi_start")
 """Arguments that :class:`TransPoserModule` fills in (from the DeepDDF checkpoint, as plain dicts)."""
 
 
-class ClassicalModule(TransPoserModule):
+class ClassicalModule(EstimationModule):
     """Test and predict with a classical optimiser through DeepDDF (module docstring).
 
     Args:
@@ -88,21 +86,6 @@ class ClassicalModule(TransPoserModule):
                                   if name.startswith("deepddf.") or name in LATENT_TABLE_NAMES})
             self.deepddf_loaded = True
         self.iteration_seconds: list[list[float]] = []
-
-    def build_learned_network(self, mode: str, network: TransPoserConfig) -> tuple[nn.Module | None, object]:
-        return None, None  # no network: its estimator (ClassicalEstimator) optimises
-
-    def setup(self, stage: str) -> None:
-        if stage in REFUSED_STAGES:
-            raise RuntimeError(
-                f"ClassicalModule has nothing to train ({stage} refused): it optimises every trajectory through "
-                f"the frozen DeepDDF at test time. Run python cli.py test (or predict) --config "
-                f"configs/classical_{self.settings.method}_tiny.yaml")
-        super().setup(stage)
-
-    def online_estimator(self, iterations_per_frame: int | None = None, initial_scale: float = 1.0,
-                         multi_start: MultiStart | None = None, up: torch.Tensor | None = None) -> OnlineEstimator:
-        raise NotImplementedError("the online estimator steps a learned network; ClassicalModule has none")
 
     def estimator(self) -> ClassicalEstimator:
         """The classical optimiser (:class:`estimation.estimators.ClassicalEstimator`: every start runs to the

@@ -1,60 +1,42 @@
-"""TransPoser's training (the learned optimiser unrolled with a curriculum), validation and test.
+"""TransPoser's training (the learned optimiser unrolled with a curriculum) and validation; its test and predict
+are every estimation module's (:class:`~lightning_modules.estimation_module.EstimationModule`), run by the learned
+estimator (:class:`estimation.estimators.LearnedEstimator`).
 
-Supplement B: a frozen DeepDDF (loaded from ``deepddf_checkpoint`` when a fit starts, and part of this module's
-own checkpoint from then on) renders the current estimate; the loss
-is taken after **every** iteration and the network is updated after each one (manual optimisation, the
-estimate detached between iterations); Adam 1e-4; 5 iterations for the first 80 epochs, then 10 (the
-schedule is a function of the epoch, which a checkpoint restores, so a resumed run follows it). Initial
-estimates (B.4): translation = truth + U[−0.3, 0.3] per axis, scale U[0.7, 1.3] per axis, a rotation
-drawn by ``init_rotation`` (uniform on SO(3) by default), the mean training latent. Ground-truth latents are
-the DeepDDF embedding's rows.
+Supplement B: the frozen DeepDDF renders the current estimate; the loss is taken after **every** iteration and the
+network is updated after each one (manual optimisation, the estimate detached between iterations); Adam 1e-4;
+5 iterations for the first 80 epochs, then 10 (the schedule is a function of the epoch, which a checkpoint
+restores, so a resumed run follows it). Initial estimates (B.4): translation = truth + U[−0.3, 0.3] per axis,
+scale U[0.7, 1.3] per axis, a rotation drawn by ``init_rotation`` (uniform on SO(3) by default), the mean
+training latent. Ground-truth latents are the rows of DeepDDF's latent table.
 
-Validation and test report, per iteration t = 0 … T (0 = the initial estimate), the paper's metrics:
-T = translation MSE (×10⁻²), R = symmetry-aware Riemannian distance (×10⁻¹, radians), and at test also
-S = squared Chamfer distance of the estimated shape to the true mesh in the canonical frame (×10⁻³).
-Test also writes the per-iteration attention over views (the paper's attended-views figure) and, for test
-instances with a true latent, the S of that latent (the floor DeepDDF sets) and, per iteration, the mean
-squared error of the estimated latent to it (``latent_mse_per_iteration``, raw units); validation writes
-``val_history.jsonl`` (with the per-iteration latent error: validation chairs are DeepDDF training shapes)
-and an image of the last iteration's inputs. ``predict`` returns every trajectory's
-per-iteration estimates (:meth:`TransPoserModule.predict_step`).
+Validation reports, per iteration t = 0 … T (0 = the initial estimate), T and R as the test does and the mean
+squared error of the estimated latent to the true one (``latent_mse_per_iteration``, raw units: validation chairs
+are DeepDDF training shapes), writes ``val_history.jsonl`` and logs an image of the last iteration's inputs. The
+test adds the per-iteration attention over views (the paper's attended-views figure).
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from dataclasses import asdict
 from pathlib import Path
 
 import torch
-from lightning.pytorch import LightningModule
-from torch import nn
 
-from datamodules.contracts import TrajectoryData, check_contract
-from estimation.estimators import Estimator, LearnedEstimator, Schedule
-from estimation.initial_estimate import initial_estimate, sample_seed
+from estimation.estimators import Estimator, LearnedEstimator
 from estimation.loop import Views, estimate_shape_and_pose
-from estimation.multi_start import SINGLE_START, MultiStart, ScoredResult
-from estimation.observation_checks import LazySampleLabels, check_observations
+from estimation.multi_start import SINGLE_START, MultiStart
 from estimation.online import OnlineEstimator
 from estimation.pose_refinement import NO_REFINEMENT, PoseRefinement
-from estimation.shape_inference import fused_shape_errors, sample_surface
 from estimation.synthetic_shapes import synthetic_shape_views
 from estimation.transposer_losses import PAPER_WEIGHTS, LossWeights, transposer_loss
-from lightning_modules.frozen_deepddf import (
-    check_latent_table,
-    frozen_deepddf,
-    load_frozen_deepddf,
-    renamed_latent_table,
-)
+from lightning_modules.estimation_module import EstimationModule
 from lightning_modules.network_start import load_network_start
 from lightning_modules.nonfinite_guard import NonFiniteGuard, check_finite_state, guarded_manual_step
 from lightning_modules.run_outputs import append_json_line
 from lightning_modules.settings_checks import check_learning_rates, check_per_iteration_strategy
-from lightning_modules.transposer_evaluation import TransPoserEvaluation
-from lightning_modules.transposer_reports import log_input_panel, write_test_reports
-from lightning_modules.transposer_settings import Curriculum, Initialisation, ShapeEvaluation
+from lightning_modules.transposer_reports import log_input_panel
+from lightning_modules.transposer_settings import Curriculum
 from networks.deepddf_config import DeepDDFConfig
 from networks.estimate import Estimate
 from networks.learned_optimisers import MODES, build_network
@@ -65,7 +47,7 @@ PAPER_SIZES = TransPoserConfig()
 """The paper's network with the latent size left to the DeepDDF."""
 
 
-class TransPoserModule(LightningModule):
+class TransPoserModule(EstimationModule):
     """TransPoser (or the Ma-et-al. baseline) trained on synthetic trajectories.
 
     Args:
@@ -119,76 +101,37 @@ class TransPoserModule(LightningModule):
                  deepddf_network: DeepDDFConfig | None = None, num_latents: int | None = None,
                  deepddf_data: dict | None = None, max_nonfinite_steps: int = 10,
                  init_weights: str | Path | None = None):
-        super().__init__()
         if mode not in MODES:  # before the DeepDDF is read
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         check_learning_rates(lr=lr)
         if not 0.0 <= synthetic_shape_fraction <= 1.0:
             raise ValueError(f"synthetic_shape_fraction must lie in [0, 1], got {synthetic_shape_fraction}")
-        if deepddf_checkpoint is not None:
-            deepddf_checkpoint = str(deepddf_checkpoint)  # a plain string in the checkpoint's hyper-parameters
-        if init_weights is not None:
-            init_weights = str(init_weights)
-        self.save_hyperparameters()
+        # plain strings in the checkpoint's hyper-parameters (the parent records this frame's arguments too)
+        deepddf_checkpoint, init_weights = (None if path is None else str(path) for path in (deepddf_checkpoint,
+                                                                                           init_weights))
+        super().__init__(deepddf_checkpoint, iterations, views_every, init_translation_noise, init_scale_range,
+                         init_rotation, init_rotation_max_deg, chamfer_points, fusion_views_size, multi_start,
+                         refinement, seed, deepddf_network, num_latents, deepddf_data)
         self.automatic_optimization = False
-        self.deepddf_loaded = deepddf_network is None  # else the weights come from a checkpoint (or at start)
-        deepddf, latents, identity = frozen_deepddf(deepddf_checkpoint, deepddf_network, num_latents)
-        if deepddf_network is None:  # plain values: jsonargparse writes them into config.yaml from the checkpoint
-            self.hparams.deepddf_network, self.hparams.num_latents = asdict(deepddf.config), len(latents)
-            self.hparams.deepddf_data = deepddf_data = identity
-        self.deepddf = deepddf.requires_grad_(False).eval()
-        self.register_buffer("latent_table", latents)  # DeepDDF's (N, Z) latents, one row per training shape
-        self.register_load_state_dict_pre_hook(renamed_latent_table)
         self.training_rows: torch.Tensor | None = None  # TransPoser's training instances' rows, set in setup
-        self.multi_start = MultiStart(**multi_start) if isinstance(multi_start, dict) else multi_start
-        self.hparams.multi_start = asdict(self.multi_start)  # a plain dict, as config.yaml and the CLI write it
-        self.refinement = PoseRefinement(**refinement) if isinstance(refinement, dict) else refinement
-        self.hparams.refinement = asdict(self.refinement)
-        self.mode, self.lr, self.crop_size = mode, lr, crop_size
-        self.deepddf_checkpoint, self.init_weights, self.deepddf_data = deepddf_checkpoint, init_weights, deepddf_data
-        self.schedule = Schedule(iterations, views_every)
+        self.mode, self.lr, self.crop_size, self.init_weights = mode, lr, crop_size, init_weights
         self.curriculum = Curriculum(warmup_iterations, warmup_epochs)
-        self.initialisation = Initialisation(init_translation_noise, init_scale_range, init_rotation,
-                                             init_rotation_max_deg, seed)
-        self.shape_evaluation = ShapeEvaluation(chamfer_points, fusion_views_size)
         self.synthetic_shape_fraction = synthetic_shape_fraction
-        self.net, self.config = self.build_learned_network(mode, network)
+        self.net, self.config = build_network(mode, network, self.deepddf.config.latent_dim)
         self.weights = LossWeights(lambda_p, lambda_g, lambda_r, lambda_s, lambda_z)
-        self.evaluation = TransPoserEvaluation(iterations, views_every, int(self.refinement.enabled))
         self.nonfinite = NonFiniteGuard(max_nonfinite_steps)
-
-    def build_learned_network(self, mode: str, network: TransPoserConfig) -> tuple[nn.Module | None, object]:
-        """``(net, config)``: the learned optimiser (:func:`build_network` with the frozen DeepDDF's latent size). A
-        subclass that optimises without a network returns ``(None, None)`` and sets its own ``config``."""
-        return build_network(mode, network, self.deepddf.config.latent_dim)
 
     # ------------------------------------------------------------------------------------ set-up
 
-    def on_load_checkpoint(self, checkpoint: dict) -> None:
-        self.deepddf_loaded = True  # the state_dict holds the frozen DeepDDF and its latents
-
     def setup(self, stage: str) -> None:
-        """Check the data contract and that the data's latent indices point into this DeepDDF's latent table
-        (one row per DeepDDF training instance): a DeepDDF trained on other instances would give wrong or
-        out-of-range targets. Synthetic shapes mix only the latents of TransPoser's training instances."""
+        """The data checks (:meth:`EstimationModule.setup`) and DDP's for fit; synthetic shapes mix only the
+        latents of TransPoser's training instances."""
         self.check_strategy(stage)
-        data = self.trainer.datamodule
-        check_contract(data, TrajectoryData, "TransPoserModule")
-        check_latent_table(data, self.latent_table, self.deepddf_data, self.deepddf_checkpoint)
-        self.training_rows = torch.as_tensor(data.training_latent_rows)
+        super().setup(stage)
+        self.training_rows = torch.as_tensor(self.trainer.datamodule.training_latent_rows)
 
     def check_strategy(self, stage: str) -> None:
         check_per_iteration_strategy(self.trainer.strategy, stage)
-
-    def _require_deepddf(self) -> None:
-        """Before a run: without a checkpoint to restore from, the frozen DeepDDF comes from ``deepddf_checkpoint``
-        (only a config that was copied from a checkpoint's hyper-parameters gets here)."""
-        if not self.deepddf_loaded:
-            deepddf, latents, _ = load_frozen_deepddf(self.deepddf_checkpoint, self.deepddf.config,
-                                                      len(self.latent_table))
-            self.deepddf.load_state_dict(deepddf.state_dict())
-            self.latent_table.copy_(latents)
-            self.deepddf_loaded = True
 
     def on_fit_start(self) -> None:
         self._require_deepddf()
@@ -199,8 +142,6 @@ class TransPoserModule(LightningModule):
 
     def on_validation_start(self) -> None:
         self._require_deepddf()
-
-    on_test_start = on_predict_start = on_validation_start
 
     def online_estimator(self, iterations_per_frame: int | None = None, initial_scale: float = 1.0,
                          multi_start: MultiStart | None = None, up: torch.Tensor | None = None) -> OnlineEstimator:
@@ -225,55 +166,12 @@ class TransPoserModule(LightningModule):
         """The curriculum: ``warmup_iterations`` during the first ``warmup_epochs`` epochs of fit."""
         return self.curriculum.iterations(self.current_epoch, self.schedule)
 
-    def views(self, batch: dict[str, torch.Tensor], stage: str | None = None) -> Views:
-        """The batch's observations, checked where they enter (:mod:`estimation.observation_checks`: bad depth in
-        a mask cleaned and counted, bad cameras or empty masks refused, naming sample, view and field); with
-        ``stage`` the counts are logged as ``<stage>/inputs/*``."""
-        valid = batch.get("view_valid", torch.ones(batch["depth"].shape[:2], dtype=torch.bool,
-                                                   device=batch["depth"].device))
-        views, report = check_observations(
-            Views(batch["depth"], batch["mask"], batch["intrinsics"], batch["cam_to_world"], valid),
-            LazySampleLabels(batch))
-        if stage is not None and self._trainer is not None:  # benchmarks call it without a trainer
-            self.log_dict({f"{stage}/inputs/{k}": float(v) for k, v in report.as_dict().items()},
-                          batch_size=len(batch["depth"]), reduce_fx="sum", sync_dist=stage != "train")
-        return views
-
-    def target(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        index = batch["latent_index"]
-        latent = self.latent_table[index.clamp_min(0)]
-        return {"translation": batch["translation"], "rotation": batch["rotation"], "scale": batch["scale"],
-                "latent": latent, "symmetry": batch["symmetry"], "has_latent": index >= 0}
-
-    def initial_estimate(self, batch: dict[str, torch.Tensor], fixed: bool, rotation_mode: str | None = None,
-                         rotation_max_deg: float | None = None, starts: int = 1) -> Estimate:
-        """Supplement B.4's initialisation (:func:`estimation.initial_estimate.initial_estimate`) with the rotation
-        drawn by ``rotation_mode`` and ``rotation_max_deg`` (None: ``init_rotation`` and
-        ``init_rotation_max_deg``), ``starts`` per trajectory (trajectory-major rows); ``fixed`` seeds it by
-        (seed, instance, trajectory)."""
-        start = self.initialisation
-        seeds = None
-        if fixed:
-            seeds = [sample_seed(start.seed, int(i), int(t)) for i, t in zip(batch["instance"], batch["trajectory"],
-                                                                              strict=True)]
-        return initial_estimate(batch["translation"], self.latent_table.mean(0), start.translation_noise,
-                                start.scale_range, seeds, rotation=batch["rotation"],
-                                rotation_mode=rotation_mode or start.rotation,
-                                rotation_max_deg=start.rotation_max_deg if rotation_max_deg is None else
-                                rotation_max_deg, starts=starts)
-
     def run(self, batch: dict[str, torch.Tensor], fixed: bool, iterations: int, on_iteration=None,
             views: Views | None = None):
         """The estimation loop on ``views`` (default: the batch's own observations)."""
         views = self.views(batch) if views is None else views
         return estimate_shape_and_pose(self.net, self.deepddf, views, self.initial_estimate(batch, fixed),
                                        iterations, self.schedule.views_every, self.crop_size, on_iteration)
-
-    def scored_run(self, batch: dict[str, torch.Tensor], views: Views) -> ScoredResult:
-        """Test and predict: :meth:`estimator` from ``multi_start.starts`` fixed starts per trajectory, the
-        best-scored kept, with each estimate's score."""
-        initial = self.initial_estimate(batch, fixed=True, starts=self.multi_start.starts)
-        return self.estimator().estimate(self.deepddf, views, initial)
 
     def estimator(self) -> Estimator:
         """What test and predict run (:mod:`estimation.estimators`): the learned loop with this module's network,
@@ -348,52 +246,3 @@ class TransPoserModule(LightningModule):
             append_json_line(self, "val_history.jsonl", {"epoch": self.current_epoch, "step": self.global_step,
                                                          **summary})
 
-    def shape_error(self, latent: torch.Tensor, truth: list[torch.Tensor]) -> torch.Tensor:
-        """(B,) S of each (B, Z) latent against ``truth`` (:func:`estimation.shape_inference.fused_shape_errors`)."""
-        return fused_shape_errors(self.deepddf, latent, truth, self.shape_evaluation.fusion_views_size)
-
-    def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int):
-        """Per-iteration T, R, S of the batch (and attention) and the final estimates' scores; returns the scored
-        result (:meth:`scored_run`) for subclasses."""
-        views = self.views(batch, "test")
-        scored = self.scored_run(batch, views)
-        result = scored.result
-        data = self.trainer.datamodule
-        truth = [sample_surface(data.test_mesh(int(i)), self.shape_evaluation.chamfer_points, seed=int(i))
-                 for i in batch["instance"]]
-        shape_errors = []  # one fusion per latent: an unchanged latent (e.g. the pose refinement's) reuses its S
-        for t, estimate in enumerate(result.estimates):
-            unchanged = t > 0 and torch.equal(estimate.z, result.estimates[t - 1].z)
-            shape_errors.append(shape_errors[-1] if unchanged else self.shape_error(estimate.z, truth))
-        target = self.target(batch)
-        floor = self.shape_error(target["latent"], truth) if target["has_latent"].any() else None
-        self.evaluation.update_test(result.estimates, shape_errors, batch, target, floor, scored.score)
-        self.evaluation.update_attention(result.attention, views.valid, batch["depth"])
-        return scored
-
-    def on_test_epoch_end(self) -> None:
-        example, summary = self.evaluation.attention_example, self.evaluation.test_summary()
-        self.evaluation.attention_example = None
-        curves = summary["per_iteration"]
-        self.log_dict({f"test/{m}": values[-1] for m, values in curves.items()})
-        self.log_dict({f"test/{m}_initial": values[0] for m, values in curves.items()})
-        start = {"init_rotation": self.initialisation.rotation,
-                 "init_rotation_max_deg": self.initialisation.rotation_max_deg,
-                 "multi_start": asdict(self.multi_start), "refinement": asdict(self.refinement)}
-        write_test_reports(self, {"category": self.trainer.datamodule.category, "mode": self.mode,
-                                  "network": asdict(self.config), "start": start, **summary}, example)
-
-    def predict_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> dict:
-        """The estimates of a batch of trajectories from the fixed initial estimates: ``key`` (B strings),
-        ``instance``, ``trajectory`` (B,); per iteration t = 0 … T (0 = the initial estimate) ``translation``
-        (B, T+1, 3), ``rotation`` (B, T+1, 3, 3) and ``scale`` (B, T+1, 3) of ``T_world_obj`` (world = the
-        first camera); ``latent`` (B, Z) after the last iteration; the final estimate's ``score`` (B,) and the
-        ``start`` (B,) it came from (:meth:`scored_run`).
-        :class:`~lightning_modules.estimate_writer.EstimateWriter` writes them."""
-        scored = self.scored_run(batch, self.views(batch))
-        estimates = scored.result.estimates
-        return {"key": batch["key"], "instance": batch["instance"], "trajectory": batch["trajectory"],
-                "score": scored.score, "start": scored.start,
-                "translation": torch.stack([e.p for e in estimates], dim=1),
-                "rotation": torch.stack([e.rotation() for e in estimates], dim=1),
-                "scale": torch.stack([e.s for e in estimates], dim=1), "latent": estimates[-1].z}

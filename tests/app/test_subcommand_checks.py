@@ -5,6 +5,7 @@ import pytest
 import cli
 from app.run_folders import UsageError
 from app.subcommand_checks import check_subcommand, supported_subcommands
+from lightning_modules.classical_module import ClassicalModule
 from lightning_modules.deepsdf_module import DeepSDFModule
 from lightning_modules.transposer_module import TransPoserModule
 
@@ -12,6 +13,7 @@ from lightning_modules.transposer_module import TransPoserModule
 def test_supported_subcommands_follow_the_steps_each_module_defines():
     assert supported_subcommands(TransPoserModule) == ["fit", "validate", "test", "predict"]
     assert supported_subcommands(DeepSDFModule) == ["fit", "validate"]
+    assert supported_subcommands(ClassicalModule) == ["test", "predict"]  # nothing to train
 
 
 @pytest.mark.parametrize("subcommand", ["fit", "validate", None])

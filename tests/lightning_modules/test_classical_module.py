@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import cli
+from app.run_folders import UsageError
 from lightning_modules.classical_module import ClassicalModule
 from lightning_modules.transposer_module import TransPoserModule
 from networks.transposer_config import TINY_TRANSPOSER
@@ -60,7 +61,7 @@ def test_the_deepddf_of_a_transposer_checkpoint_is_used(deepddf_checkpoint, tmp_
     torch.testing.assert_close(module.latent_table, transposer.latent_table)
     for name, value in transposer.deepddf.state_dict().items():
         torch.testing.assert_close(module.deepddf.state_dict()[name], value)
-    assert module.net is None and not any(p.requires_grad for p in module.parameters())  # nothing to train
+    assert not hasattr(module, "net") and not any(p.requires_grad for p in module.parameters())  # nothing to train
 
 
 def test_its_settings_are_its_own_arguments(deepddf_checkpoint):
@@ -74,6 +75,6 @@ def test_its_settings_are_its_own_arguments(deepddf_checkpoint):
 
 
 def test_fit_is_refused(deepddf_checkpoint, tmp_path):
-    with pytest.raises(RuntimeError, match="nothing to train"):
+    with pytest.raises(UsageError, match=r"ClassicalModule defines no training_step\(\), so `fit` cannot run it"):
         cli.main(["fit", "--config", "configs/classical_adam_tiny.yaml", f"--trainer.default_root_dir={tmp_path}",
                   f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}", *SMALL_RUN])
