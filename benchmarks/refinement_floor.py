@@ -2,9 +2,12 @@
 
     python -m benchmarks.refinement_floor --checkpoint C [--config configs/transposer_tiny.yaml]
         [--latents mean fitted true] [--trajectories N] [--test-instances test|val|train] [--steps 200]
-        [--rays 512 | --rays all] [--latent-steps 200] [--latent-lr 0.003] [--threads 1] [--json out.json]
+        [--rays 512 | --rays all] [--latent-steps 200] [--latent-lr 0.003] [--deepddf D] [--threads 1]
+        [--json out.json]
 
-No learned iteration runs: only the checkpoint's DeepDDF and its data settings are used. Every trajectory starts
+No learned iteration runs: only the checkpoint's DeepDDF and its data settings are used; ``--deepddf`` puts
+another DeepDDF of the same training shapes in its place (e.g. one trained on finer views), with its own latent
+table. Every trajectory starts
 at its true rotation, translation and scale, with the latent of one of
 
 * ``mean``: the test's initial latent (the latent table's mean, :func:`estimation.initial_estimate.initial_estimate`);
@@ -35,6 +38,7 @@ from benchmarks.timing import machine_description
 from estimation.classical import autograd_copies
 from estimation.pose_refinement import PoseRefinement, adam_phase, pose_and_latent_masks
 from estimation.shape_inference import sample_surface
+from lightning_modules.frozen_deepddf import check_latent_data, load_frozen_deepddf
 from lightning_modules.run_outputs import write_text_atomic
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from metrics.functional.rotation import rotation_error
@@ -42,6 +46,21 @@ from metrics.functional.translation import translation_error
 from networks.estimate import Estimate
 
 LATENTS = ("mean", "fitted", "true")
+
+
+def use_deepddf(module, checkpoint: Path) -> None:
+    """Put the DeepDDF of ``checkpoint`` (a DeepDDF module's) and its latent table in ``module``'s place.
+
+    Raises:
+        ValueError: when its latents were trained on other shapes than the module's, naming both.
+    """
+    deepddf, latents, identity = load_frozen_deepddf(checkpoint)
+    check_latent_data(module.deepddf_data, identity, checkpoint)
+    if len(latents) != len(module.latent_table):
+        raise ValueError(f"--deepddf {checkpoint}: {len(latents)} latents, the checkpoint's DeepDDF "
+                         f"{len(module.latent_table)}: train it on the same shapes")
+    module.deepddf = deepddf.requires_grad_(False).eval()
+    module.latent_table = latents
 
 
 def start_at_truth(module, batch: dict, latent: str, latent_steps: int, latent_lr: float, rays: int | None,
@@ -104,6 +123,8 @@ def main(argv: list[str] | None = None) -> dict:
     arguments = sys.argv[1:] if argv is None else argv
     args = parse_arguments(arguments)
     module, data, batches = load_module_and_test_batches(args)
+    if args.deepddf is not None:
+        use_deepddf(module, args.deepddf)
     rows = {}
     for latent in args.latents:
         rows[latent] = measure_latent(module, data, batches, latent, args)
@@ -111,6 +132,7 @@ def main(argv: list[str] | None = None) -> dict:
               f"{rows[latent]['R_within_5deg']:.0%}", flush=True)
     result = {"command": "python -m benchmarks.refinement_floor " + shlex.join(arguments),
               "machine": machine_description(), "checkpoint": str(args.checkpoint),
+              "deepddf": None if args.deepddf is None else str(args.deepddf),
               "trajectories": sum(len(batch["depth"]) for batch in batches), "test_instances": args.test_instances,
               "steps": args.steps, "lr": args.lr, "rays_per_view": args.rays, "latent_steps": args.latent_steps,
               "latent_lr": args.latent_lr, "latents": rows,
@@ -133,6 +155,8 @@ def parse_arguments(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--latent-steps", type=int, default=200, help="the 'fitted' latent's Adam steps")
     parser.add_argument("--latent-lr", type=float, default=PoseRefinement.latent_lr)
     parser.add_argument("--seed", type=int, default=PoseRefinement.seed, help="seeds the rays drawn")
+    parser.add_argument("--deepddf", type=Path, default=None,
+                        help="a DeepDDF checkpoint of the same training shapes in place of the checkpoint's")
     parser.add_argument("--no-shape", action="store_true", help="skip S (DeepDDF's shape fusion, the slow part)")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
@@ -142,6 +166,8 @@ def parse_arguments(argv: list[str]) -> argparse.Namespace:
         parser.error(f"--rays must be a positive count or 'all', got {args.rays!r}")
     if args.steps < 1 or args.latent_steps < 0:
         parser.error("--steps must be at least 1 and --latent-steps not negative")
+    if args.deepddf is not None and not args.deepddf.is_file():
+        parser.error(f"--deepddf: no file {args.deepddf}")
     check_test_set_arguments(parser, args)
     return args
 

@@ -11,8 +11,10 @@ import torch
 from benchmarks import refinement_floor as floor
 from benchmarks.convergence_basin import load_module_and_test_batches
 from estimation.classical import DEFAULT_SETTINGS, objective, sample_pixels
+from lightning_modules.deepddf_module import DeepDDFModule
 
 CHECKPOINT = "weights/tiny/transposer_tiny.ckpt"
+DEEPDDF = "weights/tiny/deepddf_tiny.ckpt"
 
 
 @pytest.fixture(scope="module")
@@ -70,3 +72,19 @@ def test_usage_errors_name_the_option(arguments, message, capsys):
     with pytest.raises(SystemExit):
         floor.parse_arguments(["--checkpoint", CHECKPOINT, *arguments])
     assert message in capsys.readouterr().err
+
+
+def test_another_deepddf_of_the_same_shapes_takes_the_place_of_the_checkpoints(known_chairs):
+    module, _, _ = known_chairs
+    shipped = DeepDDFModule.load_from_checkpoint(DEEPDDF, map_location="cpu")
+    before = module.deepddf, module.latent_table
+    try:
+        floor.use_deepddf(module, DEEPDDF)
+        assert module.deepddf is not before[0] and not any(p.requires_grad for p in module.deepddf.parameters())
+        torch.testing.assert_close(module.latent_table, shipped.latents.weight.detach())
+        module.deepddf_data = {**module.deepddf_data, "category": "table"}
+        with pytest.raises(ValueError, match="trained on category 'table'"):
+            floor.use_deepddf(module, DEEPDDF)
+    finally:
+        module.deepddf, module.latent_table = before
+        module.deepddf_data = {**module.deepddf_data, "category": "chair"}
