@@ -4,7 +4,7 @@ by sphere tracing), on the same test shapes, in one run.
     python -m benchmarks.shape_reconstruction --deepddf weights/tiny/deepddf_tiny.ckpt
         --deepsdf weights/tiny/deepsdf_tiny.ckpt [--shapes 8] [--size 64] [--render-size 256]
         [--steps 200] [--lr 1e-3] [--fusion-size 64] [--chamfer-points 5000] [--tracer dist|exact]
-        [--dist-omega W] [--dist-max-step 0.1] [--chunk 16384] [--repeats 3] [--threads 1] [--clock cpu|wall]
+        [--dist-omega W] [--dist-max-step 0.1] [--chunk 16384] [--repeats 5] [--threads 1] [--clock cpu|wall]
         [--device cpu|cuda] [--json OUT]
 
 Both checkpoints must have been trained on the same shapes (their ``data_identity``: category, count and the
@@ -28,7 +28,7 @@ Seconds are this process's CPU time with ``--clock cpu`` (the default on the CPU
 machine; meaningful with one thread) or wall-clock time (``--clock wall``, always on CUDA).
 
 Columns: **s / render** the median of ``--repeats`` renders of one ``--render-size``² depth image with the
-first test shape's fitted latent, after one warm-up (depth only: DeepDDF's direct output; the tracer's march
+first test shape's fitted latent, after one warm-up, the two models' renders interleaved (depth only: DeepDDF's direct output; the tracer's march
 without gradient steps or normals; its SDF evaluations are in the JSON); **peak MiB / render** the growth of the
 resident set during the first render in a freshly spawned process (CPU: what the fits before it freed would
 hide it otherwise) or ``torch.cuda.max_memory_allocated`` (CUDA), both renderers evaluating
@@ -36,7 +36,8 @@ their network on at most ``--chunk`` inputs at a time (DeepDDF's rays per chunk,
 the same number of network evaluations, so the memory compares the methods, not their chunk sizes);
 **s / reconstruction** the mean time of one shape's latent fit; **Chamfer** mean and median over the shapes.
 A model that sees no surface of a shape (empty cloud) is counted in ``empty`` and left out of its Chamfer
-mean, never silently averaged in.
+mean, never silently averaged in. Beside each time ratio, its spread in this run: the lowest and highest ratio
+over the interleaved pairs of renders and over the shapes' reconstructions.
 """
 
 from __future__ import annotations
@@ -163,8 +164,9 @@ def reconstruct(args: argparse.Namespace, device: torch.device) -> dict:
               + ", ".join(f"{name} {seconds[name][-1]:.1f} s, Chamfer x1e-3 {chamfer[name][-1]}" for name in seconds),
               flush=True)
     renders = time_renders(latents, data, settings, args, device)
-    return {name: {"seconds_per_reconstruction": statistics.fmean(seconds[name]), "chamfer_x1e3": summary_of(
-        chamfer[name]), **renders[name]} for name in seconds} | {"shapes": count}
+    return {name: {"seconds_per_reconstruction": statistics.fmean(seconds[name]),
+                   "seconds_per_reconstruction_per_shape": seconds[name], "chamfer_x1e3": summary_of(chamfer[name]),
+                   **renders[name]} for name in seconds} | {"shapes": count}
 
 
 def deepddf_renderer(checkpoint: str, latent: torch.Tensor, intrinsics: torch.Tensor, pose: torch.Tensor,
@@ -212,9 +214,13 @@ def time_renders(latents: dict[str, torch.Tensor], data: DeepDDFDataModule, sett
             peak, method = peak_memory_in_fresh_process(build, *(a.detach() if torch.is_tensor(a) else a
                                                                  for a in build_args))
             render()  # the warm-up
-        times = [timed_on(device, render) for _ in range(args.repeats)]
-        results[name] = {"seconds_per_render": statistics.median(times), "peak_mib_per_render": peak / 2**20,
-                         "peak_method": method}
+        results[name] = {"peak_mib_per_render": peak / 2**20, "peak_method": method}
+    times = {name: [] for name in renders}
+    for _ in range(args.repeats):  # interleaved, so that a changing load meets both alike
+        for name, render in renders.items():
+            times[name].append(timed_on(device, render))
+    for name, seconds in times.items():
+        results[name] |= {"seconds_per_render": statistics.median(seconds), "seconds_per_render_repeats": seconds}
     results["DIST"]["sdf_points_per_render"] = renders["DIST"]().sdf_points
     return results
 
@@ -233,9 +239,11 @@ def report(result: dict, args: argparse.Namespace) -> str:
         median = "-" if chamfer["median"] is None else f"{chamfer['median']:.2f}"
         lines.append(f"| {name} | {entry['seconds_per_render']:.4f} | {entry['peak_mib_per_render']:.0f} | "
                      f"{entry['seconds_per_reconstruction']:.2f} | {mean} | {median} | {chamfer['empty']} |")
-    ratios = result["ratios_dist_over_deepddf"]
-    lines.append("DIST / DeepDDF: " + ", ".join(f"{key} {value:.2f}" if value is not None else f"{key} -"
-                                                for key, value in ratios.items()))
+    ratios, spread = result["ratios_dist_over_deepddf"], result.get("ratio_spread_dist_over_deepddf", {})
+    lines.append("DIST / DeepDDF: " + ", ".join(
+        (f"{key} {value:.2f}" if value is not None else f"{key} -")
+        + (f" ({spread[key][0]:.2f}–{spread[key][1]:.2f} {SPREAD_OVER[key]})" if key in spread else "")
+        for key, value in ratios.items()))
     return "\n".join(lines)
 
 
@@ -252,6 +260,23 @@ def ratios(result: dict) -> dict[str, float | None]:
             "Chamfer": chamfer}
 
 
+SPREAD_OVER = {"render time": "over the repeats", "reconstruction time": "over the shapes"}
+"""What each ratio's spread is taken over (:func:`ratio_spread`)."""
+
+
+def ratio_spread(result: dict) -> dict[str, list[float]]:
+    """``[lowest, highest]`` of DIST's time over DeepDDF's per interleaved pair of renders and per shape's
+    reconstruction: the noise of the render and reconstruction ratios within this run."""
+    ddf, dist = result["DeepDDF"], result["DIST"]
+    spread = {}
+    for key, field in (("render time", "seconds_per_render_repeats"),
+                       ("reconstruction time", "seconds_per_reconstruction_per_shape")):
+        pairs = [theirs / mine for mine, theirs in zip(ddf[field], dist[field], strict=True) if mine > 0]
+        if pairs:
+            spread[key] = [min(pairs), max(pairs)]
+    return spread
+
+
 def main(argv: list[str] | None = None) -> dict:
     args = parse_arguments(argv)
     torch.set_num_threads(args.threads)
@@ -261,6 +286,7 @@ def main(argv: list[str] | None = None) -> dict:
     result["machine"] = machine_description() + (
         f"; GPU {torch.cuda.get_device_name(device)}" if device.type == "cuda" else "")
     result["ratios_dist_over_deepddf"] = ratios(result)
+    result["ratio_spread_dist_over_deepddf"] = ratio_spread(result)
     result["arguments"] = vars(args)
     print(report(result, args))
     if args.json:
@@ -288,7 +314,7 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
                         help="the tracer's step clamp (the DeepSDF's training clamp)")
     parser.add_argument("--chunk", type=int, default=16384,
                         help="network evaluations per chunk in the timed renders, the same for both models")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--clock", choices=("cpu", "wall"), default=None,

@@ -48,7 +48,7 @@ def test_the_command_fits_both_models_times_both_renders_and_writes_the_ratios(t
     out = tmp_path / "table2.json"
     result = table2.main(["--deepddf", SHIPPED_DEEPDDF, "--deepsdf", str(checkpoint), "--shapes", "1", "--size", "16",
                           "--render-size", "24", "--steps", "2", "--fusion-size", "16", "--chamfer-points", "300",
-                          "--repeats", "1", "--json", str(out)])
+                          "--repeats", "2", "--json", str(out)])
     table = capsys.readouterr().out
     assert "| DeepDDF |" in table and "| DIST |" in table and "DIST / DeepDDF: render time" in table
     assert result["shapes"] == 1
@@ -58,4 +58,9 @@ def test_the_command_fits_both_models_times_both_renders_and_writes_the_ratios(t
     assert ratios["render time"] == result["DIST"]["seconds_per_render"] / result["DeepDDF"]["seconds_per_render"]
     assert result["DeepDDF"]["chamfer_x1e3"]["empty"] == 0 and result["DeepDDF"]["chamfer_x1e3"]["mean"] > 0
     assert result["DIST"]["sdf_points_per_render"] > 0
+    pairs = [dist / ddf for ddf, dist in zip(result["DeepDDF"]["seconds_per_render_repeats"],
+                                             result["DIST"]["seconds_per_render_repeats"], strict=True)]
+    assert len(pairs) == 2 and result["ratio_spread_dist_over_deepddf"]["render time"] == [min(pairs), max(pairs)]
+    assert min(pairs) <= ratios["render time"] <= max(pairs)  # the ratio of the medians lies within the pairs'
+    assert "over the repeats" in table and "over the shapes" in table
     assert json.loads(out.read_text()) == json.loads(json.dumps(result))
