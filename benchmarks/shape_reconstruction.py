@@ -28,8 +28,9 @@ Seconds are this process's CPU time with ``--clock cpu`` (the default on the CPU
 machine; meaningful with one thread) or wall-clock time (``--clock wall``, always on CUDA).
 
 Columns: **s / render** the median of ``--repeats`` renders of one ``--render-size``² depth image with the
-first test shape's fitted latent, after one warm-up, the two models' renders interleaved (depth only: DeepDDF's direct output; the tracer's march
-without gradient steps or normals; its SDF evaluations are in the JSON); **peak MiB / render** the growth of the
+first test shape's fitted latent, after one warm-up, the two models' renders interleaved (depth only: DeepDDF's
+direct output; the tracer's march without gradient steps or normals; its SDF evaluations are in the JSON);
+**peak MiB / render** the growth of the
 resident set during the first render in a freshly spawned process (CPU: what the fits before it freed would
 hide it otherwise) or ``torch.cuda.max_memory_allocated`` (CUDA), both renderers evaluating
 their network on at most ``--chunk`` inputs at a time (DeepDDF's rays per chunk, the tracer's points per SDF call:
