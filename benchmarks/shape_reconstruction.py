@@ -231,7 +231,7 @@ def report(result: dict, args: argparse.Namespace) -> str:
     lines = [f"{result['shapes']} test shapes, {args.size}² observed view, {args.steps} Adam steps at lr {args.lr}; "
              f"renders {args.render_size}²; DIST's tracer: {args.tracer}, omega {args.dist_omega}, "
              f"{result['DIST']['sdf_points_per_render']:,} SDF points per render; seconds: {args.clock} clock; "
-             f"{result['machine']}",
+             f"{result['machine']}", "",
              "| model | s / render | peak MiB / render | s / reconstruction | Chamfer x1e-3 mean | median | empty |",
              "|---|---|---|---|---|---|---|"]
     for name in ("DeepDDF", "DIST"):
@@ -241,7 +241,7 @@ def report(result: dict, args: argparse.Namespace) -> str:
         lines.append(f"| {name} | {entry['seconds_per_render']:.4f} | {entry['peak_mib_per_render']:.0f} | "
                      f"{entry['seconds_per_reconstruction']:.2f} | {mean} | {median} | {chamfer['empty']} |")
     ratios, spread = result["ratios_dist_over_deepddf"], result.get("ratio_spread_dist_over_deepddf", {})
-    lines.append("DIST / DeepDDF: " + ", ".join(
+    lines.append("\nDIST / DeepDDF: " + ", ".join(
         (f"{key} {value:.2f}" if value is not None else f"{key} -")
         + (f" ({spread[key][0]:.2f}–{spread[key][1]:.2f} {SPREAD_OVER[key]})" if key in spread else "")
         for key, value in ratios.items()))
