@@ -33,9 +33,6 @@ from lightning_modules.estimation_module import EstimationModule
 from lightning_modules.frozen_deepddf import LATENT_TABLE_NAMES
 from lightning_modules.run_outputs import write_json
 
-FILLED_IN = ("deepddf_network", "num_latents", "deepddf_data", "multi_start")
-"""Arguments that :class:`TransPoserModule` fills in (from the DeepDDF checkpoint, as plain dicts)."""
-
 
 class ClassicalModule(EstimationModule):
     """Test and predict with a classical optimiser through DeepDDF (module docstring).
@@ -75,10 +72,6 @@ class ClassicalModule(EstimationModule):
         if self.multi_start.keep_up:
             raise ValueError("multi_start.keep_up: the classical optimisers (estimation/classical.py) do not keep an "
                              "up axis; set it false for them")
-        filled_in = {name: self.hparams[name] for name in FILLED_IN}
-        self.hparams.clear()  # save_hyperparameters adds to what is there: keep this class's arguments alone
-        self.save_hyperparameters()
-        self.hparams.update(filled_in)
         self.mode = f"classical_{settings.method}"
         self.settings = self.config = settings
         if transposer_state is not None:

@@ -19,11 +19,15 @@ training and validation, :class:`~lightning_modules.classical_module.ClassicalMo
 
 from __future__ import annotations
 
+import inspect
+import types
 from dataclasses import asdict
 from pathlib import Path
 
 import torch
 from lightning.pytorch import LightningModule
+from lightning.pytorch.core.mixins import HyperparametersMixin
+from lightning.pytorch.utilities.parsing import collect_init_args
 
 from datamodules.contracts import TrajectoryData, check_contract
 from estimation.estimators import Estimator, Schedule
@@ -44,6 +48,22 @@ from lightning_modules.transposer_reports import write_test_reports
 from lightning_modules.transposer_settings import Initialisation, ShapeEvaluation
 from networks.deepddf_config import DeepDDFConfig
 from networks.estimate import Estimate
+
+
+def record_own_arguments(module: LightningModule, frame: types.FrameType) -> None:
+    """Make ``module.hparams`` the constructor arguments of the class being built, not its parents'.
+
+    ``save_hyperparameters`` records LightningCLI's config of the class (with its class path) or, outside the CLI,
+    the arguments of every ``__init__`` in the chain that starts at ``frame``. Kept: the outermost one's (the
+    class itself: what its checkpoint hands back to its constructor), and where the config left one of them
+    unset, the value the class's ``__init__`` gave it before calling its parent's (e.g. what a fine-tune reads
+    from its pretrained checkpoint)."""
+    module.save_hyperparameters(frame=frame)
+    own = collect_init_args(frame, [], classes=(HyperparametersMixin,))[-1]
+    for name in [name for name in module.hparams if name not in own and not name.startswith("_")]:
+        del module.hparams[name]  # a parent's argument the class does not take
+    module.hparams.update({name: value for name, value in own.items()
+                           if module.hparams.get(name) is None and value is not None})
 
 
 class EstimationModule(LightningModule):
@@ -81,7 +101,7 @@ class EstimationModule(LightningModule):
         super().__init__()
         if deepddf_checkpoint is not None:
             deepddf_checkpoint = str(deepddf_checkpoint)  # a plain string in the checkpoint's hyper-parameters
-        self.save_hyperparameters()  # with a subclass's own arguments (Lightning collects every __init__ frame)
+        record_own_arguments(self, inspect.currentframe())
         self.deepddf_loaded = deepddf_network is None  # else the weights come from a checkpoint (or at start)
         deepddf, latents, identity = frozen_deepddf(deepddf_checkpoint, deepddf_network, num_latents)
         if deepddf_network is None:  # plain values: jsonargparse writes them into config.yaml from the checkpoint
@@ -92,9 +112,10 @@ class EstimationModule(LightningModule):
         self.register_load_state_dict_pre_hook(renamed_latent_table)
         self.deepddf_checkpoint, self.deepddf_data = deepddf_checkpoint, deepddf_data
         self.multi_start = MultiStart(**multi_start) if isinstance(multi_start, dict) else multi_start
-        self.hparams.multi_start = asdict(self.multi_start)  # a plain dict, as config.yaml and the CLI write it
         self.refinement = PoseRefinement(**refinement) if isinstance(refinement, dict) else refinement
-        self.hparams.refinement = asdict(self.refinement)
+        for name in ("multi_start", "refinement"):  # plain dicts, as config.yaml and the CLI write them
+            if name in self.hparams:  # where the class has the argument
+                self.hparams[name] = asdict(getattr(self, name))
         self.schedule = Schedule(iterations, views_every)
         self.initialisation = Initialisation(init_translation_noise, init_scale_range, init_rotation,
                                              init_rotation_max_deg, seed)

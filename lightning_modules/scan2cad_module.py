@@ -44,8 +44,6 @@ from metrics.scan2cad_tables import table5_markdown
 from metrics.shape_accuracy import ShapeAccuracy
 from networks.transposer_config import TransPoserConfig
 
-FILLED_IN = ("network", "mode", "crop_size", "deepddf_network", "num_latents", "deepddf_data", "multi_start")
-"""Arguments taken from ``pretrained_checkpoint`` (and ``multi_start`` as a plain dict)."""
 CONVENTIONS = {"with center": ("predictions_center", True), "no center": ("predictions_no_center", False)}
 
 
@@ -100,11 +98,6 @@ class Scan2CADModule(TransPoserModule):
                       max_nonfinite_steps=max_nonfinite_steps,
                       multi_start=multi_start if isinstance(multi_start, dict) else asdict(multi_start))
         super().__init__(**parent)
-        # this class's arguments, with what the pretrained file filled in: its checkpoints rebuild the network and
-        # DeepDDF without that file (and test --ckpt_path hands these back to this constructor)
-        self.hparams.clear()  # save_hyperparameters adds to what is there
-        self.save_hyperparameters()
-        self.hparams.update({name: parent[name] for name in FILLED_IN})
         self.cad_latent_dir, self.cad_fit = cad_latent_dir, CadFitSettings(steps=cad_fit_steps)
         self.shape_points = shape_points
         if pretrained is not None:
