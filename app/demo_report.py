@@ -30,7 +30,7 @@ from estimation.online import OnlineEstimate
 from geometry.rotations import geodesic_angle
 from lightning_modules.error_distributions import rotation_degrees
 from lightning_modules.metric_figures import METRICS, write_metric_panels
-from lightning_modules.run_outputs import atomic_file, write_text_atomic
+from lightning_modules.run_outputs import atomic_file, markdown_table, write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule
 
 
@@ -154,13 +154,12 @@ def success_table(reports: dict[str, dict]) -> str:
     trajectories within 5°/15°/30° and 2/5 cm (``test_errors.json``'s distributions; methods whose report
     predates them are left out). Empty when no report has them."""
     rates = ("R_within_5deg", "R_within_15deg", "R_within_30deg", "t_within_2cm", "t_within_5cm")
-    rows = [f"| {name} | {rotation_degrees(report['median_per_iteration']['R'][-1]):.1f}° | " +
-            " | ".join(f"{report['success_per_iteration'][rate][-1]:.0%}" for rate in rates) + " |"
+    rows = [[name, f"{rotation_degrees(report['median_per_iteration']['R'][-1]):.1f}°",
+             *(f"{report['success_per_iteration'][rate][-1]:.0%}" for rate in rates)]
             for name, report in reports.items() if "success_per_iteration" in report]
     if not rows:
         return ""
-    return "\n".join(["| method | median R | R ≤ 5° | R ≤ 15° | R ≤ 30° | t ≤ 2 cm | t ≤ 5 cm |",
-                      "|---|---|---|---|---|---|---|", *rows]) + "\n"
+    return markdown_table(["method", "median R", "R ≤ 5°", "R ≤ 15°", "R ≤ 30°", "t ≤ 2 cm", "t ≤ 5 cm"], rows)
 
 
 def start_description(start: dict | None) -> str:
@@ -190,12 +189,12 @@ def confidence_table(reports: dict[str, dict]) -> str:
                                               f"succeed, {threshold['accepted']:.0%} of estimates kept")
         coarse = report.get("score_auroc_coarse")
         coarse = "—" if coarse is None else f"{coarse:.2f}"
-        rows.append(f"| {name} | {calibration['auroc']:.2f} | {coarse} | {calibration['success_rate']:.0%} | {kept} |")
+        rows.append([name, f"{calibration['auroc']:.2f}", coarse, f"{calibration['success_rate']:.0%}", kept])
     if not rows:
         return ""
     success = next(r["score_calibration"]["success"] for r in reports.values() if "score_calibration" in r)
-    return "\n".join([f"| method | score AUROC ({success}) | AUROC (R_within_30deg) | success rate | "
-                      "recommended threshold |", "|---|---|---|---|---|", *rows]) + "\n"
+    return markdown_table(["method", f"score AUROC ({success})", "AUROC (R_within_30deg)", "success rate",
+                           "recommended threshold"], rows)
 
 
 def _link(path: Path, out: Path) -> str:

@@ -60,7 +60,7 @@ from estimation.loop import estimate_shape_and_pose
 from estimation.pose_refinement import PoseRefinement, refine_pose
 from estimation.shape_inference import sample_surface
 from lightning_modules.error_distributions import ErrorDistributions, rotation_degrees
-from lightning_modules.run_outputs import write_text_atomic, written_figure
+from lightning_modules.run_outputs import markdown_table, write_text_atomic, written_figure
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from lightning_modules.transposer_module import TransPoserModule
 from metrics.functional.rotation import rotation_error
@@ -174,15 +174,13 @@ def known_shape_gap(initial: torch.Tensor, last: torch.Tensor, floor: torch.Tens
 
 def table(rows: dict[str, dict]) -> str:
     """The basin as a markdown table, one row per start."""
-    lines = ["| start | median R (°) | mean R (°) | up tilt (°) | R ≤ 5° | R ≤ 15° | R ≤ 30° | median t (cm) "
-             "| t ≤ 5 cm | T | S |", "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for start, row in rows.items():
-        label = start if start in NAMED_STARTS else f"{start}°"
-        shape = f"{row['S']:.2f}" if "S" in row else "—"
-        lines.append(f"| {label} | {row['R_median_deg']:.1f} | {row['R_mean_deg']:.1f} | "
-                     f"{row['up_tilt_median_deg']:.1f} | {row['R_within_5deg']:.0%} | "
-                     f"{row['R_within_15deg']:.0%} | {row['R_within_30deg']:.0%} | {row['t_median_cm']:.1f} | "
-                     f"{row['t_within_5cm']:.0%} | {row['T']:.2f} | {shape} |")
+    lines = [markdown_table(
+        ["start", "median R (°)", "mean R (°)", "up tilt (°)", "R ≤ 5°", "R ≤ 15°", "R ≤ 30°", "median t (cm)",
+         "t ≤ 5 cm", "T", "S"],
+        [[start if start in NAMED_STARTS else f"{start}°", f"{row['R_median_deg']:.1f}", f"{row['R_mean_deg']:.1f}",
+          f"{row['up_tilt_median_deg']:.1f}", f"{row['R_within_5deg']:.0%}", f"{row['R_within_15deg']:.0%}",
+          f"{row['R_within_30deg']:.0%}", f"{row['t_median_cm']:.1f}", f"{row['t_within_5cm']:.0%}", f"{row['T']:.2f}",
+          f"{row['S']:.2f}" if "S" in row else "—"] for start, row in rows.items()]).rstrip("\n")]
     for start, row in rows.items():
         if "S_gap_closed" in row:
             closed, within = row["S_gap_closed"], row["S_gap_closed_R_within_15deg"]

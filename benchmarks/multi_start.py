@@ -35,7 +35,7 @@ from benchmarks.convergence_basin import add_test_set_arguments, check_test_set_
 from benchmarks.timing import machine_description
 from estimation.multi_start import MultiStart
 from lightning_modules.error_distributions import ErrorDistributions, rotation_degrees
-from lightning_modules.run_outputs import write_text_atomic, written_figure
+from lightning_modules.run_outputs import markdown_table, write_text_atomic, written_figure
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from lightning_modules.transposer_module import TransPoserModule
 
@@ -81,16 +81,16 @@ def measure(module: TransPoserModule, batches: list[dict], mode: str, starts: in
 def table(rows: list[dict]) -> str:
     """The rows as a markdown table, with each row's cost against H = 1 of its mode."""
     single = {row["init_rotation"]: row["cpu_seconds_per_estimate"] for row in rows if row["starts"] == 1}
-    lines = ["| start | H | schedule | median R (°) | R ≤ 15° | R ≤ 30° | t ≤ 5 cm | score AUROC | AUROC (R ≤ 30°) "
-             "| CPU s per estimate | × one start |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    cells = []
     for row in rows:
         base = single.get(row["init_rotation"])
-        ratio = f"{row['cpu_seconds_per_estimate'] / base:.1f}×" if base else "—"
-        lines.append(f"| {row['init_rotation']} | {row['starts']} | {row['schedule']} | {row['R_median_deg']:.1f} | "
-                     f"{row['R_within_15deg']:.0%} | {row['R_within_30deg']:.0%} | {row['t_within_5cm']:.0%} | "
-                     f"{row['score_auroc']:.2f} | {row['score_auroc_coarse']:.2f} | "
-                     f"{row['cpu_seconds_per_estimate']:.2f} | {ratio} |")
-    return "\n".join(lines) + "\n"
+        cells.append([row["init_rotation"], row["starts"], row["schedule"], f"{row['R_median_deg']:.1f}",
+                      f"{row['R_within_15deg']:.0%}", f"{row['R_within_30deg']:.0%}", f"{row['t_within_5cm']:.0%}",
+                      f"{row['score_auroc']:.2f}", f"{row['score_auroc_coarse']:.2f}",
+                      f"{row['cpu_seconds_per_estimate']:.2f}",
+                      f"{row['cpu_seconds_per_estimate'] / base:.1f}×" if base else "—"])
+    return markdown_table(["start", "H", "schedule", "median R (°)", "R ≤ 15°", "R ≤ 30°", "t ≤ 5 cm", "score AUROC",
+                           "AUROC (R ≤ 30°)", "CPU s per estimate", "× one start"], cells)
 
 
 def plot(rows: list[dict], path: Path, title: str) -> Path:

@@ -39,7 +39,7 @@ from estimation.classical import autograd_copies
 from estimation.pose_refinement import PoseRefinement, adam_phase, pose_and_latent_masks
 from estimation.shape_inference import sample_surface
 from lightning_modules.frozen_deepddf import check_latent_data, load_frozen_deepddf
-from lightning_modules.run_outputs import write_text_atomic
+from lightning_modules.run_outputs import markdown_table, write_text_atomic
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from metrics.functional.rotation import rotation_error
 from metrics.functional.translation import translation_error
@@ -109,13 +109,11 @@ def measure_latent(module, data, batches: list[dict], latent: str, args: argpars
 
 def table(rows: dict[str, dict]) -> str:
     """The floor as a markdown table, one row per latent."""
-    lines = ["| latent | median R (°) | mean R (°) | R ≤ 3° | R ≤ 5° | median t (cm) | S |",
-             "|---|---|---|---|---|---|---|"]
-    for latent, row in rows.items():
-        shape = f"{row['S']:.2f}" if "S" in row else "—"
-        lines.append(f"| {latent} | {row['R_median_deg']:.1f} | {row['R_mean_deg']:.1f} | {row['R_within_3deg']:.0%} "
-                     f"| {row['R_within_5deg']:.0%} | {row['t_median_cm']:.1f} | {shape} |")
-    return "\n".join(lines) + "\n"
+    return markdown_table(
+        ["latent", "median R (°)", "mean R (°)", "R ≤ 3°", "R ≤ 5°", "median t (cm)", "S"],
+        [[latent, f"{row['R_median_deg']:.1f}", f"{row['R_mean_deg']:.1f}", f"{row['R_within_3deg']:.0%}",
+          f"{row['R_within_5deg']:.0%}", f"{row['t_median_cm']:.1f}", f"{row['S']:.2f}" if "S" in row else "—"]
+         for latent, row in rows.items()])
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -80,6 +80,22 @@ def written_figure(path: str | Path, dpi: int = 100, **figure_settings) -> Itera
         save_figure_atomic(figure, path, dpi=dpi)
     finally:
         plt.close(figure)
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
+    """A Markdown table: the ``header`` cells, the separator, one line per row of cells (each cell's ``str``),
+    ending in a newline.
+
+    Example:
+        >>> print(markdown_table(["start", "median R (°)"], [["0°", "5.0"], ["90°", "4.1"]]), end="")
+        | start | median R (°) |
+        |---|---|
+        | 0° | 5.0 |
+        | 90° | 4.1 |
+    """
+    lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    lines += ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
 
 
 def summary_folder(trainer) -> Path:

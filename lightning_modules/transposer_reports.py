@@ -14,6 +14,7 @@ from lightning.pytorch import LightningModule
 from lightning_modules.run_outputs import (
     log_figure,
     log_images,
+    markdown_table,
     summary_dir,
     write_json,
     write_text_atomic,
@@ -26,10 +27,8 @@ LABELS = {"T": "translation MSE (×10⁻²)", "R": "rotation, Riemannian (×10�
 def convergence_table(curves: dict[str, list[float]]) -> str:
     """Markdown table: one row per iteration (0 = the initial estimate), columns T, R, S."""
     names = list(curves)
-    lines = ["| iteration | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
-    for t in range(len(next(iter(curves.values())))):
-        lines.append(f"| {t} | " + " | ".join(f"{curves[n][t]:.3f}" for n in names) + " |")
-    return "\n".join(lines) + "\n"
+    return markdown_table(["iteration", *names], [[t, *(f"{curves[n][t]:.3f}" for n in names)]
+                                                  for t in range(len(next(iter(curves.values()))))])
 
 
 def write_convergence_report(module: LightningModule, curves: dict[str, list[float]], title: str) -> Path | None:
