@@ -37,7 +37,7 @@ from benchmarks.time_to_accuracy import load_test_batches
 from benchmarks.timing import machine_description
 from estimation.classical import ClassicalSettings, optimise_shape_and_pose
 from lightning_modules.error_distributions import SCORED_SUCCESS, SUCCESS_THRESHOLDS
-from lightning_modules.run_outputs import write_text_atomic
+from lightning_modules.run_outputs import markdown_table, write_text_atomic
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from lightning_modules.transposer_module import TransPoserModule
 from metrics.functional.rotation import rotation_error
@@ -106,13 +106,11 @@ def ranked(rows: dict[str, dict]) -> list[str]:
 
 
 def table(rows: dict[str, dict]) -> str:
-    lines = ["| settings | median R (°) | R ≤ 15° | median t (cm) | t ≤ 5 cm | both | CPU s per trajectory |",
-             "|---|---|---|---|---|---|---|"]
-    for label in ranked(rows):
-        row = rows[label]
-        lines.append(f"| {label} | {row['R_median_deg']:.1f} | {row['R_within_15deg']:.0%} | {row['t_median_cm']:.1f} "
-                     f"| {row['t_within_5cm']:.0%} | {row['success']:.0%} | {row['cpu_seconds_per_trajectory']:.2f} |")
-    return "\n".join(lines) + "\n"
+    return markdown_table(
+        ["settings", "median R (°)", "R ≤ 15°", "median t (cm)", "t ≤ 5 cm", "both", "CPU s per trajectory"],
+        [[label, f"{rows[label]['R_median_deg']:.1f}", f"{rows[label]['R_within_15deg']:.0%}",
+          f"{rows[label]['t_median_cm']:.1f}", f"{rows[label]['t_within_5cm']:.0%}", f"{rows[label]['success']:.0%}",
+          f"{rows[label]['cpu_seconds_per_trajectory']:.2f}"] for label in ranked(rows)])
 
 
 def main(argv: list[str] | None = None) -> dict:

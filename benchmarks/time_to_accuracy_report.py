@@ -10,7 +10,7 @@ import math
 from pathlib import Path
 
 from lightning_modules.metric_figures import METRICS, write_metric_panels
-from lightning_modules.run_outputs import write_text_atomic
+from lightning_modules.run_outputs import markdown_table, write_text_atomic
 
 
 def seconds_text(seconds: float | None) -> str:
@@ -63,38 +63,33 @@ def write_plot(path: Path, curves: dict[str, dict], title: str) -> Path:
 def summary_table(curves: dict[str, dict]) -> str:
     """Markdown: per method its iterations, total seconds per trajectory (wall clock), CPU time over wall time,
     T, R, S initial → final (means), and the final median R and fractions within 15° and 5 cm where measured."""
-    lines = ["| method | iterations | s per trajectory | s per iteration | CPU / wall | T | R | S | median R | "
-             "R ≤ 15° | t ≤ 5 cm |", "|---" * 11 + "|"]
+    rows = []
     for method, values in curves.items():
         iterations, total = len(values["seconds"]) - 1, values["seconds"][-1]
         errors = [f"{values[m][0]:.3g} → **{values[m][-1]:.3g}**" for m in METRICS]
         spread = [f"{values['R_median'][-1]:.3g}", f"{values['R_within_15deg'][-1]:.0%}",
                   f"{values['t_within_5cm'][-1]:.0%}"] if "R_median" in values else ["—"] * 3
-        lines.append(f"| {method} | {iterations} | {total:.3g} | {total / iterations:.3g} | "
-                     f"{values['cpu_seconds'][-1] / total:.2f} | " + " | ".join(errors + spread) + " |")
-    return "\n".join(lines) + "\n"
+        rows.append([method, iterations, f"{total:.3g}", f"{total / iterations:.3g}",
+                     f"{values['cpu_seconds'][-1] / total:.2f}", *errors, *spread])
+    return markdown_table(["method", "iterations", "s per trajectory", "s per iteration", "CPU / wall", "T", "R", "S",
+                           "median R", "R ≤ 15°", "t ≤ 5 cm"], rows)
 
 
 def comparison_table(comparisons: list[dict]) -> str:
     """Markdown: one row per comparison (:func:`compare`)."""
-    lines = ["| learned | classical | metric | accuracy level | learned reaches it | classical reaches it | "
-             "classical / learned |", "|---" * 7 + "|"]
-    for row in comparisons:
-        level = f"{row['level_of']}'s final, {row['level']:.3g}"
-        lines.append(f"| {row['learned']} | {row['classical']} | {row['metric']} | {level} | "
-                     f"{seconds_text(row['learned_seconds'])} | {seconds_text(row['classical_seconds'])} | "
-                     f"{ratio_text(row)} |")
-    return "\n".join(lines) + "\n"
+    return markdown_table(
+        ["learned", "classical", "metric", "accuracy level", "learned reaches it", "classical reaches it",
+         "classical / learned"],
+        [[row["learned"], row["classical"], row["metric"], f"{row['level_of']}'s final, {row['level']:.3g}",
+          seconds_text(row["learned_seconds"]), seconds_text(row["classical_seconds"]), ratio_text(row)]
+         for row in comparisons])
 
 
 def curves_table(curves: dict[str, dict]) -> str:
     """Markdown: a row per method and iteration, its cumulative seconds per trajectory and T, R, S."""
-    lines = ["| method | iteration | s per trajectory | T | R | S |", "|---" * 6 + "|"]
-    for method, values in curves.items():
-        for t, seconds in enumerate(values["seconds"]):
-            errors = " | ".join(f"{values[m][t]:.3g}" for m in METRICS)
-            lines.append(f"| {method} | {t} | {seconds:.3g} | {errors} |")
-    return "\n".join(lines) + "\n"
+    return markdown_table(["method", "iteration", "s per trajectory", "T", "R", "S"],
+                          [[method, t, f"{seconds:.3g}", *(f"{values[m][t]:.3g}" for m in METRICS)]
+                           for method, values in curves.items() for t, seconds in enumerate(values["seconds"])])
 
 
 def write_json(path: Path, content: dict) -> Path:

@@ -38,7 +38,7 @@ import shapes.rendering  # noqa: F401  (selects the EGL platform before anything
 from benchmarks.convergence_basin import NAMED_STARTS, initial_estimates, load_module_and_test_batches
 from estimation.loop import StepInputs, active_views, prepare_step
 from geometry.rotations import geodesic_angle
-from lightning_modules.run_outputs import write_text_atomic
+from lightning_modules.run_outputs import markdown_table, write_text_atomic
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from lightning_modules.transposer_module import TransPoserModule
 from metrics.functional.rotation import rotation_error
@@ -104,12 +104,11 @@ def measure(module: TransPoserModule, batches: list[dict], start: str) -> dict[s
 
 
 def table(rows: dict[str, dict[str, float]], start: str) -> str:
-    lines = [f"| inputs (start {start}) | median R after the step (°) | median step (°) | median distance to the "
-             "as-observed step's rotation (°) |", "|---|---|---|---|"]
-    for variant, row in rows.items():
-        lines.append(f"| {variant} | {row['R_after_deg']:.1f} | {row['step_deg']:.1f} | "
-                     f"{row['apart_from_observed_step_deg']:.1f} |")
-    return "\n".join(lines) + "\n"
+    return markdown_table(
+        [f"inputs (start {start})", "median R after the step (°)", "median step (°)",
+         "median distance to the as-observed step's rotation (°)"],
+        [[variant, f"{row['R_after_deg']:.1f}", f"{row['step_deg']:.1f}", f"{row['apart_from_observed_step_deg']:.1f}"]
+         for variant, row in rows.items()])
 
 
 def main(argv: list[str] | None = None) -> dict:
