@@ -31,12 +31,12 @@ from lightning.pytorch.utilities.parsing import collect_init_args
 
 from datamodules.contracts import TrajectoryData, check_contract
 from estimation.estimators import Estimator, Schedule
-from estimation.initial_estimate import initial_estimate, sample_seed
 from estimation.loop import Views
 from estimation.multi_start import SINGLE_START, MultiStart, ScoredResult
 from estimation.observation_checks import LazySampleLabels, check_observations
 from estimation.pose_refinement import NO_REFINEMENT, PoseRefinement
 from estimation.shape_inference import fused_shape_errors, sample_surface
+from estimation.starts import ObservedStart, SyntheticStart
 from lightning_modules.frozen_deepddf import (
     check_latent_table,
     frozen_deepddf,
@@ -45,7 +45,7 @@ from lightning_modules.frozen_deepddf import (
 )
 from lightning_modules.transposer_evaluation import TransPoserEvaluation
 from lightning_modules.transposer_reports import write_test_reports
-from lightning_modules.transposer_settings import Initialisation, ShapeEvaluation
+from lightning_modules.transposer_settings import ShapeEvaluation
 from networks.deepddf_config import DeepDDFConfig
 from networks.estimate import Estimate
 
@@ -117,8 +117,8 @@ class EstimationModule(LightningModule):
             if name in self.hparams:  # where the class has the argument
                 self.hparams[name] = asdict(getattr(self, name))
         self.schedule = Schedule(iterations, views_every)
-        self.initialisation = Initialisation(init_translation_noise, init_scale_range, init_rotation,
-                                             init_rotation_max_deg, seed)
+        self.initialisation: SyntheticStart | ObservedStart = SyntheticStart(
+            init_translation_noise, init_scale_range, init_rotation, init_rotation_max_deg, seed)
         self.shape_evaluation = ShapeEvaluation(chamfer_points, fusion_views_size)
         self.evaluation = TransPoserEvaluation(iterations, views_every, int(self.refinement.enabled))
 
@@ -176,20 +176,10 @@ class EstimationModule(LightningModule):
 
     def initial_estimate(self, batch: dict[str, torch.Tensor], fixed: bool, rotation_mode: str | None = None,
                          rotation_max_deg: float | None = None, starts: int = 1) -> Estimate:
-        """Supplement B.4's initialisation (:func:`estimation.initial_estimate.initial_estimate`) with the rotation
-        drawn by ``rotation_mode`` and ``rotation_max_deg`` (None: ``init_rotation`` and
-        ``init_rotation_max_deg``), ``starts`` per trajectory (trajectory-major rows); ``fixed`` seeds it by
-        (seed, instance, trajectory)."""
-        start = self.initialisation
-        seeds = None
-        if fixed:
-            seeds = [sample_seed(start.seed, int(i), int(t)) for i, t in zip(batch["instance"], batch["trajectory"],
-                                                                              strict=True)]
-        return initial_estimate(batch["translation"], self.latent_table.mean(0), start.translation_noise,
-                                start.scale_range, seeds, rotation=batch["rotation"],
-                                rotation_mode=rotation_mode or start.rotation,
-                                rotation_max_deg=start.rotation_max_deg if rotation_max_deg is None else
-                                rotation_max_deg, starts=starts)
+        """The batch's initial estimates from this module's start (``initialisation``, :mod:`estimation.starts`),
+        ``starts`` per trajectory (trajectory-major rows), the rotation drawn by ``rotation_mode`` and
+        ``rotation_max_deg`` (None: the start's own); ``fixed`` seeds them by (seed, instance, trajectory)."""
+        return self.initialisation(batch, self.latent_table.mean(0), fixed, starts, rotation_mode, rotation_max_deg)
 
     def scored_run(self, batch: dict[str, torch.Tensor], views: Views) -> ScoredResult:
         """Test and predict: :meth:`estimator` from ``multi_start.starts`` fixed starts per trajectory, the
@@ -228,9 +218,8 @@ class EstimationModule(LightningModule):
         curves = summary["per_iteration"]
         self.log_dict({f"test/{m}": values[-1] for m, values in curves.items()})
         self.log_dict({f"test/{m}_initial": values[0] for m, values in curves.items()})
-        start = {"init_rotation": self.initialisation.rotation,
-                 "init_rotation_max_deg": self.initialisation.rotation_max_deg,
-                 "multi_start": asdict(self.multi_start), "refinement": asdict(self.refinement)}
+        start = {**self.initialisation.description(), "multi_start": asdict(self.multi_start),
+                 "refinement": asdict(self.refinement)}
         write_test_reports(self, {"category": self.trainer.datamodule.category, "mode": self.mode,
                                   "network": asdict(self.config), "start": start, **summary}, example)
 

@@ -7,7 +7,7 @@ Experiments with Real Data"; Tables 4 and 5).
   (:mod:`estimation.cad_latents`, cached on disk under ``cad_latent_dir``).
 - **Initial estimate** (B.4, real data): the median of the first frame's masked points, a random yaw about the
   floor normal, a bbox diagonal of 1 m (chair, display) or 2 m (cabinet, table), the DeepDDF training latents'
-  mean (:func:`estimation.initial_estimate.observed_initial_estimate`).
+  mean (:class:`estimation.starts.ObservedStart`, set in ``setup`` for the data's category).
 - **Training**: the synthetic run's loss weights and per-iteration updates, Adam at ``lr`` (1e-5 chair and
   table, 5e-6 cabinet and display), the symmetry-aware rotation loss; no curriculum.
 - **Test**: the synthetic test's per-iteration T, R, S (``test_errors.json``), and in ``summary/scan2cad/``:
@@ -30,9 +30,10 @@ import torch
 
 from datamodules.contracts import ScanObjectsData, check_contract
 from estimation.cad_latents import CadFitSettings, CadLatentCache
-from estimation.initial_estimate import INITIAL_DIAGONAL_METRES, observed_initial_estimate, sample_seed
+from estimation.initial_estimate import INITIAL_DIAGONAL_METRES
 from estimation.multi_start import SINGLE_START, MultiStart
 from estimation.shape_inference import fuse_point_cloud, sample_surface
+from estimation.starts import ObservedStart
 from estimation.transposer_losses import PAPER_WEIGHTS
 from geometry.transforms import transform_points
 from lightning_modules.run_outputs import summary_dir, write_json, write_text_atomic
@@ -112,8 +113,11 @@ class Scan2CADModule(TransPoserModule):
     # ------------------------------------------------------------------------------------ set-up
 
     def setup(self, stage: str) -> None:
+        """The data contract, DDP's check for fit, and the real-data start of the data's category."""
         self.check_strategy(stage)
-        check_contract(self.trainer.datamodule, ScanObjectsData, "Scan2CADModule")
+        data = self.trainer.datamodule
+        check_contract(data, ScanObjectsData, "Scan2CADModule")
+        self.initialisation = ObservedStart(INITIAL_DIAGONAL_METRES[data.category], self.initialisation.seed)
 
     def _require_deepddf(self) -> None:
         """The frozen DeepDDF is part of the state from the start (pretrained or restored); then each CAD's
@@ -128,22 +132,13 @@ class Scan2CADModule(TransPoserModule):
     def mixing_latents(self) -> torch.Tensor:
         raise NotImplementedError("synthetic shapes (synthetic_shape_fraction) are a synthetic-data option")
 
-    # ------------------------------------------------------------------------------------ targets and start
+    # ------------------------------------------------------------------------------------ targets
 
     def target(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         latent = self.cad_latents[batch["cad_index"]]
         return {"translation": batch["translation"], "rotation": batch["rotation"], "scale": batch["scale"],
                 "latent": latent, "symmetry": batch["symmetry"],
                 "has_latent": torch.ones(len(latent), dtype=torch.bool, device=latent.device)}
-
-    def initial_estimate(self, batch: dict[str, torch.Tensor], fixed: bool, starts: int = 1):
-        """The real-data start (module docstring), ``starts`` evenly spaced yaws per object with multi-start."""
-        seeds = [sample_seed(self.initialisation.seed, int(i), 0) for i in batch["instance"]] if fixed else None
-        diagonal = torch.full((len(batch["up"]),), INITIAL_DIAGONAL_METRES[self.trainer.datamodule.category],
-                              dtype=batch["depth"].dtype, device=batch["depth"].device)
-        return observed_initial_estimate(batch["depth"][:, 0], batch["mask"][:, 0], batch["intrinsics"][:, 0],
-                                         batch["cam_to_world"][:, 0], batch["up"], diagonal, self.latent_table.mean(0),
-                                         seeds, starts)
 
     # ------------------------------------------------------------------------------------ test
 
