@@ -20,7 +20,7 @@ What each column means:
   render minus the RSS before it. (torch has no allocator statistics on the CPU, and ``tracemalloc`` does
   not see torch's allocations.)
 * **GFLOP/image**: counted analytically from the layer shapes: 2·in·out per queried ray (the rays that
-  enter DeepDDF's unit sphere, 97 % of the pixels at the benchmark's camera distance) for each of f_mlp's
+  cross the ball of DeepDDF's ``surface_radius``, 0.55: ~30 % of the pixels at the benchmark's camera) for each of f_mlp's
   linear layers; once per image f_d: 2·in·out for its FC layer, 2·C_in·C_out·2³ for the first ConvTranspose3d
   (a single input voxel: only the 2³ central kernel taps reach the output, and only those are computed)
   and 2·C_in·C_out·k³ per input voxel for the others. Bias adds, activations, the trilinear interpolation
