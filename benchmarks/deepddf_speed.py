@@ -19,13 +19,13 @@ What each column means:
   right before the render and read right after; where that reset is not allowed, ``ru_maxrss`` after the
   render minus the RSS before it. (torch has no allocator statistics on the CPU, and ``tracemalloc`` does
   not see torch's allocations.)
-* **GFLOP/image**: counted analytically from the layer shapes: 2·in·out per queried ray (the rays that
-  cross the ball of DeepDDF's ``surface_radius``, 0.55: ~30 % of the pixels at the benchmark's camera) for each of f_mlp's
-  linear layers; once per image f_d: 2·in·out for its FC layer, 2·C_in·C_out·2³ for the first ConvTranspose3d
-  (a single input voxel: only the 2³ central kernel taps reach the output, and only those are computed)
-  and 2·C_in·C_out·k³ per input voxel for the others. Bias adds, activations, the trilinear interpolation
-  and the ray geometry are not counted. ``--check-flops`` compares this with
-  ``torch.utils.flop_counter.FlopCounterMode`` on one render (it adds only the 3×3 ray-geometry products).
+* **GFLOP/image**: counted analytically from the layer shapes: 2·in·out per queried ray (the rays that cross the
+  ball of DeepDDF's ``surface_radius``, 0.55: ~30 % of the pixels at the benchmark's camera) for each of f_mlp's
+  linear layers; once per image f_d: 2·in·out for its FC layer, 2·C_in·C_out·2³ for the first ConvTranspose3d (a
+  single input voxel: only the 2³ central kernel taps reach the output, and only those are computed) and
+  2·C_in·C_out·k³ per input voxel for the others. Bias adds, activations, the trilinear interpolation and the ray
+  geometry are not counted. ``--check-flops`` compares this with ``torch.utils.flop_counter.FlopCounterMode`` on one
+  render (it adds only the 3×3 ray-geometry products).
 * **GEMM GFLOP/s**: the machine's matrix-multiply rate for the same dtype with f_mlp's layer shapes: one
   ``F.linear`` per layer of the network, ``chunk_rays`` rows, inputs already in that dtype (what autocast
   hands the kernels), measured in the same process right before and right after each render (their
