@@ -25,7 +25,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from benchmarks import convergence_basin, multi_start, refinement_floor, shape_reconstruction
+from benchmarks import convergence_basin, multi_start, refinement_floor, shape_reconstruction, time_to_accuracy_report
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCUMENTS = ("README.md", "docs/*.md")
@@ -35,6 +35,7 @@ RENDERERS: dict[str, Callable[[dict], str]] = {
     "multi_start": lambda result: multi_start.table(result["rows"]),
     "convergence_basin": lambda result: convergence_basin.table(result["starts"]),
     "refinement_floor": lambda result: refinement_floor.table(result["latents"]),
+    "time_to_accuracy": lambda result: time_to_accuracy_report.summary_table(result["curves"]),
     "shape_reconstruction": lambda result: shape_reconstruction.report(
         result, argparse.Namespace(**result["arguments"])) + "\n",
 }
