@@ -55,6 +55,7 @@ class ClassicalModule(EstimationModule):
                  init_scale_range: tuple[float, float] = (0.7, 1.3), chamfer_points: int = 10000,
                  fusion_views_size: int = 64, multi_start: MultiStart = SINGLE_START, seed: int = 0,
                  deepddf_network: dict | None = None, num_latents: int | None = None, deepddf_data: dict | None = None):
+        deepddf_checkpoint = None if deepddf_checkpoint is None else str(deepddf_checkpoint)  # a plain string
         transposer_state = None
         if deepddf_network is None and deepddf_checkpoint is not None and Path(deepddf_checkpoint).is_file():
             saved = torch.load(deepddf_checkpoint, map_location="cpu", weights_only=True, mmap=True)

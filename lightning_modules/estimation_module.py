@@ -99,9 +99,7 @@ class EstimationModule(LightningModule):
                  deepddf_network: DeepDDFConfig | None = None, num_latents: int | None = None,
                  deepddf_data: dict | None = None):
         super().__init__()
-        if deepddf_checkpoint is not None:
-            deepddf_checkpoint = str(deepddf_checkpoint)  # a plain string in the checkpoint's hyper-parameters
-        record_own_arguments(self, inspect.currentframe())
+        record_own_arguments(self, inspect.currentframe())  # a subclass turns paths into strings before calling
         self.deepddf_loaded = deepddf_network is None  # else the weights come from a checkpoint (or at start)
         deepddf, latents, identity = frozen_deepddf(deepddf_checkpoint, deepddf_network, num_latents)
         if deepddf_network is None:  # plain values: jsonargparse writes them into config.yaml from the checkpoint
