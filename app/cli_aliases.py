@@ -1,14 +1,14 @@
-"""The ablation switches' command-line aliases, rewritten to the one place the switches live before LightningCLI
-parses the arguments (``cli.py``)."""
+"""The ablation switches' command-line aliases, rewritten to the one place the switches live before
+LightningCLI parses the arguments (``cli.py``)."""
 
 from __future__ import annotations
 
 from networks.transposer_config import ablation_switches
 
 ABLATION_SWITCHES = ablation_switches()
-"""TransPoser's ablation switches (and the gradient-informed latent step's length, not in the paper): set in
-``model.init_args.network`` (:class:`TransPoserConfig`), the one place they live; ``--model.<switch>`` and
-``--model.init_args.<switch>`` are accepted as aliases."""
+"""TransPoser's ablation switches (and the gradient-informed latent step's length, not in the
+paper): set in ``model.init_args.network`` (:class:`TransPoserConfig`), the one place they live;
+``--model.<switch>`` and ``--model.init_args.<switch>`` are accepted as aliases."""
 
 
 def resolve_aliases(argv: list[str]) -> list[str]:
@@ -17,11 +17,14 @@ def resolve_aliases(argv: list[str]) -> list[str]:
 
     Raises:
         ValueError: when one switch is given twice with different values, in any spelling, e.g.
-            ``--model.use_decoder false --model.init_args.network.use_decoder true`` (the CLI reports it as a
-            usage error).
+            ``--model.use_decoder false --model.init_args.network.use_decoder true`` (the CLI
+            reports it as a usage error).
     """
-    canonical = {f"--model.{p}{name}": f"--model.init_args.network.{name}" for name in ABLATION_SWITCHES
-                 for p in ("", "init_args.", "init_args.network.")}
+    canonical = {
+        f"--model.{p}{name}": f"--model.init_args.network.{name}"
+        for name in ABLATION_SWITCHES
+        for p in ("", "init_args.", "init_args.network.")
+    }
     out, seen, index = [], {}, 0
     while index < len(argv):
         token = argv[index]
@@ -37,8 +40,10 @@ def resolve_aliases(argv: list[str]) -> list[str]:
         target = canonical[key]
         normalised = value.strip().lower()
         if target in seen and seen[target][1] != normalised:
-            raise ValueError(f"conflicting values for {target}: {seen[target][0]} {seen[target][1]} and "
-                             f"{key} {value}")
+            raise ValueError(
+                f"conflicting values for {target}: {seen[target][0]} {seen[target][1]} and "
+                f"{key} {value}"
+            )
         seen[target] = (key, normalised)
         out.append(f"{target}={value}")
         index += 1

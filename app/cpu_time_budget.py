@@ -1,9 +1,10 @@
 """Stop a fit after a budget of CPU time, so that two models are compared at equal training compute.
 
-Lightning's ``max_time`` counts wall-clock time, which on a shared machine depends on what else runs. This
-callback counts the training process's CPU time (``time.process_time``: every thread of this process, not its
-data-loader workers) and stops the fit at the end of the first training batch past the budget. The time spent
-so far is saved with every checkpoint, so a fit resumed from ``last.ckpt`` goes on counting from there.
+Lightning's ``max_time`` counts wall-clock time, which on a shared machine depends on what else
+runs. This callback counts the training process's CPU time (``time.process_time``: every thread of
+this process, not its data-loader workers) and stops the fit at the end of the first training batch
+past the budget. The time spent so far is saved with every checkpoint, so a fit resumed from
+``last.ckpt`` goes on counting from there.
 
     python cli.py fit --config configs/deepsdf_tiny.yaml \\
         --trainer.callbacks+=app.cpu_time_budget.CPUTimeBudget --trainer.callbacks.hours=1
@@ -39,12 +40,19 @@ class CPUTimeBudget(Callback):
     def on_train_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
         self._started = time.process_time()
 
-    def on_train_batch_end(self, trainer: Trainer, pl_module: LightningModule, outputs, batch, batch_idx: int) -> None:
-        exhausted = trainer.strategy.reduce_boolean_decision(self.spent_seconds >= self.budget_seconds, all=False)
+    def on_train_batch_end(
+        self, trainer: Trainer, pl_module: LightningModule, outputs, batch, batch_idx: int
+    ) -> None:
+        exhausted = trainer.strategy.reduce_boolean_decision(
+            self.spent_seconds >= self.budget_seconds, all=False
+        )
         if exhausted and not trainer.should_stop:
             trainer.should_stop = True
-            pl_module.print(f"CPUTimeBudget: {self.spent_seconds / 3600:.3f} of {self.budget_seconds / 3600:g} "
-                            f"CPU-hours spent at epoch {trainer.current_epoch}, step {trainer.global_step}: stopping")
+            pl_module.print(
+                f"CPUTimeBudget: {self.spent_seconds / 3600:.3f} of {self.budget_seconds / 3600:g} "
+                f"CPU-hours spent at epoch {trainer.current_epoch}, step {trainer.global_step}: "
+                "stopping"
+            )
 
     def on_train_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         self.spent_before, self._started = self.spent_seconds, None

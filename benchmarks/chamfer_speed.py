@@ -1,30 +1,33 @@
-"""Chamfer-distance speed on the CPU: the exact k-d tree search against the earlier float32 block search.
+"""Chamfer-distance speed on the CPU: the exact k-d tree search against the earlier float32 block
+search.
 
-    python -m benchmarks.chamfer_speed [--points 30000] [--reference 30000] [--repeats 3] [--threads 1]
-                                       [--chunk-size 1024] [--with-blocks] [--json OUT]
+    python -m benchmarks.chamfer_speed [--points 30000] [--reference 30000] [--repeats 3] [--threads
+                                       1] [--chunk-size 1024] [--with-blocks] [--json OUT]
 
-Both are timed in the same run, on the same clouds, with the same number of threads (``--threads``, one
-by default: ``torch.set_num_threads`` for the torch code, which also sets the k-d tree's query threads):
+Both are timed in the same run, on the same clouds, with the same number of threads (``--threads``,
+one by default: ``torch.set_num_threads`` for the torch code, which also sets the k-d tree's query
+threads):
 
 * **kdtree**: :func:`metrics.functional.chamfer.chamfer_distance` with ``search="kdtree"`` (what
   ``search="auto"`` uses for CPU tensors): ``scipy.spatial.cKDTree`` in float64, exact.
-* **old float32 blocks (baseline)**: :func:`old_float32_block_nearest_neighbor_distance`, a copy of the
-  search that ``metrics/functional/chamfer.py`` used before (ranking by ``‖g‖² − 2⟨p, g⟩`` in the input
-  dtype, exact distance re-checked inside the best block only). It is kept **here only, as the timing
-  baseline**; it is wrong on near-duplicate points (``tests/metrics/test_chamfer.py``).
-* **blocks** (``--with-blocks``): the new exact block search (``search="blocks"``, float64 differences),
-  which ``"auto"`` uses on GPUs; on the CPU it is shown for reference only.
-* **point-cloud-utils** (when installed: the ``dev`` extra has it): ``point_cloud_utils.chamfer_distance``
-  (its own k-d tree, single-threaded) with ``return_index=True``, the squared distances taken from its
-  correspondences so that its Chamfer is the same quantity; the torch → numpy conversion is timed, as it is
-  for the project's k-d tree. The outside reference users compare with.
+* **old float32 blocks (baseline)**: :func:`old_float32_block_nearest_neighbor_distance`, a copy of
+  the search that ``metrics/functional/chamfer.py`` used before (ranking by ``‖g‖² − 2⟨p, g⟩`` in
+  the input dtype, exact distance re-checked inside the best block only). It is kept **here only, as
+  the timing baseline**; it is wrong on near-duplicate points (``tests/metrics/test_chamfer.py``).
+* **blocks** (``--with-blocks``): the new exact block search (``search="blocks"``, float64
+  differences), which ``"auto"`` uses on GPUs; on the CPU it is shown for reference only.
+* **point-cloud-utils** (when installed: the ``dev`` extra has it):
+  ``point_cloud_utils.chamfer_distance`` (its own k-d tree, single-threaded) with
+  ``return_index=True``, the squared distances taken from its correspondences so that its Chamfer is
+  the same quantity; the torch → numpy conversion is timed, as it is for the project's k-d tree. The
+  outside reference users compare with.
 
-Each entry is one bidirectional squared Chamfer distance (``normalize=False``: both nearest-neighbour
-searches, the tree builds included), float32 clouds; the median wall-clock seconds of ``--repeats`` runs
-after one warm-up run. **ratio** = baseline seconds / that entry's seconds. **rel. diff. vs exact** is
-``|CD − CD_kdtree| / CD_kdtree``. The clouds: ``--points`` samples of the unit sphere and ``--reference``
-samples of a sphere with radius 1 + 0.01·noise (two nearly coinciding surfaces, as a reconstruction and
-its ground truth), fixed seed.
+Each entry is one bidirectional squared Chamfer distance (``normalize=False``: both
+nearest-neighbour searches, the tree builds included), float32 clouds; the median wall-clock seconds
+of ``--repeats`` runs after one warm-up run. **ratio** = baseline seconds / that entry's seconds.
+**rel. diff. vs exact** is ``|CD − CD_kdtree| / CD_kdtree``. The clouds: ``--points`` samples of the
+unit sphere and ``--reference`` samples of a sphere with radius 1 + 0.01·noise (two nearly
+coinciding surfaces, as a reconstruction and its ground truth), fixed seed.
 """
 
 from __future__ import annotations
@@ -49,10 +52,10 @@ def old_float32_block_nearest_neighbor_distance(
 ) -> torch.Tensor:
     """BASELINE ONLY: the earlier (inexact) block search, kept to time the new search against.
 
-    Ranks candidate blocks by ``‖g‖² − 2⟨p, g⟩`` in the input dtype on clouds centred at the reference's
-    bounding-box centre, then picks the neighbour by exact distance within the best block only. Among
-    near-duplicate points the ranking's rounding picks wrong blocks; its buffer is ``chunk_size ×
-    min(chunk_size, M)`` whatever N. Do not use it for results.
+    Ranks candidate blocks by ``‖g‖² − 2⟨p, g⟩`` in the input dtype on clouds centred at the
+    reference's bounding-box centre, then picks the neighbour by exact distance within the best
+    block only. Among near-duplicate points the ranking's rounding picks wrong blocks; its buffer is
+    ``chunk_size × min(chunk_size, M)`` whatever N. Do not use it for results.
     """
     with torch.no_grad():
         centre = (reference.amax(0) + reference.amin(0)) / 2
@@ -79,20 +82,29 @@ def old_float32_block_nearest_neighbor_distance(
                 best = torch.where(better, ranking, best)
                 best_block = torch.where(better, number, best_block)
             index = (best_block[:, None] * chunk_size + columns).clamp_max(len(reference) - 1)
-            exact = torch.linalg.vector_norm(points[start : start + chunk_size, None] - reference[index], dim=-1)
-            nearest[start : start + chunk_size] = index.gather(1, exact.argmin(1, keepdim=True))[:, 0]
+            exact = torch.linalg.vector_norm(
+                points[start : start + chunk_size, None] - reference[index], dim=-1
+            )
+            nearest[start : start + chunk_size] = index.gather(1, exact.argmin(1, keepdim=True))[
+                :, 0
+            ]
     return torch.linalg.vector_norm(points - reference[nearest], dim=-1)
 
 
-def old_chamfer(points: torch.Tensor, reference: torch.Tensor, chunk_size: int = DEFAULT_CHUNK_SIZE) -> torch.Tensor:
+def old_chamfer(
+    points: torch.Tensor, reference: torch.Tensor, chunk_size: int = DEFAULT_CHUNK_SIZE
+) -> torch.Tensor:
     """BASELINE ONLY: squared bidirectional Chamfer distance with the old search (raw units)."""
     forward = old_float32_block_nearest_neighbor_distance(points, reference, chunk_size)
     backward = old_float32_block_nearest_neighbor_distance(reference, points, chunk_size)
     return forward.pow(2).mean() + backward.pow(2).mean()
 
 
-def make_clouds(num_points: int, num_reference: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-    """float32 samples of the unit sphere and of a sphere with radius 1 + 0.01·noise (module docstring)."""
+def make_clouds(
+    num_points: int, num_reference: int, seed: int = 0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """float32 samples of the unit sphere and of a sphere with radius 1 + 0.01·noise (module
+    docstring)."""
     generator = torch.Generator().manual_seed(seed)
 
     def sphere(count: int) -> torch.Tensor:
@@ -100,12 +112,15 @@ def make_clouds(num_points: int, num_reference: int, seed: int = 0) -> tuple[tor
         return directions / torch.linalg.vector_norm(directions, dim=-1, keepdim=True)
 
     reference = sphere(num_reference)
-    reference = reference * (1 + 0.01 * torch.randn(num_reference, 1, generator=generator, dtype=torch.float64))
+    reference = reference * (
+        1 + 0.01 * torch.randn(num_reference, 1, generator=generator, dtype=torch.float64)
+    )
     return sphere(num_points).float(), reference.float()
 
 
 def point_cloud_utils_chamfer(points: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
-    """Squared bidirectional Chamfer distance (raw units) through ``point_cloud_utils``' k-d tree."""
+    """Squared bidirectional Chamfer distance (raw units) through ``point_cloud_utils``' k-d
+    tree."""
     import point_cloud_utils
 
     a, b = points.numpy(), reference.numpy()
@@ -124,8 +139,11 @@ def point_cloud_utils_version() -> str | None:
         return None
 
 
-def median_seconds(function: Callable[[], torch.Tensor], repeats: int) -> tuple[float, torch.Tensor]:
-    """Median wall-clock seconds of ``repeats`` calls after one warm-up call, and the last result."""
+def median_seconds(
+    function: Callable[[], torch.Tensor], repeats: int
+) -> tuple[float, torch.Tensor]:
+    """Median wall-clock seconds of ``repeats`` calls after one warm-up call, and the last
+    result."""
     result = function()
     seconds = []
     for _ in range(repeats):
@@ -182,7 +200,9 @@ def run(
         "torch": torch.__version__,
         "scipy": scipy.__version__,
         "point_cloud_utils": pcu_version,
-        "kdtree_over_point_cloud_utils": None if pcu_seconds is None else timings["kdtree"][0] / pcu_seconds,
+        "kdtree_over_point_cloud_utils": None
+        if pcu_seconds is None
+        else timings["kdtree"][0] / pcu_seconds,
         "results": [
             {
                 "search": name,
@@ -199,7 +219,8 @@ def run(
 def report(summary: dict) -> str:
     """The numbers of :func:`run` as a markdown table."""
     lines = [
-        f"{summary['points']} × {summary['reference']} points (float32), {summary['threads']} thread(s), "
+        f"{summary['points']} × {summary['reference']} points (float32), {summary['threads']} "
+        "thread(s), "
         f"chunk_size {summary['chunk_size']}, median of {summary['repeats']}; {summary['cpu']}; "
         f"torch {summary['torch']}, scipy {summary['scipy']}",
         "| search | seconds | ratio (baseline / this) | Chamfer | rel. diff. vs exact |",
@@ -207,28 +228,44 @@ def report(summary: dict) -> str:
     ]
     for entry in summary["results"]:
         lines.append(
-            f"| {entry['search']} | {entry['seconds']:.4f} | {entry['ratio']:.1f} | {entry['chamfer']:.6e} | "
+            f"| {entry['search']} | {entry['seconds']:.4f} | {entry['ratio']:.1f} | "
+            f"{entry['chamfer']:.6e} | "
             f"{entry['relative_difference']:.1e} |"
         )
     if summary["kdtree_over_point_cloud_utils"] is not None:
-        lines.append(f"k-d tree time / point-cloud-utils {summary['point_cloud_utils']} time: "
-                     f"{summary['kdtree_over_point_cloud_utils']:.2f}")
+        lines.append(
+            f"k-d tree time / point-cloud-utils {summary['point_cloud_utils']} time: "
+            f"{summary['kdtree_over_point_cloud_utils']:.2f}"
+        )
     return "\n".join(lines)
 
 
 def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.chamfer_speed", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.chamfer_speed", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--points", type=int, default=30_000, help="points in the first cloud")
     parser.add_argument("--reference", type=int, default=30_000, help="points in the second cloud")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads, also the k-d tree's workers")
-    parser.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, help="block size of the block searches")
-    parser.add_argument("--with-blocks", action="store_true", help="also time the new exact block search")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch threads, also the k-d tree's workers"
+    )
+    parser.add_argument(
+        "--chunk-size",
+        type=int,
+        default=DEFAULT_CHUNK_SIZE,
+        help="block size of the block searches",
+    )
+    parser.add_argument(
+        "--with-blocks", action="store_true", help="also time the new exact block search"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", help="also write the numbers to this file")
     args = parser.parse_args(argv)
     if min(args.points, args.reference, args.repeats, args.threads, args.chunk_size) < 1:
-        parser.error("--points, --reference, --repeats, --threads and --chunk-size must be positive")
+        parser.error(
+            "--points, --reference, --repeats, --threads and --chunk-size must be positive"
+        )
     return args
 
 
@@ -236,7 +273,9 @@ def main(argv: list[str] | None = None) -> dict:
     """Command-line entry point: prints the table; returns the numbers."""
     args = parse_arguments(argv)
     torch.set_num_threads(args.threads)
-    summary = run(args.points, args.reference, args.repeats, args.chunk_size, args.with_blocks, args.seed)
+    summary = run(
+        args.points, args.reference, args.repeats, args.chunk_size, args.with_blocks, args.seed
+    )
     print(report(summary))
     if args.json:
         write_text_atomic(args.json, json.dumps(summary, indent=2) + "\n")

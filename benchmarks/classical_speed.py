@@ -1,17 +1,21 @@
-"""Time per iteration: TransPoser's learned update against classical optimisation through the same DeepDDF.
+"""Time per iteration: TransPoser's learned update against classical optimisation through the same
+DeepDDF.
 
-    python -m benchmarks.classical_speed [--networks tiny|paper] [--size 64] [--views 3] [--iterations 6]
-        [--batch 4] [--crop-size 64] [--repeats 2] [--threads 1] [--device cpu|cuda] [--json OUT]
+    python -m benchmarks.classical_speed [--networks tiny|paper] [--size 64] [--views 3]
+        [--iterations 6] [--batch 4] [--crop-size 64] [--repeats 2] [--threads 1] [--device
+        cpu|cuda] [--json OUT]
 
-The paper's claim: TransPoser 0.06 s per iteration against ELLIPSDF's 0.75 s for its first SGD step (~10×).
-All methods run in one process on the same input: :func:`benchmarks.synthetic_scene.synthetic_scene`
-(``--batch`` copies of one trajectory, world = the first camera, a perturbed initial estimate) and the same
-untrained networks (speed does not depend on the weights). TransPoser: :func:`estimation.loop.
-estimate_shape_and_pose` under ``torch.inference_mode``. Classical (:mod:`estimation.classical`): Adam at lr
-0.01 with 8 steps per iteration on every pixel (``configs/classical_adam_tiny.yaml``) and on 256 pixels per
-view; Levenberg–Marquardt with 2 steps per iteration on 256 pixels per view (``configs/classical_lm_tiny.yaml``).
-Each method's best of ``--repeats`` runs; reported per iteration per trajectory and as a ratio to TransPoser.
-On ``--device cuda`` every timed run starts and ends with ``torch.cuda.synchronize()``.
+The paper's claim: TransPoser 0.06 s per iteration against ELLIPSDF's 0.75 s for its first SGD step
+(~10×). All methods run in one process on the same input:
+:func:`benchmarks.synthetic_scene.synthetic_scene` (``--batch`` copies of one trajectory, world =
+the first camera, a perturbed initial estimate) and the same untrained networks (speed does not
+depend on the weights). TransPoser: :func:`estimation.loop. estimate_shape_and_pose` under
+``torch.inference_mode``. Classical (:mod:`estimation.classical`): Adam at lr 0.01 with 8 steps per
+iteration on every pixel (``configs/classical_adam_tiny.yaml``) and on 256 pixels per view;
+Levenberg–Marquardt with 2 steps per iteration on 256 pixels per view
+(``configs/classical_lm_tiny.yaml``). Each method's best of ``--repeats`` runs; reported per
+iteration per trajectory and as a ratio to TransPoser. On ``--device cuda`` every timed run starts
+and ends with ``torch.cuda.synchronize()``.
 """
 
 from __future__ import annotations
@@ -28,8 +32,12 @@ from estimation.loop import estimate_shape_and_pose
 from lightning_modules.run_outputs import write_text_atomic
 
 METHODS = {
-    "Adam, 8 steps, every pixel": ClassicalSettings("adam", steps_per_iteration=8, pixels_per_view=None),
-    "Adam, 8 steps, 256 px/view": ClassicalSettings("adam", steps_per_iteration=8, pixels_per_view=256),
+    "Adam, 8 steps, every pixel": ClassicalSettings(
+        "adam", steps_per_iteration=8, pixels_per_view=None
+    ),
+    "Adam, 8 steps, 256 px/view": ClassicalSettings(
+        "adam", steps_per_iteration=8, pixels_per_view=256
+    ),
     "LM, 2 steps, 256 px/view": ClassicalSettings("lm", steps_per_iteration=2, pixels_per_view=256),
 }
 
@@ -44,17 +52,27 @@ def main(argv: list[str] | None = None) -> dict:
 
     def transposer() -> None:
         with torch.inference_mode():
-            estimate_shape_and_pose(network, deepddf, scene.views, scene.initial, args.iterations, 2, args.crop_size)
+            estimate_shape_and_pose(
+                network, deepddf, scene.views, scene.initial, args.iterations, 2, args.crop_size
+            )
 
     runs = {"TransPoser": transposer}
     for name, settings in METHODS.items():
-        runs[name] = lambda settings=settings: optimise_shape_and_pose(deepddf, scene.views, scene.initial,
-                                                                       args.iterations, 2, settings)
-    seconds = {name: min(timed_on(device, run) for _ in range(args.repeats)) / per_trajectory_iteration
-               for name, run in runs.items()}
-    result = {"machine": machine_description(), "arguments": vars(args),
-              "seconds_per_iteration_per_trajectory": seconds,
-              "ratio_to_transposer": {name: value / seconds["TransPoser"] for name, value in seconds.items()}}
+        runs[name] = lambda settings=settings: optimise_shape_and_pose(
+            deepddf, scene.views, scene.initial, args.iterations, 2, settings
+        )
+    seconds = {
+        name: min(timed_on(device, run) for _ in range(args.repeats)) / per_trajectory_iteration
+        for name, run in runs.items()
+    }
+    result = {
+        "machine": machine_description(),
+        "arguments": vars(args),
+        "seconds_per_iteration_per_trajectory": seconds,
+        "ratio_to_transposer": {
+            name: value / seconds["TransPoser"] for name, value in seconds.items()
+        },
+    }
     for name, value in seconds.items():
         print(f"{name:<28} {value:8.4f} s   {result['ratio_to_transposer'][name]:6.1f}x")
     if args.json:

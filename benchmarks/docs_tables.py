@@ -1,19 +1,19 @@
-"""Tables in the docs rendered from committed result files, so that a number cannot drift from the run that
-produced it.
+"""Tables in the docs rendered from committed result files, so that a number cannot drift from the
+run that produced it.
 
-A table in a Markdown file under ``docs/`` (or the README) is written between two markers naming its renderer
-and its result file (a benchmark's ``--json`` output, committed under ``docs/results/``)::
+A table in a Markdown file under ``docs/`` (or the README) is written between two markers naming its
+renderer and its result file (a benchmark's ``--json`` output, committed under ``docs/results/``)::
 
     <!-- table: multi_start docs/results/multi_start_one_start.json -->
     | start | H | … |
     <!-- end table -->
 
 and the lines between them are exactly what the renderer (the benchmark's own table function,
-:data:`RENDERERS`) makes of the file. The check fails naming each table that differs, and ``--write``
-renders them again (after a rerun has replaced a result file)::
+:data:`RENDERERS`) makes of the file. The check fails naming each table that differs, and
+``--write`` renders them again (after a rerun has replaced a result file)::
 
-    python -m benchmarks.docs_tables            # exit 1 and name every table that differs from its file
-    python -m benchmarks.docs_tables --write    # rewrite every marked table from its file
+    python -m benchmarks.docs_tables          # exit 1, naming each table that differs from its file
+    python -m benchmarks.docs_tables --write  # rewrite every marked table from its file
 """
 
 from __future__ import annotations
@@ -25,7 +25,13 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from benchmarks import convergence_basin, multi_start, refinement_floor, shape_reconstruction, time_to_accuracy_report
+from benchmarks import (
+    convergence_basin,
+    multi_start,
+    refinement_floor,
+    shape_reconstruction,
+    time_to_accuracy_report,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCUMENTS = ("README.md", "docs/*.md")
@@ -36,13 +42,16 @@ RENDERERS: dict[str, Callable[[dict], str]] = {
     "convergence_basin": lambda result: convergence_basin.table(result["starts"]),
     "refinement_floor": lambda result: refinement_floor.table(result["latents"]),
     "time_to_accuracy": lambda result: time_to_accuracy_report.summary_table(result["curves"]),
-    "shape_reconstruction": lambda result: shape_reconstruction.report(
-        result, argparse.Namespace(**result["arguments"])) + "\n",
+    "shape_reconstruction": lambda result: (
+        shape_reconstruction.report(result, argparse.Namespace(**result["arguments"])) + "\n"
+    ),
 }
 """Renderer name → the table (Markdown, ending in a newline) of a result file's JSON."""
 
-MARKED = re.compile(r"^<!-- table: (?P<renderer>\S+) (?P<result>\S+) -->\n(?P<table>.*?)^<!-- end table -->$",
-                    re.MULTILINE | re.DOTALL)
+MARKED = re.compile(
+    r"^<!-- table: (?P<renderer>\S+) (?P<result>\S+) -->\n(?P<table>.*?)^<!-- end table -->$",
+    re.MULTILINE | re.DOTALL,
+)
 
 
 def render(renderer: str, result: str, root: Path, document: Path) -> str:
@@ -52,10 +61,14 @@ def render(renderer: str, result: str, root: Path, document: Path) -> str:
         ValueError: naming ``document`` for an unknown renderer or a missing result file.
     """
     if renderer not in RENDERERS:
-        raise ValueError(f"{document}: unknown table renderer {renderer!r} (known: {', '.join(RENDERERS)})")
+        raise ValueError(
+            f"{document}: unknown table renderer {renderer!r} (known: {', '.join(RENDERERS)})"
+        )
     path = root / result
     if not path.is_file():
-        raise ValueError(f"{document}: the result file {result} of a {renderer} table does not exist")
+        raise ValueError(
+            f"{document}: the result file {result} of a {renderer} table does not exist"
+        )
     return RENDERERS[renderer](json.loads(path.read_text()))
 
 
@@ -64,8 +77,8 @@ def documents(root: Path) -> list[Path]:
 
 
 def stale_tables(root: Path = ROOT, write: bool = False) -> list[str]:
-    """``"<document>: <renderer> <result file>"`` for every marked table that differs from its result file;
-    with ``write`` each is rendered again in place (and still listed)."""
+    """``"<document>: <renderer> <result file>"`` for every marked table that differs from its
+    result file; with ``write`` each is rendered again in place (and still listed)."""
     stale = []
     for document in documents(root):
         text = document.read_text()
@@ -74,7 +87,9 @@ def stale_tables(root: Path = ROOT, write: bool = False) -> list[str]:
             table = render(match["renderer"], match["result"], root, document.relative_to(root))
             if table != match["table"]:
                 stale.append(f"{document.relative_to(root)}: {match['renderer']} {match['result']}")
-            return f"<!-- table: {match['renderer']} {match['result']} -->\n{table}<!-- end table -->"
+            return (
+                f"<!-- table: {match['renderer']} {match['result']} -->\n{table}<!-- end table -->"
+            )
 
         new = MARKED.sub(replaced, text)
         if write and new != text:
@@ -84,8 +99,12 @@ def stale_tables(root: Path = ROOT, write: bool = False) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--write", action="store_true", help="rewrite the marked tables from their result files")
-    parser.add_argument("--root", type=Path, default=ROOT, help="the repository root (default: this checkout)")
+    parser.add_argument(
+        "--write", action="store_true", help="rewrite the marked tables from their result files"
+    )
+    parser.add_argument(
+        "--root", type=Path, default=ROOT, help="the repository root (default: this checkout)"
+    )
     args = parser.parse_args(argv)
     stale = stale_tables(args.root, args.write)
     for line in stale:

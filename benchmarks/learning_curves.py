@@ -1,12 +1,15 @@
-"""Learning curves of TransPoser runs from their validation histories: where does more compute stop helping?
+"""Learning curves of TransPoser runs from their validation histories: where does more compute stop
+helping?
 
-    python -m benchmarks.learning_curves --runs R1 [R2 ...] [--names A B ...] --plot curves.png [--json out.json]
+    python -m benchmarks.learning_curves --runs R1 [R2 ...] [--names A B ...] --plot curves.png
+    [--json out.json]
 
-Each run folder's ``summary/val_history.jsonl`` (one record per validation of ``fit``) gives, against the
-optimiser steps taken so far: the median rotation error after the last iteration (degrees), the fraction of
-validation trajectories within 15° and 30°, and the validation loss. The validation trajectories start as the
-run's ``init_rotation`` says (the recipe: within 90° of the truth), so the curves show how a run learns from its
-own kind of start; ``benchmarks.convergence_basin`` tests a checkpoint from every start.
+Each run folder's ``summary/val_history.jsonl`` (one record per validation of ``fit``) gives,
+against the optimiser steps taken so far: the median rotation error after the last iteration
+(degrees), the fraction of validation trajectories within 15° and 30°, and the validation loss. The
+validation trajectories start as the run's ``init_rotation`` says (the recipe: within 90° of the
+truth), so the curves show how a run learns from its own kind of start;
+``benchmarks.convergence_basin`` tests a checkpoint from every start.
 """
 
 from __future__ import annotations
@@ -19,13 +22,17 @@ from pathlib import Path
 from lightning_modules.error_distributions import rotation_degrees
 from lightning_modules.run_outputs import write_text_atomic, written_figure
 
-CURVES = {"R_median_deg": "median R after the last iteration (°)", "R_within_15deg": "fraction within 15°",
-          "R_within_30deg": "fraction within 30°", "loss": "validation loss"}
+CURVES = {
+    "R_median_deg": "median R after the last iteration (°)",
+    "R_within_15deg": "fraction within 15°",
+    "R_within_30deg": "fraction within 30°",
+    "loss": "validation loss",
+}
 
 
 def read_curves(run: Path) -> dict[str, list[float]]:
-    """``{"step", "epoch", *CURVES}`` per validation record of ``run/summary/val_history.jsonl``, in file order;
-    records written before the distributions existed are left out.
+    """``{"step", "epoch", *CURVES}`` per validation record of ``run/summary/val_history.jsonl``, in
+    file order; records written before the distributions existed are left out.
 
     Raises:
         FileNotFoundError: naming the missing history.
@@ -67,8 +74,11 @@ def main(argv: list[str] | None = None) -> dict:
     curves = {name: read_curves(run) for name, run in zip(names, args.runs, strict=True)}
     for name, values in curves.items():
         if values["step"]:
-            print(f"{name}: {len(values['step'])} validations, last at step {values['step'][-1]}: median R "
-                  f"{values['R_median_deg'][-1]:.1f}°, within 15° {values['R_within_15deg'][-1]:.0%}")
+            print(
+                f"{name}: {len(values['step'])} validations, last at step {values['step'][-1]}: "
+                "median R "
+                f"{values['R_median_deg'][-1]:.1f}°, within 15° {values['R_within_15deg'][-1]:.0%}"
+            )
     plot(curves, args.plot)
     if args.json is not None:
         write_text_atomic(args.json, json.dumps(curves, indent=1) + "\n")
@@ -76,9 +86,15 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 def parse_arguments(argv: list[str]) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.learning_curves", description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=Path, nargs="+", required=True, help="run folders (trainer.default_root_dir)")
-    parser.add_argument("--names", nargs="+", default=None, help="one label per run (default: the folder names)")
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.learning_curves", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument(
+        "--runs", type=Path, nargs="+", required=True, help="run folders (trainer.default_root_dir)"
+    )
+    parser.add_argument(
+        "--names", nargs="+", default=None, help="one label per run (default: the folder names)"
+    )
     parser.add_argument("--plot", type=Path, required=True)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)

@@ -2,10 +2,10 @@
 
     python -m benchmarks.render_throughput [--sizes 128 512] [--renders 100]
 
-Baseline, measured in the same run: pyrender's own depth-only render of the same mesh and cameras (its
-standard shaders, one GL context). Ours renders depth, mask and exact face normals in one pass plus the
-normal lookup; "2 workers" renders through RenderedViewsDataset in a DataLoader with two spawned worker
-processes (worker start-up excluded).
+Baseline, measured in the same run: pyrender's own depth-only render of the same mesh and cameras
+(its standard shaders, one GL context). Ours renders depth, mask and exact face normals in one pass
+plus the normal lookup; "2 workers" renders through RenderedViewsDataset in a DataLoader with two
+spawned worker processes (worker start-up excluded).
 """
 
 from __future__ import annotations
@@ -36,7 +36,9 @@ def plain_pyrender_depth_rate(
     scene = pyrender.Scene()
     scene.add(pyrender.Mesh.from_trimesh(mesh, smooth=False))
     K = dataset.intrinsics.numpy()
-    camera = pyrender.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=0.05, zfar=100.0)
+    camera = pyrender.IntrinsicsCamera(
+        K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=0.05, zfar=100.0
+    )
     node = scene.add(camera)
     flip = np.diag([1.0, -1.0, -1.0, 1.0])
     poses = _cameras(dataset, count)
@@ -60,8 +62,14 @@ def our_rate(mesh, dataset: RenderedViewsDataset, size: int, count: int) -> floa
 
 
 def worker_rate(dataset: RenderedViewsDataset, workers: int) -> float:
-    loader = DataLoader(dataset, batch_size=4, num_workers=workers, multiprocessing_context="spawn",
-                        prefetch_factor=4, persistent_workers=False)
+    loader = DataLoader(
+        dataset,
+        batch_size=4,
+        num_workers=workers,
+        multiprocessing_context="spawn",
+        prefetch_factor=4,
+        persistent_workers=False,
+    )
     iterator = iter(loader)
     for _ in range(2 * workers):  # worker start-up and the first batches excluded
         next(iterator)
@@ -81,16 +89,26 @@ def main(argv: list[str] | None = None) -> None:
     print(f"procedural chair: {len(mesh.faces)} triangles; {args.renders} renders per measurement")
     # one plain pyrender context for the whole run: deleting it would end EGL for the whole process
     baseline_renderer = pyrender.OffscreenRenderer(64, 64)
-    print("| size | pyrender depth-only (img/s) | ours, 1 process (img/s) | ratio | ours, 2 workers (img/s) | ratio |")
+    print(
+        "| size | pyrender depth-only (img/s) | ours, 1 process (img/s) | ratio | ours, 2 workers "
+        "(img/s) | ratio |"
+    )
     print("|---|---|---|---|---|---|")
     for size in args.sizes:
-        dataset = RenderedViewsDataset(ProceduralSource("chair", count=1), views_per_instance=args.renders + 8,
-                                       height=size, width=size)
+        dataset = RenderedViewsDataset(
+            ProceduralSource("chair", count=1),
+            views_per_instance=args.renders + 8,
+            height=size,
+            width=size,
+        )
         baseline = plain_pyrender_depth_rate(baseline_renderer, mesh, dataset, size, args.renders)
         single = our_rate(mesh, dataset, size, args.renders)
         parallel = worker_rate(dataset, workers=2)
-        print(f"| {size}² | {baseline:.0f} | {single:.0f} | {single / baseline:.2f} | {parallel:.0f} | "
-              f"{parallel / baseline:.2f} |")
+        print(
+            f"| {size}² | {baseline:.0f} | {single:.0f} | {single / baseline:.2f} | {parallel:.0f} "
+            "| "
+            f"{parallel / baseline:.2f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""Measurement utilities shared by the benchmarks: a switchable clock, GEMM rates, peak memory, the machine.
+"""Measurement utilities shared by the benchmarks: a switchable clock, GEMM rates, peak memory, the
+machine.
 
 Speed is reported as ratios against a baseline measured in the same run (docs/benchmarks.md); these
 helpers make the measurements comparable between harnesses.
@@ -45,15 +46,17 @@ def synchronizer(device: torch.device) -> Callable[[], None]:
 
 
 def timed_on(device: torch.device, function: Callable[[], object]) -> float:
-    """:func:`timed` with the device's queue drained before and after (CUDA kernels run asynchronously)."""
+    """:func:`timed` with the device's queue drained before and after (CUDA kernels run
+    asynchronously)."""
     synchronize = synchronizer(device)
     synchronize()
     return timed(lambda: (function(), synchronize()))
 
 
 def peak_memory_on(device: torch.device, function: Callable[[], object]) -> tuple[int, str]:
-    """Peak memory of ``function()``: on CUDA ``torch.cuda.max_memory_allocated`` after a reset, less what was
-    allocated before; on the CPU :func:`peak_memory_growth`. Returns ``(bytes, how it was measured)``."""
+    """Peak memory of ``function()``: on CUDA ``torch.cuda.max_memory_allocated`` after a reset,
+    less what was allocated before; on the CPU :func:`peak_memory_growth`. Returns ``(bytes, how it
+    was measured)``."""
     if device.type != "cuda":
         return peak_memory_growth(function)
     torch.cuda.synchronize(device)
@@ -62,7 +65,6 @@ def peak_memory_on(device: torch.device, function: Callable[[], object]) -> tupl
     function()
     torch.cuda.synchronize(device)
     return torch.cuda.max_memory_allocated(device) - before, "torch.cuda.max_memory_allocated"
-
 
 
 def square_gemm_rate(dtype: torch.dtype, size: int = 1024, repeats: int = 3) -> float:
@@ -100,8 +102,8 @@ def _peak_rss_bytes() -> int:
 
 
 def peak_memory_growth(function: Callable[[], object]) -> tuple[int, str]:
-    """Bytes by which the resident set's peak during ``function()`` exceeds the RSS before it, and how
-    that was measured."""
+    """Bytes by which the resident set's peak during ``function()`` exceeds the RSS before it, and
+    how that was measured."""
     before = _rss_bytes()
     if _reset_peak_rss():
         function()
@@ -110,17 +112,22 @@ def peak_memory_growth(function: Callable[[], object]) -> tuple[int, str]:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - before, "ru_maxrss"
 
 
-def peak_memory_in_fresh_process(build: Callable[..., Callable[[], object]], *args: object) -> tuple[int, str]:
-    """:func:`peak_memory_growth` of the first call of ``build(*args)()``, in a freshly spawned process with this
-    one's thread count: memory that earlier work in this process freed but kept (the allocator's) cannot hide
-    or inflate it, so two functions measured this way compare alike. ``build`` (module level) and ``args`` must be
-    picklable; ``build``'s own allocations (loading a model) come before the measurement."""
+def peak_memory_in_fresh_process(
+    build: Callable[..., Callable[[], object]], *args: object
+) -> tuple[int, str]:
+    """:func:`peak_memory_growth` of the first call of ``build(*args)()``, in a freshly spawned
+    process with this one's thread count: memory that earlier work in this process freed but kept
+    (the allocator's) cannot hide or inflate it, so two functions measured this way compare alike.
+    ``build`` (module level) and ``args`` must be picklable; ``build``'s own allocations (loading a
+    model) come before the measurement."""
     with multiprocessing.get_context("spawn").Pool(1) as pool:
         grown, method = pool.apply(_first_call_growth, (build, args, torch.get_num_threads()))
     return grown, f"{method}, fresh process"
 
 
-def _first_call_growth(build: Callable[..., Callable[[], object]], args: tuple, threads: int) -> tuple[int, str]:
+def _first_call_growth(
+    build: Callable[..., Callable[[], object]], args: tuple, threads: int
+) -> tuple[int, str]:
     torch.set_num_threads(threads)
     return peak_memory_growth(build(*args))
 
@@ -134,9 +141,15 @@ def machine_description() -> str:
                 model_name = line.split(":", 1)[1].strip()
             elif line.startswith("flags"):
                 flags = set(line.split(":", 1)[1].split())
-    relevant = sorted(f for f in flags if f.startswith(("avx512", "amx")) or f in {"avx2", "fma", "avx_vnni"})
+    relevant = sorted(
+        f for f in flags if f.startswith(("avx512", "amx")) or f in {"avx2", "fma", "avx_vnni"}
+    )
     bf16_units = bool(flags & {"avx512_bf16", "amx_bf16"})
-    return (f"{model_name}, {os.cpu_count()} CPUs, torch {torch.__version__} with {torch.get_num_threads()} "
-            f"threads, CPU capability {torch.backends.cpu.get_cpu_capability()}; flags: {' '.join(relevant)}; "
-            f"bf16 matrix units: {'yes' if bf16_units else 'no'} (oneDNN bf16 supported: "
-            f"{torch.ops.mkldnn._is_mkldnn_bf16_supported()})")
+    return (
+        f"{model_name}, {os.cpu_count()} CPUs, torch {torch.__version__} with "
+        f"{torch.get_num_threads()} "
+        f"threads, CPU capability {torch.backends.cpu.get_cpu_capability()}; flags: "
+        f"{' '.join(relevant)}; "
+        f"bf16 matrix units: {'yes' if bf16_units else 'no'} (oneDNN bf16 supported: "
+        f"{torch.ops.mkldnn._is_mkldnn_bf16_supported()})"
+    )

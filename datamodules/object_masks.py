@@ -1,16 +1,19 @@
-"""Per-frame object masks of real scans from the aligned CAD model, as public Scan2CAD pipelines make them.
+"""Per-frame object masks of real scans from the aligned CAD model, as public Scan2CAD pipelines
+make them.
 
 The Scan2CAD-aligned CAD model is rendered into the frame with the project's renderer
-(:class:`shapes.rendering.DepthNormalRenderer`) and a pixel belongs to the object where the model is rendered,
-the sensor measured a depth, and the two depths agree: ``rendered ∧ observed > 0 ∧ |z_rendered − z_observed| ≤
-tolerance``. Pixels where something nearer hides the object (an occluder the CAD scene lacks) or where the
-alignment misses the observed surface fall out; the floor and walls around it are never rendered, so never in.
+(:class:`shapes.rendering.DepthNormalRenderer`) and a pixel belongs to the object where the model is
+rendered, the sensor measured a depth, and the two depths agree: ``rendered ∧ observed > 0 ∧
+|z_rendered − z_observed| ≤ tolerance``. Pixels where something nearer hides the object (an occluder
+the CAD scene lacks) or where the alignment misses the observed surface fall out; the floor and
+walls around it are never rendered, so never in.
 
-ScanNet's own instance masks are not used: mapping ScanNet instances to Scan2CAD models needs ScanNet's
-aggregation and segmentation files, which is left for later.
+ScanNet's own instance masks are not used: mapping ScanNet instances to Scan2CAD models needs
+ScanNet's aggregation and segmentation files, which is left for later.
 
-Frames: cameras ``T_world_cam`` in the OpenCV convention, world = the scan's coordinates (metres); the mesh
-in the canonical object frame, placed by ``T_world_obj = [[R·diag(s), p], [0, 1]]`` (docs/conventions.md).
+Frames: cameras ``T_world_cam`` in the OpenCV convention, world = the scan's coordinates (metres);
+the mesh in the canonical object frame, placed by ``T_world_obj = [[R·diag(s), p], [0, 1]]``
+(docs/conventions.md).
 """
 
 from __future__ import annotations
@@ -44,8 +47,8 @@ class MaskPolicy:
 
     Attributes:
         tolerance: the largest ``|z_rendered − z_observed|`` of a kept pixel, metres (0.1).
-        min_pixels: the fewest kept pixels of a visible object (400, for 640×480 depth images: 0.13 % of
-            the image). An object with fewer kept pixels is "not visible in that frame".
+        min_pixels: the fewest kept pixels of a visible object (400, for 640×480 depth images: 0.13
+            % of the image). An object with fewer kept pixels is "not visible in that frame".
     """
 
     tolerance: float = 0.1
@@ -58,14 +61,22 @@ class MaskPolicy:
             raise ValueError(f"min_pixels must be at least 1, got {self.min_pixels}")
 
     def visible(self, mask: ObjectMask) -> bool:
-        """Whether the object is visible in the frame of ``mask``: at least ``min_pixels`` kept pixels."""
+        """Whether the object is visible in the frame of ``mask``: at least ``min_pixels`` kept
+        pixels."""
         return mask.kept_pixels >= self.min_pixels
 
 
-def object_mask(renderer: DepthNormalRenderer, mesh: trimesh.Trimesh, obj_to_world: np.ndarray,
-                intrinsics: np.ndarray, cam_to_world: np.ndarray, observed_depth: np.ndarray,
-                tolerance: float = 0.1) -> ObjectMask:
-    """The pixels of one frame where the aligned model is rendered and agrees with the observed depth.
+def object_mask(
+    renderer: DepthNormalRenderer,
+    mesh: trimesh.Trimesh,
+    obj_to_world: np.ndarray,
+    intrinsics: np.ndarray,
+    cam_to_world: np.ndarray,
+    observed_depth: np.ndarray,
+    tolerance: float = 0.1,
+) -> ObjectMask:
+    """The pixels of one frame where the aligned model is rendered and agrees with the observed
+    depth.
 
     Args:
         renderer: renders at the depth image's size ``(renderer.height, renderer.width)``.
@@ -80,13 +91,16 @@ def object_mask(renderer: DepthNormalRenderer, mesh: trimesh.Trimesh, obj_to_wor
         The :class:`ObjectMask`.
 
     Raises:
-        ValueError: for a depth image of another size than the renderer's, non-finite or negative depth, a
-            non-positive tolerance; the renderer refuses non-finite or malformed poses and intrinsics by name.
+        ValueError: for a depth image of another size than the renderer's, non-finite or negative
+            depth, a non-positive tolerance; the renderer refuses non-finite or malformed poses and
+            intrinsics by name.
     """
     observed = np.asarray(observed_depth)
     if observed.shape != (renderer.height, renderer.width):
-        raise ValueError(f"observed_depth has shape {observed.shape}, the renderer draws "
-                         f"{(renderer.height, renderer.width)}")
+        raise ValueError(
+            f"observed_depth has shape {observed.shape}, the renderer draws "
+            f"{(renderer.height, renderer.width)}"
+        )
     if not np.isfinite(observed).all():
         raise ValueError("observed_depth contains NaN or inf")
     if (observed < 0).any():
@@ -95,4 +109,6 @@ def object_mask(renderer: DepthNormalRenderer, mesh: trimesh.Trimesh, obj_to_wor
         raise ValueError(f"tolerance must be positive and finite, got {tolerance}")
     rendered = renderer.render(mesh, intrinsics, cam_to_world, obj_to_world)
     mask = rendered.mask & (observed > 0) & (np.abs(rendered.depth - observed) <= tolerance)
-    return ObjectMask(mask=mask, rendered_pixels=int(rendered.mask.sum()), kept_pixels=int(mask.sum()))
+    return ObjectMask(
+        mask=mask, rendered_pixels=int(rendered.mask.sum()), kept_pixels=int(mask.sum())
+    )

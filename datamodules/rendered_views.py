@@ -1,12 +1,13 @@
 """Rendered depth/normal views of a mesh source from viewpoints on a sphere around the object.
 
 This is DeepDDF's training data (supplement A.2: views from the canonical unit sphere, 60° field of
-view, 200 views per instance). Viewpoints are deterministic in (seed, instance, view) and every camera
-looks at the object's origin with world +Y as image up.
+view, 200 views per instance). Viewpoints are deterministic in (seed, instance, view) and every
+camera looks at the object's origin with world +Y as image up.
 
-Rendering happens in ``__getitem__``: with ``num_workers > 0`` each worker process renders with its own
-GL context, made lazily. Use ``multiprocessing_context="spawn"`` (or ``"forkserver"``): workers forked
-from a process that has used EGL cannot render (shapes.rendering raises a clear error in that case).
+Rendering happens in ``__getitem__``: with ``num_workers > 0`` each worker process renders with its
+own GL context, made lazily. Use ``multiprocessing_context="spawn"`` (or ``"forkserver"``): workers
+forked from a process that has used EGL cannot render (shapes.rendering raises a clear error in that
+case).
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from shapes.rendering import DepthNormalRenderer
 
 
 class RenderedViewsDataset(Dataset):
-    """``len(source) × views_per_instance`` items, item ``i`` = view ``i % V`` of instance ``i // V``.
+    """``len(source) × views_per_instance`` items, item ``i`` = view ``i % V`` of instance ``i //
+    V``.
 
     Args:
         source: a mesh source (:mod:`shapes.sources`): ``len()``, ``mesh(index)``.
@@ -31,14 +33,28 @@ class RenderedViewsDataset(Dataset):
 
     Items are dicts of tensors: ``depth`` (H, W) float32 z-depth (0 = background), ``mask`` (H, W)
     bool, ``normals`` (H, W, 3) float32 camera-frame (OpenCV) unit normals, ``intrinsics`` (3, 3),
-    ``cam_to_world`` (4, 4) (world = the object's canonical frame), ``instance`` and ``view`` (int64).
+    ``cam_to_world`` (4, 4) (world = the object's canonical frame), ``instance`` and ``view``
+    (int64).
     """
 
-    def __init__(self, source, views_per_instance: int = 200, height: int = 512, width: int = 512,
-                 fov_degrees: float = 60.0, radius: float = 1.0, seed: int = 0):
+    def __init__(
+        self,
+        source,
+        views_per_instance: int = 200,
+        height: int = 512,
+        width: int = 512,
+        fov_degrees: float = 60.0,
+        radius: float = 1.0,
+        seed: int = 0,
+    ):
         if views_per_instance <= 0:
             raise ValueError(f"views_per_instance must be positive, got {views_per_instance}")
-        self.source, self.views_per_instance, self.radius, self.seed = source, views_per_instance, radius, seed
+        self.source, self.views_per_instance, self.radius, self.seed = (
+            source,
+            views_per_instance,
+            radius,
+            seed,
+        )
         self.intrinsics = intrinsics_from_fov(fov_degrees, height, width)
         self.renderer = DepthNormalRenderer(height, width)
 
@@ -46,7 +62,8 @@ class RenderedViewsDataset(Dataset):
         return len(self.source) * self.views_per_instance
 
     def camera_pose(self, instance: int, view: int) -> torch.Tensor:
-        """(4, 4) ``T_world_cam`` of view ``view`` of ``instance``: uniform on the sphere, looking at 0."""
+        """(4, 4) ``T_world_cam`` of view ``view`` of ``instance``: uniform on the sphere, looking
+        at 0."""
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, instance, view]))
         direction = rng.standard_normal(3)
         eye = torch.from_numpy(self.radius * direction / np.linalg.norm(direction))
@@ -57,7 +74,9 @@ class RenderedViewsDataset(Dataset):
             raise IndexError(f"index {index} out of range for {len(self)} views")
         instance, view = divmod(index, self.views_per_instance)
         pose = self.camera_pose(instance, view)
-        rendered = self.renderer.render(self.source.mesh(instance), self.intrinsics.numpy(), pose.numpy())
+        rendered = self.renderer.render(
+            self.source.mesh(instance), self.intrinsics.numpy(), pose.numpy()
+        )
         return {
             "depth": torch.from_numpy(rendered.depth),
             "mask": torch.from_numpy(rendered.mask),

@@ -1,10 +1,11 @@
 """The Scan2CAD objects of a list of ScanNet scenes, with their poses in scan coordinates.
 
-Frames (docs/data_formats.md): *raw* is a ShapeNet ``model_normalized.obj``'s own coordinates; *scan* is
-ScanNet's z-up scan coordinates in metres; Scan2CAD's ``trs`` map the scan and each CAD model to its y-up
-annotation world, so ``T_scan_raw = inv(M(scan.trs)) · M(model.trs)`` with ``M(trs) = T · R · S``. The
-framework's canonical mesh (``shapes.shapenet.load_model``) is ``x_canonical = (x_raw − center) ·
-scale_factor``. The annotation files are read by the benchmark's reader, ``metrics.scan2cad_io``.
+Frames (docs/data_formats.md): *raw* is a ShapeNet ``model_normalized.obj``'s own coordinates;
+*scan* is ScanNet's z-up scan coordinates in metres; Scan2CAD's ``trs`` map the scan and each CAD
+model to its y-up annotation world, so ``T_scan_raw = inv(M(scan.trs)) · M(model.trs)`` with
+``M(trs) = T · R · S``. The framework's canonical mesh (``shapes.shapenet.load_model``) is
+``x_canonical = (x_raw − center) · scale_factor``. The annotation files are read by the benchmark's
+reader, ``metrics.scan2cad_io``.
 """
 
 from __future__ import annotations
@@ -18,7 +19,13 @@ import torch
 
 from geometry.transforms import compose, decompose_sim3, invert_affine, sim3_matrix
 from metrics.functional.alignment import SCAN2CAD_CLASS_NAMES, scan2cad_class
-from metrics.scan2cad_io import AnnotatedModel, AnnotatedScan, load_annotations, load_appearances, trs_matrices
+from metrics.scan2cad_io import (
+    AnnotatedModel,
+    AnnotatedScan,
+    load_annotations,
+    load_appearances,
+    trs_matrices,
+)
 from shapes.furniture import CATEGORIES, SYNSET_IDS
 from shapes.shapenet import ShapeNetModel, model_path
 
@@ -32,8 +39,8 @@ _LISTED = 5  # ids named in a warning
 
 
 def category_of(catid: str) -> str:
-    """The framework's category (``chair``, ``table``, ``cabinet``, ``display``) of a synset id, else its
-    Scan2CAD benchmark class name (``sofa``, …, ``other``)."""
+    """The framework's category (``chair``, ``table``, ``cabinet``, ``display``) of a synset id,
+    else its Scan2CAD benchmark class name (``sofa``, …, ``other``)."""
     return _CATEGORY_OF_SYNSET.get(catid) or scan2cad_class(catid)
 
 
@@ -72,22 +79,26 @@ class Scan2CADObject:
 @dataclass
 class ObjectIndex:
     """``objects`` in scene-list then annotation order; ``skipped`` counts by reason
-    (:data:`INDEX_SKIP_REASONS`: scenes for ``scene_not_annotated``, objects for the others); ``scan_to_world``:
-    the (4, 4) ``M(scan.trs)`` of every annotated scene listed (scan coordinates → annotation world, y-up)."""
+    (:data:`INDEX_SKIP_REASONS`: scenes for ``scene_not_annotated``, objects for the others);
+    ``scan_to_world``: the (4, 4) ``M(scan.trs)`` of every annotated scene listed (scan coordinates
+    → annotation world, y-up)."""
 
     objects: list[Scan2CADObject]
     skipped: dict[str, int] = field(default_factory=lambda: dict.fromkeys(INDEX_SKIP_REASONS, 0))
     scan_to_world: dict[str, torch.Tensor] = field(default_factory=dict)
 
 
-def canonical_pose(obj: Scan2CADObject, model: ShapeNetModel) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The pose ``(rotation (3, 3), scale (3,), translation (3,))`` float64 of ``model.mesh`` (the canonical
-    mesh of ``obj``'s CAD) in scan coordinates: ``x_scan = rotation @ (scale * x_canonical) + translation``.
+def canonical_pose(
+    obj: Scan2CADObject, model: ShapeNetModel
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The pose ``(rotation (3, 3), scale (3,), translation (3,))`` float64 of ``model.mesh`` (the
+    canonical mesh of ``obj``'s CAD) in scan coordinates: ``x_scan = rotation @ (scale *
+    x_canonical) + translation``.
 
     Raises:
-        ValueError: naming the scan and model index when ``T_scan_raw`` is not a rotation times a diagonal
-            scale (shear beyond 1e-4 relative, or a reflection; possible only with an anisotropic or
-            negative scan scale).
+        ValueError: naming the scan and model index when ``T_scan_raw`` is not a rotation times a
+            diagonal scale (shear beyond 1e-4 relative, or a reflection; possible only with an
+            anisotropic or negative scan scale).
     """
     center = torch.as_tensor(model.center, dtype=torch.float64)
     shrink = torch.full((3,), 1.0 / model.scale_factor, dtype=torch.float64)
@@ -96,20 +107,28 @@ def canonical_pose(obj: Scan2CADObject, model: ShapeNetModel) -> tuple[torch.Ten
     shear = (rotation.T @ rotation - torch.eye(3, dtype=torch.float64)).abs().max().item()
     if shear > _SHEAR_TOLERANCE or torch.linalg.det(rotation) <= 0:
         raise ValueError(
-            f"scan {obj.id_scan}, aligned model {obj.model_index} ({obj.catid_cad}/{obj.id_cad}): scan pose is "
-            f"not rotation · diag(scale) (column Gram deviation {shear:.2e}, det {torch.linalg.det(rotation):.3f})"
+            f"scan {obj.id_scan}, aligned model {obj.model_index} ({obj.catid_cad}/{obj.id_cad}): "
+            "scan pose is "
+            f"not rotation · diag(scale) (column Gram deviation {shear:.2e}, det "
+            f"{torch.linalg.det(rotation):.3f})"
         )
     return rotation, scale, translation
 
 
 def cam_from_cad(cam_to_scan: torch.Tensor, obj: Scan2CADObject) -> torch.Tensor:
     """``T_cam_raw`` (4, 4) float64 = ``inv(T_scan_cam) · T_scan_raw``: raw ``model_normalized.obj``
-    vertices to the camera frame (OpenCV axes, metres), for a ``cam_to_scan`` ``T_scan_cam`` (4, 4)."""
+    vertices to the camera frame (OpenCV axes, metres), for a ``cam_to_scan`` ``T_scan_cam`` (4,
+    4)."""
     return compose(invert_affine(cam_to_scan.to(torch.float64)), obj.raw_to_scan)
 
 
-def _scan_object(scan: AnnotatedScan, scan_to_world: torch.Tensor, index: int, model: AnnotatedModel,
-                 shapenet_root: Path) -> Scan2CADObject:
+def _scan_object(
+    scan: AnnotatedScan,
+    scan_to_world: torch.Tensor,
+    index: int,
+    model: AnnotatedModel,
+    shapenet_root: Path,
+) -> Scan2CADObject:
     raw_to_world = trs_matrices(model.trs[None])[0]
     return Scan2CADObject(
         id_scan=scan.id_scan,
@@ -124,16 +143,26 @@ def _scan_object(scan: AnnotatedScan, scan_to_world: torch.Tensor, index: int, m
     )
 
 
-def _check_appearances(scan: AnnotatedScan, appearances: dict[str, dict[str, int]], path: Path) -> None:
-    """Warn when ``cad_appearances.json`` disagrees with how often each CAD is aligned in ``scan``."""
+def _check_appearances(
+    scan: AnnotatedScan, appearances: dict[str, dict[str, int]], path: Path
+) -> None:
+    """Warn when ``cad_appearances.json`` disagrees with how often each CAD is aligned in
+    ``scan``."""
     counted: dict[str, int] = {}
     for model in scan.models:
         counted[model.key] = counted.get(model.key, 0) + 1
     listed = appearances.get(scan.id_scan, {})
-    differing = sorted(key for key in counted.keys() | listed.keys() if counted.get(key, 0) != listed.get(key, 0))
+    differing = sorted(
+        key for key in counted.keys() | listed.keys() if counted.get(key, 0) != listed.get(key, 0)
+    )
     if differing:
-        logger.warning("%s: scan %s: counts of %s differ from its aligned models (files of different releases?)",
-                       path, scan.id_scan, ", ".join(differing[:_LISTED]))
+        logger.warning(
+            "%s: scan %s: counts of %s differ from its aligned models (files of different "
+            "releases?)",
+            path,
+            scan.id_scan,
+            ", ".join(differing[:_LISTED]),
+        )
 
 
 def index_objects(
@@ -143,22 +172,28 @@ def index_objects(
     shapenet_root: str | Path,
     categories: Collection[str] | None = None,
 ) -> ObjectIndex:
-    """The aligned CAD models of ``scene_ids`` (e.g. ``read_scene_list`` of a split) whose mesh exists.
+    """The aligned CAD models of ``scene_ids`` (e.g. ``read_scene_list`` of a split) whose mesh
+    exists.
 
     Args:
         annotations: Scan2CAD ``full_annotations.json``.
-        appearances: ``cad_appearances.json``, checked against the annotations (a warning per scan whose
-            counts differ), or None.
+        appearances: ``cad_appearances.json``, checked against the annotations (a warning per scan
+            whose counts differ), or None.
         scene_ids: scenes in the order wanted; annotated scans not listed are ignored.
-        shapenet_root: the ShapeNetCore v2 copy (``<root>/<synset>/<id>/models/model_normalized.obj``).
-        categories: keep only these :func:`category_of` names (``chair``, …, ``sofa``, ``other``); all when None.
+        shapenet_root: the ShapeNetCore v2 copy
+            (``<root>/<synset>/<id>/models/model_normalized.obj``).
+        categories: keep only these :func:`category_of` names (``chair``, …, ``sofa``, ``other``);
+            all when None.
 
     Raises:
-        ValueError: for an unknown name in ``categories``, and (from ``metrics.scan2cad_io``) malformed files.
+        ValueError: for an unknown name in ``categories``, and (from ``metrics.scan2cad_io``)
+            malformed files.
     """
     known = set(CATEGORIES) | set(SCAN2CAD_CLASS_NAMES)
     if categories is not None and not set(categories) <= known:
-        raise ValueError(f"unknown categories {sorted(set(categories) - known)}; known: {sorted(known)}")
+        raise ValueError(
+            f"unknown categories {sorted(set(categories) - known)}; known: {sorted(known)}"
+        )
     annotations, shapenet_root = Path(annotations), Path(shapenet_root)
     scans = load_annotations(annotations)
     counts = None if appearances is None else load_appearances(appearances)
@@ -183,9 +218,17 @@ def index_objects(
     index.skipped["scene_not_annotated"] = len(not_annotated)
     index.skipped["cad_missing"] = len(missing)
     if not_annotated:
-        logger.warning("%s: %d listed scenes have no aligned models, e.g. %s", annotations, len(not_annotated),
-                       ", ".join(not_annotated[:_LISTED]))
+        logger.warning(
+            "%s: %d listed scenes have no aligned models, e.g. %s",
+            annotations,
+            len(not_annotated),
+            ", ".join(not_annotated[:_LISTED]),
+        )
     if missing:
-        logger.warning("%s: %d aligned CAD models are missing, e.g. %s", shapenet_root, len(missing),
-                       ", ".join(missing[:_LISTED]))
+        logger.warning(
+            "%s: %d aligned CAD models are missing, e.g. %s",
+            shapenet_root,
+            len(missing),
+            ", ".join(missing[:_LISTED]),
+        )
     return index

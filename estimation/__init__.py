@@ -1,2 +1,2 @@
-"""The estimation algorithm without Lightning: the loop, losses, shape inference, initial estimates and
-synthetic shapes."""
+"""The estimation algorithm without Lightning: the loop, losses, shape inference, initial estimates
+and synthetic shapes."""

@@ -1,11 +1,13 @@
-"""A mesh of an estimated shape: DeepDDF's depth views carved into a voxel grid, then marching cubes.
+"""A mesh of an estimated shape: DeepDDF's depth views carved into a voxel grid, then marching
+cubes.
 
-A voxel of the grid ``[-bound, bound]³`` (the canonical object lies within the unit-diagonal box, so 0.55
-holds it) is **occupied** unless some view sees through it: it projects into that view's image, and there the
-view shows background (outside the mask) or a surface more than half a voxel behind its centre. What no view sees
-through stays occupied, so concavities hidden from every view are filled (a depth-aware visual hull); with
-the six octahedron views of the paper's shape evaluation that leaves the object closed. The surface is the
-0.5 level of the occupancy, by scikit-image's marching cubes.
+A voxel of the grid ``[-bound, bound]³`` (the canonical object lies within the unit-diagonal box, so
+0.55 holds it) is **occupied** unless some view sees through it: it projects into that view's image,
+and there the view shows background (outside the mask) or a surface more than half a voxel behind
+its centre. What no view sees through stays occupied, so concavities hidden from every view are
+filled (a depth-aware visual hull); with the six octahedron views of the paper's shape evaluation
+that leaves the object closed. The surface is the 0.5 level of the occupancy, by scikit-image's
+marching cubes.
 """
 
 from __future__ import annotations
@@ -20,12 +22,20 @@ from geometry.transforms import invert_affine, transform_points
 from networks.deepddf import DeepDDF
 
 
-def carve_occupancy(depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.Tensor, cam_to_obj: torch.Tensor,
-                    resolution: int = 64, bound: float = 0.55) -> torch.Tensor:
-    """(R, R, R) bool occupancy (indexed x, y, z) of the grid of voxel centres in ``[-bound, bound]³``.
+def carve_occupancy(
+    depth: torch.Tensor,
+    mask: torch.Tensor,
+    intrinsics: torch.Tensor,
+    cam_to_obj: torch.Tensor,
+    resolution: int = 64,
+    bound: float = 0.55,
+) -> torch.Tensor:
+    """(R, R, R) bool occupancy (indexed x, y, z) of the grid of voxel centres in ``[-bound,
+    bound]³``.
 
     Args:
-        depth: (V, H, W) z-depth of each view (object units), mask: (V, H, W) bool, intrinsics: (3, 3) or
+        depth: (V, H, W) z-depth of each view (object units), mask: (V, H, W) bool, intrinsics: (3,
+            3) or
         (V, 3, 3), cam_to_obj: (V, 4, 4) camera → object frame (OpenCV axes).
     """
     views, height, width = depth.shape
@@ -35,7 +45,9 @@ def carve_occupancy(depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.T
     intrinsics = intrinsics.expand(views, 3, 3).to(depth)
     seen_through = torch.zeros(len(grid), dtype=torch.bool)
     for v in range(views):
-        points = transform_points(invert_affine(cam_to_obj[v].to(depth)), grid)  # (N, 3) camera frame
+        points = transform_points(
+            invert_affine(cam_to_obj[v].to(depth)), grid
+        )  # (N, 3) camera frame
         z = points[:, 2]
         pixels = points @ intrinsics[v].T
         u = torch.round(pixels[:, 0] / z.clamp_min(1e-9)).long()
@@ -48,23 +60,36 @@ def carve_occupancy(depth: torch.Tensor, mask: torch.Tensor, intrinsics: torch.T
 
 
 def occupancy_mesh(occupancy: torch.Tensor, bound: float = 0.55) -> trimesh.Trimesh:
-    """The 0.5 level of an (R, R, R) occupancy of :func:`carve_occupancy`'s grid, in object coordinates; an
-    empty mesh when nothing (or everything) is occupied."""
+    """The 0.5 level of an (R, R, R) occupancy of :func:`carve_occupancy`'s grid, in object
+    coordinates; an empty mesh when nothing (or everything) is occupied."""
     resolution = occupancy.shape[0]
     if not occupancy.any() or occupancy.all():
         return trimesh.Trimesh()
     voxel = 2 * bound / resolution
     padded = np.pad(occupancy.numpy().astype(np.float32), 1)  # closed at the grid's border
     vertices, faces, _, _ = marching_cubes(padded, level=0.5, spacing=(voxel, voxel, voxel))
-    vertices = vertices - bound - voxel / 2  # padded index 1 is the first voxel centre, at -bound + voxel / 2
+    vertices = (
+        vertices - bound - voxel / 2
+    )  # padded index 1 is the first voxel centre, at -bound + voxel / 2
     return trimesh.Trimesh(vertices, faces[:, ::-1], process=True)  # outward normals
 
 
-def shape_mesh(model: DeepDDF, latent: torch.Tensor, image_size: int = 64, resolution: int = 64,
-               bound: float = 0.55) -> trimesh.Trimesh:
-    """The mesh of DeepDDF's shape for one latent (Z,), in the canonical object frame, from its six octahedron
-    views (:func:`estimation.shape_inference.render_views`)."""
+def shape_mesh(
+    model: DeepDDF,
+    latent: torch.Tensor,
+    image_size: int = 64,
+    resolution: int = 64,
+    bound: float = 0.55,
+) -> trimesh.Trimesh:
+    """The mesh of DeepDDF's shape for one latent (Z,), in the canonical object frame, from its six
+    octahedron views (:func:`estimation.shape_inference.render_views`)."""
     views = render_views(model, latent, image_size, directions=OCTAHEDRON_DIRECTIONS)
-    occupancy = carve_occupancy(views["depth"].cpu(), views["mask"].cpu(), views["intrinsics"].cpu(),
-                                views["cam_to_obj"].cpu(), resolution, bound)
+    occupancy = carve_occupancy(
+        views["depth"].cpu(),
+        views["mask"].cpu(),
+        views["intrinsics"].cpu(),
+        views["cam_to_obj"].cpu(),
+        resolution,
+        bound,
+    )
     return occupancy_mesh(occupancy, bound)

@@ -1,14 +1,16 @@
 """TransPoser's per-iteration loss (supplement B.1), symmetry-aware.
 
-    L = λ_p MSE(p, p_gt) + λ_g (1 − cos(d_g, d_g,gt)) + λ_r (1 − cos(d_r, d_r,gt)) + λ_s MSE(s, s_gt)
+    L = λ_p MSE(p, p_gt) + λ_g (1 − cos(d_g, d_g,gt)) + λ_r (1 − cos(d_r, d_r,gt)) + λ_s MSE(s,
+    s_gt)
         + λ_z MSE(z, z_gt)
 
-with λ_p = 10 and the others 1 (λ_r = 0.1 for tables). For objects with a Scan2CAD symmetry about their
-up axis the red axis is ambiguous (FS-Net-style handling, as in the authors' public code; docs/paper_map.md):
+with λ_p = 10 and the others 1 (λ_r = 0.1 for tables). For objects with a Scan2CAD symmetry about
+their up axis the red axis is ambiguous (FS-Net-style handling, as in the authors' public code;
+docs/paper_map.md):
 
-- ``__SYM_ROTATE_UP_2/4``: the red-axis term is the minimum over the ground truth turned by the symmetry
-  rotations ``R_gt · R_y(2πk/m)``; for a quarter turn (k odd, m = 4) the object's x and z scales swap, so
-  the scale target follows the chosen turn.
+- ``__SYM_ROTATE_UP_2/4``: the red-axis term is the minimum over the ground truth turned by the
+  symmetry rotations ``R_gt · R_y(2πk/m)``; for a quarter turn (k odd, m = 4) the object's x and z
+  scales swap, so the scale target follows the chosen turn.
 - ``__SYM_ROTATE_UP_INF``: the red-axis term is dropped; the up axis is the only rotation target.
 
 Shapes: B trajectories, Z latent size. Symmetries are given as indices into
@@ -40,21 +42,25 @@ class LossWeights:
 
 
 PAPER_WEIGHTS = LossWeights()
-"""The paper's weights: the one place their defaults are set (the modules' ``lambda_*`` arguments default to them)."""
+"""The paper's weights: the one place their defaults are set (the modules' ``lambda_*`` arguments
+default to them)."""
 
 
-def symmetric_red_targets(rotation: torch.Tensor, scale: torch.Tensor,
-                          symmetry: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def symmetric_red_targets(
+    rotation: torch.Tensor, scale: torch.Tensor, symmetry: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """All red-axis (and matching scale) targets the symmetry allows, padded to 4 per sample.
 
     Args:
         rotation: (B, 3, 3) ground-truth rotation. scale: (B, 3). symmetry: (B,) label indices.
 
     Returns:
-        ``(red, scales, valid)``: (B, 4, 3) red axes ``(R_gt R_y(2πk/m))[:, 0]``, (B, 4, 3) scale targets,
-        (B, 4) bool — k < m (for NONE and INF only k = 0).
+        ``(red, scales, valid)``: (B, 4, 3) red axes ``(R_gt R_y(2πk/m))[:, 0]``, (B, 4, 3) scale
+        targets, (B, 4) bool — k < m (for NONE and INF only k = 0).
     """
-    orders = torch.tensor([SYMMETRY_ORDERS[label] or 1 for label in SYMMETRY_LABELS], device=symmetry.device)
+    orders = torch.tensor(
+        [SYMMETRY_ORDERS[label] or 1 for label in SYMMETRY_LABELS], device=symmetry.device
+    )
     order = orders[symmetry]  # (B,)
     k = torch.arange(4, device=symmetry.device)
     angles = 2.0 * torch.pi * k[None, :] / order[:, None]  # (B, 4)
@@ -65,12 +71,14 @@ def symmetric_red_targets(rotation: torch.Tensor, scale: torch.Tensor,
     return turned[..., :, 0], scales, k[None, :] < order[:, None]
 
 
-def transposer_loss(estimate: Estimate, target: dict[str, torch.Tensor],
-                    weights: LossWeights = PAPER_WEIGHTS) -> dict[str, torch.Tensor]:
+def transposer_loss(
+    estimate: Estimate, target: dict[str, torch.Tensor], weights: LossWeights = PAPER_WEIGHTS
+) -> dict[str, torch.Tensor]:
     """The weighted loss of one iteration's estimate and its terms.
 
     Args:
-        estimate: p, d_g, d_r, s (B, 3) and z (B, Z), as the network output them (d_g, d_r not normalised).
+        estimate: p, d_g, d_r, s (B, 3) and z (B, Z), as the network output them (d_g, d_r not
+            normalised).
         target: ``translation`` (B, 3), ``rotation`` (B, 3, 3), ``scale`` (B, 3), ``latent`` (B, Z),
             ``symmetry`` (B,) label indices.
 
@@ -84,7 +92,9 @@ def transposer_loss(estimate: Estimate, target: dict[str, torch.Tensor],
     red_loss = torch.where(valid, red_loss, torch.full_like(red_loss, torch.inf))
     best = red_loss.argmin(dim=1)
     rows = torch.arange(len(best), device=best.device)
-    chosen_red = torch.where(symmetry == INF_CODE, torch.zeros_like(best, dtype=red_loss.dtype), red_loss[rows, best])
+    chosen_red = torch.where(
+        symmetry == INF_CODE, torch.zeros_like(best, dtype=red_loss.dtype), red_loss[rows, best]
+    )
     terms = {
         "p": F.mse_loss(p, target["translation"]),
         "g": (1.0 - F.cosine_similarity(d_g, rotation[..., :, 1], dim=-1)).mean(),

@@ -9,8 +9,9 @@ import numpy as np
 
 
 def convex_hull(points: np.ndarray) -> list[tuple[float, float]]:
-    """Counter-clockwise hull (Andrew's monotone chain) of (N, 2) points, as a list of (x, y) vertices;
-    collinear points are dropped, fewer than 3 distinct points are returned as they are."""
+    """Counter-clockwise hull (Andrew's monotone chain) of (N, 2) points, as a list of (x, y)
+    vertices; collinear points are dropped, fewer than 3 distinct points are returned as they
+    are."""
     pts = sorted(set(map(tuple, points.tolist())))
     if len(pts) <= 2:
         return pts
@@ -18,8 +19,14 @@ def convex_hull(points: np.ndarray) -> list[tuple[float, float]]:
     def half(sequence):
         chain = []
         for p in sequence:
-            while len(chain) >= 2 and ((chain[-1][0] - chain[-2][0]) * (p[1] - chain[-2][1])
-                                       - (chain[-1][1] - chain[-2][1]) * (p[0] - chain[-2][0])) <= 0:
+            while (
+                len(chain) >= 2
+                and (
+                    (chain[-1][0] - chain[-2][0]) * (p[1] - chain[-2][1])
+                    - (chain[-1][1] - chain[-2][1]) * (p[0] - chain[-2][0])
+                )
+                <= 0
+            ):
                 chain.pop()
             chain.append(p)
         return chain
@@ -28,18 +35,24 @@ def convex_hull(points: np.ndarray) -> list[tuple[float, float]]:
 
 
 def clip_to_rectangle(polygon, x0: float, y0: float, x1: float, y1: float):
-    """Sutherland–Hodgman clipping of a convex polygon (a list of (x, y) vertices) to ``[x0, x1] × [y0, y1]``;
-    an empty list when they do not overlap."""
+    """Sutherland–Hodgman clipping of a convex polygon (a list of (x, y) vertices) to ``[x0, x1] ×
+    [y0, y1]``; an empty list when they do not overlap."""
     for axis, bound, keep_below in ((0, x0, False), (0, x1, True), (1, y0, False), (1, y1, True)):
+
         def inside(p, axis=axis, bound=bound, keep_below=keep_below):
             return p[axis] <= bound if keep_below else p[axis] >= bound
+
         clipped = []
         for i, current in enumerate(polygon):
             previous = polygon[i - 1]
             if inside(current) != inside(previous):
                 t = (bound - previous[axis]) / (current[axis] - previous[axis])
-                clipped.append((previous[0] + t * (current[0] - previous[0]),
-                                previous[1] + t * (current[1] - previous[1])))
+                clipped.append(
+                    (
+                        previous[0] + t * (current[0] - previous[0]),
+                        previous[1] + t * (current[1] - previous[1]),
+                    )
+                )
             if inside(current):
                 clipped.append(current)
         polygon = clipped

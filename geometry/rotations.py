@@ -2,9 +2,10 @@
 
 Conventions (docs/conventions.md):
 
-- A rotation matrix ``R`` (``(..., 3, 3)``) maps object-frame directions to the world/camera frame; its
-  columns are the object's axes: ``R[..., :, 0]`` is ``d_r`` ("red", object +X), ``R[..., :, 1]`` is
-  ``d_g`` ("green", object +Y, up) and ``R[..., :, 2]`` is object +Z (back; the front is -Z).
+- A rotation matrix ``R`` (``(..., 3, 3)``) maps object-frame directions to the world/camera frame;
+  its columns are the object's axes: ``R[..., :, 0]`` is ``d_r`` ("red", object +X), ``R[..., :,
+  1]`` is ``d_g`` ("green", object +Y, up) and ``R[..., :, 2]`` is object +Z (back; the front is
+  -Z).
 - Quaternions are ``(w, x, y, z)``, scalar first, as in kornia and Scan2CAD.
 - Symmetry labels are Scan2CAD's: rotations about the object's +Y axis.
 """
@@ -22,7 +23,12 @@ from kornia.geometry.conversions import (
 )
 
 SYMMETRY_LABELS = ("__SYM_NONE", "__SYM_ROTATE_UP_2", "__SYM_ROTATE_UP_4", "__SYM_ROTATE_UP_INF")
-SYMMETRY_ORDERS = {"__SYM_NONE": 1, "__SYM_ROTATE_UP_2": 2, "__SYM_ROTATE_UP_4": 4, "__SYM_ROTATE_UP_INF": 0}
+SYMMETRY_ORDERS = {
+    "__SYM_NONE": 1,
+    "__SYM_ROTATE_UP_2": 2,
+    "__SYM_ROTATE_UP_4": 4,
+    "__SYM_ROTATE_UP_INF": 0,
+}
 """Number of discrete symmetry rotations per label; 0 marks the continuous symmetry (any angle)."""
 
 _EPS = 1e-12
@@ -71,12 +77,14 @@ def two_axis_to_matrix(d_g: torch.Tensor, d_r: torch.Tensor) -> torch.Tensor:
 
 
 def matrix_to_two_axis(rotation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(d_g, d_r)`` = (second column, first column) of a ``(..., 3, 3)`` rotation; each (..., 3)."""
+    """``(d_g, d_r)`` = (second column, first column) of a ``(..., 3, 3)`` rotation; each (...,
+    3)."""
     return rotation[..., :, 1], rotation[..., :, 0]
 
 
 def quaternion_to_matrix(quaternion: torch.Tensor) -> torch.Tensor:
-    """(..., 4) quaternions ``(w, x, y, z)`` → (..., 3, 3) rotations (kornia; input normalised first).
+    """(..., 4) quaternions ``(w, x, y, z)`` → (..., 3, 3) rotations (kornia; input normalised
+    first).
 
     Raises:
         ValueError: for a zero-length or non-finite quaternion.
@@ -91,7 +99,8 @@ def quaternion_to_matrix(quaternion: torch.Tensor) -> torch.Tensor:
 
 
 def matrix_to_quaternion(rotation: torch.Tensor) -> torch.Tensor:
-    """(..., 3, 3) rotations → (..., 4) unit quaternions ``(w, x, y, z)`` with ``w >= 0`` (kornia)."""
+    """(..., 3, 3) rotations → (..., 4) unit quaternions ``(w, x, y, z)`` with ``w >= 0``
+    (kornia)."""
     flat = rotation_matrix_to_quaternion(rotation.reshape(-1, 3, 3).contiguous())
     flat = torch.where(flat[:, :1] < 0, -flat, flat)
     return flat.reshape(*rotation.shape[:-2], 4)
@@ -100,8 +109,8 @@ def matrix_to_quaternion(rotation: torch.Tensor) -> torch.Tensor:
 def geodesic_angle(rotation_a: torch.Tensor, rotation_b: torch.Tensor) -> torch.Tensor:
     """Riemannian (geodesic) distance in radians between rotations, in [0, π].
 
-    Uses ``atan2(|skew(R)|, (tr R - 1)/2)`` of the relative rotation ``R = Aᵀ B``, which is accurate near
-    0 and π, where ``acos`` of the trace loses precision. Differentiable except at angle 0.
+    Uses ``atan2(|skew(R)|, (tr R - 1)/2)`` of the relative rotation ``R = Aᵀ B``, which is accurate
+    near 0 and π, where ``acos`` of the trace loses precision. Differentiable except at angle 0.
 
     Args:
         rotation_a, rotation_b: (..., 3, 3), broadcastable.
@@ -127,14 +136,19 @@ def rotation_about_y(angle: torch.Tensor) -> torch.Tensor:
     """(...) angles in radians → (..., 3, 3) right-handed rotations about +Y."""
     c, s = torch.cos(angle), torch.sin(angle)
     zero, one = torch.zeros_like(angle), torch.ones_like(angle)
-    rows = [torch.stack([c, zero, s], -1), torch.stack([zero, one, zero], -1), torch.stack([-s, zero, c], -1)]
+    rows = [
+        torch.stack([c, zero, s], -1),
+        torch.stack([zero, one, zero], -1),
+        torch.stack([-s, zero, c], -1),
+    ]
     return torch.stack(rows, dim=-2)
 
 
 def random_rotations(
     n: int, generator: torch.Generator | None = None, dtype: torch.dtype = torch.float32
 ) -> torch.Tensor:
-    """``n`` rotations uniform (Haar) on SO(3): normalised Gaussian quaternions. Returns (n, 3, 3)."""
+    """``n`` rotations uniform (Haar) on SO(3): normalised Gaussian quaternions. Returns (n, 3,
+    3)."""
     quaternion = torch.randn(n, 4, generator=generator, dtype=torch.float64)
     return quaternion_to_matrix(quaternion).to(dtype)
 
@@ -148,10 +162,13 @@ def random_rotations_about_gravity(
 
 
 def random_rotations_within(
-    n: int, max_angle: float, generator: torch.Generator | None = None, dtype: torch.dtype = torch.float32
+    n: int,
+    max_angle: float,
+    generator: torch.Generator | None = None,
+    dtype: torch.dtype = torch.float32,
 ) -> torch.Tensor:
-    """``n`` rotations about uniformly random axes by angles uniform in [0, ``max_angle``] (radians); the
-    geodesic angle of each to the identity is its drawn angle. Returns (n, 3, 3)."""
+    """``n`` rotations about uniformly random axes by angles uniform in [0, ``max_angle``]
+    (radians); the geodesic angle of each to the identity is its drawn angle. Returns (n, 3, 3)."""
     if not 0.0 <= max_angle <= math.pi:
         raise ValueError(f"max_angle must lie in [0, pi] radians, got {max_angle}")
     axis = torch.randn(n, 3, generator=generator, dtype=torch.float64)
@@ -161,21 +178,30 @@ def random_rotations_within(
 
 
 SUPER_FIBONACCI_PSI = 1.533751168755204288118041
-"""ψ, the real root of ψ⁴ = ψ + 4: the second of the two irrational steps of the super-Fibonacci spiral."""
+"""ψ, the real root of ψ⁴ = ψ + 4: the second of the two irrational steps of the super-Fibonacci
+spiral."""
 SPREAD_CANDIDATES = 4096
 """The size of the dense super-Fibonacci set that :func:`spread_rotations` picks from."""
 
 
 def super_fibonacci_rotations(n: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """``n`` rotations from the super-Fibonacci spiral of unit quaternions (Alexa, "Super-Fibonacci Spirals",
-    CVPR 2022): point i (s = i + ½) is ``q = (r sin α, r cos α, R sin β, R cos β)`` with ``r = √(s/n)``,
-    ``R = √(1 − s/n)``, ``α = 2π s/√2``, ``β = 2π s/ψ`` (:data:`SUPER_FIBONACCI_PSI`): a low-discrepancy
-    set on the quaternion sphere, dense and even for large n. Returns (n, 3, 3)."""
+    """``n`` rotations from the super-Fibonacci spiral of unit quaternions (Alexa, "Super-Fibonacci
+    Spirals", CVPR 2022): point i (s = i + ½) is ``q = (r sin α, r cos α, R sin β, R cos β)`` with
+    ``r = √(s/n)``, ``R = √(1 − s/n)``, ``α = 2π s/√2``, ``β = 2π s/ψ``
+    (:data:`SUPER_FIBONACCI_PSI`): a low-discrepancy set on the quaternion sphere, dense and even
+    for large n. Returns (n, 3, 3)."""
     s = torch.arange(n, dtype=torch.float64) + 0.5
     small, large = torch.sqrt(s / n), torch.sqrt(1.0 - s / n)
     alpha, beta = 2.0 * math.pi * s / math.sqrt(2.0), 2.0 * math.pi * s / SUPER_FIBONACCI_PSI
-    quaternion = torch.stack([small * torch.sin(alpha), small * torch.cos(alpha), large * torch.sin(beta),
-                              large * torch.cos(beta)], dim=-1)
+    quaternion = torch.stack(
+        [
+            small * torch.sin(alpha),
+            small * torch.cos(alpha),
+            large * torch.sin(beta),
+            large * torch.cos(beta),
+        ],
+        dim=-1,
+    )
     return quaternion_to_matrix(quaternion).to(dtype)
 
 
@@ -191,31 +217,34 @@ def _spread(n: int) -> torch.Tensor:
 
 
 def spread_rotations(n: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """``n`` deterministic rotations that cover SO(3) evenly, the starts of multi-start (which turns the set by
-    one random rotation per trajectory): farthest-point sampling in geodesic angle from
-    :data:`SPREAD_CANDIDATES` super-Fibonacci rotations (:func:`super_fibonacci_rotations`), the first one
-    first. The spiral alone covers SO(3) poorly for small n (q and −q are one rotation); the greedy pick comes
-    within ~12 % of the octahedral group's covering radius at n = 24 (tests/geometry/test_rotations.py).
-    Returns (n, 3, 3)."""
+    """``n`` deterministic rotations that cover SO(3) evenly, the starts of multi-start (which turns
+    the set by one random rotation per trajectory): farthest-point sampling in geodesic angle from
+    :data:`SPREAD_CANDIDATES` super-Fibonacci rotations (:func:`super_fibonacci_rotations`), the
+    first one first. The spiral alone covers SO(3) poorly for small n (q and −q are one rotation);
+    the greedy pick comes within ~12 % of the octahedral group's covering radius at n = 24
+    (tests/geometry/test_rotations.py). Returns (n, 3, 3)."""
     if n < 1:
         raise ValueError(f"n must be at least 1, got {n}")
     return _spread(n).to(dtype)
 
 
 def spread_yaws(n: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """``n`` rotations about +Y (up) by 2πi/n, i = 0 … n − 1: the upright starts of multi-start. Returns
-    (n, 3, 3)."""
+    """``n`` rotations about +Y (up) by 2πi/n, i = 0 … n − 1: the upright starts of multi-start.
+    Returns (n, 3, 3)."""
     if n < 1:
         raise ValueError(f"n must be at least 1, got {n}")
     return rotation_about_y(torch.arange(n, dtype=torch.float64) * (2.0 * math.pi / n)).to(dtype)
 
 
-def symmetry_rotations(label: str, inf_steps: int = 36, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+def symmetry_rotations(
+    label: str, inf_steps: int = 36, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
     """The rotations about +Y that map an object with Scan2CAD symmetry ``label`` onto itself.
 
     ``__SYM_NONE`` → the identity only; ``__SYM_ROTATE_UP_m`` → the ``m`` rotations by ``2πk/m``;
-    ``__SYM_ROTATE_UP_INF`` → ``inf_steps`` evenly spaced angles (36, as the Scan2CAD benchmark does).
-    Code that needs the continuous symmetry exactly (losses, metrics) handles INF in closed form instead.
+    ``__SYM_ROTATE_UP_INF`` → ``inf_steps`` evenly spaced angles (36, as the Scan2CAD benchmark
+    does). Code that needs the continuous symmetry exactly (losses, metrics) handles INF in closed
+    form instead.
 
     Returns:
         (M, 3, 3) with the identity first.

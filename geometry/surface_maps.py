@@ -2,8 +2,8 @@
 
 The object frame is the canonical one (bbox-centred, unit bbox diagonal, +Y up, −Z front), so a
 surface point of an object of the estimated shape lies in about [-0.5, 0.5]³. Unlike NOCS (Wang et
-al. 2019) no 0.5 offset is added: the background value 0 is then the bbox centre, and the mask channel
-tells it apart.
+al. 2019) no 0.5 offset is added: the background value 0 is then the bbox centre, and the mask
+channel tells it apart.
 """
 
 from __future__ import annotations
@@ -25,13 +25,14 @@ def surface_map(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Object-frame coordinates ``x_obj = diag(1/s) Rᵀ (x_world − p)`` of every masked pixel.
 
-    Dividing by the estimated scale ``s`` is what makes the map comparable with DeepDDF's unit shape.
+    Dividing by the estimated scale ``s`` is what makes the map comparable with DeepDDF's unit
+    shape.
 
     Args:
         depth: (B, H, W) z-depth, 0 = no measurement. mask: (B, H, W) bool object mask.
         intrinsics: (B, 3, 3). cam_to_world: (B, 4, 4) ``T_world_cam``.
-        rotation: (B, 3, 3), scale: (B, 3) (positive), translation: (B, 3): the object-pose estimate in
-            the world frame.
+        rotation: (B, 3, 3), scale: (B, 3) (positive), translation: (B, 3): the object-pose estimate
+            in the world frame.
 
     Returns:
         ``(points, valid)``: (B, H, W, 3) coordinates, exactly 0 outside ``valid``; (B, H, W) bool
@@ -52,11 +53,12 @@ def surface_map_difference(
     """Difference of two surface maps and the XOR of their masks.
 
     Args:
-        points_a, points_b: (B, H, W, 3), each zero outside its mask. valid_a, valid_b: (B, H, W) bool.
+        points_a, points_b: (B, H, W, 3), each zero outside its mask. valid_a, valid_b: (B, H, W)
+            bool.
 
     Returns:
-        ``(difference, mask)``: ``points_a − points_b`` (B, H, W, 3) — where only one map is valid this
-        is that map's point (or its negative) — and (B, H, W) ``valid_a XOR valid_b``, the pixels where
-        the silhouettes disagree.
+        ``(difference, mask)``: ``points_a − points_b`` (B, H, W, 3) — where only one map is valid
+        this is that map's point (or its negative) — and (B, H, W) ``valid_a XOR valid_b``, the
+        pixels where the silhouettes disagree.
     """
     return points_a - points_b, valid_a ^ valid_b

@@ -1,10 +1,10 @@
 """Similarity transforms with anisotropic scale, as 4×4 affine matrices.
 
-An object pose is ``(R, s, p)``: ``x_world = R (s ⊙ x_obj) + p`` (docs/conventions.md). ``T_a_b`` maps points
-from frame b to frame a: ``x_a = T_a_b @ x_b``. Such a matrix is ``[[R·diag(s), p], [0, 1]]``. A product
-of two of them is a general affine map (anisotropic scales do not commute with rotations), so
-composition and inversion work on general affine matrices; :func:`decompose_sim3` recovers ``(R, s, p)``
-when the linear part is of the form ``R·diag(s)``.
+An object pose is ``(R, s, p)``: ``x_world = R (s ⊙ x_obj) + p`` (docs/conventions.md). ``T_a_b``
+maps points from frame b to frame a: ``x_a = T_a_b @ x_b``. Such a matrix is ``[[R·diag(s), p], [0,
+1]]``. A product of two of them is a general affine map (anisotropic scales do not commute with
+rotations), so composition and inversion work on general affine matrices; :func:`decompose_sim3`
+recovers ``(R, s, p)`` when the linear part is of the form ``R·diag(s)``.
 """
 
 from __future__ import annotations
@@ -12,7 +12,9 @@ from __future__ import annotations
 import torch
 
 
-def sim3_matrix(rotation: torch.Tensor, scale: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+def sim3_matrix(
+    rotation: torch.Tensor, scale: torch.Tensor, translation: torch.Tensor
+) -> torch.Tensor:
     """Affine matrix of ``x ↦ R (s ⊙ x) + p``.
 
     Args:
@@ -32,8 +34,9 @@ def sim3_matrix(rotation: torch.Tensor, scale: torch.Tensor, translation: torch.
 def decompose_sim3(matrix: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(R, s, p)`` of an affine ``(..., 4, 4)`` whose linear part is ``R·diag(s)``.
 
-    The scale is the column norms (as Scan2CAD's evaluation does), ``R`` the normalised columns. For a
-    linear part that is not of this form ``R`` is not orthonormal: check with ``R @ R.mT ≈ I`` if needed.
+    The scale is the column norms (as Scan2CAD's evaluation does), ``R`` the normalised columns. For
+    a linear part that is not of this form ``R`` is not orthonormal: check with ``R @ R.mT ≈ I`` if
+    needed.
     """
     linear = matrix[..., :3, :3]
     scale = torch.linalg.vector_norm(linear, dim=-2)
@@ -49,15 +52,16 @@ def invert_affine(matrix: torch.Tensor) -> torch.Tensor:
 
 
 def invert_rigid(matrix: torch.Tensor) -> torch.Tensor:
-    """Inverse of rigid ``(..., 4, 4)`` matrices ``[[R, t], [0, 1]]`` (R a rotation): ``[[Rᵀ, −Rᵀ t], [0, 1]]``,
-    exact where :func:`invert_affine` solves a linear system."""
+    """Inverse of rigid ``(..., 4, 4)`` matrices ``[[R, t], [0, 1]]`` (R a rotation): ``[[Rᵀ, −Rᵀ
+    t], [0, 1]]``, exact where :func:`invert_affine` solves a linear system."""
     rotation_t = matrix[..., :3, :3].transpose(-1, -2)
     top = torch.cat([rotation_t, -(rotation_t @ matrix[..., :3, 3:])], dim=-1)
     return torch.cat([top, matrix[..., 3:, :]], dim=-2)
 
 
 def compose(*matrices: torch.Tensor) -> torch.Tensor:
-    """``T_a_d = compose(T_a_b, T_b_c, T_c_d)``: the product of broadcastable ``(..., 4, 4)`` matrices."""
+    """``T_a_d = compose(T_a_b, T_b_c, T_c_d)``: the product of broadcastable ``(..., 4, 4)``
+    matrices."""
     result = matrices[0]
     for matrix in matrices[1:]:
         result = result @ matrix
@@ -69,12 +73,15 @@ def transform_points(matrix: torch.Tensor, points: torch.Tensor) -> torch.Tensor
     return points @ matrix[..., :3, :3].mT + matrix[..., None, :3, 3]
 
 
-def transform_directions(matrix: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Map unit ray directions ``(..., N, 3)`` from frame b to frame a with ``T_a_b`` ``(..., 4, 4)``.
+def transform_directions(
+    matrix: torch.Tensor, directions: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Map unit ray directions ``(..., N, 3)`` from frame b to frame a with ``T_a_b`` ``(..., 4,
+    4)``.
 
-    The ray ``o_b + t d_b`` becomes ``o_a + t A d_b`` (``A`` the linear part). Under anisotropic scale
-    ``A d_b`` is not unit length, so this returns the renormalised direction and the per-ray factor
-    ``|A d_b|``: a distance ``t`` along the ray in frame b is ``t · factor`` in frame a.
+    The ray ``o_b + t d_b`` becomes ``o_a + t A d_b`` (``A`` the linear part). Under anisotropic
+    scale ``A d_b`` is not unit length, so this returns the renormalised direction and the per-ray
+    factor ``|A d_b|``: a distance ``t`` along the ray in frame b is ``t · factor`` in frame a.
 
     Returns:
         ``(directions_a, factor)``: (..., N, 3) unit vectors and (..., N) positive factors.

@@ -1,10 +1,10 @@
-"""The auto-decoders' latent table (DeepDDF's and DeepSDF's): one code per training shape in an ``nn.Embedding``,
-the initial codes kept, and the table tied to the shapes it was trained on.
+"""The auto-decoders' latent table (DeepDDF's and DeepSDF's): one code per training shape in an
+``nn.Embedding``, the initial codes kept, and the table tied to the shapes it was trained on.
 
-A module using :class:`LatentTable` sets ``self.network`` (with ``config.latent_dim``), ``self.latents = None``
-and ``self.initial_latents = None`` before calling :meth:`make_latents`, and has the hyper-parameters
-``num_instances``, ``data_identity``, ``latent_max_norm`` (optional in old checkpoints) and ``latent_init_std``
-(optional: 1).
+A module using :class:`LatentTable` sets ``self.network`` (with ``config.latent_dim``),
+``self.latents = None`` and ``self.initial_latents = None`` before calling :meth:`make_latents`, and
+has the hyper-parameters ``num_instances``, ``data_identity``, ``latent_max_norm`` (optional in old
+checkpoints) and ``latent_init_std`` (optional: 1).
 """
 
 from __future__ import annotations
@@ -25,15 +25,19 @@ class LatentTable:
         ``latent_max_norm`` when set; the initial codes are kept as ``initial_latents``."""
         latent_dim = self.network.config.latent_dim
         self.latents = nn.Embedding(count, latent_dim, max_norm=self.hparams.get("latent_max_norm"))
-        nn.init.normal_(self.latents.weight, 0.0, self.hparams.get("latent_init_std", 1.0) / math.sqrt(latent_dim))
+        nn.init.normal_(
+            self.latents.weight,
+            0.0,
+            self.hparams.get("latent_init_std", 1.0) / math.sqrt(latent_dim),
+        )
         self.initial_latents = self.latents.weight.detach().clone()
         self.hparams.num_instances = count
 
     def setup_latent_table(self, stage: str, checked_stages: tuple[str, ...] = ("fit",)) -> None:
         """Build the table for the data's training shapes and, at fit, record what they are
-        (``hparams.data_identity``, :func:`datamodules.contracts.latent_table_identity`); fitting or validating
-        a checkpoint's latents on other shapes is refused. The data contract is checked at ``checked_stages`` and
-        whenever the table is built."""
+        (``hparams.data_identity``, :func:`datamodules.contracts.latent_table_identity`); fitting or
+        validating a checkpoint's latents on other shapes is refused. The data contract is checked
+        at ``checked_stages`` and whenever the table is built."""
         datamodule = self.trainer.datamodule
         if self.latents is None or stage in checked_stages:
             check_contract(datamodule, ShapeViewsData, type(self).__name__)
@@ -43,17 +47,25 @@ class LatentTable:
             identity = latent_table_identity(datamodule.category, datamodule.train_keys)
             recorded = self.hparams.data_identity
             if recorded is not None and recorded != identity:
-                fix = "fit it on the data it was trained on, or start a new run" if stage == "fit" else \
-                    "validate it on the data it was trained on"
-                raise ValueError(f"this {type(self).__name__}'s latents belong to {recorded}, the data's training "
-                                 f"shapes are {identity}: {fix}")
+                fix = (
+                    "fit it on the data it was trained on, or start a new run"
+                    if stage == "fit"
+                    else "validate it on the data it was trained on"
+                )
+                raise ValueError(
+                    f"this {type(self).__name__}'s latents belong to {recorded}, the data's "
+                    "training "
+                    f"shapes are {identity}: {fix}"
+                )
             if stage == "fit":
                 self.hparams.data_identity = identity
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         if self.latents is None:
             self.make_latents(checkpoint["state_dict"]["latents.weight"].shape[0])
-        self.initial_latents = checkpoint.get("initial_latents")  # None: a checkpoint from before they were kept
+        self.initial_latents = checkpoint.get(
+            "initial_latents"
+        )  # None: a checkpoint from before they were kept
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         check_finite_state(checkpoint)

@@ -1,4 +1,5 @@
-"""Figures with one panel per test metric (T, R, S), for the demo report and the time-to-accuracy benchmark."""
+"""Figures with one panel per test metric (T, R, S), for the demo report and the time-to-accuracy
+benchmark."""
 
 from __future__ import annotations
 
@@ -14,11 +15,13 @@ AXIS_LABELS = {**LABELS, "T": "translation MSE (×10⁻² m²)"}
 """Axis labels of the metric panels: the test report's, with the translation error's unit."""
 
 
-def write_metric_panels(path: Path, title: str, figsize: tuple[float, float],
-                        draw: Callable[[object, str], None]) -> Path:
-    """A PNG at ``path`` with one panel per metric of :data:`METRICS` side by side: ``draw(axis, metric)`` plots
-    into each (lines with labels) and sets its x axis; the y label, a grid, the legend (first panel) and the
-    ``title`` are added here; the file is written whole or not at all."""
+def write_metric_panels(
+    path: Path, title: str, figsize: tuple[float, float], draw: Callable[[object, str], None]
+) -> Path:
+    """A PNG at ``path`` with one panel per metric of :data:`METRICS` side by side: ``draw(axis,
+    metric)`` plots into each (lines with labels) and sets its x axis; the y label, a grid, the
+    legend (first panel) and the ``title`` are added here; the file is written whole or not at
+    all."""
     with written_figure(path, figsize=figsize) as figure:
         axes = figure.subplots(1, len(METRICS))
         for axis, metric in zip(axes, METRICS, strict=True):

@@ -1,4 +1,5 @@
-"""Fine-tuning: a TransPoser fit whose network starts from another TransPoser checkpoint's weights."""
+"""Fine-tuning: a TransPoser fit whose network starts from another TransPoser checkpoint's
+weights."""
 
 from __future__ import annotations
 
@@ -10,36 +11,52 @@ from torch import nn
 from lightning_modules.frozen_deepddf import check_latent_data
 
 NETWORK_PREFIX = "net."
-"""The learned optimiser's parameters in a TransPoserModule's state_dict (the frozen DeepDDF's are ``deepddf.``)."""
+"""The learned optimiser's parameters in a TransPoserModule's state_dict (the frozen DeepDDF's are
+``deepddf.``)."""
 
 
-def load_network_start(net: nn.Module, checkpoint: str | Path, mode: str, deepddf_data: dict | None) -> int:
-    """Copy the network weights of the TransPoser ``checkpoint`` into ``net`` and return the optimiser steps
-    that checkpoint had taken. Only the network is read: this fit's optimiser, epoch counter and curriculum
-    start afresh (``fit --ckpt_path`` is the way to *resume* a run instead).
+def load_network_start(
+    net: nn.Module, checkpoint: str | Path, mode: str, deepddf_data: dict | None
+) -> int:
+    """Copy the network weights of the TransPoser ``checkpoint`` into ``net`` and return the
+    optimiser steps that checkpoint had taken. Only the network is read: this fit's optimiser, epoch
+    counter and curriculum start afresh (``fit --ckpt_path`` is the way to *resume* a run instead).
 
     Raises:
         FileNotFoundError: no such file, naming the ``init_weights`` field.
-        ValueError: the checkpoint is of another mode, was trained on another DeepDDF's latents (by the
-            recorded identity) or its network has other sizes (missing, unexpected or mis-shaped tensors).
+        ValueError: the checkpoint is of another mode, was trained on another DeepDDF's latents (by
+            the recorded identity) or its network has other sizes (missing, unexpected or mis-shaped
+            tensors).
     """
     if not Path(checkpoint).is_file():
-        raise FileNotFoundError(f"model.init_args.init_weights {checkpoint}: no such file (a TransPoser checkpoint "
-                                f"whose network weights start this fit)")
+        raise FileNotFoundError(
+            f"model.init_args.init_weights {checkpoint}: no such file (a TransPoser checkpoint "
+            f"whose network weights start this fit)"
+        )
     saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
     hparams = saved.get("hyper_parameters", {})
     if hparams.get("mode", "transposer") != mode:
-        raise ValueError(f"model.init_args.init_weights {checkpoint}: a {hparams.get('mode')!r} checkpoint, this fit "
-                         f"trains mode {mode!r}")
+        raise ValueError(
+            f"model.init_args.init_weights {checkpoint}: a {hparams.get('mode')!r} checkpoint, "
+            "this fit "
+            f"trains mode {mode!r}"
+        )
     check_latent_data(hparams.get("deepddf_data"), deepddf_data or {}, checkpoint)
-    weights = {key[len(NETWORK_PREFIX):]: value for key, value in saved["state_dict"].items()
-               if key.startswith(NETWORK_PREFIX)}
+    weights = {
+        key[len(NETWORK_PREFIX) :]: value
+        for key, value in saved["state_dict"].items()
+        if key.startswith(NETWORK_PREFIX)
+    }
     mine = net.state_dict()
-    mismatched = sorted(key for key in weights.keys() & mine.keys() if weights[key].shape != mine[key].shape)
+    mismatched = sorted(
+        key for key in weights.keys() & mine.keys() if weights[key].shape != mine[key].shape
+    )
     missing, unexpected = sorted(mine.keys() - weights.keys()), sorted(weights.keys() - mine.keys())
     if mismatched or missing or unexpected:
-        raise ValueError(f"model.init_args.init_weights {checkpoint}: its network differs from this fit's "
-                         f"model.init_args.network (other shape: {mismatched[:3]}, missing: {missing[:3]}, "
-                         f"unexpected: {unexpected[:3]})")
+        raise ValueError(
+            f"model.init_args.init_weights {checkpoint}: its network differs from this fit's "
+            f"model.init_args.network (other shape: {mismatched[:3]}, missing: {missing[:3]}, "
+            f"unexpected: {unexpected[:3]})"
+        )
     net.load_state_dict(weights)
     return int(saved.get("global_step", 0))

@@ -1,10 +1,11 @@
 """No non-finite step, no non-finite checkpoint.
 
-Policy (both modules): a training step whose loss or gradients are not finite is skipped (no backward or no
-optimiser step), with a warning naming the batch's instances and the iteration, and counted
-(``train/skipped_steps``); after ``max_consecutive`` skipped steps in a row the run stops with a
-``FloatingPointError`` (a non-zero exit) that names the last one. A checkpoint whose state holds a non-finite
-tensor is refused before it is written (:func:`check_finite_state`), so the last good checkpoint stays intact.
+Policy (both modules): a training step whose loss or gradients are not finite is skipped (no
+backward or no optimiser step), with a warning naming the batch's instances and the iteration, and
+counted (``train/skipped_steps``); after ``max_consecutive`` skipped steps in a row the run stops
+with a ``FloatingPointError`` (a non-zero exit) that names the last one. A checkpoint whose state
+holds a non-finite tensor is refused before it is written (:func:`check_finite_state`), so the last
+good checkpoint stays intact.
 """
 
 from __future__ import annotations
@@ -18,12 +19,14 @@ logger = logging.getLogger(__name__)
 
 
 def finite_gradients(parameters: Iterable[torch.nn.Parameter]) -> bool:
-    """Whether every existing gradient is finite, read back once: the gradients' total norm is finite (a norm
-    that overflows, from gradients beyond ~1e19, counts as non-finite too)."""
+    """Whether every existing gradient is finite, read back once: the gradients' total norm is
+    finite (a norm that overflows, from gradients beyond ~1e19, counts as non-finite too)."""
     gradients = [p.grad for p in parameters if p.grad is not None]
     if not gradients:
         return True
-    norms = torch.stack([torch.linalg.vector_norm(g.detach(), dtype=torch.float32) for g in gradients])
+    norms = torch.stack(
+        [torch.linalg.vector_norm(g.detach(), dtype=torch.float32) for g in gradients]
+    )
     return bool(torch.isfinite(torch.linalg.vector_norm(norms)))
 
 
@@ -47,13 +50,19 @@ def nonfinite_tensors(state: dict) -> list[str]:
 
 
 def check_finite_state(checkpoint: dict) -> None:
-    """Raise ``FloatingPointError`` naming the tensors if the checkpoint's model or optimiser state holds a
-    non-finite value (call from ``on_save_checkpoint``: the file is then never written)."""
-    bad = nonfinite_tensors({"state_dict": checkpoint.get("state_dict", {}),
-                             "optimizer_states": checkpoint.get("optimizer_states", [])})
+    """Raise ``FloatingPointError`` naming the tensors if the checkpoint's model or optimiser state
+    holds a non-finite value (call from ``on_save_checkpoint``: the file is then never written)."""
+    bad = nonfinite_tensors(
+        {
+            "state_dict": checkpoint.get("state_dict", {}),
+            "optimizer_states": checkpoint.get("optimizer_states", []),
+        }
+    )
     if bad:
-        raise FloatingPointError(f"refusing to save a checkpoint with non-finite tensors: {', '.join(bad[:8])}"
-                                 f"{' …' if len(bad) > 8 else ''} ({len(bad)} in all)")
+        raise FloatingPointError(
+            f"refusing to save a checkpoint with non-finite tensors: {', '.join(bad[:8])}"
+            f"{' …' if len(bad) > 8 else ''} ({len(bad)} in all)"
+        )
 
 
 class NonFiniteGuard:
@@ -74,29 +83,38 @@ class NonFiniteGuard:
         self.consecutive = 0
 
     def skip(self, what: str, where: str) -> None:
-        """Record a skipped step: ``what`` was not finite (``"loss"``, ``"gradient"``) at ``where`` (the batch's
-        instances, the iteration). Raises ``FloatingPointError`` after ``max_consecutive`` in a row."""
+        """Record a skipped step: ``what`` was not finite (``"loss"``, ``"gradient"``) at ``where``
+        (the batch's instances, the iteration). Raises ``FloatingPointError`` after
+        ``max_consecutive`` in a row."""
         self.consecutive += 1
         self.skipped += 1
-        message = f"non-finite {what} at {where}: step skipped ({self.consecutive} in a row, {self.skipped} in all)"
+        message = (
+            f"non-finite {what} at {where}: step skipped "
+            f"({self.consecutive} in a row, {self.skipped} in all)"
+        )
         if self.consecutive >= self.max_consecutive:
-            raise FloatingPointError(f"{message}; stopping after {self.max_consecutive} skipped steps in a row "
-                                     f"(the last checkpoint holds the last good state)")
+            raise FloatingPointError(
+                f"{message}; stopping after {self.max_consecutive} skipped steps in a row "
+                f"(the last checkpoint holds the last good state)"
+            )
         logger.warning(message)
 
 
 class SkipNonFiniteSteps:
     """Mixin for an automatically optimised ``LightningModule`` with a :class:`NonFiniteGuard` in
-    ``self.nonfinite``: ``training_step`` calls :meth:`remember_step`, and the optimiser step is skipped (no
-    gradient: Adam leaves every parameter and its state alone) when the loss or a gradient is not finite on any
-    process."""
+    ``self.nonfinite``: ``training_step`` calls :meth:`remember_step`, and the optimiser step is
+    skipped (no gradient: Adam leaves every parameter and its state alone) when the loss or a
+    gradient is not finite on any process."""
 
     _step_context: tuple[bool, str] = (True, "")
 
     def remember_step(self, loss: torch.Tensor, batch_idx: int, instances: torch.Tensor) -> None:
-        """Whether this step's ``loss`` is finite, and where the step is (for the skip's message)."""
-        self._step_context = (bool(torch.isfinite(loss)), f"epoch {self.current_epoch}, batch {batch_idx}, "
-                                                          f"instances {instances.tolist()}")
+        """Whether this step's ``loss`` is finite, and where the step is (for the skip's
+        message)."""
+        self._step_context = (
+            bool(torch.isfinite(loss)),
+            f"epoch {self.current_epoch}, batch {batch_idx}, instances {instances.tolist()}",
+        )
 
     def on_before_optimizer_step(self, optimizer) -> None:
         loss_finite, where = self._step_context
@@ -108,13 +126,20 @@ class SkipNonFiniteSteps:
         self.nonfinite.skip("loss" if not loss_finite else "gradient", where)
 
 
-def guarded_manual_step(module, optimizer: torch.optim.Optimizer, loss: torch.Tensor, net: torch.nn.Module,
-                        good_buffers: list[torch.Tensor], where: Callable[[], str]) -> bool:
-    """One manually optimised step of ``net`` under the policy (module docstring): backward and ``optimizer.step()``
-    when the loss and then the gradients are finite on every process, and ``good_buffers`` (copies of ``net``'s
-    buffers, e.g. BatchNorm statistics) updated to the new ones; otherwise no step, the buffers put back to
-    ``good_buffers`` and the skip counted by ``module.nonfinite`` (a :class:`NonFiniteGuard`) at ``where()``.
-    Returns whether the step was taken."""
+def guarded_manual_step(
+    module,
+    optimizer: torch.optim.Optimizer,
+    loss: torch.Tensor,
+    net: torch.nn.Module,
+    good_buffers: list[torch.Tensor],
+    where: Callable[[], str],
+) -> bool:
+    """One manually optimised step of ``net`` under the policy (module docstring): backward and
+    ``optimizer.step()`` when the loss and then the gradients are finite on every process, and
+    ``good_buffers`` (copies of ``net``'s buffers, e.g. BatchNorm statistics) updated to the new
+    ones; otherwise no step, the buffers put back to ``good_buffers`` and the skip counted by
+    ``module.nonfinite`` (a :class:`NonFiniteGuard`) at ``where()``. Returns whether the step was
+    taken."""
     optimizer.zero_grad()
     decide = module.trainer.strategy.reduce_boolean_decision
     problem = None

@@ -1,12 +1,14 @@
-"""What a run shows a person: images and plots to the logger (wandb) and plain files beside the checkpoints.
+"""What a run shows a person: images and plots to the logger (wandb) and plain files beside the
+checkpoints.
 
-Every image and plot is written as a PNG under ``<run folder>/summary/`` whatever the logger, and also
-sent to Weights & Biases when the run logs there (offline by default: ``wandb sync`` uploads later).
+Every image and plot is written as a PNG under ``<run folder>/summary/`` whatever the logger, and
+also sent to Weights & Biases when the run logs there (offline by default: ``wandb sync`` uploads
+later).
 
-Every file here is written whole or not at all (:func:`atomic_file`): to ``<name>.tmp`` beside it, then
-renamed over ``<name>``, so a run killed while writing leaves the previous complete file (and at most a
-stale ``<name>.tmp``); :func:`append_json_line` rewrites the history the same way instead of appending
-in place.
+Every file here is written whole or not at all (:func:`atomic_file`): to ``<name>.tmp`` beside it,
+then renamed over ``<name>``, so a run killed while writing leaves the previous complete file (and
+at most a stale ``<name>.tmp``); :func:`append_json_line` rewrites the history the same way instead
+of appending in place.
 """
 
 from __future__ import annotations
@@ -27,9 +29,9 @@ from estimation.shape_inference import write_ply
 
 @contextlib.contextmanager
 def atomic_file(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path`` (``<name>.tmp``) to write; on success it replaces ``path``
-    (one rename, after an fsync), on an exception it is removed and ``path`` is left as it was. The parent
-    folder is created when missing."""
+    """Yield a temporary path beside ``path`` (``<name>.tmp``) to write; on success it replaces
+    ``path`` (one rename, after an fsync), on an exception it is removed and ``path`` is left as it
+    was. The parent folder is created when missing."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_name(path.name + ".tmp")
@@ -66,9 +68,10 @@ def save_figure_atomic(figure, path: str | Path, **kwargs) -> Path:
 
 @contextlib.contextmanager
 def written_figure(path: str | Path, dpi: int = 100, **figure_settings) -> Iterator:
-    """A matplotlib figure (``pyplot.figure(**figure_settings)``, Agg backend) for the block to draw into (e.g.
-    ``axes = figure.subplots(1, 3)``); when the block ends the figure is written to ``path`` as a PNG
-    (:func:`save_figure_atomic`: whole or not at all) and closed; when it raises, closed without writing."""
+    """A matplotlib figure (``pyplot.figure(**figure_settings)``, Agg backend) for the block to draw
+    into (e.g. ``axes = figure.subplots(1, 3)``); when the block ends the figure is written to
+    ``path`` as a PNG (:func:`save_figure_atomic`: whole or not at all) and closed; when it raises,
+    closed without writing."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -83,11 +86,12 @@ def written_figure(path: str | Path, dpi: int = 100, **figure_settings) -> Itera
 
 
 def markdown_table(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
-    """A Markdown table: the ``header`` cells, the separator, one line per row of cells (each cell's ``str``),
-    ending in a newline.
+    """A Markdown table: the ``header`` cells, the separator, one line per row of cells (each cell's
+    ``str``), ending in a newline.
 
     Example:
-        >>> print(markdown_table(["start", "median R (°)"], [["0°", "5.0"], ["90°", "4.1"]]), end="")
+        >>> rows = [["0°", "5.0"], ["90°", "4.1"]]
+        >>> print(markdown_table(["start", "median R (°)"], rows), end="")
         | start | median R (°) |
         |---|---|
         | 0° | 5.0 |
@@ -103,24 +107,33 @@ def summary_folder(trainer) -> Path:
     folder = None
     if trainer.loggers:
         logger = trainer.loggers[0]
-        folder = logger.log_dir if isinstance(logger, (TensorBoardLogger, CSVLogger)) else logger.save_dir
+        folder = (
+            logger.log_dir
+            if isinstance(logger, (TensorBoardLogger, CSVLogger))
+            else logger.save_dir
+        )
     return Path(folder or trainer.default_root_dir) / "summary"
 
 
 def summary_dir(module: LightningModule) -> Path:
-    """``<log dir>/summary``, created on first use: the first logger's folder (``log_dir`` of TensorBoard/CSV
-    loggers, ``save_dir`` of others) or ``trainer.default_root_dir`` without a logger.
+    """``<log dir>/summary``, created on first use: the first logger's folder (``log_dir`` of
+    TensorBoard/CSV loggers, ``save_dir`` of others) or ``trainer.default_root_dir`` without a
+    logger.
 
-    The folder is found without ``trainer.log_dir``, which is a broadcast that every process must join: the
-    writers here run on rank 0 only, and a collective reached by one rank hangs a multi-process run.
+    The folder is found without ``trainer.log_dir``, which is a broadcast that every process must
+    join: the writers here run on rank 0 only, and a collective reached by one rank hangs a
+    multi-process run.
     """
     folder = summary_folder(module.trainer)
     folder.mkdir(parents=True, exist_ok=True)
     return folder
 
 
-def log_images(module: LightningModule, key: str, images: list[np.ndarray], captions: list[str]) -> list[Path]:
-    """Save (H, W, 3) float images in [0, 1] as PNGs named ``<key>_<i>.png`` and log them to wandb."""
+def log_images(
+    module: LightningModule, key: str, images: list[np.ndarray], captions: list[str]
+) -> list[Path]:
+    """Save (H, W, 3) float images in [0, 1] as PNGs named ``<key>_<i>.png`` and log them to
+    wandb."""
     import matplotlib.pyplot as plt
 
     if not module.trainer.is_global_zero:
@@ -133,12 +146,17 @@ def log_images(module: LightningModule, key: str, images: list[np.ndarray], capt
             plt.imsave(temporary, np.clip(image, 0.0, 1.0), format="png")
         paths.append(path)
     if isinstance(module.logger, WandbLogger):
-        module.logger.log_image(key=key, images=[str(p) for p in paths], caption=captions, step=module.global_step)
+        module.logger.log_image(
+            key=key, images=[str(p) for p in paths], caption=captions, step=module.global_step
+        )
     return paths
 
 
-def log_latent_pca(module: LightningModule, latents: torch.Tensor, key: str = "latent_pca") -> Path | None:
-    """The latent codes' 2-D PCA scatter (the paper's Fig. 5), as a PNG and to wandb. latents: (N, Z)."""
+def log_latent_pca(
+    module: LightningModule, latents: torch.Tensor, key: str = "latent_pca"
+) -> Path | None:
+    """The latent codes' 2-D PCA scatter (the paper's Fig. 5), as a PNG and to wandb. latents: (N,
+    Z)."""
     if not module.trainer.is_global_zero or latents.shape[0] < 3:
         return None
     centred = latents.detach().float().cpu() - latents.detach().float().cpu().mean(0)
@@ -159,7 +177,8 @@ def log_latent_pca(module: LightningModule, latents: torch.Tensor, key: str = "l
 
 
 def log_figure(module: LightningModule, path: Path, key: str) -> Path:
-    """Log the written figure at ``path`` to wandb as ``key`` (when the module logs to wandb); returns ``path``."""
+    """Log the written figure at ``path`` to wandb as ``key`` (when the module logs to wandb);
+    returns ``path``."""
     if isinstance(module.logger, WandbLogger):
         module.logger.log_image(key=key, images=[str(path)], step=module.global_step)
     return path
@@ -173,12 +192,13 @@ def write_json(module: LightningModule, name: str, content: dict) -> Path | None
 
 
 def append_json_line(module: LightningModule, name: str, record: dict) -> Path | None:
-    """Append ``record`` as one JSON line to ``summary/<name>`` (rank 0 only): a run's history as a file.
+    """Append ``record`` as one JSON line to ``summary/<name>`` (rank 0 only): a run's history as a
+    file.
 
-    The file is rewritten with the new line and renamed into place (a history holds one short line per
-    validation), so an interrupted append leaves the previous lines, never a torn last line. A new fit
-    starts a new history and a resumed one continues its own: ``cli.py`` sees to both (a run folder holds
-    one run, docs/reliability.md)."""
+    The file is rewritten with the new line and renamed into place (a history holds one short line
+    per validation), so an interrupted append leaves the previous lines, never a torn last line. A
+    new fit starts a new history and a resumed one continues its own: ``cli.py`` sees to both (a run
+    folder holds one run, docs/reliability.md)."""
     if not module.trainer.is_global_zero:
         return None
     path = summary_dir(module) / name

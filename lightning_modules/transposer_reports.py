@@ -1,8 +1,8 @@
-"""TransPoser's test report: the per-iteration errors as a table and the paper's convergence plot, and the
-attention over views per iteration (the paper's attended-views figure).
+"""TransPoser's test report: the per-iteration errors as a table and the paper's convergence plot,
+and the attention over views per iteration (the paper's attended-views figure).
 
-Each file is written whole or not at all (:func:`lightning_modules.run_outputs.atomic_file`): a test run
-killed while writing its report leaves the previous complete one."""
+Each file is written whole or not at all (:func:`lightning_modules.run_outputs.atomic_file`): a test
+run killed while writing its report leaves the previous complete one."""
 
 from __future__ import annotations
 
@@ -21,17 +21,28 @@ from lightning_modules.run_outputs import (
     written_figure,
 )
 
-LABELS = {"T": "translation MSE (×10⁻²)", "R": "rotation, Riemannian (×10⁻¹ rad)", "S": "shape, Chamfer (×10⁻³)"}
+LABELS = {
+    "T": "translation MSE (×10⁻²)",
+    "R": "rotation, Riemannian (×10⁻¹ rad)",
+    "S": "shape, Chamfer (×10⁻³)",
+}
 
 
 def convergence_table(curves: dict[str, list[float]]) -> str:
     """Markdown table: one row per iteration (0 = the initial estimate), columns T, R, S."""
     names = list(curves)
-    return markdown_table(["iteration", *names], [[t, *(f"{curves[n][t]:.3f}" for n in names)]
-                                                  for t in range(len(next(iter(curves.values()))))])
+    return markdown_table(
+        ["iteration", *names],
+        [
+            [t, *(f"{curves[n][t]:.3f}" for n in names)]
+            for t in range(len(next(iter(curves.values()))))
+        ],
+    )
 
 
-def write_convergence_report(module: LightningModule, curves: dict[str, list[float]], title: str) -> Path | None:
+def write_convergence_report(
+    module: LightningModule, curves: dict[str, list[float]], title: str
+) -> Path | None:
     """Write ``summary/test_convergence.{md,png}`` (rank 0) and log the plot to wandb."""
     if not module.trainer.is_global_zero:
         return None
@@ -49,16 +60,22 @@ def write_convergence_report(module: LightningModule, curves: dict[str, list[flo
     return log_figure(module, folder / "test_convergence.png", "test/convergence")
 
 
-def write_attention_report(module: LightningModule, attention: list[list[float]], example_depth: np.ndarray,
-                           example_attention: np.ndarray, title: str) -> Path | None:
+def write_attention_report(
+    module: LightningModule,
+    attention: list[list[float]],
+    example_depth: np.ndarray,
+    example_attention: np.ndarray,
+    title: str,
+) -> Path | None:
     """Write ``summary/test_attended_views.png`` (rank 0) and log it to wandb.
 
-    Top: the observed depth of one test trajectory's views, each titled with the attention it got at the last
-    iteration. Bottom: the mean attention per view (columns) at every iteration (rows) over the test set.
+    Top: the observed depth of one test trajectory's views, each titled with the attention it got at
+    the last iteration. Bottom: the mean attention per view (columns) at every iteration (rows) over
+    the test set.
 
     Args:
-        attention: (T, K) mean attention of the last attention layer per iteration and view (rows sum to 1
-            over the views active at that iteration, 0 for views not yet added).
+        attention: (T, K) mean attention of the last attention layer per iteration and view (rows
+            sum to 1 over the views active at that iteration, 0 for views not yet added).
         example_depth: (K, H, W) the example trajectory's observed depth (0 = no object).
         example_attention: (T, K) the example's attention.
     """
@@ -87,12 +104,13 @@ def write_attention_report(module: LightningModule, attention: list[list[float]]
 
 
 def input_panel(observed: np.ndarray, predicted: np.ndarray, difference: np.ndarray) -> np.ndarray:
-    """One trajectory's network inputs as an image: a row per view, columns observed | predicted | difference.
+    """One trajectory's network inputs as an image: a row per view, columns observed | predicted |
+    difference.
 
     Args:
-        observed, predicted, difference: (K, C, h, w) the crops of one sample (C = 4: surface map in the
-            estimated object frame + mask, coloured as ``xyz + 0.5``; C = 2: depth + mask, grey, scaled by
-            the largest observed depth). Pixels outside a crop's mask are white.
+        observed, predicted, difference: (K, C, h, w) the crops of one sample (C = 4: surface map in
+            the estimated object frame + mask, coloured as ``xyz + 0.5``; C = 2: depth + mask, grey,
+            scaled by the largest observed depth). Pixels outside a crop's mask are white.
 
     Returns:
         (K·h, 3·w, 3) float image in [0, 1].
@@ -103,16 +121,21 @@ def input_panel(observed: np.ndarray, predicted: np.ndarray, difference: np.ndar
         cells = []
         for image in views:
             values, mask = image[:-1], image[-1] > 0.5
-            colour = values + 0.5 if values.shape[0] == 3 else np.repeat(values / depth_scale + 0.5, 3, axis=0)
+            colour = (
+                values + 0.5
+                if values.shape[0] == 3
+                else np.repeat(values / depth_scale + 0.5, 3, axis=0)
+            )
             cells.append(np.where(mask[None], np.clip(colour, 0.0, 1.0), 1.0).transpose(1, 2, 0))
         rows.append(np.concatenate(cells, axis=1))
     return np.concatenate(rows, axis=0)
 
 
 def write_score_report(module: LightningModule, calibration: dict, title: str) -> Path | None:
-    """Write ``summary/test_score_reliability.png`` (rank 0): the success rate of each score group (deciles of
-    the final estimates' scores, best first), with the AUROC and the recommended threshold
-    (:func:`metrics.functional.score_calibration.score_calibration`'s ``calibration``), and log it to wandb."""
+    """Write ``summary/test_score_reliability.png`` (rank 0): the success rate of each score group
+    (deciles of the final estimates' scores, best first), with the AUROC and the recommended
+    threshold (:func:`metrics.functional.score_calibration.score_calibration`'s ``calibration``),
+    and log it to wandb."""
     if not module.trainer.is_global_zero or not calibration["reliability"]:
         return None
     rows = calibration["reliability"]
@@ -120,38 +143,68 @@ def write_score_report(module: LightningModule, calibration: dict, title: str) -
     with written_figure(path, figsize=(6, 3.4)) as figure:
         axis = figure.subplots()
         axis.bar(range(len(rows)), [row["success_rate"] for row in rows], color="tab:blue")
-        axis.set_xticks(range(len(rows)), [f"≤{row['score_max']:.2f}" for row in rows], rotation=45, fontsize=7)
-        axis.axhline(calibration["success_rate"], color="gray", linestyle=":", label="all estimates")
+        axis.set_xticks(
+            range(len(rows)), [f"≤{row['score_max']:.2f}" for row in rows], rotation=45, fontsize=7
+        )
+        axis.axhline(
+            calibration["success_rate"], color="gray", linestyle=":", label="all estimates"
+        )
         threshold = calibration["threshold"]
         if threshold is not None:
-            axis.plot([], [], " ", label=f"score ≤ {threshold['score']:.3f}: {threshold['precision']:.0%} succeed, "
-                                        f"{threshold['accepted']:.0%} kept")
-        axis.set(xlabel="score group (largest score in it)", ylabel=f"fraction with {calibration['success']}",
-                 ylim=(0, 1), title=f"{title}: score AUROC {calibration['auroc']:.2f}")
+            axis.plot(
+                [],
+                [],
+                " ",
+                label=f"score ≤ {threshold['score']:.3f}: {threshold['precision']:.0%} succeed, "
+                f"{threshold['accepted']:.0%} kept",
+            )
+        axis.set(
+            xlabel="score group (largest score in it)",
+            ylabel=f"fraction with {calibration['success']}",
+            ylim=(0, 1),
+            title=f"{title}: score AUROC {calibration['auroc']:.2f}",
+        )
         axis.legend(fontsize=7)
         axis.grid(alpha=0.3, axis="y")
         figure.tight_layout()
     return log_figure(module, path, "test/score_reliability")
 
 
-def write_test_reports(module: LightningModule, summary: dict, attention_example: tuple | None) -> None:
-    """The test's ``summary/test_errors.json`` (``summary`` with its units), the convergence report, the score's
-    calibration (when the summary has one) and, given an example's ``(depth, attention)``, the attention report."""
-    summary = {**summary, "units": "T: translation MSE x1e-2, R: Riemannian distance x1e-1 rad, S: Chamfer x1e-3"}
+def write_test_reports(
+    module: LightningModule, summary: dict, attention_example: tuple | None
+) -> None:
+    """The test's ``summary/test_errors.json`` (``summary`` with its units), the convergence report,
+    the score's calibration (when the summary has one) and, given an example's ``(depth,
+    attention)``, the attention report."""
+    summary = {
+        **summary,
+        "units": "T: translation MSE x1e-2, R: Riemannian distance x1e-1 rad, S: Chamfer x1e-3",
+    }
     title = f"{summary['category']}: {summary['mode']}"
     write_convergence_report(module, summary["per_iteration"], title=title)
     if "score_calibration" in summary:
         write_score_report(module, summary["score_calibration"], title)
     if attention_example is not None:
-        write_attention_report(module, summary["attention_per_iteration"], *attention_example, title)
+        write_attention_report(
+            module, summary["attention_per_iteration"], *attention_example, title
+        )
     write_json(module, "test_errors.json", summary)
 
 
 def log_input_panel(module: LightningModule, inputs) -> None:
-    """Log the first trajectory's last network inputs (``inputs``: the loop's ``NetworkInputs``; its active views'
-    observed, predicted and difference crops) as one image, ``val/inputs``."""
+    """Log the first trajectory's last network inputs (``inputs``: the loop's ``NetworkInputs``; its
+    active views' observed, predicted and difference crops) as one image, ``val/inputs``."""
     active = inputs.view_mask[0]
-    crops = [images[0, active].float().cpu().numpy()
-             for images in (inputs.observed, inputs.predicted, inputs.difference)]
-    log_images(module, "val/inputs", [input_panel(*crops)],
-               [f"epoch {module.current_epoch}: observed | DeepDDF at the estimate | difference, last iteration"])
+    crops = [
+        images[0, active].float().cpu().numpy()
+        for images in (inputs.observed, inputs.predicted, inputs.difference)
+    ]
+    log_images(
+        module,
+        "val/inputs",
+        [input_panel(*crops)],
+        [
+            f"epoch {module.current_epoch}: observed | DeepDDF at the estimate | difference, last "
+            "iteration"
+        ],
+    )

@@ -1,4 +1,5 @@
-"""torchmetrics ``Metric``s of the paper's evaluation (functional forms in ``metrics.functional``)."""
+"""torchmetrics ``Metric``s of the paper's evaluation (functional forms in
+``metrics.functional``)."""
 
 from metrics.alignment import AlignmentAccuracy
 from metrics.chamfer import ChamferDistance
@@ -6,4 +7,10 @@ from metrics.rotation import RotationError
 from metrics.scale import ScaleError
 from metrics.translation import TranslationError
 
-__all__ = ["AlignmentAccuracy", "ChamferDistance", "RotationError", "ScaleError", "TranslationError"]
+__all__ = [
+    "AlignmentAccuracy",
+    "ChamferDistance",
+    "RotationError",
+    "ScaleError",
+    "TranslationError",
+]

@@ -15,11 +15,12 @@ class PerSampleMetric(Metric):
     """Accumulates the per-sample values of the quantities named in ``quantities``.
 
     For each quantity ``q`` of per-sample shape ``shape`` (``()`` or e.g. ``(3,)``), the states are
-    ``q_sum`` (``shape``, sum-reduced across processes) and, unless ``reduction="mean"``, ``q_values``
-    (a list of (B, *shape) tensors, concatenated across processes); ``count`` (scalar, sum-reduced) is
-    the number of samples. Values are stored in the states' dtype (float32 unless ``set_dtype`` changes
-    it), so the result's dtype does not depend on the reduction. ``compute`` gives the mean
-    (``q_sum / count``), the median, or all values of every process (``"none"``, in process-rank order).
+    ``q_sum`` (``shape``, sum-reduced across processes) and, unless ``reduction="mean"``,
+    ``q_values`` (a list of (B, *shape) tensors, concatenated across processes); ``count`` (scalar,
+    sum-reduced) is the number of samples. Values are stored in the states' dtype (float32 unless
+    ``set_dtype`` changes it), so the result's dtype does not depend on the reduction. ``compute``
+    gives the mean (``q_sum / count``), the median, or all values of every process (``"none"``, in
+    process-rank order).
     """
 
     full_state_update = False
@@ -29,7 +30,9 @@ class PerSampleMetric(Metric):
 
     count: torch.Tensor
 
-    def __init__(self, quantities: dict[str, tuple[int, ...]], reduction: Reduction = "mean", **kwargs: Any):
+    def __init__(
+        self, quantities: dict[str, tuple[int, ...]], reduction: Reduction = "mean", **kwargs: Any
+    ):
         super().__init__(**kwargs)
         check_choice(reduction, REDUCTIONS, "reduction")
         self.reduction = reduction

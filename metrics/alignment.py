@@ -1,4 +1,5 @@
-"""``AlignmentAccuracy``: Scan2CAD alignment accuracy per class, class average and instance average."""
+"""``AlignmentAccuracy``: Scan2CAD alignment accuracy per class, class average and instance
+average."""
 
 from __future__ import annotations
 
@@ -22,9 +23,10 @@ from metrics.functional.rotation import RotationInput, SymmetryInput
 class AlignmentAccuracy(Metric):
     """Fraction of objects whose pose fits Scan2CAD's thresholds (0.20 m, 20°, 20 %), per class.
 
-    Each prediction is paired with its own ground truth (the paper's ScanNet evaluation, objects given);
-    the rotation error is the exact symmetry-aware one. The official benchmark's matching of unpaired
-    predictions is ``python -m metrics.scan2cad_benchmark``. Definitions: :mod:`metrics.functional.alignment`.
+    Each prediction is paired with its own ground truth (the paper's ScanNet evaluation, objects
+    given); the rotation error is the exact symmetry-aware one. The official benchmark's matching of
+    unpaired predictions is ``python -m metrics.scan2cad_benchmark``. Definitions:
+    :mod:`metrics.functional.alignment`.
 
     States: ``good`` and ``total``, (C,) counts per class in ``SCAN2CAD_CLASS_NAMES`` order (C = 9),
     sum-reduced across processes.
@@ -33,21 +35,24 @@ class AlignmentAccuracy(Metric):
         thresholds: the fit thresholds (Scan2CAD's by default).
 
     Update:
-        ``preds``, ``target``: mappings with ``"translation"`` (B, 3) in metres, ``"rotation"`` ((B, 3, 3),
-        (B, 4) unit quaternions or a ``(d_g, d_r)`` pair) and ``"scale"`` (B, 3); ``classes``: B ShapeNet
-        synset ids or (B,) class indices; ``symmetry``: Scan2CAD label(s) of the objects.
+        ``preds``, ``target``: mappings with ``"translation"`` (B, 3) in metres, ``"rotation"`` ((B,
+        3, 3), (B, 4) unit quaternions or a ``(d_g, d_r)`` pair) and ``"scale"`` (B, 3);
+        ``classes``: B ShapeNet synset ids or (B,) class indices; ``symmetry``: Scan2CAD label(s) of
+        the objects.
 
     Compute:
-        ``{"class_average": scalar, "instance_average": scalar, "per_class": (C,)}``, fractions; classes
-        without ground truth are NaN and left out of the class average.
+        ``{"class_average": scalar, "instance_average": scalar, "per_class": (C,)}``, fractions;
+        classes without ground truth are NaN and left out of the class average.
 
     Example:
         >>> identity = torch.eye(3).expand(2, 3, 3)
-        >>> target = {"translation": torch.zeros(2, 3), "rotation": identity, "scale": torch.ones(2, 3)}
+        >>> target = {"translation": torch.zeros(2, 3), "rotation": identity,
+        ...           "scale": torch.ones(2, 3)}
         >>> metric = AlignmentAccuracy()
-        >>> metric.update({**target, "translation": torch.tensor([[0.1, 0, 0], [0.3, 0, 0]])}, target,
-        ...               ["03001627", "03001627"])
-        >>> metric.update({**target, "scale": torch.full((2, 3), 1.1)}, target, ["04379243", "03337140"])
+        >>> moved = torch.tensor([[0.1, 0, 0], [0.3, 0, 0]])
+        >>> metric.update({**target, "translation": moved}, target, ["03001627", "03001627"])
+        >>> scaled = torch.full((2, 3), 1.1)
+        >>> metric.update({**target, "scale": scaled}, target, ["04379243", "03337140"])
         >>> result = metric.compute()
         >>> [round(float(result[key]), 4) for key in ("class_average", "instance_average")]
         [0.8333, 0.75]

@@ -1,4 +1,5 @@
-"""``ChamferDistance``: scale-normalised bidirectional Chamfer distance (and F-score) as a ``Metric``."""
+"""``ChamferDistance``: scale-normalised bidirectional Chamfer distance (and F-score) as a
+``Metric``."""
 
 from __future__ import annotations
 
@@ -23,10 +24,10 @@ class ChamferDistance(PerSampleMetric):
     """Bidirectional Chamfer distance normalised by object scale; optionally the F-score too.
 
     The paper's shape metric (reported ×10⁻³): by default the sum over both directions of the mean
-    squared nearest-neighbour distance, after dividing both clouds by the ground-truth cloud's bounding-box
-    diagonal. The exact definitions are in :mod:`metrics.functional.chamfer`, and so is the exact
-    nearest-neighbour search: a float64 k-d tree for CPU tensors (memory O(N + M)), blocks of at most
-    ``chunk_size`` × ``chunk_size`` float64 distances on other devices.
+    squared nearest-neighbour distance, after dividing both clouds by the ground-truth cloud's
+    bounding-box diagonal. The exact definitions are in :mod:`metrics.functional.chamfer`, and so is
+    the exact nearest-neighbour search: a float64 k-d tree for CPU tensors (memory O(N + M)), blocks
+    of at most ``chunk_size`` × ``chunk_size`` float64 distances on other devices.
 
     Args:
         squared: squared distances (default, DeepSDF's and the paper's) or plain distances.
@@ -37,11 +38,13 @@ class ChamferDistance(PerSampleMetric):
         reduction: ``"mean"`` (default), ``"median"`` or ``"none"`` (per-sample values, (N,)).
 
     Update:
-        ``preds``, ``target``: B clouds each, lists of (N_i, 3) tensors or padded (B, N, 3) tensors with
-        ``preds_lengths`` / ``target_lengths`` (B,); ``scale``: optional (B,) per-sample divisor.
+        ``preds``, ``target``: B clouds each, lists of (N_i, 3) tensors or padded (B, N, 3) tensors
+        with ``preds_lengths`` / ``target_lengths`` (B,); ``scale``: optional (B,) per-sample
+        divisor.
 
     Compute:
-        The Chamfer distance; with ``f_score_threshold`` a dict ``{"chamfer": ..., "f_score": ...}``.
+        The Chamfer distance; with ``f_score_threshold`` a dict ``{"chamfer": ..., "f_score":
+        ...}``.
 
     Example:
         >>> metric = ChamferDistance(normalize=False, f_score_threshold=0.5)
@@ -69,7 +72,9 @@ class ChamferDistance(PerSampleMetric):
         check_choice(search, SEARCHES, "search")
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be positive, got {chunk_size}")
-        quantities = {"chamfer": ()} if f_score_threshold is None else {"chamfer": (), "f_score": ()}
+        quantities = (
+            {"chamfer": ()} if f_score_threshold is None else {"chamfer": (), "f_score": ()}
+        )
         super().__init__(quantities, reduction, **kwargs)
         self.squared = squared
         self.normalize = normalize
@@ -96,13 +101,18 @@ class ChamferDistance(PerSampleMetric):
             chunk_size=self.chunk_size,
             search=self.search,
         )
-        values = {"chamfer": torch.stack([chamfer_from_distances(pair, self.squared) for pair in pairs])}
+        values = {
+            "chamfer": torch.stack([chamfer_from_distances(pair, self.squared) for pair in pairs])
+        }
         if self.f_score_threshold is not None:
-            values["f_score"] = torch.stack([f_score_from_distances(pair, self.f_score_threshold) for pair in pairs])
+            values["f_score"] = torch.stack(
+                [f_score_from_distances(pair, self.f_score_threshold) for pair in pairs]
+            )
         self._accumulate(**values)
 
     def compute(self) -> torch.Tensor | dict[str, torch.Tensor]:
-        """The reduced Chamfer distance, or ``{"chamfer", "f_score"}`` when an F-score threshold is set."""
+        """The reduced Chamfer distance, or ``{"chamfer", "f_score"}`` when an F-score threshold is
+        set."""
         if self.f_score_threshold is None:
             return self._reduced("chamfer")
         return {"chamfer": self._reduced("chamfer"), "f_score": self._reduced("f_score")}

@@ -1,8 +1,9 @@
-"""``PerIteration``: one copy of a metric per iteration of an iterative estimator (or per any index).
+"""``PerIteration``: one copy of a metric per iteration of an iterative estimator (or per any
+index).
 
-TransPoser reports every error after each iteration t = 0 … T (0 = the initial estimate); this wrapper
-keeps the T + 1 metrics in one ``ModuleList`` (so Lightning moves them with the module and each syncs its
-own states across processes) instead of string-keyed dictionaries.
+TransPoser reports every error after each iteration t = 0 … T (0 = the initial estimate); this
+wrapper keeps the T + 1 metrics in one ``ModuleList`` (so Lightning moves them with the module and
+each syncs its own states across processes) instead of string-keyed dictionaries.
 """
 
 from __future__ import annotations
@@ -19,8 +20,8 @@ from torchmetrics.wrappers.abstract import WrapperMetric
 class PerIteration(WrapperMetric):
     """``count`` independent metrics built by ``factory``; ``update(t, ...)`` feeds the t-th.
 
-    Nesting works: ``PerIteration(lambda: PerIteration(MeanMetric, K), T)`` is a (T, K) table updated with
-    ``update(t, k, values)``.
+    Nesting works: ``PerIteration(lambda: PerIteration(MeanMetric, K), T)`` is a (T, K) table
+    updated with ``update(t, k, values)``.
 
     Args:
         factory: builds one metric (a ``Metric`` class or a function of no arguments).
@@ -55,7 +56,9 @@ class PerIteration(WrapperMetric):
     def update(self, index: int, *args: Any, **kwargs: Any) -> None:
         """Update metric ``index`` with the remaining arguments."""
         if not 0 <= index < len(self.metrics):
-            raise IndexError(f"PerIteration: index {index} out of range for {len(self.metrics)} metrics")
+            raise IndexError(
+                f"PerIteration: index {index} out of range for {len(self.metrics)} metrics"
+            )
         self.metrics[index].update(*args, **kwargs)
 
     def compute(self) -> torch.Tensor:

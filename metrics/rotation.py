@@ -15,8 +15,8 @@ class RotationError(PerSampleMetric):
     """Riemannian (geodesic) distance between rotations, minimised over the objects' symmetries.
 
     The paper's rotation metric (radians, reported ×10⁻¹). See
-    :func:`metrics.functional.rotation.rotation_error` for the definition; ``__SYM_ROTATE_UP_INF`` is
-    handled exactly (the angle between the up axes).
+    :func:`metrics.functional.rotation.rotation_error` for the definition; ``__SYM_ROTATE_UP_INF``
+    is handled exactly (the angle between the up axes).
 
     Args:
         degrees: degrees instead of radians.
@@ -44,9 +44,13 @@ class RotationError(PerSampleMetric):
         super().__init__({"error": ()}, reduction, **kwargs)
         self.degrees = degrees
 
-    def update(self, preds: RotationInput, target: RotationInput, symmetry: SymmetryInput = None) -> None:
+    def update(
+        self, preds: RotationInput, target: RotationInput, symmetry: SymmetryInput = None
+    ) -> None:
         """Add a batch of rotations (shapes in the class docstring)."""
-        self._accumulate(error=rotation_error(preds, target, symmetry, self.degrees, reduction="none"))
+        self._accumulate(
+            error=rotation_error(preds, target, symmetry, self.degrees, reduction="none")
+        )
 
     def compute(self) -> torch.Tensor:
         """The reduced error: a scalar, or (N,) for ``reduction="none"``."""

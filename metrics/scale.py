@@ -17,7 +17,8 @@ class ScaleError(PerSampleMetric):
     See :func:`metrics.functional.scale.scale_error`.
 
     Args:
-        kind: ``"scan2cad"`` (scalar per sample) or ``"ratio"`` (``|s / s_gt − 1|``, (3,) per sample).
+        kind: ``"scan2cad"`` (scalar per sample) or ``"ratio"`` (``|s / s_gt − 1|``, (3,) per
+            sample).
         reduction: ``"mean"`` (default), ``"median"`` or ``"none"`` (all per-sample errors).
 
     Update:
@@ -44,5 +45,6 @@ class ScaleError(PerSampleMetric):
         self._accumulate(error=scale_error(preds, target, self.kind, reduction="none"))
 
     def compute(self) -> torch.Tensor:
-        """The reduced error: scalar (or (3,) for ``"ratio"``); (N,) / (N, 3) for ``reduction="none"``."""
+        """The reduced error: scalar (or (3,) for ``"ratio"``); (N,) / (N, 3) for
+        ``reduction="none"``."""
         return self._reduced("error")

@@ -6,42 +6,45 @@
 What it computes (the reference script's behaviour, docs/data_formats.md):
 
 - Only scenes of the annotations with a ``DIR/<id_scan>.csv`` count (all their ground-truth models);
-  the others are ignored. CSVs of scenes not in the annotations are ignored with a warning. Where this
-  departs from the reference (files it crashes on or scores 0), see the end of this docstring.
-- Rows are taken in file order. A row whose ``<catid>_<id_cad>`` has already been used as often as the
-  scene's ``cad_appearances`` allow (0 if absent) is skipped; every row not skipped uses one appearance,
-  whether it fits or not.
+  the others are ignored. CSVs of scenes not in the annotations are ignored with a warning. Where
+  this departs from the reference (files it crashes on or scores 0), see the end of this docstring.
+- Rows are taken in file order. A row whose ``<catid>_<id_cad>`` has already been used as often as
+  the scene's ``cad_appearances`` allow (0 if absent) is skipped; every row not skipped uses one
+  appearance, whether it fits or not.
 - A row is compared with the scene's remaining ground-truth models of the **same catid** (the CAD id
-  need not match), in annotation order; the first that fits is counted and removed (greedy first fit).
+  need not match), in annotation order; the first that fits is counted and removed (greedy first
+  fit).
 - Ground truth in scan coordinates: ``decompose(inv(M_scan) · T · R · S · Translate(−center))``,
   translation = last column, scale = column norms, rotation = columns / norms. ``--no-center``
-  (``use_center=False``) drops ``Translate(−center)``, the convention of most later papers; the two give
-  different numbers on the same predictions.
+  (``use_center=False``) drops ``Translate(−center)``, the convention of most later papers; the two
+  give different numbers on the same predictions.
 - Fits when ``‖t − t_gt‖ ≤ 0.2`` m, the rotation error of
-  :func:`~metrics.functional.alignment.scan2cad_rotation_error` ≤ 20° (unnormalised quaternions, an acos
-  domain error counts as 0°, 36 samples for ``__SYM_ROTATE_UP_INF``) and
+  :func:`~metrics.functional.alignment.scan2cad_rotation_error` ≤ 20° (unnormalised quaternions, an
+  acos domain error counts as 0°, 36 samples for ``__SYM_ROTATE_UP_INF``) and
   ``100 · |mean(s / s_gt) − 1| ≤ 20``.
 - The symmetry is the **predicted** CAD model's: the ``sym`` of the first ground-truth model in the
-  scene with the row's ``(catid, id_cad)``. Such a model always exists for a consistent pair of files
-  (a row is only evaluated when the scene's ``cad_appearances`` list its CAD, and the appearances are
-  counted from the annotations); where it does not, the ``sym`` of the ground-truth model being compared
-  is used, since that is the object the prediction claims to align. ``__SYM_NONE`` is never assumed.
+  scene with the row's ``(catid, id_cad)``. Such a model always exists for a consistent pair of
+  files (a row is only evaluated when the scene's ``cad_appearances`` list its CAD, and the
+  appearances are counted from the annotations); where it does not, the ``sym`` of the ground-truth
+  model being compared is used, since that is the object the prediction claims to align.
+  ``__SYM_NONE`` is never assumed.
 - Instance average = Σ fits / Σ ground truth; class average = mean of the per-class accuracies over
   the classes with ground truth, ``"other"`` included. The JSON holds fractions; the table percent.
 
 Where the reference script crashes or silently scores a file as 0, this module decides as follows
 (``docs/reliability.md``):
 
-- **A scene with prediction rows but no entry in ``cad_appearances.json``** is refused: ``ValueError``
-  naming the appearances file and the scenes (the command exits 2). The reference stops with a
-  ``KeyError`` there; scoring its ground truth as unmatched would give a number that no run of the
-  reference can give, and the likely cause is a pair of files from different releases. A scene whose CSV
-  has no rows needs no appearances and is scored (all its ground truth unmatched), as in the reference.
+- **A scene with prediction rows but no entry in ``cad_appearances.json``** is refused:
+  ``ValueError`` naming the appearances file and the scenes (the command exits 2). The reference
+  stops with a ``KeyError`` there; scoring its ground truth as unmatched would give a number that no
+  run of the reference can give, and the likely cause is a pair of files from different releases. A
+  scene whose CSV has no rows needs no appearances and is scored (all its ground truth unmatched),
+  as in the reference.
 - **Nothing to evaluate** (no CSV of an annotated scene in the folder, e.g. an empty folder, or only
   scenes without ground truth) is refused: ``ValueError`` (exit 2) instead of null averages. The
   reference divides by zero there.
-- **Whitespace around ``catid`` / ``id_cad``** (``03001627, chair_a, ...``): the fields are stripped and
-  the rows evaluated, with a warning that counts them and names the first, because the reference
+- **Whitespace around ``catid`` / ``id_cad``** (``03001627, chair_a, ...``): the fields are stripped
+  and the rows evaluated, with a warning that counts them and names the first, because the reference
   compares the fields as written: for it such rows match no CAD model of ``cad_appearances`` and are
   skipped, so it scores them as misses (a file padded throughout scores 0 %). Whitespace around the
   numbers changes nothing (the reference's numpy conversion accepts it too).
@@ -107,8 +110,8 @@ class BenchmarkResult:
         )
 
     def to_dict(self) -> dict:
-        """JSON-ready: ``class_average``, ``instance_average``, ``per_class`` (fractions, ``None`` where a
-        class has no ground truth), ``counts``, ``convention`` and ``thresholds``."""
+        """JSON-ready: ``class_average``, ``instance_average``, ``per_class`` (fractions, ``None``
+        where a class has no ground truth), ``counts``, ``convention`` and ``thresholds``."""
         accuracy = self.accuracies()
 
         def number(value: torch.Tensor) -> float | None:
@@ -118,9 +121,13 @@ class BenchmarkResult:
             "class_average": number(accuracy["class_average"]),
             "instance_average": number(accuracy["instance_average"]),
             "per_class": {
-                name: number(value) for name, value in zip(SCAN2CAD_CLASS_NAMES, accuracy["per_class"], strict=True)
+                name: number(value)
+                for name, value in zip(SCAN2CAD_CLASS_NAMES, accuracy["per_class"], strict=True)
             },
-            "counts": {name: {"good": self.good[name], "total": self.total[name]} for name in SCAN2CAD_CLASS_NAMES},
+            "counts": {
+                name: {"good": self.good[name], "total": self.total[name]}
+                for name in SCAN2CAD_CLASS_NAMES
+            },
             "convention": "scan2cad (with center)" if self.use_center else "no center",
             "thresholds": {
                 "translation_m": self.thresholds.translation,
@@ -138,7 +145,8 @@ class BenchmarkResult:
 
         t = self.thresholds
         lines = [
-            f"Scan2CAD alignment accuracy (t <= {t.translation} m, r <= {t.rotation} deg, s <= {t.scale} %), "
+            f"Scan2CAD alignment accuracy (t <= {t.translation} m, r <= {t.rotation} deg, s <= "
+            f"{t.scale} %), "
             f"ground truth {'with' if self.use_center else 'without'} center",
             f"{'class':<18}{'good':>6}{'total':>7}{'accuracy':>11}",
         ]
@@ -146,7 +154,10 @@ class BenchmarkResult:
             lines.append(f"{name:<18}{self.good[name]:>6}{self.total[name]:>7}{percent(value):>11}")
         lines.append(f"{'class average':<31}{percent(accuracy['class_average']):>11}")
         good, total = sum(self.good.values()), sum(self.total.values())
-        lines.append(f"{'instance average':<18}{good:>6}{total:>7}{percent(accuracy['instance_average']):>11}")
+        lines.append(
+            f"{'instance average':<18}{good:>6}{total:>7}"
+            f"{percent(accuracy['instance_average']):>11}"
+        )
         return "\n".join(lines)
 
 
@@ -197,9 +208,15 @@ def match_scene(
                 reduction="none",
             ),
             scan2cad_rotation_error(
-                prediction.quaternion.expand(len(candidates), 4), ground_truth.quaternion[index], symmetry
+                prediction.quaternion.expand(len(candidates), 4),
+                ground_truth.quaternion[index],
+                symmetry,
             ),
-            scale_error(prediction.scale.expand(len(candidates), 3), ground_truth.scale[index], reduction="none"),
+            scale_error(
+                prediction.scale.expand(len(candidates), 3),
+                ground_truth.scale[index],
+                reduction="none",
+            ),
         )
         if fits.any():
             matched = candidates[int(fits.nonzero()[0])]
@@ -209,14 +226,14 @@ def match_scene(
 
 
 UNIT_QUATERNION_TOLERANCE = 1e-3
-"""A prediction quaternion whose norm differs from 1 by more than this is flagged (the reference does not
-normalise it: its rotation error's arccos argument leaves [−1, 1], so a quaternion such as (0, 2, 0, 0), 112°
-off, counts as aligned)."""
+"""A prediction quaternion whose norm differs from 1 by more than this is flagged (the reference
+does not normalise it: its rotation error's arccos argument leaves [−1, 1], so a quaternion such as
+(0, 2, 0, 0), 112° off, counts as aligned)."""
 
 
 def unusual_pose(row) -> str | None:
-    """What is wrong with a prediction row's pose as the reference scores it, or None: a zero or non-unit
-    quaternion, a scale component ≤ 0 (either scores 0 there without a word)."""
+    """What is wrong with a prediction row's pose as the reference scores it, or None: a zero or
+    non-unit quaternion, a scale component ≤ 0 (either scores 0 there without a word)."""
     norm = float(torch.linalg.vector_norm(row.quaternion))
     if norm < 1e-8:
         return "field 'rw, rx, ry, rz': zero quaternion"
@@ -228,10 +245,15 @@ def unusual_pose(row) -> str | None:
 
 
 def check_poses(scenes: list, predictions: Path, strict: bool) -> None:
-    """Warn about (or, ``strict``, refuse) prediction rows whose pose the reference scores as written although
-    it is not a pose (:func:`unusual_pose`), naming the count and the first file and row."""
-    unusual = [(scan.id_scan, row.row, problem) for scan, rows in scenes for row in rows
-               if (problem := unusual_pose(row)) is not None]
+    """Warn about (or, ``strict``, refuse) prediction rows whose pose the reference scores as
+    written although it is not a pose (:func:`unusual_pose`), naming the count and the first file
+    and row."""
+    unusual = [
+        (scan.id_scan, row.row, problem)
+        for scan, rows in scenes
+        for row in rows
+        if (problem := unusual_pose(row)) is not None
+    ]
     if not unusual:
         return
     id_scan, row, problem = unusual[0]
@@ -239,9 +261,12 @@ def check_poses(scenes: list, predictions: Path, strict: bool) -> None:
     if strict:
         raise ValueError(f"{where}: {problem} (--strict refuses such rows; {len(unusual)} in all)")
     warnings.warn(
-        f"{len(unusual)} prediction rows have a pose the reference script scores as written (first: {where}: "
-        f"{problem}); the numbers here stay equal to the reference's, but a non-unit quaternion can count as "
-        f"aligned there whatever its rotation. Normalise the quaternions and keep scales positive, or pass "
+        f"{len(unusual)} prediction rows have a pose the reference script scores as written "
+        f"(first: {where}: "
+        f"{problem}); the numbers here stay equal to the reference's, but a non-unit quaternion "
+        "can count as "
+        "aligned there whatever its rotation. Normalise the quaternions and keep scales positive, "
+        "or pass "
         f"--strict to refuse such rows.",
         stacklevel=3,
     )
@@ -258,16 +283,16 @@ def evaluate(
     """Run the benchmark on a folder of ``<id_scan>.csv`` prediction files (module docstring).
 
     Warns:
-        UserWarning: for CSVs of scenes that are not annotated (ignored), for rows whose ``catid`` or
-            ``id_cad`` is padded with whitespace (evaluated stripped; the reference would skip them), and for
-            rows with a zero or non-unit quaternion or a scale component ≤ 0 (scored as the reference does;
-            ``strict`` refuses them instead).
+        UserWarning: for CSVs of scenes that are not annotated (ignored), for rows whose ``catid``
+            or ``id_cad`` is padded with whitespace (evaluated stripped; the reference would skip
+            them), and for rows with a zero or non-unit quaternion or a scale component ≤ 0 (scored
+            as the reference does; ``strict`` refuses them instead).
 
     Raises:
         FileNotFoundError: for a missing annotation file or prediction folder.
         ValueError: naming the file, entry/row and field of malformed input; when nothing can be
-            evaluated (no CSV of an annotated scene, or no ground truth in those scenes); when a scene
-            with prediction rows has no entry in the appearances.
+            evaluated (no CSV of an annotated scene, or no ground truth in those scenes); when a
+            scene with prediction rows has no entry in the appearances.
     """
     predictions = Path(predictions)
     if not predictions.is_dir():
@@ -278,7 +303,8 @@ def evaluate(
     unknown = [path.stem for path in csv_files if path.stem not in scans]
     if unknown:
         warnings.warn(
-            f"{len(unknown)} CSV files in {predictions} have no scene in the annotations and are ignored: "
+            f"{len(unknown)} CSV files in {predictions} have no scene in the annotations and are "
+            "ignored: "
             f"{unknown[:5]}",
             stacklevel=2,
         )
@@ -289,24 +315,34 @@ def evaluate(
     ]
     if not scenes:
         raise ValueError(
-            f"nothing to evaluate: no CSV in {predictions} belongs to an annotated scene ({len(csv_files)} .csv "
-            f"files, {len(unknown)} of them of scenes not in {annotations}); the files must be named <id_scan>.csv"
+            f"nothing to evaluate: no CSV in {predictions} belongs to an annotated scene "
+            f"({len(csv_files)} .csv "
+            f"files, {len(unknown)} of them of scenes not in {annotations}); the files must be "
+            "named <id_scan>.csv"
         )
-    missing = [scan.id_scan for scan, rows in scenes if rows and scan.id_scan not in scene_appearances]
+    missing = [
+        scan.id_scan for scan, rows in scenes if rows and scan.id_scan not in scene_appearances
+    ]
     if missing:
         raise ValueError(
-            f"{appearances}: no entry for {len(missing)} scenes that have prediction rows: {missing[:5]}; the "
-            f"reference script stops there (KeyError), and without an entry every row would be skipped. Are "
+            f"{appearances}: no entry for {len(missing)} scenes that have prediction rows: "
+            f"{missing[:5]}; the "
+            "reference script stops there (KeyError), and without an entry every row would be "
+            "skipped. Are "
             f"{appearances} and {annotations} from the same release?"
         )
     padded = [(scan.id_scan, row.row) for scan, rows in scenes for row in rows if row.ids_padded]
     if padded:
         files = len({id_scan for id_scan, _ in padded})
         warnings.warn(
-            f"{len(padded)} prediction rows in {files} CSV files have whitespace around catid or id_cad (first: "
-            f"{predictions / (padded[0][0] + '.csv')}, row {padded[0][1]}); they are evaluated stripped here, "
-            f"but the reference script compares these fields as written, finds no such CAD model and skips "
-            f"the rows, scoring them as misses. Write the CSVs without spaces for numbers it reproduces.",
+            f"{len(padded)} prediction rows in {files} CSV files have whitespace around catid or "
+            "id_cad (first: "
+            f"{predictions / (padded[0][0] + '.csv')}, row {padded[0][1]}); they are evaluated "
+            "stripped here, "
+            "but the reference script compares these fields as written, finds no such CAD model "
+            "and skips "
+            "the rows, scoring them as misses. Write the CSVs without spaces for numbers it "
+            "reproduces.",
             stacklevel=2,
         )
     check_poses(scenes, predictions, strict)
@@ -314,10 +350,13 @@ def evaluate(
     total: Counter[str] = Counter()
     for scan, rows in scenes:
         total.update(scan2cad_class(model.catid) for model in scan.models)
-        good.update(match_scene(scan, rows, scene_appearances.get(scan.id_scan, {}), use_center, thresholds))
+        good.update(
+            match_scene(scan, rows, scene_appearances.get(scan.id_scan, {}), use_center, thresholds)
+        )
     if not sum(total.values()):
         raise ValueError(
-            f"nothing to evaluate: the {len(scenes)} annotated scenes with a CSV in {predictions} have no "
+            f"nothing to evaluate: the {len(scenes)} annotated scenes with a CSV in {predictions} "
+            "have no "
             f"ground-truth alignments, so the accuracies are undefined"
         )
     return BenchmarkResult(
@@ -329,25 +368,37 @@ def evaluate(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Command-line entry point; prints the table, optionally writes the JSON. Returns the exit status."""
+    """Command-line entry point; prints the table, optionally writes the JSON. Returns the exit
+    status."""
     parser = argparse.ArgumentParser(
-        prog="python -m metrics.scan2cad_benchmark", description="Scan2CAD benchmark alignment accuracy."
+        prog="python -m metrics.scan2cad_benchmark",
+        description="Scan2CAD benchmark alignment accuracy.",
     )
     parser.add_argument("--annotations", required=True, type=Path, help="full_annotations.json")
     parser.add_argument("--appearances", required=True, type=Path, help="cad_appearances.json")
-    parser.add_argument("--predictions", required=True, type=Path, help="folder of <id_scan>.csv files")
+    parser.add_argument(
+        "--predictions", required=True, type=Path, help="folder of <id_scan>.csv files"
+    )
     parser.add_argument("--json", type=Path, help="write the result here as JSON")
     parser.add_argument(
         "--no-center",
         action="store_true",
         help="ground truth without Translate(-center), the convention of most later papers",
     )
-    parser.add_argument("--strict", action="store_true",
-                        help="refuse rows with a zero or non-unit quaternion or a scale <= 0 (default: warn)")
+    parser.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse rows with a zero or non-unit quaternion or a scale <= 0 (default: warn)",
+    )
     args = parser.parse_args(argv)
     try:
-        result = evaluate(args.annotations, args.appearances, args.predictions, use_center=not args.no_center,
-                          strict=args.strict)
+        result = evaluate(
+            args.annotations,
+            args.appearances,
+            args.predictions,
+            use_center=not args.no_center,
+            strict=args.strict,
+        )
     except (OSError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -1,16 +1,16 @@
 """Reading the Scan2CAD benchmark's files, with errors that name the file, the entry and the field.
 
-- ``full_annotations.json``: a list of scans ``{id_scan, trs, aligned_models: [{catid_cad, id_cad, trs,
-  sym, center, ...}]}``; ``trs = {translation: [3], rotation: [qw, qx, qy, qz], scale: [3]}`` and
-  ``M(trs) = T · R · S`` (the quaternion is normalised, as a rotation).
+- ``full_annotations.json``: a list of scans ``{id_scan, trs, aligned_models: [{catid_cad, id_cad,
+  trs, sym, center, ...}]}``; ``trs = {translation: [3], rotation: [qw, qx, qy, qz], scale: [3]}``
+  and ``M(trs) = T · R · S`` (the quaternion is normalised, as a rotation).
 - ``cad_appearances.json``: ``{id_scan: {"<catid>_<id_cad>": count}}``.
 - Prediction CSVs ``<id_scan>.csv``: no header, one alignment a row,
-  ``catid, id_cad, tx, ty, tz, qw, qx, qy, qz, sx, sy, sz`` in scan coordinates. Blank lines are skipped;
-  the quaternion is kept exactly as written (the benchmark does not normalise it). Whitespace around a
-  field is stripped. For the numbers that is what the reference script does too (numpy reads ``" 0.5"``
-  as 0.5); for ``catid`` and ``id_cad`` it is not (the reference compares them as written, so a padded
-  row matches no CAD model and is skipped): such rows are flagged (``PredictedAlignment.ids_padded``)
-  and ``metrics.scan2cad_benchmark.evaluate`` warns about them.
+  ``catid, id_cad, tx, ty, tz, qw, qx, qy, qz, sx, sy, sz`` in scan coordinates. Blank lines are
+  skipped; the quaternion is kept exactly as written (the benchmark does not normalise it).
+  Whitespace around a field is stripped. For the numbers that is what the reference script does too
+  (numpy reads ``" 0.5"`` as 0.5); for ``catid`` and ``id_cad`` it is not (the reference compares
+  them as written, so a padded row matches no CAD model and is skipped): such rows are flagged
+  (``PredictedAlignment.ids_padded``) and ``metrics.scan2cad_benchmark.evaluate`` warns about them.
 
 Synset ids are kept as strings; one that is not 8 digits is an error (a lost leading zero would
 otherwise silently never match).
@@ -36,8 +36,8 @@ _SYNSET = re.compile(r"\d{8}")
 
 @dataclass(frozen=True)
 class AnnotatedModel:
-    """One ground-truth CAD alignment: ``trs`` (10,) ``(t, q, s)`` CAD → world, ``center`` (3,) in the CAD
-    frame."""
+    """One ground-truth CAD alignment: ``trs`` (10,) ``(t, q, s)`` CAD → world, ``center`` (3,) in
+    the CAD frame."""
 
     catid: str
     id_cad: str
@@ -53,7 +53,8 @@ class AnnotatedModel:
 
 @dataclass(frozen=True)
 class AnnotatedScan:
-    """One scan: ``trs`` (10,) ``(t, q, s)`` maps scan coordinates to the annotation world; its CADs."""
+    """One scan: ``trs`` (10,) ``(t, q, s)`` maps scan coordinates to the annotation world; its
+    CADs."""
 
     id_scan: str
     trs: torch.Tensor
@@ -62,10 +63,11 @@ class AnnotatedScan:
 
 @dataclass(frozen=True)
 class PredictedAlignment:
-    """One prediction row: translation (3,), quaternion (4,) as written, scale (3,); ``row`` is 1-based.
+    """One prediction row: translation (3,), quaternion (4,) as written, scale (3,); ``row`` is
+    1-based.
 
-    ``catid`` and ``id_cad`` are stripped of surrounding whitespace; ``ids_padded`` says whether either
-    had some in the file (the reference script would not strip it: module docstring)."""
+    ``catid`` and ``id_cad`` are stripped of surrounding whitespace; ``ids_padded`` says whether
+    either had some in the file (the reference script would not strip it: module docstring)."""
 
     catid: str
     id_cad: str
@@ -111,11 +113,12 @@ def _numbers(value: Any, length: int, where: str) -> torch.Tensor:
 
 
 def _trs_parameters(trs: Any, where: str, positive_scale: bool = False) -> torch.Tensor:
-    """A checked Scan2CAD ``trs`` object as (10,) float64 ``(tx, ty, tz, qw, qx, qy, qz, sx, sy, sz)``.
+    """A checked Scan2CAD ``trs`` object as (10,) float64 ``(tx, ty, tz, qw, qx, qy, qz, sx, sy,
+    sz)``.
 
     Raises:
-        ValueError: naming ``where`` for missing fields, wrong lengths, NaN/inf, a zero quaternion, a zero
-            scale, or with ``positive_scale`` a scale that is not positive.
+        ValueError: naming ``where`` for missing fields, wrong lengths, NaN/inf, a zero quaternion,
+            a zero scale, or with ``positive_scale`` a scale that is not positive.
     """
     translation = _numbers(_field(trs, "translation", where), 3, f"{where}.translation")
     quaternion = _numbers(_field(trs, "rotation", where), 4, f"{where}.rotation")
@@ -123,12 +126,15 @@ def _trs_parameters(trs: Any, where: str, positive_scale: bool = False) -> torch
     if torch.linalg.vector_norm(quaternion) < 1e-8:
         raise ValueError(f"{where}.rotation: zero quaternion")
     if (scale <= 0).any() if positive_scale else (scale == 0).any():
-        raise ValueError(f"{where}.scale: {'non-positive' if positive_scale else 'zero'} scale {scale.tolist()}")
+        raise ValueError(
+            f"{where}.scale: {'non-positive' if positive_scale else 'zero'} scale {scale.tolist()}"
+        )
     return torch.cat([translation, quaternion, scale])
 
 
 def trs_matrices(parameters: torch.Tensor) -> torch.Tensor:
-    """``M(trs) = T · R · S`` (K, 4, 4) of (K, 10) ``(t, q, s)`` parameters; the quaternion is normalised."""
+    """``M(trs) = T · R · S`` (K, 4, 4) of (K, 10) ``(t, q, s)`` parameters; the quaternion is
+    normalised."""
     matrices = torch.eye(4, dtype=parameters.dtype).repeat(len(parameters), 1, 1)
     matrices[:, :3, :3] = quaternion_to_matrix(parameters[:, 3:7]) * parameters[:, None, 7:]
     matrices[:, :3, 3] = parameters[:, :3]
@@ -141,7 +147,9 @@ def _annotated_model(entry: Any, where: str) -> AnnotatedModel:
         raise ValueError(f"{where}.catid_cad: expected an 8-digit synset id string, got {catid!r}")
     sym = _field(entry, "sym", where)
     if sym not in SYMMETRY_LABELS:
-        raise ValueError(f"{where}.sym: unknown symmetry {sym!r}; expected one of {SYMMETRY_LABELS}")
+        raise ValueError(
+            f"{where}.sym: unknown symmetry {sym!r}; expected one of {SYMMETRY_LABELS}"
+        )
     return AnnotatedModel(
         catid=catid,
         id_cad=str(_field(entry, "id_cad", where)),
@@ -156,7 +164,8 @@ def load_annotations(path: str | Path) -> dict[str, AnnotatedScan]:
 
     Raises:
         FileNotFoundError: if the file is missing.
-        ValueError: naming the file, scan and field of anything malformed, or a repeated ``id_scan``.
+        ValueError: naming the file, scan and field of anything malformed, or a repeated
+            ``id_scan``.
     """
     path = Path(path)
     data = _load_json(path)
@@ -170,11 +179,15 @@ def load_annotations(path: str | Path) -> dict[str, AnnotatedScan]:
             raise ValueError(f"{where}: id_scan appears twice")
         models = _field(entry, "aligned_models", where)
         if not isinstance(models, list):
-            raise ValueError(f"{where}.aligned_models: expected a list, got {type(models).__name__}")
+            raise ValueError(
+                f"{where}.aligned_models: expected a list, got {type(models).__name__}"
+            )
         scans[id_scan] = AnnotatedScan(
             id_scan=id_scan,
             trs=_trs_parameters(_field(entry, "trs", where), f"{where}.trs"),
-            models=tuple(_annotated_model(m, f"{where}: aligned model {j}") for j, m in enumerate(models)),
+            models=tuple(
+                _annotated_model(m, f"{where}: aligned model {j}") for j, m in enumerate(models)
+            ),
         )
     return scans
 
@@ -184,13 +197,19 @@ def load_appearances(path: str | Path) -> dict[str, dict[str, int]]:
     path = Path(path)
     data = _load_json(path)
     if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected an object {{id_scan: {{key: count}}}}, got {type(data).__name__}")
+        raise ValueError(
+            f"{path}: expected an object {{id_scan: {{key: count}}}}, got {type(data).__name__}"
+        )
     for id_scan, counts in data.items():
         if not isinstance(counts, dict):
-            raise ValueError(f"{path}: scan {id_scan}: expected an object of counts, got {counts!r}")
+            raise ValueError(
+                f"{path}: scan {id_scan}: expected an object of counts, got {counts!r}"
+            )
         for key, count in counts.items():
             if not isinstance(count, int) or isinstance(count, bool) or count < 0:
-                raise ValueError(f"{path}: scan {id_scan}, {key}: count must be an integer >= 0, got {count!r}")
+                raise ValueError(
+                    f"{path}: scan {id_scan}, {key}: count must be an integer >= 0, got {count!r}"
+                )
     return data
 
 
@@ -198,7 +217,8 @@ def _parse_row(fields: list[str], path: Path, row: int) -> PredictedAlignment:
     where = f"{path}, row {row}"
     if len(fields) != len(CSV_FIELDS):
         raise ValueError(
-            f"{where}: expected {len(CSV_FIELDS)} fields ({', '.join(CSV_FIELDS)}), got {len(fields)}"
+            f"{where}: expected {len(CSV_FIELDS)} fields ({', '.join(CSV_FIELDS)}), got "
+            f"{len(fields)}"
         )
     ids_padded = any(field != field.strip() for field in fields[:2])
     fields = [field.strip() for field in fields]
@@ -213,9 +233,7 @@ def _parse_row(fields: list[str], path: Path, row: int) -> PredictedAlignment:
         try:
             value = float(text)
         except ValueError:
-            raise ValueError(
-                f"{where}: field {name!r} = {text!r} is not a number"
-            ) from None
+            raise ValueError(f"{where}: field {name!r} = {text!r} is not a number") from None
         if not math.isfinite(value):
             raise ValueError(f"{where}: field {name!r} = {text!r} is not finite")
         values.append(value)
@@ -224,8 +242,9 @@ def _parse_row(fields: list[str], path: Path, row: int) -> PredictedAlignment:
 
 
 def read_predictions(path: str | Path) -> list[PredictedAlignment]:
-    """The rows of one prediction CSV in file order (blank lines skipped; ``row`` = line number; fields
-    stripped, ``ids_padded`` set where ``catid`` or ``id_cad`` had surrounding whitespace)."""
+    """The rows of one prediction CSV in file order (blank lines skipped; ``row`` = line number;
+    fields stripped, ``ids_padded`` set where ``catid`` or ``id_cad`` had surrounding
+    whitespace)."""
     path = Path(path)
     with open(path, newline="") as file:
         reader = csv.reader(file)

@@ -1,7 +1,7 @@
 """``ShapeAccuracy``: the project's stand-in for the paper's Table 4 shape accuracy, per class.
 
-Not ELLIPSDF's definition, which could not be found: :mod:`metrics.functional.shape_accuracy` says what was
-looked for and what is computed instead.
+Not ELLIPSDF's definition, which could not be found: :mod:`metrics.functional.shape_accuracy` says
+what was looked for and what is computed instead.
 """
 
 from __future__ import annotations
@@ -12,9 +12,19 @@ import torch
 from torchmetrics import Metric
 
 from metrics.functional._common import check_choice
-from metrics.functional.alignment import SCAN2CAD_CLASS_NAMES, ClassInput, accuracy_from_counts, class_indices
+from metrics.functional.alignment import (
+    SCAN2CAD_CLASS_NAMES,
+    ClassInput,
+    accuracy_from_counts,
+    class_indices,
+)
 from metrics.functional.chamfer import DEFAULT_CHUNK_SIZE, SEARCHES, PointsInput, Search
-from metrics.functional.shape_accuracy import SHAPE_THRESHOLDS, ShapeThresholds, shape_counts, shape_errors
+from metrics.functional.shape_accuracy import (
+    SHAPE_THRESHOLDS,
+    ShapeThresholds,
+    shape_counts,
+    shape_errors,
+)
 
 
 class ShapeAccuracy(Metric):
@@ -23,22 +33,23 @@ class ShapeAccuracy(Metric):
     Clouds are in scan coordinates, in metres: the estimated shape placed by its estimated pose, the
     ground-truth CAD model by its annotation (:mod:`metrics.functional.shape_accuracy`).
 
-    States (all sum-reduced across processes, (C,) per class in ``SCAN2CAD_CLASS_NAMES`` order, C = 9):
-    ``good`` and ``total`` counts, ``chamfer_sum`` and ``f_score_sum`` (float64).
+    States (all sum-reduced across processes, (C,) per class in ``SCAN2CAD_CLASS_NAMES`` order, C =
+    9): ``good`` and ``total`` counts, ``chamfer_sum`` and ``f_score_sum`` (float64).
 
     Args:
         thresholds: τ in metres and the F-score an accurate object reaches.
         chunk_size, search: the nearest-neighbour search (:mod:`metrics.functional.chamfer`).
 
     Update:
-        ``preds``, ``target``: B clouds each, lists of (N_i, 3) tensors or padded (B, N, 3) tensors with
-        ``preds_lengths`` / ``target_lengths`` (B,); ``classes``: B ShapeNet synset ids or (B,) indices.
+        ``preds``, ``target``: B clouds each, lists of (N_i, 3) tensors or padded (B, N, 3) tensors
+        with ``preds_lengths`` / ``target_lengths`` (B,); ``classes``: B ShapeNet synset ids or (B,)
+        indices.
 
     Compute:
         ``{"class_average", "instance_average", "per_class" (C,)}`` accuracies (fractions, as
-        ``accuracy_from_counts``: NaN for classes without objects, left out of the class average), plus
-        ``"chamfer"`` (C,) mean Chamfer distance in metres and ``"f_score"`` (C,) mean F-score per class
-        (NaN without objects).
+        ``accuracy_from_counts``: NaN for classes without objects, left out of the class average),
+        plus ``"chamfer"`` (C,) mean Chamfer distance in metres and ``"f_score"`` (C,) mean F-score
+        per class (NaN without objects).
 
     Example:
         >>> metric = ShapeAccuracy()

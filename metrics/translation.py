@@ -14,8 +14,8 @@ from metrics.functional.translation import TRANSLATION_KINDS, TranslationKind, t
 class TranslationError(PerSampleMetric):
     """Translation error: ``"mse"`` (the paper's, reported ×10⁻²) or ``"euclidean"`` ‖t − t_gt‖.
 
-    With ``kind="mse"`` and ``reduction="mean"`` the result equals ``torch.nn.functional.mse_loss`` over
-    everything seen (mean over the 3 components and the samples). See
+    With ``kind="mse"`` and ``reduction="mean"`` the result equals ``torch.nn.functional.mse_loss``
+    over everything seen (mean over the 3 components and the samples). See
     :func:`metrics.functional.translation.translation_error`.
 
     Args:

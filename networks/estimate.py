@@ -1,6 +1,7 @@
-"""The estimate TransPoser refines and the update it predicts (supplement B.1): ``Estimate``, ``Update``,
-``apply_update``. Frames: the estimate lives in the world frame (the first camera); ``Δp``, ``Δd_g``, ``Δd_r``
-are predicted in the current estimate's object frame and rotated into the world by the current ``R``."""
+"""The estimate TransPoser refines and the update it predicts (supplement B.1): ``Estimate``,
+``Update``, ``apply_update``. Frames: the estimate lives in the world frame (the first camera);
+``Δp``, ``Δd_g``, ``Δd_r`` are predicted in the current estimate's object frame and rotated into the
+world by the current ``R``."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from geometry.rotations import two_axis_to_matrix
 
 PARAMETER_DIMS = {"p": 3, "d_g": 3, "d_r": 3, "s": 3}
 """The pose parameters and their sizes; the latent ``z`` has the config's ``latent_dim``."""
+
 
 @dataclass
 class Estimate:
@@ -32,10 +34,17 @@ class Estimate:
     z: torch.Tensor
 
     @classmethod
-    def from_pose(cls, rotation: torch.Tensor, scale: torch.Tensor, translation: torch.Tensor,
-                  latent: torch.Tensor) -> Estimate:
+    def from_pose(
+        cls,
+        rotation: torch.Tensor,
+        scale: torch.Tensor,
+        translation: torch.Tensor,
+        latent: torch.Tensor,
+    ) -> Estimate:
         """From (B, 3, 3) rotation, (B, 3) scale, (B, 3) translation and (B, Z) latent."""
-        return cls(p=translation, d_g=rotation[..., :, 1], d_r=rotation[..., :, 0], s=scale, z=latent)
+        return cls(
+            p=translation, d_g=rotation[..., :, 1], d_r=rotation[..., :, 0], s=scale, z=latent
+        )
 
     def rotation(self) -> torch.Tensor:
         """(B, 3, 3) ``R`` rebuilt from the axes by Gram–Schmidt (``d_g`` kept exact)."""
@@ -76,7 +85,8 @@ class Update:
 
 
 def apply_update(estimate: Estimate, update: Update) -> Estimate:
-    """The update rules of supplement B.1 with the object-frame updates of the authors' public code (docs/paper_map.md).
+    """The update rules of supplement B.1 with the object-frame updates of the authors' public code
+    (docs/paper_map.md).
 
     With ``R`` the current rotation (:meth:`Estimate.rotation`)::
 
@@ -86,8 +96,9 @@ def apply_update(estimate: Estimate, update: Update) -> Estimate:
         s   ← s ⊙ Δs
         z   ← z + Δz
 
-    ``d_r`` is normalised, not re-orthogonalised (as in the paper); :meth:`Estimate.rotation` does that.
-    A zero sum normalises to 0, which ``two_axis_to_matrix`` maps to a documented fallback axis.
+    ``d_r`` is normalised, not re-orthogonalised (as in the paper); :meth:`Estimate.rotation` does
+    that. A zero sum normalises to 0, which ``two_axis_to_matrix`` maps to a documented fallback
+    axis.
 
     Args:
         estimate: the current estimate (B, ·). update: the network's (B, ·) output.

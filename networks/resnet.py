@@ -1,16 +1,17 @@
-"""ResNet-18 feature extractor (He et al. 2016), written here because torchvision is not a dependency.
+"""ResNet-18 feature extractor (He et al. 2016), written here because torchvision is not a
+dependency.
 
-TransPoser's backbone (supplement B "Details of Network Architecture"; docs/paper_map.md): the ResNet-18 layout —
-a 7×7/2 stem convolution, BatchNorm, ReLU, 3×3/2 max pooling, then four stages of two BasicBlocks with
-``width·(1, 2, 4, 8)`` channels (strides 1, 2, 2, 2) — on images of ``in_channels`` channels (4: a
-3-channel surface map plus its mask), global average pooling of the last stage ("the 5th convolution
-block") to an ``8·width``-dimensional vector (512 for the paper's width 64). No classifier. Trained from
-scratch: Kaiming initialisation as torchvision's ResNet has (convolutions ``kaiming_normal_`` with
-``fan_out``/ReLU, BatchNorm weight 1 and bias 0).
+TransPoser's backbone (supplement B "Details of Network Architecture"; docs/paper_map.md): the
+ResNet-18 layout — a 7×7/2 stem convolution, BatchNorm, ReLU, 3×3/2 max pooling, then four stages of
+two BasicBlocks with ``width·(1, 2, 4, 8)`` channels (strides 1, 2, 2, 2) — on images of
+``in_channels`` channels (4: a 3-channel surface map plus its mask), global average pooling of the
+last stage ("the 5th convolution block") to an ``8·width``-dimensional vector (512 for the paper's
+width 64). No classifier. Trained from scratch: Kaiming initialisation as torchvision's ResNet has
+(convolutions ``kaiming_normal_`` with ``fan_out``/ReLU, BatchNorm weight 1 and bias 0).
 
 The layout and parameter names follow torchvision's ``resnet18`` (``conv1``, ``bn1``, ``layer1`` …
-``layer4``, ``downsample``), so with ``in_channels=3, width=64`` the parameter count is torchvision's
-11,176,512 without ``fc``.
+``layer4``, ``downsample``), so with ``in_channels=3, width=64`` the parameter count is
+torchvision's 11,176,512 without ``fc``.
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ class BasicBlock(nn.Module):
         self.downsample: nn.Module | None = None
         if stride != 1 or in_channels != out_channels:
             self.downsample = nn.Sequential(
-                nn.Conv2d(in_channels, out_channels, 1, stride=stride, bias=False), nn.BatchNorm2d(out_channels)
+                nn.Conv2d(in_channels, out_channels, 1, stride=stride, bias=False),
+                nn.BatchNorm2d(out_channels),
             )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -54,10 +56,10 @@ class ResNet18(nn.Module):
     """ResNet-18 trunk with global average pooling: (B, C, H, W) images → (B, 8·width) features.
 
     Args:
-        in_channels: C, the image channels (4 for a surface map + mask; 2 for TransPoser's "w/o NOCS"
-            ablation, a depth image + mask).
-        width: channels of the first stage (64 in ResNet-18; a tiny CPU variant uses e.g. 8 or 16). The
-            stages have ``width · (1, 2, 4, 8)`` channels.
+        in_channels: C, the image channels (4 for a surface map + mask; 2 for TransPoser's "w/o
+            NOCS" ablation, a depth image + mask).
+        width: channels of the first stage (64 in ResNet-18; a tiny CPU variant uses e.g. 8 or 16).
+            The stages have ``width · (1, 2, 4, 8)`` channels.
         layers: BasicBlocks per stage ((2, 2, 2, 2) is ResNet-18).
 
     Attributes:
@@ -66,10 +68,14 @@ class ResNet18(nn.Module):
     Any H, W ≥ 1 works (the pooling is global); TransPoser uses 128² (a 4×4 last stage).
     """
 
-    def __init__(self, in_channels: int = 4, width: int = 64, layers: tuple[int, ...] = (2, 2, 2, 2)):
+    def __init__(
+        self, in_channels: int = 4, width: int = 64, layers: tuple[int, ...] = (2, 2, 2, 2)
+    ):
         super().__init__()
         if in_channels < 1 or width < 1:
-            raise ValueError(f"in_channels and width must be positive, got {in_channels} and {width}")
+            raise ValueError(
+                f"in_channels and width must be positive, got {in_channels} and {width}"
+            )
         if len(layers) != 4 or min(layers) < 1:
             raise ValueError(f"layers must be four positive block counts, got {layers}")
         self.in_channels, self.width = in_channels, width

@@ -18,7 +18,9 @@ SHOWCASE_DIRECTION = (-0.75, 0.6, -1.0)
 """A three-quarter view from the front (−Z), the left and above."""
 
 
-def render_showcase(mesh: trimesh.Trimesh, size: int, distance: float = 1.8, fov_degrees: float = 40.0) -> RenderedView:
+def render_showcase(
+    mesh: trimesh.Trimesh, size: int, distance: float = 1.8, fov_degrees: float = 40.0
+) -> RenderedView:
     """Render a canonical mesh from the showcase viewpoint at ``distance`` from its origin."""
     direction = torch.tensor(SHOWCASE_DIRECTION, dtype=torch.float64)
     eye = distance * direction / direction.norm()
@@ -27,11 +29,13 @@ def render_showcase(mesh: trimesh.Trimesh, size: int, distance: float = 1.8, fov
     return DepthNormalRenderer(size, size).render(mesh, intrinsics, pose)
 
 
-def depth_to_rgb(depth: np.ndarray, mask: np.ndarray, value_range: tuple[float, float] | None = None) -> np.ndarray:
+def depth_to_rgb(
+    depth: np.ndarray, mask: np.ndarray, value_range: tuple[float, float] | None = None
+) -> np.ndarray:
     """(H, W) depth → (H, W, 3) float image through viridis, near = bright, off-mask white.
 
-    ``value_range`` fixes the (near, far) of the colour scale, e.g. to compare two images; by default the
-    masked depth's own range.
+    ``value_range`` fixes the (near, far) of the colour scale, e.g. to compare two images; by
+    default the masked depth's own range.
     """
     from matplotlib import colormaps
 
@@ -39,7 +43,9 @@ def depth_to_rgb(depth: np.ndarray, mask: np.ndarray, value_range: tuple[float, 
     if mask.any():
         values = depth[mask]
         near, far = value_range or (float(values.min()), float(values.max()))
-        rgb[mask] = colormaps["viridis"](1.0 - np.clip((values - near) / max(far - near, 1e-9), 0, 1))[:, :3]
+        rgb[mask] = colormaps["viridis"](
+            1.0 - np.clip((values - near) / max(far - near, 1e-9), 0, 1)
+        )[:, :3]
     return rgb
 
 
@@ -61,7 +67,9 @@ def write_contact_sheet(rows: list[tuple[str, list[RenderedView]]], path: Path) 
     import matplotlib.pyplot as plt
 
     columns = max(len(views) for _, views in rows)
-    figure, axes = plt.subplots(2 * len(rows), columns, figsize=(1.6 * columns, 1.6 * 2 * len(rows)), squeeze=False)
+    figure, axes = plt.subplots(
+        2 * len(rows), columns, figsize=(1.6 * columns, 1.6 * 2 * len(rows)), squeeze=False
+    )
     for row, (label, views) in enumerate(rows):
         for column in range(columns):
             for line in range(2):
@@ -70,8 +78,11 @@ def write_contact_sheet(rows: list[tuple[str, list[RenderedView]]], path: Path) 
                 axis.set_yticks([])
                 if column < len(views):
                     view = views[column]
-                    axis.imshow(depth_to_rgb(view.depth, view.mask) if line == 0 else
-                                normals_to_rgb(view.normals, view.mask))
+                    axis.imshow(
+                        depth_to_rgb(view.depth, view.mask)
+                        if line == 0
+                        else normals_to_rgb(view.normals, view.mask)
+                    )
                 if column == 0:
                     axis.set_ylabel(f"{label}\n{('depth', 'normals')[line]}", fontsize=8)
     figure.tight_layout()

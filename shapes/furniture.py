@@ -1,12 +1,14 @@
-"""The embedded procedural furniture dataset: chairs, tables, cabinets and displays built from primitives.
+"""The embedded procedural furniture dataset: chairs, tables, cabinets and displays built from
+primitives.
 
-Every instance is a deterministic function of ``(category, index, seed)``. Its parameters are drawn by
-the category's generator (``shapes/furniture_<category>.py``), its parts are built in a metre-like raw
-frame standing on the floor, and one uniform similarity maps them to the **canonical object frame**:
+Every instance is a deterministic function of ``(category, index, seed)``. Its parameters are drawn
+by the category's generator (``shapes/furniture_<category>.py``), its parts are built in a
+metre-like raw frame standing on the floor, and one uniform similarity maps them to the **canonical
+object frame**:
 
 * +Y up, -Z front (a chair's seat front, a cabinet's doors, a display's screen face -Z), X = Y x Z;
-* the axis-aligned bounding box of :meth:`FurnitureInstance.mesh` (default ``sections``) is centred at
-  the origin and has a diagonal of exactly 1 (canonical units).
+* the axis-aligned bounding box of :meth:`FurnitureInstance.mesh` (default ``sections``) is centred
+  at the origin and has a diagonal of exactly 1 (canonical units).
 
 Symmetry labels are Scan2CAD's (rotations about the object's +Y axis) and are true of the generated
 geometry: chairs, cabinets and displays are ``__SYM_NONE``; tables are ``__SYM_ROTATE_UP_2``,
@@ -52,7 +54,12 @@ __all__ = [
 ]
 
 CATEGORIES = ("chair", "table", "cabinet", "display")
-SYNSET_IDS = {"cabinet": "02933112", "chair": "03001627", "display": "03211117", "table": "04379243"}
+SYNSET_IDS = {
+    "cabinet": "02933112",
+    "chair": "03001627",
+    "display": "03211117",
+    "table": "04379243",
+}
 _GENERATORS = {
     "chair": furniture_chair,
     "table": furniture_table,
@@ -72,7 +79,8 @@ class FurnitureInstance:
         synset_id: the category's ShapeNet synset id, e.g. ``"03001627"`` for chairs.
         symmetry: the Scan2CAD symmetry label about +Y, one of :data:`SYMMETRIES`.
         params: read-only mapping, sorted by key, of the generator's parameters (variant choices as
-            strings, counts as ints, raw-frame dimensions in metres and angles in degrees as floats).
+            strings, counts as ints, raw-frame dimensions in metres and angles in degrees as
+            floats).
         primitives: the parts, already in the canonical frame.
     """
 
@@ -91,8 +99,15 @@ class FurnitureInstance:
 
     def __reduce__(self):
         """Pickle by value (a mapping proxy cannot be pickled); the mesh cache is not kept."""
-        fields = (self.category, self.index, self.seed, self.synset_id, self.symmetry, dict(self.params),
-                  self.primitives)
+        fields = (
+            self.category,
+            self.index,
+            self.seed,
+            self.synset_id,
+            self.symmetry,
+            dict(self.params),
+            self.primitives,
+        )
         return FurnitureInstance, fields
 
     @property
@@ -101,10 +116,11 @@ class FurnitureInstance:
         return f"procedural/{self.category}/{self.index:05d}/seed{self.seed}"
 
     def mesh(self, sections: int = DEFAULT_SECTIONS) -> trimesh.Trimesh:
-        """The parts' meshes concatenated (see :func:`shapes.primitives.primitives_to_mesh`), canonical frame.
+        """The parts' meshes concatenated (see :func:`shapes.primitives.primitives_to_mesh`),
+        canonical frame.
 
-        The mesh is built once per ``sections`` and cached; each call returns a copy, free to modify.
-        Only the default ``sections`` gives the exact unit-diagonal, centred bounding box.
+        The mesh is built once per ``sections`` and cached; each call returns a copy, free to
+        modify. Only the default ``sections`` gives the exact unit-diagonal, centred bounding box.
         """
         if sections not in self._meshes:
             self._meshes[sections] = primitives_to_mesh(self.primitives, sections)
@@ -112,7 +128,8 @@ class FurnitureInstance:
 
 
 def check_category(category: str) -> None:
-    """Refuse a category that is not one of :data:`CATEGORIES` (the four of the paper), naming them."""
+    """Refuse a category that is not one of :data:`CATEGORIES` (the four of the paper), naming
+    them."""
     if category not in CATEGORIES:
         raise ValueError(f"unknown category {category!r}; expected one of {CATEGORIES}")
 
@@ -127,15 +144,21 @@ def _non_negative(value: int, name: str) -> int:
 def sample_params(category: str, index: int, seed: int = 0) -> dict:
     """The generator parameters of instance ``index`` of ``category`` (cheap: nothing is built).
 
-    The random stream is seeded by ``SeedSequence([seed, synset_id, index])``, stable across processes.
+    The random stream is seeded by ``SeedSequence([seed, synset_id, index])``, stable across
+    processes.
     """
     check_category(category)
-    entropy = [_non_negative(seed, "seed"), int(SYNSET_IDS[category]), _non_negative(index, "index")]
+    entropy = [
+        _non_negative(seed, "seed"),
+        int(SYNSET_IDS[category]),
+        _non_negative(index, "index"),
+    ]
     return _GENERATORS[category].sample(np.random.default_rng(np.random.SeedSequence(entropy)))
 
 
 def _normalised(primitives: list[Primitive]) -> tuple[Primitive, ...]:
-    """``primitives`` after the similarity mapping their mesh's bbox to a unit-diagonal, origin-centred one."""
+    """``primitives`` after the similarity mapping their mesh's bbox to a unit-diagonal,
+    origin-centred one."""
     vertices = primitives_to_mesh(primitives).vertices
     low, high = vertices.min(axis=0), vertices.max(axis=0)
     factor = 1.0 / float(np.linalg.norm(high - low))
@@ -143,7 +166,8 @@ def _normalised(primitives: list[Primitive]) -> tuple[Primitive, ...]:
 
 
 def generate(category: str, index: int, seed: int = 0) -> FurnitureInstance:
-    """Instance ``index`` (>= 0) of ``category`` (one of :data:`CATEGORIES`) for dataset ``seed`` (>= 0).
+    """Instance ``index`` (>= 0) of ``category`` (one of :data:`CATEGORIES`) for dataset ``seed``
+    (>= 0).
 
     Deterministic in ``(category, index, seed)``. Raises ``ValueError`` for an unknown category or a
     negative index or seed.
@@ -161,6 +185,11 @@ def generate(category: str, index: int, seed: int = 0) -> FurnitureInstance:
     )
 
 
-def generate_many(category: str, count: int, seed: int = 0, start: int = 0) -> list[FurnitureInstance]:
+def generate_many(
+    category: str, count: int, seed: int = 0, start: int = 0
+) -> list[FurnitureInstance]:
     """Instances ``start .. start + count - 1`` of ``category`` for dataset ``seed``."""
-    return [generate(category, index, seed) for index in range(start, start + _non_negative(count, "count"))]
+    return [
+        generate(category, index, seed)
+        for index in range(start, start + _non_negative(count, "count"))
+    ]

@@ -1,9 +1,11 @@
-"""Procedural cabinets, in the raw frame of :mod:`shapes.furniture_parts` (metres, floor ``y = 0``, +Y up).
+"""Procedural cabinets, in the raw frame of :mod:`shapes.furniture_parts` (metres, floor ``y = 0``,
++Y up).
 
-A cabinet is a body box with a top slab, standing on a recessed plinth or on four short legs. Its front
-(at -Z) is divided into a grid of door and/or drawer fronts: thin boxes sunk ``OVERLAP`` into the body
-and standing proud of it, separated by small gaps, each with a bar or knob handle protruding further to
--Z. Handles are the frontmost parts: the top's overhang is smaller than the fronts' projection.
+A cabinet is a body box with a top slab, standing on a recessed plinth or on four short legs. Its
+front (at -Z) is divided into a grid of door and/or drawer fronts: thin boxes sunk ``OVERLAP`` into
+the body and standing proud of it, separated by small gaps, each with a bar or knob handle
+protruding further to -Z. Handles are the frontmost parts: the top's overhang is smaller than the
+fronts' projection.
 """
 
 from __future__ import annotations
@@ -12,7 +14,15 @@ import math
 
 import numpy as np
 
-from shapes.furniture_parts import LEG_PROFILES, OVERLAP, SYM_NONE, choice, corner_legs, integer, uniform
+from shapes.furniture_parts import (
+    LEG_PROFILES,
+    OVERLAP,
+    SYM_NONE,
+    choice,
+    corner_legs,
+    integer,
+    uniform,
+)
 from shapes.primitives import Primitive, axis_rotation, box, cylinder
 
 _HANDLE_AXIS_TO_MINUS_Z = axis_rotation((1.0, 0.0, 0.0), -math.pi / 2.0)
@@ -64,10 +74,15 @@ def build(p: dict) -> list[Primitive]:
     """The cabinet's parts in the raw frame."""
     half_w, half_d = p["width"] / 2.0, p["depth"] / 2.0
     base, body_top = p["base_height"], p["height"] - p["top_thickness"]
-    body = box((half_w, (body_top - base) / 2.0, half_d), (0.0, (body_top + base) / 2.0, 0.0), part="body")
+    body = box(
+        (half_w, (body_top - base) / 2.0, half_d), (0.0, (body_top + base) / 2.0, 0.0), part="body"
+    )
     overhang = p["top_overhang"]
-    top = box((half_w + overhang, p["top_thickness"] / 2.0 + OVERLAP / 2.0, half_d + overhang),
-              (0.0, (body_top + p["height"] - OVERLAP) / 2.0, 0.0), part="top")
+    top = box(
+        (half_w + overhang, p["top_thickness"] / 2.0 + OVERLAP / 2.0, half_d + overhang),
+        (0.0, (body_top + p["height"] - OVERLAP) / 2.0, 0.0),
+        part="top",
+    )
     return [body, top, *_support(p), *_fronts(p)]
 
 
@@ -79,14 +94,17 @@ def _support(p: dict) -> list[Primitive]:
         half = (base + OVERLAP) / 2.0
         return [box((half_w - inset, half, half_d - inset), (0.0, half, 0.0), part="plinth")]
     inset = p["leg_thickness"] + 0.01
-    return corner_legs(p["leg_profile"], half_w - inset, half_d - inset, base + OVERLAP, p["leg_thickness"])
+    return corner_legs(
+        p["leg_profile"], half_w - inset, half_d - inset, base + OVERLAP, p["leg_thickness"]
+    )
 
 
 def _fronts(p: dict) -> list[Primitive]:
     """Door and drawer fronts on the body's -Z face, each with its handle.
 
-    The front face is split into ``columns`` equal columns; drawers (if any) fill ``drawer_rows`` rows
-    of ``drawer_height`` from the top down (all of the height for ``"drawers"``) and doors fill the rest.
+    The front face is split into ``columns`` equal columns; drawers (if any) fill ``drawer_rows``
+    rows of ``drawer_height`` from the top down (all of the height for ``"drawers"``) and doors fill
+    the rest.
     """
     gap, columns = p["front_gap"], p["columns"]
     left, right = -p["width"] / 2.0 + gap, p["width"] / 2.0 - gap
@@ -102,8 +120,13 @@ def _fronts(p: dict) -> list[Primitive]:
     parts = []
     for kind, (y1, y0) in zip(kinds, zip(edges[:-1], edges[1:], strict=True), strict=True):
         for column, (x0, x1) in enumerate(zip(xs[:-1], xs[1:], strict=True)):
-            parts += _front(p, kind, (x0 + gap / 2.0, x1 - gap / 2.0), (y0 + gap / 2.0, y1 - gap / 2.0),
-                            _handle_side(p, column) if kind == "door" else 0)
+            parts += _front(
+                p,
+                kind,
+                (x0 + gap / 2.0, x1 - gap / 2.0),
+                (y0 + gap / 2.0, y1 - gap / 2.0),
+                _handle_side(p, column) if kind == "door" else 0,
+            )
     return parts
 
 
@@ -119,20 +142,34 @@ def _handle_side(p: dict, column: int) -> int:
     return 1 if column < middle else -1
 
 
-def _front(p: dict, kind: str, x: tuple[float, float], y: tuple[float, float], side: int) -> list[Primitive]:
-    """One front spanning ``x`` and ``y``, and its handle: centred on a drawer, at edge ``side`` of a door."""
+def _front(
+    p: dict, kind: str, x: tuple[float, float], y: tuple[float, float], side: int
+) -> list[Primitive]:
+    """One front spanning ``x`` and ``y``, and its handle: centred on a drawer, at edge ``side`` of
+    a door."""
     half_t = p["front_thickness"] / 2.0
     face_z = -p["depth"] / 2.0 + OVERLAP - p["front_thickness"]
-    front = box(((x[1] - x[0]) / 2.0, (y[1] - y[0]) / 2.0, half_t),
-                ((x[0] + x[1]) / 2.0, (y[0] + y[1]) / 2.0, face_z + half_t), part=kind)
+    front = box(
+        ((x[1] - x[0]) / 2.0, (y[1] - y[0]) / 2.0, half_t),
+        ((x[0] + x[1]) / 2.0, (y[0] + y[1]) / 2.0, face_z + half_t),
+        part=kind,
+    )
     handle_y = (y[0] + y[1]) / 2.0
     margin = 0.04 + p["handle_thickness"]
     handle_x = (x[0] + x[1]) / 2.0 if side == 0 else (x[1] - margin if side > 0 else x[0] + margin)
     half_depth = (p["handle_depth"] + OVERLAP) / 2.0
     centre = (handle_x, handle_y, face_z - p["handle_depth"] + half_depth)
     if p["handle"] == "knob":
-        return [front, cylinder(2.0 * p["handle_thickness"], half_depth, centre, _HANDLE_AXIS_TO_MINUS_Z,
-                                part="handle")]
+        return [
+            front,
+            cylinder(
+                2.0 * p["handle_thickness"],
+                half_depth,
+                centre,
+                _HANDLE_AXIS_TO_MINUS_Z,
+                part="handle",
+            ),
+        ]
     long_side = min(p["handle_length"], 0.6 * (x[1] - x[0] if side == 0 else y[1] - y[0])) / 2.0
     half_extents = (long_side, p["handle_thickness"], half_depth)
     if side != 0:

@@ -1,10 +1,11 @@
-"""Procedural chairs, in the raw frame of :mod:`shapes.furniture_parts` (metres, floor ``y = 0``, +Y up).
+"""Procedural chairs, in the raw frame of :mod:`shapes.furniture_parts` (metres, floor ``y = 0``, +Y
+up).
 
-The sitter faces -Z: the seat's front edge is at -Z and the back rises from the seat's +Z edge. The seat
-is a box; the legs are four corner legs (straight or splayed, round or square) or a pedestal (a central
-column on a star base with pads or on a disc); the back is a solid panel or a frame of two posts, a top
-rail and vertical slats, tilted backwards about the seat's rear edge; optional armrests run from the
-back to front posts on the seat.
+The sitter faces -Z: the seat's front edge is at -Z and the back rises from the seat's +Z edge. The
+seat is a box; the legs are four corner legs (straight or splayed, round or square) or a pedestal (a
+central column on a star base with pads or on a disc); the back is a solid panel or a frame of two
+posts, a top rail and vertical slats, tilted backwards about the seat's rear edge; optional armrests
+run from the back to front posts on the seat.
 """
 
 from __future__ import annotations
@@ -78,8 +79,17 @@ def symmetry(p: dict) -> str:
 
 def build(p: dict) -> list[Primitive]:
     """The chair's parts in the raw frame."""
-    width, depth, height, thickness = p["seat_width"], p["seat_depth"], p["seat_height"], p["seat_thickness"]
-    seat = box((width / 2.0, thickness / 2.0, depth / 2.0), (0.0, height - thickness / 2.0, 0.0), part="seat")
+    width, depth, height, thickness = (
+        p["seat_width"],
+        p["seat_depth"],
+        p["seat_height"],
+        p["seat_thickness"],
+    )
+    seat = box(
+        (width / 2.0, thickness / 2.0, depth / 2.0),
+        (0.0, height - thickness / 2.0, 0.0),
+        part="seat",
+    )
     return [seat, *_legs(p), *_back(p), *_arms(p)]
 
 
@@ -89,27 +99,43 @@ def _legs(p: dict) -> list[Primitive]:
     if p["legs"] != "pedestal":
         inset = p["leg_inset"] + p["leg_thickness"]
         splay = math.radians(p.get("leg_splay_deg", 0.0))
-        return corner_legs(p["leg_profile"], p["seat_width"] / 2.0 - inset, p["seat_depth"] / 2.0 - inset,
-                           top_y, p["leg_thickness"], splay)
+        return corner_legs(
+            p["leg_profile"],
+            p["seat_width"] / 2.0 - inset,
+            p["seat_depth"] / 2.0 - inset,
+            top_y,
+            p["leg_thickness"],
+            splay,
+        )
     if p["base"] == "star":
-        base = star_base(p["spokes"], p["base_radius"], _STAR_SPOKE_HALF_WIDTH, _STAR_SPOKE_HALF_HEIGHT,
-                         p["base_lift"], _STAR_FOOT_RADIUS)
+        base = star_base(
+            p["spokes"],
+            p["base_radius"],
+            _STAR_SPOKE_HALF_WIDTH,
+            _STAR_SPOKE_HALF_HEIGHT,
+            p["base_lift"],
+            _STAR_FOOT_RADIUS,
+        )
         column_bottom = p["base_lift"]
     else:
         half = p["base_thickness"] / 2.0
         base = [cylinder(p["base_radius"], half, (0.0, half, 0.0), part="base")]
         column_bottom = half
-    column = cylinder(p["column_radius"], (top_y - column_bottom) / 2.0, (0.0, (top_y + column_bottom) / 2.0, 0.0),
-                      part="column")
+    column = cylinder(
+        p["column_radius"],
+        (top_y - column_bottom) / 2.0,
+        (0.0, (top_y + column_bottom) / 2.0, 0.0),
+        part="column",
+    )
     return [*base, column]
 
 
 def _back_frame(p: dict) -> tuple[np.ndarray, np.ndarray]:
     """(3, 3) rotation and (3,) origin of the back's local frame.
 
-    Local +Y runs up the back, local -Z faces the sitter; the origin is on the back's lower edge line,
-    centred, in the seat's middle plane at the seat's rear. The back is tilted backwards (its top moves
-    to +Z) by ``back_tilt_deg`` about the local X axis through the origin.
+    Local +Y runs up the back, local -Z faces the sitter; the origin is on the back's lower edge
+    line, centred, in the seat's middle plane at the seat's rear. The back is tilted backwards (its
+    top moves to +Z) by ``back_tilt_deg`` about the local X axis through the origin.
     """
     rotation = axis_rotation((1.0, 0.0, 0.0), math.radians(p["back_tilt_deg"]))
     y = p["seat_height"] - p["seat_thickness"] / 2.0
@@ -122,18 +148,29 @@ def _back(p: dict) -> list[Primitive]:
     half_width, half_thickness = p["seat_width"] / 2.0, p["back_thickness"] / 2.0
     length = p["back_height"] + p["seat_thickness"] / 2.0
     if p["back"] == "solid":
-        local = [box((half_width, length / 2.0, half_thickness), (0.0, length / 2.0, 0.0), part="back")]
+        local = [
+            box((half_width, length / 2.0, half_thickness), (0.0, length / 2.0, 0.0), part="back")
+        ]
     else:
         post_half, rail_half = p["post_width"] / 2.0, p["rail_height"] / 2.0
-        post = box((post_half, length / 2.0, half_thickness), (half_width - post_half, length / 2.0, 0.0), part="back")
-        rail = box((half_width, rail_half, half_thickness), (0.0, length - rail_half, 0.0), part="back")
+        post = box(
+            (post_half, length / 2.0, half_thickness),
+            (half_width - post_half, length / 2.0, 0.0),
+            part="back",
+        )
+        rail = box(
+            (half_width, rail_half, half_thickness), (0.0, length - rail_half, 0.0), part="back"
+        )
         # Slats and gaps of equal width alternate between the posts, with a gap next to each post.
         inner = 2.0 * (half_width - p["post_width"])
         gap = inner / (2 * p["slats"] + 1)
         slat_top = length - rail_half
         local = [post, post.mirrored(0), rail] + [
-            box((gap / 2.0, slat_top / 2.0, half_thickness / 1.5),
-                (-inner / 2.0 + (2 * k + 1.5) * gap, slat_top / 2.0, 0.0), part="back")
+            box(
+                (gap / 2.0, slat_top / 2.0, half_thickness / 1.5),
+                (-inner / 2.0 + (2 * k + 1.5) * gap, slat_top / 2.0, 0.0),
+                part="back",
+            )
             for k in range(p["slats"])
         ]
     rotation, origin = _back_frame(p)
@@ -141,7 +178,8 @@ def _back(p: dict) -> list[Primitive]:
 
 
 def _arms(p: dict) -> list[Primitive]:
-    """Left and right armrests reaching back into the back, each carried by a post standing on the seat."""
+    """Left and right armrests reaching back into the back, each carried by a post standing on the
+    seat."""
     if p["arms"] == "none":
         return []
     arm_half_width, arm_half_thickness = p["arm_width"] / 2.0, p["arm_thickness"] / 2.0
@@ -151,10 +189,16 @@ def _arms(p: dict) -> list[Primitive]:
     # The armrest ends on the back's middle surface, where it crosses the armrest's height.
     rear = origin[2] + (bottom - origin[1]) * math.tan(math.radians(p["back_tilt_deg"]))
     front = -p["seat_depth"] / 2.0 + OVERLAP
-    arm = box((arm_half_width, arm_half_thickness, (rear - front) / 2.0),
-              (x, bottom + arm_half_thickness, (rear + front) / 2.0), part="arm")
+    arm = box(
+        (arm_half_width, arm_half_thickness, (rear - front) / 2.0),
+        (x, bottom + arm_half_thickness, (rear + front) / 2.0),
+        part="arm",
+    )
     post_bottom = p["seat_height"] - OVERLAP
     post_top = bottom + arm_half_thickness
-    post = box((arm_half_width, (post_top - post_bottom) / 2.0, arm_half_width),
-               (x, (post_top + post_bottom) / 2.0, front + arm_half_width), part="arm")
+    post = box(
+        (arm_half_width, (post_top - post_bottom) / 2.0, arm_half_width),
+        (x, (post_top + post_bottom) / 2.0, front + arm_half_width),
+        part="arm",
+    )
     return [arm, post, arm.mirrored(0), post.mirrored(0)]

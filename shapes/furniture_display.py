@@ -1,9 +1,11 @@
-"""Procedural displays, in the raw frame of :mod:`shapes.furniture_parts` (metres, floor ``y = 0``, +Y up).
+"""Procedural displays, in the raw frame of :mod:`shapes.furniture_parts` (metres, floor ``y = 0``,
++Y up).
 
 A display is a thin panel (the bezel) with a screen standing slightly proud of its -Z face and a
-smaller back housing behind it, on one of three stands: a neck on a flat rectangular or round base (the
-panel may be tilted backwards), two feet with uprights near the panel's sides, or a low wide slab into
-which the panel's lower edge is sunk. The screen faces -Z; every stand part is behind it or below it.
+smaller back housing behind it, on one of three stands: a neck on a flat rectangular or round base
+(the panel may be tilted backwards), two feet with uprights near the panel's sides, or a low wide
+slab into which the panel's lower edge is sunk. The screen faces -Z; every stand part is behind it
+or below it.
 """
 
 from __future__ import annotations
@@ -53,7 +55,8 @@ def sample(rng: np.random.Generator) -> dict:
 
 
 def symmetry(p: dict) -> str:
-    """A display has a screen at the front and a housing at the back: no turn about +Y maps it onto itself."""
+    """A display has a screen at the front and a housing at the back: no turn about +Y maps it onto
+    itself."""
     return SYM_NONE
 
 
@@ -76,17 +79,29 @@ def _back_centre_z(p: dict) -> float:
 
 def _panel(p: dict) -> list[Primitive]:
     """Bezel panel, screen and back housing in the panel's frame (centred, screen towards -Z)."""
-    half_w, half_h, half_t = p["panel_width"] / 2.0, _panel_height(p) / 2.0, p["panel_thickness"] / 2.0
+    half_w, half_h, half_t = (
+        p["panel_width"] / 2.0,
+        _panel_height(p) / 2.0,
+        p["panel_thickness"] / 2.0,
+    )
     bezel = box((half_w, half_h, half_t), part="panel")
-    screen = box((half_w - p["bezel"], half_h - p["bezel"], _SCREEN_PROUD), (0.0, 0.0, -half_t), part="screen")
+    screen = box(
+        (half_w - p["bezel"], half_h - p["bezel"], _SCREEN_PROUD),
+        (0.0, 0.0, -half_t),
+        part="screen",
+    )
     fraction = p["back_fraction"]
-    back = box((fraction * half_w, fraction * half_h, (p["back_depth"] + OVERLAP) / 2.0),
-               (0.0, 0.0, _back_centre_z(p)), part="back")
+    back = box(
+        (fraction * half_w, fraction * half_h, (p["back_depth"] + OVERLAP) / 2.0),
+        (0.0, 0.0, _back_centre_z(p)),
+        part="back",
+    )
     return [bezel, screen, back]
 
 
 def _neck(p: dict) -> tuple[list[Primitive], tuple[np.ndarray, np.ndarray]]:
-    """A vertical neck from a flat base up to the back housing's centre; the panel tilts back about X.
+    """A vertical neck from a flat base up to the back housing's centre; the panel tilts back about
+    X.
 
     Returns the stand's parts and the panel frame's (3, 3) rotation and (3,) origin.
     """
@@ -98,15 +113,23 @@ def _neck(p: dict) -> tuple[list[Primitive], tuple[np.ndarray, np.ndarray]]:
     if p["base_shape"] == "round":
         base = cylinder(p["base_width"] / 2.0, thickness / 2.0, base_centre, part="base")
     else:
-        base = box((p["base_width"] / 2.0, thickness / 2.0, p["base_depth"] / 2.0), base_centre, part="base")
+        base = box(
+            (p["base_width"] / 2.0, thickness / 2.0, p["base_depth"] / 2.0),
+            base_centre,
+            part="base",
+        )
     bottom = thickness / 2.0
-    neck = box((p["neck_width"] / 2.0, (attach[1] - bottom) / 2.0, p["neck_depth"] / 2.0),
-               (0.0, (attach[1] + bottom) / 2.0, attach[2]), part="neck")
+    neck = box(
+        (p["neck_width"] / 2.0, (attach[1] - bottom) / 2.0, p["neck_depth"] / 2.0),
+        (0.0, (attach[1] + bottom) / 2.0, attach[2]),
+        part="neck",
+    )
     return [base, neck], (rotation, origin)
 
 
 def _two_feet(p: dict) -> tuple[list[Primitive], tuple[np.ndarray, np.ndarray]]:
-    """Two feet along Z near the panel's sides, with uprights rising behind the panel into its lower third.
+    """Two feet along Z near the panel's sides, with uprights rising behind the panel into its lower
+    third.
 
     Returns the stand's parts and the panel frame's (3, 3) rotation and (3,) origin.
     """
@@ -114,20 +137,31 @@ def _two_feet(p: dict) -> tuple[list[Primitive], tuple[np.ndarray, np.ndarray]]:
     origin = np.array([0.0, thickness + p["lift"] + height / 2.0, 0.0])
     x = p["foot_spread"] * (p["panel_width"] / 2.0 - p["post_width"])
     post_z = p["panel_thickness"] / 2.0 + _POST_HALF_DEPTH - OVERLAP
-    foot = box((p["post_width"] / 2.0, thickness / 2.0, p["foot_length"] / 2.0), (x, thickness / 2.0, post_z),
-               part="foot")
+    foot = box(
+        (p["post_width"] / 2.0, thickness / 2.0, p["foot_length"] / 2.0),
+        (x, thickness / 2.0, post_z),
+        part="foot",
+    )
     bottom, top = thickness / 2.0, origin[1] - height / 6.0
-    post = box((p["post_width"] / 2.0, (top - bottom) / 2.0, _POST_HALF_DEPTH), (x, (top + bottom) / 2.0, post_z),
-               part="post")
+    post = box(
+        (p["post_width"] / 2.0, (top - bottom) / 2.0, _POST_HALF_DEPTH),
+        (x, (top + bottom) / 2.0, post_z),
+        part="post",
+    )
     return [foot, post, foot.mirrored(0), post.mirrored(0)], (np.eye(3), origin)
 
 
 def _slab(p: dict) -> tuple[list[Primitive], tuple[np.ndarray, np.ndarray]]:
-    """A low slab under the panel, into which the panel's lower edge sinks (not as deep as the bezel).
+    """A low slab under the panel, into which the panel's lower edge sinks (not as deep as the
+    bezel).
 
     Returns the stand's parts and the panel frame's (3, 3) rotation and (3,) origin.
     """
     height = p["slab_height"]
-    slab = box((p["slab_width"] / 2.0, height / 2.0, p["slab_depth"] / 2.0), (0.0, height / 2.0, 0.0), part="base")
+    slab = box(
+        (p["slab_width"] / 2.0, height / 2.0, p["slab_depth"] / 2.0),
+        (0.0, height / 2.0, 0.0),
+        part="base",
+    )
     origin = np.array([0.0, height - 0.5 * p["bezel"] + _panel_height(p) / 2.0, 0.0])
     return [slab], (np.eye(3), origin)

@@ -1,10 +1,11 @@
-"""Procedural tables, in the raw frame of :mod:`shapes.furniture_parts` (metres, floor ``y = 0``, +Y up).
+"""Procedural tables, in the raw frame of :mod:`shapes.furniture_parts` (metres, floor ``y = 0``, +Y
+up).
 
 A table is a top (a rectangular box with ``width > depth``, a square box, or a round disc) on one of
 three bases: four corner legs (straight or splayed, with an optional apron under the top), a central
-pedestal (a column on a disc or on a four-armed cross), or a trestle (two end supports on feet joined by
-a stretcher along X). Every base is built from exact rotated or mirrored copies, so each table is
-invariant under the turns about +Y that :func:`symmetry` reports.
+pedestal (a column on a disc or on a four-armed cross), or a trestle (two end supports on feet
+joined by a stretcher along X). Every base is built from exact rotated or mirrored copies, so each
+table is invariant under the turns about +Y that :func:`symmetry` reports.
 """
 
 from __future__ import annotations
@@ -77,9 +78,9 @@ def sample(rng: np.random.Generator) -> dict:
 def symmetry(p: dict) -> str:
     """The Scan2CAD label of the table's rotational symmetry about +Y.
 
-    A rectangular top, or a trestle, allows only the half turn; a square top on four legs or a pedestal,
-    and a round top on four legs or a cross, allow the quarter turn; a round top on a pedestal and disc
-    allows every turn.
+    A rectangular top, or a trestle, allows only the half turn; a square top on four legs or a
+    pedestal, and a round top on four legs or a cross, allow the quarter turn; a round top on a
+    pedestal and disc allows every turn.
     """
     if p["top"] == "rectangular" or p["base"] == "trestle":
         return SYM_ROTATE_UP_2
@@ -101,7 +102,8 @@ def build(p: dict) -> list[Primitive]:
 
 
 def _top_half_extents(p: dict) -> np.ndarray:
-    """(2,) half extents along X and Z of the top's footprint (of a square inscribed in a round top)."""
+    """(2,) half extents along X and Z of the top's footprint (of a square inscribed in a round
+    top)."""
     if p["top"] == "round":
         return np.full(2, p["radius"] / math.sqrt(2.0))
     return np.array([p["width"], p["depth"]]) / 2.0
@@ -113,10 +115,17 @@ def _top_mid_y(p: dict) -> float:
 
 
 def _four_legs(p: dict) -> list[Primitive]:
-    """Four corner legs under the top's corners (the inscribed square's for a round top), with an apron."""
+    """Four corner legs under the top's corners (the inscribed square's for a round top), with an
+    apron."""
     half_x, half_z = _top_half_extents(p) - p["leg_inset"] - p["leg_thickness"]
-    legs = corner_legs(p["leg_profile"], half_x, half_z, _top_mid_y(p), p["leg_thickness"],
-                       math.radians(p.get("leg_splay_deg", 0.0)))
+    legs = corner_legs(
+        p["leg_profile"],
+        half_x,
+        half_z,
+        _top_mid_y(p),
+        p["leg_thickness"],
+        math.radians(p.get("leg_splay_deg", 0.0)),
+    )
     if p["apron"] == "none":
         return legs
     # Boards joining the legs' upper ends just under the top, in the legs' planes.
@@ -136,26 +145,45 @@ def _pedestal(p: dict) -> list[Primitive]:
         base = [cylinder(p["base_radius"], half, (0.0, half, 0.0), part="base")]
         bottom = half
     else:
-        base = star_base(4, p["base_radius"], _CROSS_HALF_WIDTH, _CROSS_HALF_HEIGHT, p["base_lift"],
-                         _CROSS_FOOT_RADIUS)
+        base = star_base(
+            4,
+            p["base_radius"],
+            _CROSS_HALF_WIDTH,
+            _CROSS_HALF_HEIGHT,
+            p["base_lift"],
+            _CROSS_FOOT_RADIUS,
+        )
         bottom = p["base_lift"]
     top = _top_mid_y(p)
-    column = cylinder(p["column_radius"], (top - bottom) / 2.0, (0.0, (top + bottom) / 2.0, 0.0), part="column")
+    column = cylinder(
+        p["column_radius"], (top - bottom) / 2.0, (0.0, (top + bottom) / 2.0, 0.0), part="column"
+    )
     return [*base, column]
 
 
 def _trestle(p: dict) -> list[Primitive]:
-    """Two upright boards on feet along Z at ``x = +-support_position * half width``, joined along X."""
+    """Two upright boards on feet along Z at ``x = +-support_position * half width``, joined along
+    X."""
     half_x, half_z = _top_half_extents(p)
     x = p["support_position"] * half_x
     foot_half = (p["foot_height"] / 2.0, p["foot_length"] * half_z)
-    foot = box((2.0 * p["support_thickness"], foot_half[0], foot_half[1]), (x, foot_half[0], 0.0), part="foot")
+    foot = box(
+        (2.0 * p["support_thickness"], foot_half[0], foot_half[1]),
+        (x, foot_half[0], 0.0),
+        part="foot",
+    )
     bottom, top = foot_half[0], _top_mid_y(p)
-    support = box((p["support_thickness"], (top - bottom) / 2.0, min(p["support_width"] / 2.0, foot_half[1])),
-                  (x, (top + bottom) / 2.0, 0.0), part="support")
+    support = box(
+        (p["support_thickness"], (top - bottom) / 2.0, min(p["support_width"] / 2.0, foot_half[1])),
+        (x, (top + bottom) / 2.0, 0.0),
+        part="support",
+    )
     # A beam of section 4t x 2t (height x depth), at stretcher_level between the feet and the top.
     beam = p["support_thickness"]
     low, high = p["foot_height"] + 2.0 * beam, p["height"] - p["top_thickness"] - 2.0 * beam
-    stretcher = box((x, 2.0 * beam, beam), (0.0, low + p["stretcher_level"] * (high - low), 0.0),
-                    part="stretcher")
+    stretcher = box(
+        (x, 2.0 * beam, beam),
+        (0.0, low + p["stretcher_level"] * (high - low), 0.0),
+        part="stretcher",
+    )
     return [*rotated_copies([foot, support], 2), stretcher]

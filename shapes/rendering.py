@@ -1,23 +1,24 @@
 """Headless depth + normal + mask rendering with pyrender on EGL.
 
-``PYOPENGL_PLATFORM`` must be chosen before PyOpenGL is first imported; this module sets it to ``egl``
-unless the user has set it already (``osmesa`` also works where OSMesa is installed). Import this
-module before anything that imports pyrender or PyOpenGL.
+``PYOPENGL_PLATFORM`` must be chosen before PyOpenGL is first imported; this module sets it to
+``egl`` unless the user has set it already (``osmesa`` also works where OSMesa is installed). Import
+this module before anything that imports pyrender or PyOpenGL.
 
 One render pass gives the z-depth (pyrender's depth buffer) and, through a face-id shader
-(``shaders/segmentation.*``), the index of the triangle seen at every pixel, from which the normal is
-the exact face normal of the rendered mesh. pyrender draws this pass without multisampling, so depth,
-mask and normals are free of anti-aliasing blends at silhouettes.
+(``shaders/segmentation.*``), the index of the triangle seen at every pixel, from which the normal
+is the exact face normal of the rendered mesh. pyrender draws this pass without multisampling, so
+depth, mask and normals are free of anti-aliasing blends at silhouettes.
 
 Frames: cameras are given in the OpenCV convention (``T_world_cam``, x right, y down, z forward) and
 converted to OpenGL (y up, z back) only here. Normals are returned in the OpenCV camera frame, unit
 length, oriented towards the camera (meshes with inverted or inconsistent winding, as in ShapeNet,
 give the same result).
 
-Processes: a GL context cannot cross ``fork``. :class:`DepthNormalRenderer` creates its context lazily
-on the first :meth:`~DepthNormalRenderer.render` and drops it when pickled, so a dataset holding one
-can be sent to ``spawn``/``forkserver`` DataLoader workers, each of which makes its own context. Workers
-*forked* from a process that already used EGL hang: use ``multiprocessing_context="spawn"``.
+Processes: a GL context cannot cross ``fork``. :class:`DepthNormalRenderer` creates its context
+lazily on the first :meth:`~DepthNormalRenderer.render` and drops it when pickled, so a dataset
+holding one can be sent to ``spawn``/``forkserver`` DataLoader workers, each of which makes its own
+context. Workers *forked* from a process that already used EGL hang: use
+``multiprocessing_context="spawn"``.
 """
 
 from __future__ import annotations
@@ -74,7 +75,8 @@ def _process_context() -> pyrender.OffscreenRenderer:
     global _CONTEXT, _CONTEXT_PID
     if _CONTEXT is not None and _CONTEXT_PID != os.getpid():
         raise RuntimeError(
-            "this process was forked from one that had already used EGL: its GL context cannot be used "
+            "this process was forked from one that had already used EGL: its GL context cannot be "
+            "used "
             "here. Start DataLoader workers with multiprocessing_context='spawn' (or 'forkserver')."
         )
     if _CONTEXT is None:
@@ -83,7 +85,8 @@ def _process_context() -> pyrender.OffscreenRenderer:
         except Exception as error:  # PyOpenGL raises several unrelated types here
             platform = os.environ.get("PYOPENGL_PLATFORM")
             raise RuntimeError(
-                f"cannot create an offscreen OpenGL context (PYOPENGL_PLATFORM={platform!r}): {error}. "
+                f"cannot create an offscreen OpenGL context (PYOPENGL_PLATFORM={platform!r}): "
+                f"{error}. "
                 "Headless rendering needs EGL with Mesa: on Debian/Ubuntu `apt-get install libegl1 "
                 "libegl-mesa0 libgl1-mesa-dri`."
             ) from error
@@ -100,8 +103,8 @@ class DepthNormalRenderer:
         znear, zfar: clipping distances (scene units). Depth precision is about
             ``z² / znear · 2⁻²⁴`` (24-bit depth buffer), ~5e-6 relative at z = 2 with the default.
 
-    All renderers of a process share one GL context, created on the first :meth:`render` (so construct
-    renderers anywhere, including before forking); pickling keeps only the settings.
+    All renderers of a process share one GL context, created on the first :meth:`render` (so
+    construct renderers anywhere, including before forking); pickling keeps only the settings.
     """
 
     def __init__(self, height: int, width: int, znear: float = 0.05, zfar: float = 100.0):
@@ -128,7 +131,8 @@ class DepthNormalRenderer:
         return context
 
     def close(self) -> None:
-        """Forget this renderer's scene and meshes (the process's GL context stays for other renderers)."""
+        """Forget this renderer's scene and meshes (the process's GL context stays for other
+        renderers)."""
         self._scene, self._mesh_node = None, None
         self._meshes.clear()
 
@@ -138,9 +142,12 @@ class DepthNormalRenderer:
             if len(self._meshes) >= _MAX_CACHED_MESHES:
                 self._meshes.pop(next(iter(self._meshes)))
             if 2 * len(mesh.faces) >= _MAX_FACE_IDS:
-                raise ValueError(f"mesh has {len(mesh.faces)} faces; at most {_MAX_FACE_IDS // 2 - 1} can be rendered")
-            # pyrender's SEG pass always culls back faces: draw every triangle with both windings, so
-            # triangle i and i + F are the two sides of face i.
+                raise ValueError(
+                    f"mesh has {len(mesh.faces)} faces; at most {_MAX_FACE_IDS // 2 - 1} can be "
+                    "rendered"
+                )
+            # pyrender's SEG pass always culls back faces: draw every triangle with both windings,
+            # so triangle i and i + F are the two sides of face i.
             two_sided = trimesh.Trimesh(
                 mesh.vertices, np.concatenate([mesh.faces, mesh.faces[:, ::-1]]), process=False
             )
@@ -169,7 +176,9 @@ class DepthNormalRenderer:
         """
         intrinsics = np.asarray(intrinsics, dtype=np.float64)
         cam_to_world = np.asarray(cam_to_world, dtype=np.float64)
-        obj_to_world = np.eye(4) if obj_to_world is None else np.asarray(obj_to_world, dtype=np.float64)
+        obj_to_world = (
+            np.eye(4) if obj_to_world is None else np.asarray(obj_to_world, dtype=np.float64)
+        )
         _check_inputs(mesh, intrinsics, cam_to_world, obj_to_world)
         renderer = self._context()
         scene = self._scene
@@ -198,8 +207,12 @@ class DepthNormalRenderer:
         rgba[..., :3] = face_ids
         triangle = rgba.view("<u4")[..., 0]  # R + 256 G + 65536 B
         mask = (triangle > 0) & (depth > 0)
-        normals = _triangle_normal_table(mesh, cam_to_world, obj_to_world)[np.where(mask, triangle, 0)]
-        return RenderedView(depth=np.where(mask, depth, 0.0).astype(np.float32), mask=mask, normals=normals)
+        normals = _triangle_normal_table(mesh, cam_to_world, obj_to_world)[
+            np.where(mask, triangle, 0)
+        ]
+        return RenderedView(
+            depth=np.where(mask, depth, 0.0).astype(np.float32), mask=mask, normals=normals
+        )
 
 
 def _check_inputs(mesh, intrinsics, cam_to_world, obj_to_world) -> None:
@@ -224,11 +237,13 @@ def _check_inputs(mesh, intrinsics, cam_to_world, obj_to_world) -> None:
 
 
 def _triangle_normal_table(mesh, cam_to_world, obj_to_world) -> np.ndarray:
-    """(2F + 1, 3) float32 camera-frame normal per drawn triangle id (0 = background, then both sides).
+    """(2F + 1, 3) float32 camera-frame normal per drawn triangle id (0 = background, then both
+    sides).
 
-    A face is planar, so which side of it the camera sees is the same at every pixel: each face's normal
-    is oriented towards the camera once, here, instead of per pixel. A zero-area face (collinear or coincident
-    corners, as real CAD models have; trimesh gives it the normal 0) keeps 0: it covers no pixel.
+    A face is planar, so which side of it the camera sees is the same at every pixel: each face's
+    normal is oriented towards the camera once, here, instead of per pixel. A zero-area face
+    (collinear or coincident corners, as real CAD models have; trimesh gives it the normal 0) keeps
+    0: it covers no pixel.
     """
     # normals transform with the inverse transpose of the linear part: object -> world -> camera
     normal_matrix = cam_to_world[:3, :3].T @ np.linalg.inv(obj_to_world[:3, :3]).T
@@ -236,6 +251,10 @@ def _triangle_normal_table(mesh, cam_to_world, obj_to_world) -> np.ndarray:
     length = np.linalg.norm(normals, axis=-1, keepdims=True)
     normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
     world_to_cam = np.linalg.inv(cam_to_world) @ obj_to_world
-    corner = np.asarray(mesh.vertices)[mesh.faces[:, 0]] @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
-    normals *= np.where((normals * corner).sum(-1, keepdims=True) > 0, -1.0, 1.0)  # face the camera at 0
+    corner = (
+        np.asarray(mesh.vertices)[mesh.faces[:, 0]] @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+    )
+    normals *= np.where(
+        (normals * corner).sum(-1, keepdims=True) > 0, -1.0, 1.0
+    )  # face the camera at 0
     return np.concatenate([np.zeros((1, 3)), normals, normals]).astype(np.float32)

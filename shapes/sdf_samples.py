@@ -1,35 +1,39 @@
 """DeepSDF-style signed-distance samples of one shape, in the canonical object frame.
 
-**Where the points are** (DeepSDF's preprocessing, rescaled): of ``count`` points, 47/50 lie near the surface
-and 3/50 are uniform. The near ones are ``count · 47/50 // 2`` points sampled on the mesh surface (area
-weighted), each perturbed twice by isotropic Gaussian noise, once per standard deviation of
-:data:`NEAR_SURFACE_STDS`. DeepSDF gives the two noises as variances 0.0025 and 0.00025 for shapes normalised
-into the unit sphere (its published preprocessing code defaults to 0.005 and 0.0005 instead); our canonical
-objects lie within radius 0.5 (half the unit bbox diagonal), so lengths scale by 0.5 and variances by 0.25:
-standard deviations ``0.5 · √0.0025 = 0.025`` and ``0.5 · √0.00025 ≈ 0.0079``. The uniform points fill the
-ball of radius 1 (:data:`UNIFORM_RADIUS`), the canonical sphere on which the cameras sit (DeepSDF fills the
-cube bounding its unit sphere); a sphere tracer starts there, so the field is trained out to it.
+**Where the points are** (DeepSDF's preprocessing, rescaled): of ``count`` points, 47/50 lie near
+the surface and 3/50 are uniform. The near ones are ``count · 47/50 // 2`` points sampled on the
+mesh surface (area weighted), each perturbed twice by isotropic Gaussian noise, once per standard
+deviation of :data:`NEAR_SURFACE_STDS`. DeepSDF gives the two noises as variances 0.0025 and 0.00025
+for shapes normalised into the unit sphere (its published preprocessing code defaults to 0.005 and
+0.0005 instead); our canonical objects lie within radius 0.5 (half the unit bbox diagonal), so
+lengths scale by 0.5 and variances by 0.25: standard deviations ``0.5 · √0.0025 = 0.025`` and ``0.5
+· √0.00025 ≈ 0.0079``. The uniform points fill the ball of radius 1 (:data:`UNIFORM_RADIUS`), the
+canonical sphere on which the cameras sit (DeepSDF fills the cube bounding its unit sphere); a
+sphere tracer starts there, so the field is trained out to it.
 
-Layout of the arrays: the first half of the near points (standard deviation 0.025), then the second half
-(0.0079, the same surface points in the same order), then the uniform points.
+Layout of the arrays: the first half of the near points (standard deviation 0.025), then the second
+half (0.0079, the same surface points in the same order), then the uniform points.
 
 **Signed distances**:
 
 * :func:`primitive_sdf_samples`, the procedural furniture: exact, from the parts
-  (:func:`shapes.primitive_sdf.union_sdf`); the surface points come from the instance's mesh, whose faces include
-  those of parts inside other parts (about 6 % of a chair's area), as DeepSDF samples every face of its meshes.
-* :func:`mesh_sdf_samples`, any triangle mesh (ShapeNet): :func:`mesh_sdf`, the distance to the nearest of
-  ``surface_samples`` dense surface points (a ``scipy.spatial.cKDTree``), negative where ``(x − nearest) · n < 0``
-  with ``n`` the sum of the face normals of the 11 samples nearest to ``x``. On a flat face that is the face's
-  normal; at an edge it approximates the edge's pseudo-normal: signing by the nearest sample's own face normal
-  alone gets points wrong in thin slabs along the planes of the faces meeting at a convex edge, out to any
-  distance (a box: 0.03 % of the samples, up to 0.033 from the surface), while the summed normals leave wrong
-  signs only within the samples' spacing of the surface (≤ 0.0008 on the box; tests/shapes/test_sdf_samples.py).
-  The distance overestimates the true one by about the spacing, ``√(area / surface_samples)`` (0.002 for a chair
-  at the default 250,000). The sign assumes a closed mesh with consistently outward-wound faces: faces wound
-  inwards, open surfaces, and inner or intersecting parts (all common in ShapeNet, which is not watertight)
-  give wrong signs around them; DeepSDF instead drops points whose 11 nearest samples (taken from renderings,
-  which see no inner faces) disagree.
+  (:func:`shapes.primitive_sdf.union_sdf`); the surface points come from the instance's mesh, whose
+  faces include those of parts inside other parts (about 6 % of a chair's area), as DeepSDF samples
+  every face of its meshes.
+* :func:`mesh_sdf_samples`, any triangle mesh (ShapeNet): :func:`mesh_sdf`, the distance to the
+  nearest of ``surface_samples`` dense surface points (a ``scipy.spatial.cKDTree``), negative where
+  ``(x − nearest) · n < 0`` with ``n`` the sum of the face normals of the 11 samples nearest to
+  ``x``. On a flat face that is the face's normal; at an edge it approximates the edge's
+  pseudo-normal: signing by the nearest sample's own face normal alone gets points wrong in thin
+  slabs along the planes of the faces meeting at a convex edge, out to any distance (a box: 0.03 %
+  of the samples, up to 0.033 from the surface), while the summed normals leave wrong signs only
+  within the samples' spacing of the surface (≤ 0.0008 on the box;
+  tests/shapes/test_sdf_samples.py). The distance overestimates the true one by about the spacing,
+  ``√(area / surface_samples)`` (0.002 for a chair at the default 250,000). The sign assumes a
+  closed mesh with consistently outward-wound faces: faces wound inwards, open surfaces, and inner
+  or intersecting parts (all common in ShapeNet, which is not watertight) give wrong signs around
+  them; DeepSDF instead drops points whose 11 nearest samples (taken from renderings, which see no
+  inner faces) disagree.
 
 Every function is deterministic in its ``seed``. :class:`SDFSamples` hold float32 arrays.
 """
@@ -54,7 +58,8 @@ DEEPSDF_VARIANCES = (0.0025, 0.00025)
 OBJECT_RADIUS = 0.5
 """Canonical objects lie within this radius of the origin (half the unit bbox diagonal)."""
 NEAR_SURFACE_STDS = tuple(OBJECT_RADIUS * math.sqrt(variance) for variance in DEEPSDF_VARIANCES)
-"""(0.025, 0.0079…): DeepSDF's noise standard deviations scaled from its unit sphere to radius 0.5."""
+"""(0.025, 0.0079…): DeepSDF's noise standard deviations scaled from its unit sphere to radius
+0.5."""
 UNIFORM_RADIUS = 1.0
 """The uniform points fill the ball of this radius (the canonical camera sphere)."""
 Seed = int | np.random.SeedSequence
@@ -62,8 +67,8 @@ Seed = int | np.random.SeedSequence
 SURFACE_SAMPLES = 250_000
 """Default number of dense surface points :func:`mesh_sdf` measures distances to."""
 SIGN_NEIGHBOURS = 11
-""":func:`mesh_sdf` signs a point by the summed face normals of this many nearest surface samples (DeepSDF's
-vote count)."""
+""":func:`mesh_sdf` signs a point by the summed face normals of this many nearest surface samples
+(DeepSDF's vote count)."""
 
 
 @dataclass(frozen=True)
@@ -80,7 +85,8 @@ class SDFSamples:
 
 
 def sample_counts(count: int) -> tuple[int, int]:
-    """``(surface points, uniform points)`` of ``count`` samples: ``count = 2 · surface + uniform``."""
+    """``(surface points, uniform points)`` of ``count`` samples: ``count = 2 · surface +
+    uniform``."""
     if count < 2:
         raise ValueError(f"SDF sample count must be at least 2, got {count}")
     surface = int(count * NEAR_SURFACE_FRACTION) // 2
@@ -99,17 +105,21 @@ def sample_locations(mesh: trimesh.Trimesh, count: int, seed: Seed) -> np.ndarra
     return np.concatenate([*near, directions * radii[:, None]])
 
 
-def primitive_sdf_samples(primitives: Sequence[Primitive], mesh: trimesh.Trimesh, count: int,
-                          seed: Seed) -> SDFSamples:
-    """``count`` samples of the union of ``primitives`` with exact signed distances; the near-surface points are
-    perturbed from points on ``mesh`` (the primitives' tessellation, :meth:`FurnitureInstance.mesh`)."""
+def primitive_sdf_samples(
+    primitives: Sequence[Primitive], mesh: trimesh.Trimesh, count: int, seed: Seed
+) -> SDFSamples:
+    """``count`` samples of the union of ``primitives`` with exact signed distances; the
+    near-surface points are perturbed from points on ``mesh`` (the primitives' tessellation,
+    :meth:`FurnitureInstance.mesh`)."""
     points = sample_locations(mesh, count, seed)
     return SDFSamples(points.astype(np.float32), union_sdf(primitives, points).astype(np.float32))
 
 
-def mesh_sdf_samples(mesh: trimesh.Trimesh, count: int, seed: Seed,
-                     surface_samples: int = SURFACE_SAMPLES) -> SDFSamples:
-    """``count`` samples of a triangle mesh with :func:`mesh_sdf`'s signed distances (its limitations apply)."""
+def mesh_sdf_samples(
+    mesh: trimesh.Trimesh, count: int, seed: Seed, surface_samples: int = SURFACE_SAMPLES
+) -> SDFSamples:
+    """``count`` samples of a triangle mesh with :func:`mesh_sdf`'s signed distances (its
+    limitations apply)."""
     sequence = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
     locations_seed, surface_seed = sequence.spawn(2)
     points = sample_locations(mesh, count, locations_seed)
@@ -117,19 +127,25 @@ def mesh_sdf_samples(mesh: trimesh.Trimesh, count: int, seed: Seed,
     return SDFSamples(points.astype(np.float32), sdf.astype(np.float32))
 
 
-def mesh_sdf(mesh: trimesh.Trimesh, points: np.ndarray, surface_samples: int = SURFACE_SAMPLES,
-             seed: Seed = 0) -> np.ndarray:
-    """(N,) approximate signed distances of (N, 3) ``points`` to ``mesh`` (same frame): the distance to the
-    nearest of ``surface_samples`` area-weighted surface points, negative where the point lies behind it, seen
-    along the summed face normals of the :data:`SIGN_NEIGHBOURS` samples nearest to the point (the module
-    docstring's limitations)."""
+def mesh_sdf(
+    mesh: trimesh.Trimesh,
+    points: np.ndarray,
+    surface_samples: int = SURFACE_SAMPLES,
+    seed: Seed = 0,
+) -> np.ndarray:
+    """(N,) approximate signed distances of (N, 3) ``points`` to ``mesh`` (same frame): the distance
+    to the nearest of ``surface_samples`` area-weighted surface points, negative where the point
+    lies behind it, seen along the summed face normals of the :data:`SIGN_NEIGHBOURS` samples
+    nearest to the point (the module docstring's limitations)."""
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"mesh_sdf points must be (N, 3), got {points.shape}")
     surface, faces = trimesh.sample.sample_surface(_checked(mesh), surface_samples, seed=seed)
     distance, nearest = cKDTree(surface).query(points, k=min(SIGN_NEIGHBOURS, surface_samples))
     distance, nearest = distance.reshape(len(points), -1), nearest.reshape(len(points), -1)
-    normal = mesh.face_normals[faces[nearest]].sum(axis=1)  # (N, 3), about the pseudo-normal at edges
+    normal = mesh.face_normals[faces[nearest]].sum(
+        axis=1
+    )  # (N, 3), about the pseudo-normal at edges
     side = np.einsum("ij,ij->i", points - surface[nearest[:, 0]], normal)
     return np.where(side < 0.0, -distance[:, 0], distance[:, 0])
 
@@ -137,6 +153,8 @@ def mesh_sdf(mesh: trimesh.Trimesh, points: np.ndarray, surface_samples: int = S
 def _checked(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     """``mesh`` if it has faces of non-zero area to sample, else a ``ValueError`` saying so."""
     if len(mesh.faces) == 0 or not mesh.area > 0.0:
-        raise ValueError(f"shapes.sdf_samples: cannot sample the surface of a mesh with {len(mesh.faces)} faces "
-                         f"and area {float(mesh.area) if len(mesh.faces) else 0.0:g}")
+        raise ValueError(
+            f"shapes.sdf_samples: cannot sample the surface of a mesh with {len(mesh.faces)} faces "
+            f"and area {float(mesh.area) if len(mesh.faces) else 0.0:g}"
+        )
     return mesh

@@ -2,10 +2,10 @@
 
 Layout: ``<root>/<synset_id>/<model_id>/models/model_normalized.obj``. ShapeNet's normalisation
 (``(orig − centroid) / diag(orig bbox)``) leaves a unit bbox diagonal but centres the model on its
-centroid, not its bbox; the canonical frame here is bbox-centred. :func:`load_model` therefore returns
-the mesh ``x_canonical = (x_normalized − center) · scale_factor``, where ``center`` is the bbox centre in
-``model_normalized`` coordinates (Scan2CAD's ``center``) and ``scale_factor`` (≈ 1) makes the diagonal
-exactly 1. Axes are kept: +Y up, −Z front.
+centroid, not its bbox; the canonical frame here is bbox-centred. :func:`load_model` therefore
+returns the mesh ``x_canonical = (x_normalized − center) · scale_factor``, where ``center`` is the
+bbox centre in ``model_normalized`` coordinates (Scan2CAD's ``center``) and ``scale_factor`` (≈ 1)
+makes the diagonal exactly 1. Axes are kept: +Y up, −Z front.
 
 Meshes are not assumed watertight or consistently wound (the renderer does not need either).
 """
@@ -55,7 +55,8 @@ def model_path(root: str | Path, synset_id: str, model_id: str) -> Path:
 
 
 def list_models(root: str | Path, synset_id: str) -> list[str]:
-    """Sorted model ids of a synset that have a ``model_normalized.obj``; others are skipped with a warning.
+    """Sorted model ids of a synset that have a ``model_normalized.obj``; others are skipped with a
+    warning.
 
     Raises:
         FileNotFoundError: if ``<root>/<synset_id>`` is not a folder.
@@ -79,13 +80,16 @@ def load_model(root: str | Path, synset_id: str, model_id: str) -> ShapeNetModel
 
     Raises:
         FileNotFoundError: the OBJ file is missing (the message names it).
-        ValueError: the file cannot be parsed, has no faces, or has non-finite or degenerate vertices.
+        ValueError: the file cannot be parsed, has no faces, or has non-finite or degenerate
+            vertices.
     """
     path = model_path(root, synset_id, model_id)
     if not path.is_file():
         raise FileNotFoundError(f"ShapeNet model file not found: {path}")
     try:
-        loaded = trimesh.load(path, file_type="obj", force="mesh", process=False, skip_materials=True)
+        loaded = trimesh.load(
+            path, file_type="obj", force="mesh", process=False, skip_materials=True
+        )
     except Exception as error:  # trimesh raises many types for malformed files
         raise ValueError(f"cannot parse ShapeNet OBJ {path}: {error}") from error
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
@@ -100,7 +104,9 @@ def load_model(root: str | Path, synset_id: str, model_id: str) -> ShapeNetModel
     if diagonal <= 0:
         raise ValueError(f"ShapeNet OBJ {path}: all vertices coincide (zero bounding box)")
     if abs(diagonal - 1.0) > 0.01:
-        logger.warning("%s: bbox diagonal %.4f, expected 1 for model_normalized; rescaling", path, diagonal)
+        logger.warning(
+            "%s: bbox diagonal %.4f, expected 1 for model_normalized; rescaling", path, diagonal
+        )
     center = (low + high) / 2.0
     scale_factor = 1.0 / diagonal
     canonical = trimesh.Trimesh((vertices - center) * scale_factor, mesh.faces, process=False)

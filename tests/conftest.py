@@ -1,5 +1,6 @@
-"""Shared fixtures of the module and application tests: a tiny untrained DeepDDF checkpoint and small data.
-The per-iteration value checks are on in every test (networks/value_checks.py; spawned processes inherit it)."""
+"""Shared fixtures of the module and application tests: a tiny untrained DeepDDF checkpoint and
+small data. The per-iteration value checks are on in every test (networks/value_checks.py; spawned
+processes inherit it)."""
 
 import os
 
@@ -15,39 +16,59 @@ from networks.value_checks import VARIABLE
 
 os.environ.setdefault(VARIABLE, "1")
 
-FAST = dict(network=TINY_TRANSPOSER, iterations=4, warmup_iterations=2, warmup_epochs=1, crop_size=32,
-            fusion_views_size=16, chamfer_points=300)
+FAST = dict(
+    network=TINY_TRANSPOSER,
+    iterations=4,
+    warmup_iterations=2,
+    warmup_epochs=1,
+    crop_size=32,
+    fusion_views_size=16,
+    chamfer_points=300,
+)
 
 
 def small_data(**kwargs):
-    return TrajectoryDataModule(num_procedural=24, image_size=32, views_per_trajectory=3,
-                                val_trajectories_per_instance=1, test_trajectories_per_instance=1, batch_size=2,
-                                **kwargs)
+    return TrajectoryDataModule(
+        num_procedural=24,
+        image_size=32,
+        views_per_trajectory=3,
+        val_trajectories_per_instance=1,
+        test_trajectories_per_instance=1,
+        batch_size=2,
+        **kwargs,
+    )
 
 
 @pytest.fixture(scope="session")
 def deepddf_checkpoint(tmp_path_factory):
-    """A tiny DeepDDF checkpoint with one latent per DeepDDF training instance (weights untrained, seeded: unseeded,
-    they depended on the tests run before, and some draws render nothing for the latents a test reaches)."""
+    """A tiny DeepDDF checkpoint with one latent per DeepDDF training instance (weights untrained,
+    seeded: unseeded, they depended on the tests run before, and some draws render nothing for the
+    latents a test reaches)."""
     data = small_data()
     data.setup("fit")
     torch.manual_seed(0)
     module = DeepDDFModule(network=TINY_DEEPDDF, num_instances=data.num_latents)
     path = tmp_path_factory.mktemp("deepddf") / "tiny.ckpt"
-    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
-                "pytorch-lightning_version": lightning.__version__}, path)
+    torch.save(
+        {
+            "state_dict": module.state_dict(),
+            "hyper_parameters": dict(module.hparams),
+            "pytorch-lightning_version": lightning.__version__,
+        },
+        path,
+    )
     return path
-
-
 
 
 @pytest.fixture(scope="session")
 def fast():
-    """TransPoserModule arguments for quick runs (tiny network, 4 iterations, small crops and shape evaluation)."""
+    """TransPoserModule arguments for quick runs (tiny network, 4 iterations, small crops and shape
+    evaluation)."""
     return dict(FAST)
 
 
 @pytest.fixture(name="small_data", scope="session")
 def small_data_factory():
-    """:func:`small_data`: the trajectory datamodule matching the ``deepddf_checkpoint`` fixture's latents."""
+    """:func:`small_data`: the trajectory datamodule matching the ``deepddf_checkpoint`` fixture's
+    latents."""
     return small_data

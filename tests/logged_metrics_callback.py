@@ -1,5 +1,6 @@
-"""A Lightning callback for tests that read what a run logged: at the end of validation and of test, rank 0 writes
-the epoch's logged metrics (after their sync across processes) to ``<trainer.default_root_dir>/logged_metrics.json``."""
+"""A Lightning callback for tests that read what a run logged: at the end of validation and of test,
+rank 0 writes the epoch's logged metrics (after their sync across processes) to
+``<trainer.default_root_dir>/logged_metrics.json``."""
 
 import json
 from pathlib import Path

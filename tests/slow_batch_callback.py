@@ -1,5 +1,6 @@
-"""A Lightning callback for tests that need a run caught mid-batch: it announces each batch on stderr and then
-holds it for ``seconds`` (a stand-in for a batch that takes minutes, like a real scan's test batch)."""
+"""A Lightning callback for tests that need a run caught mid-batch: it announces each batch on
+stderr and then holds it for ``seconds`` (a stand-in for a batch that takes minutes, like a real
+scan's test batch)."""
 
 import sys
 import time

@@ -1,5 +1,6 @@
-"""An interrupted run leaves the previous complete output: predictions go to ``<name>.partial`` until predict
-ends; summaries, reports and histories are written to ``<name>.tmp`` and renamed over the file."""
+"""An interrupted run leaves the previous complete output: predictions go to ``<name>.partial``
+until predict ends; summaries, reports and histories are written to ``<name>.tmp`` and renamed over
+the file."""
 
 import json
 import os
@@ -28,10 +29,17 @@ class IdentityEstimates(LightningModule):
 
     def predict_step(self, batch, batch_idx):
         size = len(batch)
-        return {"key": [f"chair/{int(i)}" for i in batch], "instance": batch, "trajectory": batch,
-                "rotation": torch.eye(3).expand(size, 3, 3, 3), "translation": torch.full((size, 3, 3), self.offset),
-                "scale": torch.ones(size, 3, 3), "latent": torch.zeros(size, 4), "score": torch.full((size,), 0.5),
-                "start": torch.zeros(size, dtype=torch.long)}
+        return {
+            "key": [f"chair/{int(i)}" for i in batch],
+            "instance": batch,
+            "trajectory": batch,
+            "rotation": torch.eye(3).expand(size, 3, 3, 3),
+            "translation": torch.full((size, 3, 3), self.offset),
+            "scale": torch.ones(size, 3, 3),
+            "latent": torch.zeros(size, 4),
+            "score": torch.full((size,), 0.5),
+            "start": torch.zeros(size, dtype=torch.long),
+        }
 
 
 class KillAtBatch(Callback):
@@ -45,9 +53,19 @@ class KillAtBatch(Callback):
 
 def predict(root, offset, *callbacks):
     writer = EstimateWriter()
-    trainer = Trainer(default_root_dir=root, logger=False, enable_progress_bar=False, enable_model_summary=False,
-                      accelerator="cpu", callbacks=[writer, *callbacks])
-    trainer.predict(IdentityEstimates(offset), DataLoader(torch.arange(6), batch_size=2), return_predictions=False)
+    trainer = Trainer(
+        default_root_dir=root,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        accelerator="cpu",
+        callbacks=[writer, *callbacks],
+    )
+    trainer.predict(
+        IdentityEstimates(offset),
+        DataLoader(torch.arange(6), batch_size=2),
+        return_predictions=False,
+    )
 
 
 def test_a_killed_predict_keeps_the_previous_estimates_and_leaves_its_own_as_partial(tmp_path):
@@ -60,7 +78,12 @@ def test_a_killed_predict_keeps_the_previous_estimates_and_leaves_its_own_as_par
         predict(tmp_path, 2.0, KillAtBatch(1))
     assert final.read_text() == complete  # the previous run's, whole
     written = [json.loads(line) for line in partial.read_text().splitlines()]
-    assert [record["trajectory"] for record in written] == [0, 1, 2, 3]  # batches 0 and 1, then the kill
+    assert [record["trajectory"] for record in written] == [
+        0,
+        1,
+        2,
+        3,
+    ]  # batches 0 and 1, then the kill
     assert written[0]["per_iteration"][0]["translation"] == [2.0, 2.0, 2.0]
     predict(tmp_path, 3.0)  # a complete run replaces both
     records = [json.loads(line) for line in final.read_text().splitlines()]
@@ -76,7 +99,8 @@ def module(tmp_path):
 
 
 def kill_before_rename(monkeypatch):
-    """From now on the process dies after writing a new file's content, before it replaces the old file."""
+    """From now on the process dies after writing a new file's content, before it replaces the old
+    file."""
 
     def killed(*args, **kwargs):
         raise Killed("killed before the rename")
@@ -90,7 +114,9 @@ def test_an_interrupted_json_summary_leaves_the_previous_one(module, monkeypatch
     with pytest.raises(Killed):
         run_outputs.write_json(module, "test_errors.json", {"T": [9.0, 9.0]})
     assert json.loads(path.read_text()) == {"T": [1.0, 0.5]}
-    assert sorted(p.name for p in path.parent.iterdir()) == ["test_errors.json"]  # no temporary left behind
+    assert sorted(p.name for p in path.parent.iterdir()) == [
+        "test_errors.json"
+    ]  # no temporary left behind
 
 
 def test_an_interrupted_history_append_keeps_every_earlier_line(module, monkeypatch):
@@ -125,7 +151,10 @@ def test_a_report_interrupted_while_saving_its_plot_leaves_the_previous_plot(mod
     with pytest.raises(Killed):
         transposer_reports.write_convergence_report(module, curves, "third")
     assert table.read_text().startswith("# second") and plot.read_bytes() == previous_plot
-    assert sorted(p.name for p in plot.parent.iterdir()) == ["test_convergence.md", "test_convergence.png"]
+    assert sorted(p.name for p in plot.parent.iterdir()) == [
+        "test_convergence.md",
+        "test_convergence.png",
+    ]
 
 
 def test_a_written_figure_is_saved_when_its_block_ends_and_closed_either_way(tmp_path):

@@ -1,4 +1,5 @@
-"""The layer rules of the README's Layout table: imports point one way, and the algorithm never imports Lightning."""
+"""The layer rules of the README's Layout table: imports point one way, and the algorithm never
+imports Lightning."""
 
 import ast
 from pathlib import Path
@@ -14,7 +15,15 @@ ALLOWED = {  # package: the project packages it may import
     "datamodules": {"geometry", "shapes", "metrics"},
     "estimation": {"geometry", "shapes", "networks", "metrics"},
     "lightning_modules": {"geometry", "shapes", "networks", "metrics", "datamodules", "estimation"},
-    "app": {"geometry", "shapes", "networks", "metrics", "datamodules", "estimation", "lightning_modules"},
+    "app": {
+        "geometry",
+        "shapes",
+        "networks",
+        "metrics",
+        "datamodules",
+        "estimation",
+        "lightning_modules",
+    },
 }
 WITHOUT_LIGHTNING = ("geometry", "shapes", "networks", "metrics", "estimation")
 
@@ -50,14 +59,26 @@ def test_the_checker_finds_an_upward_import_and_lightning(tmp_path):
     (tmp_path / "estimation").mkdir()
     source = "import torch\nfrom lightning_modules import x\nimport lightning\n"
     (tmp_path / "estimation" / "upward.py").write_text(source)
-    bad = "/".join(["estimation", "upward.py"])  # a path of the temporary tree, not of the repository
-    assert violations("estimation", tmp_path) == [f"{bad}:2 imports lightning_modules", f"{bad}:3 imports lightning"]
+    bad = "/".join(
+        ["estimation", "upward.py"]
+    )  # a path of the temporary tree, not of the repository
+    assert violations("estimation", tmp_path) == [
+        f"{bad}:2 imports lightning_modules",
+        f"{bad}:3 imports lightning",
+    ]
 
 
 def test_every_package_is_collected_so_its_doctests_run():
-    """pytest collects doctests only under its ``testpaths``: a package left out has doctests that cannot fail."""
+    """pytest collects doctests only under its ``testpaths``: a package left out has doctests that
+    cannot fail."""
     tomllib = pytest.importorskip("tomllib")  # Python 3.11+
-    testpaths = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["testpaths"])
-    packages = {path.parent.name for path in ROOT.glob("*/__init__.py") if path.parent.name != "tests"}
+    testpaths = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"][
+            "testpaths"
+        ]
+    )
+    packages = {
+        path.parent.name for path in ROOT.glob("*/__init__.py") if path.parent.name != "tests"
+    }
     assert packages <= testpaths, f"pyproject.toml testpaths misses {sorted(packages - testpaths)}"
     assert "cli.py" in testpaths

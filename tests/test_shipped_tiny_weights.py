@@ -1,5 +1,5 @@
-"""The tiny weights shipped in weights/tiny/: their checksums, that each loads as its model, and (slow) that
-testing them reproduces the table in weights/README.md and docs/benchmarks.md."""
+"""The tiny weights shipped in weights/tiny/: their checksums, that each loads as its model, and
+(slow) that testing them reproduces the table in weights/README.md and docs/benchmarks.md."""
 
 import json
 from pathlib import Path
@@ -15,41 +15,57 @@ from lightning_modules.deepsdf_module import load_deepsdf
 from lightning_modules.transposer_module import TransPoserModule
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "tiny"
-DOCUMENTED = {  # last iteration of the shipped models' test (docs/benchmarks.md), T ×1e-2, R ×1e-1, S ×1e-3
+# last iteration of the shipped models' test (docs/benchmarks.md), T ×1e-2, R ×1e-1, S ×1e-3
+DOCUMENTED = {
     "transposer": {"T": 0.166, "R": 2.375, "S": 12.349},
     "baseline": {"T": 0.165, "R": 3.326, "S": 13.807},
 }
 
 
 def test_the_shipped_weights_match_their_checksums_and_load():
-    assert set(verify_weights(WEIGHTS)) == {"deepddf_tiny.ckpt", "transposer_tiny.ckpt", "baseline_ma_tiny.ckpt",
-                                            "deepsdf_tiny.ckpt"}
+    assert set(verify_weights(WEIGHTS)) == {
+        "deepddf_tiny.ckpt",
+        "transposer_tiny.ckpt",
+        "baseline_ma_tiny.ckpt",
+        "deepsdf_tiny.ckpt",
+    }
     deepddf = DeepDDFModule.load_from_checkpoint(WEIGHTS / "deepddf_tiny.ckpt", map_location="cpu")
     assert deepddf.latents.num_embeddings == 106 and deepddf.initial_latents is not None
-    for name, mode in (("transposer_tiny.ckpt", "transposer"), ("baseline_ma_tiny.ckpt", "baseline_ma")):
+    for name, mode in (
+        ("transposer_tiny.ckpt", "transposer"),
+        ("baseline_ma_tiny.ckpt", "baseline_ma"),
+    ):
         module = TransPoserModule.load_from_checkpoint(WEIGHTS / name, map_location="cpu")
         assert module.hparams.mode == mode
         assert module.deepddf.state_dict().keys() == deepddf.network.state_dict().keys()
-        # the latent table is stored under its old name in the shipped files, and loads as latent_table
-        stored = torch.load(WEIGHTS / name, map_location="cpu", weights_only=True)["state_dict"]["gt_latents"]
-        assert torch.equal(module.latent_table, stored) and torch.equal(stored, deepddf.latents.weight)
-    _, latents, identity = load_deepsdf(WEIGHTS / "deepsdf_tiny.ckpt")  # the DIST baseline's, on the same shapes
+        # the latent table is stored under its old name in the shipped files, and loads as
+        # latent_table
+        stored = torch.load(WEIGHTS / name, map_location="cpu", weights_only=True)["state_dict"][
+            "gt_latents"
+        ]
+        assert torch.equal(module.latent_table, stored) and torch.equal(
+            stored, deepddf.latents.weight
+        )
+    _, latents, identity = load_deepsdf(
+        WEIGHTS / "deepsdf_tiny.ckpt"
+    )  # the DIST baseline's, on the same shapes
     assert len(latents) == 106 and identity == deepddf.hparams.data_identity
 
 
 STAYS_AT_THE_TRUTH_DEG = 20.0
-"""The most the shipped TransPoser's median final rotation error may be when it starts at the true pose (11.8°
-on 30 trajectories, docs/benchmarks.md; the aim is a few degrees)."""
+"""The most the shipped TransPoser's median final rotation error may be when it starts at the true
+pose (11.8° on 30 trajectories, docs/benchmarks.md; the aim is a few degrees)."""
 
 
 REFINED_NEAR_THE_TRUTH_DEG = 10.0
-"""The most that median may be after the pose refinement's 60 steps (7.0° on these 10 trajectories and on 30, 10.8°
-without it; docs/benchmarks.md)."""
+"""The most that median may be after the pose refinement's 60 steps (7.0° on these 10 trajectories
+and on 30, 10.8° without it; docs/benchmarks.md)."""
 
 
 def test_the_shipped_transposer_stays_near_the_truth_when_it_starts_there():
-    """Started at the true rotation (the test's translation noise, scale and mean latent otherwise), an optimiser
-    must stay close; the weights shipped before the bounded-starts recipe walked 70° away."""
+    """Started at the true rotation (the test's translation noise, scale and mean latent otherwise),
+    an optimiser must stay close; the weights shipped before the bounded-starts recipe walked 70°
+    away."""
     from benchmarks.convergence_basin import measure_start
     from benchmarks.time_to_accuracy import load_test_batches
     from estimation.pose_refinement import PoseRefinement
@@ -71,8 +87,17 @@ def test_the_shipped_transposer_stays_near_the_truth_when_it_starts_there():
 def test_testing_the_shipped_weights_reproduces_the_documented_table(model, tmp_path):
     configs = [a for c in cli.DEMO_CONFIGS[model] for a in ("--config", str(c))]
     checkpoint = WEIGHTS / cli.SHIPPED_WEIGHTS[model]
-    cli.main(["test", *configs, f"--ckpt_path={checkpoint}", f"--trainer.default_root_dir={tmp_path}",
-              "--trainer.logger=false", "--trainer.enable_progress_bar=false", *data_overrides(checkpoint)])
+    cli.main(
+        [
+            "test",
+            *configs,
+            f"--ckpt_path={checkpoint}",
+            f"--trainer.default_root_dir={tmp_path}",
+            "--trainer.logger=false",
+            "--trainer.enable_progress_bar=false",
+            *data_overrides(checkpoint),
+        ]
+    )
     errors = json.loads((tmp_path / "summary" / "test_errors.json").read_text())["per_iteration"]
     for metric, documented in DOCUMENTED[model].items():
         assert errors[metric][-1] == pytest.approx(documented, rel=0.02), metric

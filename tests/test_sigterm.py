@@ -1,7 +1,8 @@
-"""SIGTERM (a scheduler's time limit, ``timeout``) ends ``cli.py`` within 30 s with exit status 143, whatever the
-subcommand is doing. Before, Lightning logged "Received SIGTERM" and went on to the end of the current batch (a
-real scan's test batch: minutes), then exited 0. Real processes of the command line, signalled mid-batch: a test
-callback (``tests/slow_batch_callback.py``) holds each batch for two minutes."""
+"""SIGTERM (a scheduler's time limit, ``timeout``) ends ``cli.py`` within 30 s with exit status 143,
+whatever the subcommand is doing. Before, Lightning logged "Received SIGTERM" and went on to the end
+of the current batch (a real scan's test batch: minutes), then exited 0. Real processes of the
+command line, signalled mid-batch: a test callback (``tests/slow_batch_callback.py``) holds each
+batch for two minutes."""
 
 import os
 import signal
@@ -21,16 +22,23 @@ ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "weights" / "tiny" / "transposer_tiny.ckpt"
 
 
-def signalled_mid_loop(args: list[str], marker: str = ANNOUNCEMENT,
-                       start_timeout: float = 400.0) -> tuple[int, float, str]:
-    """Run ``cli.py args`` with the slow-batch callback, send SIGTERM once its ``marker`` shows in stderr, and
-    return ``(exit status, seconds from the signal to the exit, stderr)``."""
+def signalled_mid_loop(
+    args: list[str], marker: str = ANNOUNCEMENT, start_timeout: float = 400.0
+) -> tuple[int, float, str]:
+    """Run ``cli.py args`` with the slow-batch callback, send SIGTERM once its ``marker`` shows in
+    stderr, and return ``(exit status, seconds from the signal to the exit, stderr)``."""
     args = [*args, "--trainer.callbacks+=tests.slow_batch_callback.SlowBatch"]
-    process = subprocess.Popen([sys.executable, "cli.py", *args], cwd=ROOT, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE)
+    process = subprocess.Popen(
+        [sys.executable, "cli.py", *args],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     seen: list[str] = []
 
-    def read() -> None:  # os.read returns what the pipe holds (a buffered read would wait for a full block)
+    def read() -> (
+        None
+    ):  # os.read returns what the pipe holds (a buffered read would wait for a full block)
         while chunk := os.read(process.stderr.fileno(), 4096):
             seen.append(chunk.decode(errors="replace"))
 
@@ -40,7 +48,9 @@ def signalled_mid_loop(args: list[str], marker: str = ANNOUNCEMENT,
     while marker not in "".join(seen):
         if process.poll() is not None or time.monotonic() > deadline:
             process.kill()
-            pytest.fail(f"never reached {marker!r} (exit {process.poll()}):\n{''.join(seen)[-3000:]}")
+            pytest.fail(
+                f"never reached {marker!r} (exit {process.poll()}):\n{''.join(seen)[-3000:]}"
+            )
         time.sleep(0.2)
     signalled = time.monotonic()
     process.send_signal(signal.SIGTERM)
@@ -54,10 +64,18 @@ def signalled_mid_loop(args: list[str], marker: str = ANNOUNCEMENT,
 
 
 def shipped_transposer(subcommand: str, root: Path) -> list[str]:
-    """``cli.py`` arguments of ``subcommand`` on the shipped TransPoser and its data, one trajectory per chair."""
-    return [subcommand, "--config", "configs/transposer_tiny.yaml", f"--ckpt_path={SHIPPED}",
-            f"--trainer.default_root_dir={root}", "--trainer.logger=false", *data_overrides(SHIPPED),
-            "--data.init_args.test_trajectories_per_instance=1"]
+    """``cli.py`` arguments of ``subcommand`` on the shipped TransPoser and its data, one trajectory
+    per chair."""
+    return [
+        subcommand,
+        "--config",
+        "configs/transposer_tiny.yaml",
+        f"--ckpt_path={SHIPPED}",
+        f"--trainer.default_root_dir={root}",
+        "--trainer.logger=false",
+        *data_overrides(SHIPPED),
+        "--data.init_args.test_trajectories_per_instance=1",
+    ]
 
 
 def test_sigterm_during_test_ends_it_at_once_with_status_143(tmp_path):

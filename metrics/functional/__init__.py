@@ -1,4 +1,5 @@
-"""Functional forms of the metrics: plain functions of tensors (see ``metrics`` for the Metric classes)."""
+"""Functional forms of the metrics: plain functions of tensors (see ``metrics`` for the Metric
+classes)."""
 
 from metrics.functional.alignment import (
     SCAN2CAD_CLASS_NAMES,

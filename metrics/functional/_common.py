@@ -19,8 +19,8 @@ def check_choice(value: str, choices: tuple[str, ...], name: str) -> None:
 def reduce_values(values: torch.Tensor, reduction: Reduction) -> torch.Tensor:
     """Reduce per-sample ``values`` (B, ...) over the batch dimension.
 
-    ``"mean"``: the mean; ``"median"``: the median interpolated between the two middle values for an even
-    count (as ``numpy.median``); ``"none"``: ``values`` unchanged.
+    ``"mean"``: the mean; ``"median"``: the median interpolated between the two middle values for an
+    even count (as ``numpy.median``); ``"none"``: ``values`` unchanged.
     """
     check_choice(reduction, REDUCTIONS, "reduction")
     if reduction == "none":
@@ -33,7 +33,8 @@ def reduce_values(values: torch.Tensor, reduction: Reduction) -> torch.Tensor:
 
 
 def check_finite(tensor: torch.Tensor, name: str) -> None:
-    """Raise ``ValueError`` naming ``name`` and the first offending batch indices if ``tensor`` has NaN/inf."""
+    """Raise ``ValueError`` naming ``name`` and the first offending batch indices if ``tensor`` has
+    NaN/inf."""
     finite = torch.isfinite(tensor)
     if not finite.all():
         bad = (~finite).reshape(len(tensor), -1).any(-1).nonzero().flatten() if tensor.ndim else []

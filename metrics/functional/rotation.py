@@ -1,10 +1,10 @@
 """Rotation error: the geodesic (Riemannian) distance between rotations, symmetry-aware.
 
-The paper reports rotation error as the Riemannian distance (Moakher 2002) in radians: the angle of the
-relative rotation ``Rᵀ R_gt``. For an object with a Scan2CAD symmetry about its up axis (+Y) the error is
-the minimum over the ground truths that the symmetry makes equivalent, ``R_gt · rot_y(2πk/m)``; for
-``__SYM_ROTATE_UP_INF`` that minimum is exactly the angle between the two up axes ``R[:, 1]`` and
-``R_gt[:, 1]`` (closed form, not sampled).
+The paper reports rotation error as the Riemannian distance (Moakher 2002) in radians: the angle of
+the relative rotation ``Rᵀ R_gt``. For an object with a Scan2CAD symmetry about its up axis (+Y) the
+error is the minimum over the ground truths that the symmetry makes equivalent, ``R_gt ·
+rot_y(2πk/m)``; for ``__SYM_ROTATE_UP_INF`` that minimum is exactly the angle between the two up
+axes ``R[:, 1]`` and ``R_gt[:, 1]`` (closed form, not sampled).
 """
 
 from __future__ import annotations
@@ -24,7 +24,8 @@ from geometry.rotations import (
 from metrics.functional._common import Reduction, check_finite, reduce_values
 
 RotationInput = torch.Tensor | tuple[torch.Tensor, torch.Tensor]
-"""(B, 3, 3) matrices, (B, 4) unit quaternions ``(w, x, y, z)``, or the paper's pair ``(d_g, d_r)``."""
+"""(B, 3, 3) matrices, (B, 4) unit quaternions ``(w, x, y, z)``, or the paper's pair ``(d_g,
+d_r)``."""
 
 SymmetryInput = str | Sequence[str] | None
 """One Scan2CAD symmetry label for the whole batch, one per sample, or ``None`` (no symmetry)."""
@@ -46,11 +47,14 @@ def as_rotation_matrix(rotation: RotationInput, name: str = "rotation") -> torch
     """
     if isinstance(rotation, (tuple, list)):
         if len(rotation) != 2:
-            raise ValueError(f"{name}: a two-axis rotation is a pair (d_g, d_r), got {len(rotation)} items")
+            raise ValueError(
+                f"{name}: a two-axis rotation is a pair (d_g, d_r), got {len(rotation)} items"
+            )
         d_g, d_r = rotation
         if d_g.shape != d_r.shape or d_g.ndim != 2 or d_g.shape[-1] != 3:
             raise ValueError(
-                f"{name}: d_g and d_r must both be (B, 3), got {tuple(d_g.shape)} and {tuple(d_r.shape)}"
+                f"{name}: d_g and d_r must both be (B, 3), got {tuple(d_g.shape)} and "
+                f"{tuple(d_r.shape)}"
             )
         check_finite(d_g, f"{name} d_g")
         check_finite(d_r, f"{name} d_r")
@@ -61,7 +65,8 @@ def as_rotation_matrix(rotation: RotationInput, name: str = "rotation") -> torch
         if (deviation > _TOLERANCE).any():
             bad = int(deviation.argmax())
             raise ValueError(
-                f"{name}: quaternion {bad} has norm {float(deviation[bad]) + 1.0:.6g}, expected a unit "
+                f"{name}: quaternion {bad} has norm {float(deviation[bad]) + 1.0:.6g}, expected a "
+                "unit "
                 "quaternion (w, x, y, z); normalise it first"
             )
         return quaternion_to_matrix(rotation)
@@ -71,9 +76,14 @@ def as_rotation_matrix(rotation: RotationInput, name: str = "rotation") -> torch
         not_rotation = (deviation > _TOLERANCE) | (torch.linalg.det(rotation) < 0)
         if not_rotation.any():
             bad = [int(i) for i in not_rotation.nonzero().flatten()[:10]]
-            raise ValueError(f"{name}: matrices at batch indices {bad} are not rotations (RᵀR ≠ I or det < 0)")
+            raise ValueError(
+                f"{name}: matrices at batch indices {bad} are not rotations (RᵀR ≠ I or det < 0)"
+            )
         return rotation
-    raise ValueError(f"{name}: expected (B, 3, 3), (B, 4) or a (d_g, d_r) pair, got shape {tuple(rotation.shape)}")
+    raise ValueError(
+        f"{name}: expected (B, 3, 3), (B, 4) or a (d_g, d_r) pair, got shape "
+        f"{tuple(rotation.shape)}"
+    )
 
 
 def symmetry_labels(symmetry: SymmetryInput, batch_size: int) -> list[str]:
@@ -102,14 +112,18 @@ def per_symmetry(
     """(B,) values of ``error(preds[idx], target[idx], label)`` computed once per distinct label."""
     values = target.new_empty(len(labels))
     for label in sorted(set(labels)):
-        index = torch.tensor([i for i, other in enumerate(labels) if other == label], device=target.device)
+        index = torch.tensor(
+            [i for i, other in enumerate(labels) if other == label], device=target.device
+        )
         values[index] = error(preds[index], target[index], label)
     return values
 
 
 def _angle_between(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Angle in radians between (..., 3) unit vectors, accurate near 0 and π."""
-    return torch.atan2(torch.linalg.vector_norm(torch.linalg.cross(a, b, dim=-1), dim=-1), (a * b).sum(-1))
+    return torch.atan2(
+        torch.linalg.vector_norm(torch.linalg.cross(a, b, dim=-1), dim=-1), (a * b).sum(-1)
+    )
 
 
 def _symmetric_angle(preds: torch.Tensor, target: torch.Tensor, label: str) -> torch.Tensor:
@@ -129,13 +143,13 @@ def rotation_error(
 ) -> torch.Tensor:
     """Symmetry-aware geodesic distance between predicted and ground-truth rotations.
 
-    Per sample: ``min_k angle(R_predᵀ · R_gt · rot_y(2πk/m))`` for the sample's symmetry (m = 1, 2, 4), and
-    the angle between ``R_pred[:, 1]`` and ``R_gt[:, 1]`` for ``__SYM_ROTATE_UP_INF``. The symmetry is
-    about the object's own +Y axis (right-multiplied).
+    Per sample: ``min_k angle(R_predᵀ · R_gt · rot_y(2πk/m))`` for the sample's symmetry (m = 1, 2,
+    4), and the angle between ``R_pred[:, 1]`` and ``R_gt[:, 1]`` for ``__SYM_ROTATE_UP_INF``. The
+    symmetry is about the object's own +Y axis (right-multiplied).
 
     Args:
-        preds, target: (B, 3, 3) rotations, (B, 4) unit quaternions ``(w, x, y, z)``, or ``(d_g, d_r)``
-            pairs of (B, 3) axes (see :func:`as_rotation_matrix`).
+        preds, target: (B, 3, 3) rotations, (B, 4) unit quaternions ``(w, x, y, z)``, or ``(d_g,
+            d_r)`` pairs of (B, 3) axes (see :func:`as_rotation_matrix`).
         symmetry: Scan2CAD label(s) of the ground-truth objects; ``None`` for no symmetry.
         degrees: return degrees instead of radians.
         reduction: ``"mean"`` / ``"median"`` over the batch → scalar, or ``"none"`` → (B,).
@@ -158,7 +172,8 @@ def rotation_error(
     target_matrix = as_rotation_matrix(target, "target")
     if preds_matrix.shape != target_matrix.shape:
         raise ValueError(
-            f"preds and target hold {len(preds_matrix)} and {len(target_matrix)} rotations; they must match"
+            f"preds and target hold {len(preds_matrix)} and {len(target_matrix)} rotations; they "
+            "must match"
         )
     dtype = torch.promote_types(preds_matrix.dtype, target_matrix.dtype)
     preds_matrix, target_matrix = preds_matrix.to(dtype), target_matrix.to(dtype)

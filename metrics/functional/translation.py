@@ -18,11 +18,12 @@ def translation_error(
     kind: TranslationKind = "mse",
     reduction: Reduction = "mean",
 ) -> torch.Tensor:
-    """Error between predicted and ground-truth translations, in the input's units (squared for MSE).
+    """Error between predicted and ground-truth translations, in the input's units (squared for
+    MSE).
 
-    - ``"mse"`` (the paper's Tables 1–4, reported ×10⁻²): per sample the mean over the 3 components of the
-      squared difference, so that the ``"mean"`` reduction equals ``torch.nn.functional.mse_loss`` with its
-      default reduction, the paper's loss ``L_p``.
+    - ``"mse"`` (the paper's Tables 1–4, reported ×10⁻²): per sample the mean over the 3 components
+      of the squared difference, so that the ``"mean"`` reduction equals
+      ``torch.nn.functional.mse_loss`` with its default reduction, the paper's loss ``L_p``.
     - ``"euclidean"``: per sample ``‖t − t_gt‖`` (the Scan2CAD benchmark's translation error).
 
     Args:

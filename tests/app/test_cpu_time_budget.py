@@ -1,5 +1,6 @@
-"""The CPU-time budget stops a fit once its process has used the budget, and a resumed fit goes on counting.
-The process clock is replaced by one that only training steps advance (one second each), so the counts are exact."""
+"""The CPU-time budget stops a fit once its process has used the budget, and a resumed fit goes on
+counting. The process clock is replaced by one that only training steps advance (one second each),
+so the counts are exact."""
 
 import lightning
 import pytest
@@ -36,10 +37,20 @@ def clock(monkeypatch):
     return clock
 
 
-def fit(tmp_path, clock, budget: CPUTimeBudget, ckpt_path=None, max_epochs: int = 5) -> lightning.Trainer:
-    trainer = lightning.Trainer(default_root_dir=tmp_path, max_epochs=max_epochs, limit_train_batches=4,
-                                limit_val_batches=0, logger=False, enable_progress_bar=False,
-                                enable_model_summary=False, enable_checkpointing=False, callbacks=[budget])
+def fit(
+    tmp_path, clock, budget: CPUTimeBudget, ckpt_path=None, max_epochs: int = 5
+) -> lightning.Trainer:
+    trainer = lightning.Trainer(
+        default_root_dir=tmp_path,
+        max_epochs=max_epochs,
+        limit_train_batches=4,
+        limit_val_batches=0,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        enable_checkpointing=False,
+        callbacks=[budget],
+    )
     trainer.fit(OneSecondSteps(clock), ckpt_path=ckpt_path)
     return trainer
 
@@ -47,7 +58,9 @@ def fit(tmp_path, clock, budget: CPUTimeBudget, ckpt_path=None, max_epochs: int 
 def test_the_fit_stops_at_the_first_batch_past_the_budget(tmp_path, clock):
     budget = CPUTimeBudget(hours=5.5 / 3600)
     trainer = fit(tmp_path, clock, budget)
-    assert trainer.global_step == 6  # the sixth batch crossed 5.5 s: mid-way through the second epoch of five
+    assert (
+        trainer.global_step == 6
+    )  # the sixth batch crossed 5.5 s: mid-way through the second epoch of five
     assert budget.spent_seconds == 6.0
 
 

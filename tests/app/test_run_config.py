@@ -1,5 +1,6 @@
-"""A fit refused in its module's setup leaves no ``config.yaml`` behind (app/run_config.py): LightningCLI
-wrote it first, and the corrected rerun into the same folder was refused as a used run folder."""
+"""A fit refused in its module's setup leaves no ``config.yaml`` behind (app/run_config.py):
+LightningCLI wrote it first, and the corrected rerun into the same folder was refused as a used run
+folder."""
 
 from pathlib import Path
 from types import SimpleNamespace
@@ -9,19 +10,37 @@ import pytest
 import cli
 from app.run_config import RunConfigCallback
 
-TRANSPOSER = ["--config", "configs/transposer_tiny.yaml", "--trainer.logger=false",
-              "--trainer.enable_progress_bar=false", "--trainer.enable_model_summary=false", "--trainer.max_epochs=1",
-              "--trainer.limit_train_batches=1", "--trainer.limit_val_batches=0", "--data.init_args.image_size=32",
-              "--data.init_args.batch_size=2", "--model.init_args.iterations=2",
-              "--model.init_args.warmup_iterations=2", "--model.init_args.crop_size=32"]
+TRANSPOSER = [
+    "--config",
+    "configs/transposer_tiny.yaml",
+    "--trainer.logger=false",
+    "--trainer.enable_progress_bar=false",
+    "--trainer.enable_model_summary=false",
+    "--trainer.max_epochs=1",
+    "--trainer.limit_train_batches=1",
+    "--trainer.limit_val_batches=0",
+    "--data.init_args.image_size=32",
+    "--data.init_args.batch_size=2",
+    "--model.init_args.iterations=2",
+    "--model.init_args.warmup_iterations=2",
+    "--model.init_args.crop_size=32",
+]
 
 
 def test_a_setup_refusal_leaves_the_folder_free_for_the_corrected_fit(deepddf_checkpoint, tmp_path):
     run = tmp_path / "run"
-    fit = ["fit", *TRANSPOSER, f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}",
-           f"--trainer.default_root_dir={run}"]
-    with pytest.raises(ValueError, match=r"holds \d+ latents, but the data has \d+ DeepDDF training instances"):
-        cli.main([*fit, "--data.init_args.num_procedural=40"])  # not the DeepDDF's chairs: refused in setup
+    fit = [
+        "fit",
+        *TRANSPOSER,
+        f"--model.init_args.deepddf_checkpoint={deepddf_checkpoint}",
+        f"--trainer.default_root_dir={run}",
+    ]
+    with pytest.raises(
+        ValueError, match=r"holds \d+ latents, but the data has \d+ DeepDDF training instances"
+    ):
+        cli.main(
+            [*fit, "--data.init_args.num_procedural=40"]
+        )  # not the DeepDDF's chairs: refused in setup
     assert not (run / "config.yaml").exists()
     cli.main([*fit, "--data.init_args.num_procedural=24"])  # corrected: the DeepDDF's chairs
     assert (run / "checkpoints" / "last.ckpt").is_file()

@@ -1,4 +1,5 @@
-"""Subcommands a module cannot run are refused before anything is built, naming the module and what it supports."""
+"""Subcommands a module cannot run are refused before anything is built, naming the module and what
+it supports."""
 
 import pytest
 
@@ -24,8 +25,18 @@ def test_what_a_module_supports_passes(subcommand):
 def test_a_deepsdf_test_is_refused_from_the_command_line_before_the_run_folder_is_made(tmp_path):
     root = tmp_path / "run"
     for subcommand, step in (("test", "test_step"), ("predict", "predict_step")):
-        with pytest.raises(UsageError, match=rf"^DeepSDFModule defines no {step}\(\), so `{subcommand}` cannot run "
-                                             r"it; it supports fit, validate \(model.class_path lightning_modules"):
-            cli.main([subcommand, "--config", "configs/deepsdf_tiny.yaml", "--trainer.logger=false",
-                      f"--trainer.default_root_dir={root}"])
+        with pytest.raises(
+            UsageError,
+            match=rf"^DeepSDFModule defines no {step}\(\), so `{subcommand}` cannot run "
+            r"it; it supports fit, validate \(model.class_path lightning_modules",
+        ):
+            cli.main(
+                [
+                    subcommand,
+                    "--config",
+                    "configs/deepsdf_tiny.yaml",
+                    "--trainer.logger=false",
+                    f"--trainer.default_root_dir={root}",
+                ]
+            )
     assert not root.exists()

@@ -1,5 +1,6 @@
-"""The latent-step probe's parts on a tiny untrained DeepDDF and TransPoser: the trained weights kept and only
-the gate added, steps of exactly η along the unit-rms direction at the true pose, mismatched data refused."""
+"""The latent-step probe's parts on a tiny untrained DeepDDF and TransPoser: the trained weights
+kept and only the gate added, steps of exactly η along the unit-rms direction at the true pose,
+mismatched data refused."""
 
 import math
 from dataclasses import replace
@@ -22,8 +23,14 @@ def module(tmp_path_factory):
     checkpoint = tmp_path_factory.mktemp("probe") / "deepddf.ckpt"
     untrained_deepddf(checkpoint, data)
     torch.manual_seed(0)
-    module = TransPoserModule(checkpoint, network=TINY_TRANSPOSER, iterations=3, crop_size=32, chamfer_points=200,
-                              fusion_views_size=16).eval()
+    module = TransPoserModule(
+        checkpoint,
+        network=TINY_TRANSPOSER,
+        iterations=3,
+        crop_size=32,
+        chamfer_points=200,
+        fusion_views_size=16,
+    ).eval()
     with torch.no_grad():  # a "trained" Δz head: not the identity update
         module.net.update_heads.mlps["z"][-1].weight.normal_(0.0, 0.1)
     return module
@@ -35,16 +42,27 @@ def test_the_gradient_step_is_added_to_the_trained_network(module):
     stepped = latent_step_probe.with_gradient_step(module, 0.2)
     trained = dict(module.net.state_dict())
     assert all(torch.equal(stepped.state_dict()[name], value) for name, value in trained.items())
-    assert set(stepped.state_dict()) - set(trained) == {"update_heads.latent_step_gate.weight",
-                                                        "update_heads.latent_step_gate.bias"}
+    assert set(stepped.state_dict()) - set(trained) == {
+        "update_heads.latent_step_gate.weight",
+        "update_heads.latent_step_gate.bias",
+    }
     with torch.no_grad():
         plain = latent_step_probe.estimate_with(module, module.net, batch)
         added = latent_step_probe.estimate_with(module, stepped, batch)
     views = module.views(batch)
     start = plain[0]
-    direction = latent_descent_direction(module.deepddf, start, views.depth, views.mask, views.intrinsics,
-                                         views.cam_to_world, active_views(views, 0, module.hparams.views_every))
-    torch.testing.assert_close(added[1].z, plain[1].z + 0.2 * direction)  # the first iteration: same pose, same Δz
+    direction = latent_descent_direction(
+        module.deepddf,
+        start,
+        views.depth,
+        views.mask,
+        views.intrinsics,
+        views.cam_to_world,
+        active_views(views, 0, module.hparams.views_every),
+    )
+    torch.testing.assert_close(
+        added[1].z, plain[1].z + 0.2 * direction
+    )  # the first iteration: same pose, same Δz
     assert module.net is not stepped  # estimate_with puts the module's own network back
 
 
@@ -66,12 +84,17 @@ def test_a_rotation_error_turns_the_true_pose_by_that_angle(module):
     torch.testing.assert_close(angle, torch.full_like(angle, math.radians(30.0)), rtol=0, atol=1e-4)
     estimates[-1] = replace(estimates[-1], z=module.target(batch)["latent"].clone())
     estimates[-1].z[1] += 1.0  # the second trajectory's latent off by 1 in every entry
-    groups = latent_step_probe.summarise(module, estimates, batch, [torch.rand(50, 3)] * 2)["by_final_rotation"]
+    groups = latent_step_probe.summarise(module, estimates, batch, [torch.rand(50, 3)] * 2)[
+        "by_final_rotation"
+    ]
     assert list(groups) == ["20-60 deg"] and groups["20-60 deg"]["trajectories"] == 2
     assert groups["20-60 deg"]["latent_mse_first_last"][1] == pytest.approx(0.5)
 
 
 def test_data_of_another_deepddf_is_refused(module):
-    with pytest.raises(ValueError, match=r"the data \(num_procedural 16\) has 15 DeepDDF training chairs, the "
-                                         "checkpoint's DeepDDF 11 latents"):
+    with pytest.raises(
+        ValueError,
+        match=r"the data \(num_procedural 16\) has 15 DeepDDF training chairs, the "
+        "checkpoint's DeepDDF 11 latents",
+    ):
         latent_step_probe.probe_data(module, {**SMALL_DATA, "num_procedural": 16}, "val", 2)

@@ -25,8 +25,12 @@ def test_cpu_peak_memory_sees_a_large_temporary():
 
 def test_a_fresh_process_measures_the_first_call_whatever_this_process_freed_before():
     size = 200 * 2**20
-    torch.ones(size // 4).sum()  # freed here and possibly kept by this process's allocator: not seen there
-    allocate = partial(partial, torch.ones)  # allocate(n)() allocates n floats: built there, called once
+    torch.ones(
+        size // 4
+    ).sum()  # freed here and possibly kept by this process's allocator: not seen there
+    allocate = partial(
+        partial, torch.ones
+    )  # allocate(n)() allocates n floats: built there, called once
     grown, method = peak_memory_in_fresh_process(allocate, size // 4)
     assert method.endswith("fresh process")
     if method.startswith("VmHWM reset"):

@@ -15,25 +15,37 @@ def test_sampler_draws_one_view_of_every_instance_per_epoch():
 
 
 def test_sampler_draws_several_views_per_instance_in_separate_passes():
-    sampler = ViewsPerInstanceSampler(num_instances=7, views_per_instance=200, seed=3, views_per_epoch=3)
+    sampler = ViewsPerInstanceSampler(
+        num_instances=7, views_per_instance=200, seed=3, views_per_epoch=3
+    )
     indices = list(sampler)
     assert len(indices) == len(sampler) == 21
     for start in (0, 7, 14):  # each pass holds every instance once
-        assert sorted(i // 200 for i in indices[start:start + 7]) == list(range(7))
-    assert indices[:7] == list(ViewsPerInstanceSampler(7, 200, seed=3))  # pass 1 = the one-view epoch
+        assert sorted(i // 200 for i in indices[start : start + 7]) == list(range(7))
+    assert indices[:7] == list(
+        ViewsPerInstanceSampler(7, 200, seed=3)
+    )  # pass 1 = the one-view epoch
     assert len(set(indices)) > 14  # the passes draw other views
     with pytest.raises(ValueError, match="views_per_epoch"):
         ViewsPerInstanceSampler(7, 200, views_per_epoch=0)
 
 
 def test_datamodule_splits_and_views():
-    data = DeepDDFDataModule(num_procedural=30, image_size=24, test_image_size=32, views_per_instance=5,
-                             val_views_per_instance=2, batch_size=4)
+    data = DeepDDFDataModule(
+        num_procedural=30,
+        image_size=24,
+        test_image_size=32,
+        views_per_instance=5,
+        val_views_per_instance=2,
+        batch_size=4,
+    )
     data.setup("fit")
     data.setup("test")
     train_keys = set(data.train_views.source.keys)
     assert data.num_train_instances == len(train_keys) > 15
-    assert data.val_views.source.keys == data.train_views.source.keys  # held-out views, same instances
+    assert (
+        data.val_views.source.keys == data.train_views.source.keys
+    )  # held-out views, same instances
     assert train_keys.isdisjoint(data.test_views.source.keys) and len(data.test_views.source) > 0
     assert data.val_views.camera_pose(0, 0).tolist() != data.train_views.camera_pose(0, 0).tolist()
     batch = next(iter(data.train_dataloader()))

@@ -15,7 +15,8 @@ def line(n, step, direction=(1.0, 0.0, 0.0)):
 
 
 def naive_selection(positions, pixels, length, min_pixels):
-    """The rule written out: walk the frames, sum the travel, keep the best visible frame of each segment."""
+    """The rule written out: walk the frames, sum the travel, keep the best visible frame of each
+    segment."""
     travelled, best = 0.0, {}
     for i in range(len(positions)):
         if i > 0:
@@ -33,7 +34,8 @@ def test_a_straight_line_picks_the_largest_view_of_each_segment():
     pixels = [10, 50, 30, 49, 20, 60, 61, 5, 7, 7, 3, 1]
     assert select_frames(line(12, 0.125), pixels) == [1, 6, 8]
     assert select_frames(torch.tensor(line(12, 0.125)), torch.tensor(pixels)) == [1, 6, 8]
-    # 10 cm steps, 1 m segments: frames 0-9 and 10-14 (the picks hold on either side of the rounded boundary)
+    # 10 cm steps, 1 m segments: frames 0-9 and 10-14 (the picks hold on either side of the rounded
+    # boundary)
     pixels = [0, 3, 9, 2, 9, 1, 0, 0, 0, 4, 6, 1, 8, 0, 2]
     assert select_frames(line(15, 0.1, (0.0, 0.6, 0.8)), pixels, segment_length=1.0) == [2, 12]
 
@@ -74,7 +76,9 @@ def test_random_walks_match_the_naive_loop(seed):
     steps = rng.normal(size=(n, 3)) * rng.uniform(0.0, 0.1, size=(n, 1))
     steps[rng.random(n) < 0.2] = 0.0  # the camera pauses now and then
     positions = np.cumsum(steps, axis=0)
-    pixels = np.where(rng.random(n) < 0.4, 0, rng.integers(0, 30, size=n))  # many ties and invisible frames
+    pixels = np.where(
+        rng.random(n) < 0.4, 0, rng.integers(0, 30, size=n)
+    )  # many ties and invisible frames
     for length, min_pixels in ((0.5, 1), (0.3, 10), (2.0, 1)):
         expected = naive_selection(positions, pixels, length, min_pixels)
         assert select_frames(positions, pixels, length, min_pixels) == expected
@@ -116,7 +120,9 @@ def test_training_frames_are_reproducible_and_take_all_of_too_few():
     selected = [1, 4, 9, 16, 25, 36]
     first = training_frames(selected, 3, np.random.default_rng(7))
     assert training_frames(selected, 3, np.random.default_rng(7)) == first
-    assert len({tuple(training_frames(selected, 3, np.random.default_rng(s))) for s in range(20)}) > 1
+    assert (
+        len({tuple(training_frames(selected, 3, np.random.default_rng(s))) for s in range(20)}) > 1
+    )
     assert training_frames(selected, 6, np.random.default_rng(0)) == selected
     assert training_frames(selected[:2], 5, np.random.default_rng(0)) == [1, 4]
     assert training_frames([], 5, np.random.default_rng(0)) == []

@@ -1,5 +1,5 @@
-"""Object masks from the aligned model: a box on a floor behind an occluder, with depth holes, against the scene's
-geometry (separate renders of each part and a closed-form floor)."""
+"""Object masks from the aligned model: a box on a floor behind an occluder, with depth holes,
+against the scene's geometry (separate renders of each part and a closed-form floor)."""
 
 import dataclasses
 
@@ -12,7 +12,9 @@ from shapes.rendering import DepthNormalRenderer
 
 HEIGHT, WIDTH = 48, 64
 K = np.array([[60.0, 0.0, 31.5], [0.0, 60.0, 23.5], [0.0, 0.0, 1.0]])
-CAMERA = np.array([[1.0, 0.0, 0.0, 0.2], [0.0, 1.0, 0.0, -0.1], [0.0, 0.0, 1.0, -1.0], [0.0, 0.0, 0.0, 1.0]])
+CAMERA = np.array(
+    [[1.0, 0.0, 0.0, 0.2], [0.0, 1.0, 0.0, -0.1], [0.0, 0.0, 1.0, -1.0], [0.0, 0.0, 0.0, 1.0]]
+)
 BOX = trimesh.creation.box(extents=(0.6, 0.48, 0.64))  # canonical: bbox-centred, unit diagonal
 ANGLE, SCALE, CENTRE = 0.4, np.array([1.2, 1.5, 1.0]), np.array([0.1, 0.0, 1.0])
 FLOOR_Y = 0.24 * SCALE[1]  # the box stands on the floor (world +y points down, as the camera's)
@@ -35,15 +37,17 @@ def renderer():
 
 @pytest.fixture(scope="module")
 def parts(renderer):
-    """Renders of the box (its vertices moved into the world, so not through ``obj_to_world``) and of a nearer
-    occluder box, both in world coordinates, and the floor's depth in closed form."""
+    """Renders of the box (its vertices moved into the world, so not through ``obj_to_world``) and
+    of a nearer occluder box, both in world coordinates, and the floor's depth in closed form."""
     box = renderer.render(BOX.copy().apply_transform(box_pose()), K, CAMERA)
     occluder_mesh = trimesh.creation.box(extents=(0.3, 0.3, 0.1))
     occluder_mesh.apply_translation((0.0, -0.1, 0.0))  # 1 m from the camera, 0.7 m before the box
     occluder = renderer.render(occluder_mesh, K, CAMERA)
     v = np.arange(HEIGHT, dtype=np.float64)[:, None] - K[1, 2]
     floor_height = FLOOR_Y - CAMERA[1, 3]  # below the camera centre, along its y
-    floor = np.broadcast_to(np.where(v > 0, K[1, 1] * floor_height / np.where(v > 0, v, 1.0), 0.0), (HEIGHT, WIDTH))
+    floor = np.broadcast_to(
+        np.where(v > 0, K[1, 1] * floor_height / np.where(v > 0, v, 1.0), 0.0), (HEIGHT, WIDTH)
+    )
     return box, occluder, floor
 
 
@@ -69,16 +73,27 @@ def test_the_mask_is_the_unoccluded_measured_box(renderer, parts):
     np.testing.assert_array_equal(result.mask, expected)
     assert result.rendered_pixels == box.mask.sum()
     assert result.kept_pixels == expected.sum()
-    # the scene tests each rule: part of the box is occluded, part unmeasured, the floor is measured around it
-    assert (box.mask & occluded).sum() > 20 and (box.mask & holes).sum() > 20 and expected.sum() > 100
+    # the scene tests each rule: part of the box is occluded, part unmeasured, the floor is measured
+    # around it
+    assert (
+        (box.mask & occluded).sum() > 20 and (box.mask & holes).sum() > 20 and expected.sum() > 100
+    )
     assert (~box.mask & (observed > 0)).sum() > 500
     # a tolerance wider than the scene keeps the occluded pixels but never the unmeasured ones
     wide = object_mask(renderer, BOX, box_pose(), K, CAMERA, observed, tolerance=10.0)
     np.testing.assert_array_equal(wide.mask, box.mask & ~holes)
 
 
-@pytest.mark.parametrize(("offset", "tolerance", "kept"), [
-    (0.05, 0.1, True), (-0.05, 0.1, True), (0.15, 0.1, False), (-0.15, 0.1, False), (0.15, 0.2, True)])
+@pytest.mark.parametrize(
+    ("offset", "tolerance", "kept"),
+    [
+        (0.05, 0.1, True),
+        (-0.05, 0.1, True),
+        (0.15, 0.1, False),
+        (-0.15, 0.1, False),
+        (0.15, 0.2, True),
+    ],
+)
 def test_depths_agree_within_the_tolerance(renderer, parts, offset, tolerance, kept):
     box = parts[0]
     observed = np.where(box.mask, box.depth + offset, 0.0)
@@ -89,7 +104,9 @@ def test_depths_agree_within_the_tolerance(renderer, parts, offset, tolerance, k
 
 def test_bad_inputs_are_refused_by_name(renderer, parts):
     observed = parts[0].depth.astype(np.float64)
-    with pytest.raises(ValueError, match=r"observed_depth has shape \(48, 63\), the renderer draws \(48, 64\)"):
+    with pytest.raises(
+        ValueError, match=r"observed_depth has shape \(48, 63\), the renderer draws \(48, 64\)"
+    ):
         object_mask(renderer, BOX, box_pose(), K, CAMERA, observed[:, :63])
     bad = observed.copy()
     bad[3, 4] = np.nan

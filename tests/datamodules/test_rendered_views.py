@@ -10,7 +10,9 @@ from shapes.sources import ProceduralSource
 
 @pytest.fixture(scope="module")
 def dataset():
-    return RenderedViewsDataset(ProceduralSource("chair", count=3), views_per_instance=4, height=48, width=48)
+    return RenderedViewsDataset(
+        ProceduralSource("chair", count=3), views_per_instance=4, height=48, width=48
+    )
 
 
 def test_viewpoints_lie_on_the_sphere_and_look_at_the_origin(dataset):
@@ -19,8 +21,12 @@ def test_viewpoints_lie_on_the_sphere_and_look_at_the_origin(dataset):
             pose = dataset.camera_pose(instance, view).double()
             assert pose[:3, 3].norm().item() == pytest.approx(1.0, abs=1e-6)
             origin_cam = pose[:3, :3].T @ -pose[:3, 3]
-            torch.testing.assert_close(project(dataset.intrinsics.double(), origin_cam), torch.tensor([23.5, 23.5],
-                                       dtype=torch.float64), atol=1e-4, rtol=0)
+            torch.testing.assert_close(
+                project(dataset.intrinsics.double(), origin_cam),
+                torch.tensor([23.5, 23.5], dtype=torch.float64),
+                atol=1e-4,
+                rtol=0,
+            )
     torch.testing.assert_close(dataset.camera_pose(1, 2), dataset.camera_pose(1, 2))
     assert not torch.equal(dataset.camera_pose(1, 2), dataset.camera_pose(1, 3))
 
@@ -38,7 +44,9 @@ def test_items_are_consistent_views(dataset):
 
 
 def test_spawned_workers_render_what_the_main_process_renders(dataset):
-    loader = DataLoader(dataset, batch_size=4, num_workers=2, multiprocessing_context="spawn", timeout=120)
+    loader = DataLoader(
+        dataset, batch_size=4, num_workers=2, multiprocessing_context="spawn", timeout=120
+    )
     batches = list(loader)
     assert sum(len(b["depth"]) for b in batches) == len(dataset)
     for b in batches:

@@ -1,4 +1,5 @@
-"""CAD latents: the fit lowers supplement A.4's objective; the cache reuses, refits and separates DeepDDFs."""
+"""CAD latents: the fit lowers supplement A.4's objective; the cache reuses, refits and separates
+DeepDDFs."""
 
 from dataclasses import replace
 
@@ -27,13 +28,15 @@ def box_mesh() -> trimesh.Trimesh:
 
 
 def objective(model: DeepDDF, latent: torch.Tensor, views: dict) -> float:
-    """λ_d · mean |inverse distance error| over the six views + λ_r ‖z‖, written out independently."""
+    """λ_d · mean |inverse distance error| over the six views + λ_r ‖z‖, written out
+    independently."""
     size = views["depth"].shape[-1]
     target = inverse_ray_distance(views["depth"], views["mask"], views["intrinsics"]).reshape(6, -1)
     directions, _ = pixel_rays(views["intrinsics"], size, size)
     with torch.no_grad():
-        predicted = query_camera_rays(model, latent.expand(6, -1), views["cam_to_obj"],
-                                      directions.reshape(6, -1, 3)).inverse
+        predicted = query_camera_rays(
+            model, latent.expand(6, -1), views["cam_to_obj"], directions.reshape(6, -1, 3)
+        ).inverse
     return float(10.0 * (predicted - target).abs().mean() + latent.norm())
 
 
@@ -45,8 +48,9 @@ def test_views_look_at_the_mesh_from_six_sides():
     torch.testing.assert_close(eyes.norm(dim=-1), torch.ones(6))
     # the box's half extents along the viewing axis: the nearest surface is 1 − half extent away
     centre_depth = views["depth"][:, 7:9, 7:9].mean(dim=(1, 2))
-    torch.testing.assert_close(centre_depth, 1.0 - torch.tensor([0.15, 0.15, 0.25, 0.25, 0.1, 0.1]), atol=0.01,
-                               rtol=0)
+    torch.testing.assert_close(
+        centre_depth, 1.0 - torch.tensor([0.15, 0.15, 0.25, 0.25, 0.1, 0.1]), atol=0.01, rtol=0
+    )
 
 
 def test_fit_lowers_the_objective():

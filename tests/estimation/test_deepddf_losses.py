@@ -3,7 +3,12 @@ import math
 import pytest
 import torch
 
-from estimation.deepddf_losses import SampledRays, deepddf_loss, inverse_ray_distance, sample_view_rays
+from estimation.deepddf_losses import (
+    SampledRays,
+    deepddf_loss,
+    inverse_ray_distance,
+    sample_view_rays,
+)
 from geometry.cameras import intrinsics_from_fov
 
 
@@ -13,7 +18,12 @@ def plane_view(size=20, depth=2.0):
     mask[0, 7:13, 7:13] = True
     normals = torch.zeros(1, size, size, 3)
     normals[mask] = torch.tensor([0.0, 0.0, -1.0])
-    return {"depth": torch.where(mask, depth, 0.0), "mask": mask, "normals": normals, "intrinsics": K[None]}
+    return {
+        "depth": torch.where(mask, depth, 0.0),
+        "mask": mask,
+        "normals": normals,
+        "intrinsics": K[None],
+    }
 
 
 def test_inverse_ray_distance_of_a_fronto_parallel_plane():
@@ -28,15 +38,20 @@ def test_inverse_ray_distance_of_a_fronto_parallel_plane():
 
 def test_importance_sampling_draws_the_dilated_mask_first():
     view = plane_view()
-    rays = sample_view_rays(view, rays_per_view=120, dilation=2, generator=torch.Generator().manual_seed(0))
+    rays = sample_view_rays(
+        view, rays_per_view=120, dilation=2, generator=torch.Generator().manual_seed(0)
+    )
     pixels = rays.pixels[0]
     assert len(set(pixels.tolist())) == 120  # without replacement
     rows, cols = pixels // 20, pixels % 20
     in_dilated = (rows >= 5) & (rows < 15) & (cols >= 5) & (cols < 15)
-    # 100 dilated pixels at 100x the weight of the 300 others: expected ~ 100 of them among 120 draws
+    # 100 dilated pixels at 100x the weight of the 300 others: expected ~ 100 of them among 120
+    # draws
     assert in_dilated.sum() >= 90
     assert torch.equal(rays.inside[0], view["mask"][0].flatten()[pixels])
-    expected_inverse = inverse_ray_distance(view["depth"], view["mask"], view["intrinsics"])[0].flatten()[pixels]
+    expected_inverse = inverse_ray_distance(view["depth"], view["mask"], view["intrinsics"])[
+        0
+    ].flatten()[pixels]
     torch.testing.assert_close(rays.target_inverse[0], expected_inverse)
     assert (rays.target_normals[0][rays.inside[0]] == torch.tensor([0.0, 0.0, -1.0])).all()
     with pytest.raises(ValueError, match="exceeds"):
@@ -55,11 +70,20 @@ def test_loss_terms_by_hand():
     predicted_normals = torch.tensor([[[0.0, 0.6, -0.8], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]])
     valid = torch.tensor([[True, True, False]])  # the third ray's neighbours missed
     latent = torch.tensor([[3.0, 4.0], [0.0, 1.0]])
-    terms = deepddf_loss(predicted_inverse, rays, predicted_normals, valid, latent, lambda_normal=0.5,
-                         lambda_latent=0.1)
+    terms = deepddf_loss(
+        predicted_inverse,
+        rays,
+        predicted_normals,
+        valid,
+        latent,
+        lambda_normal=0.5,
+        lambda_latent=0.1,
+    )
     assert terms["distance"].item() == pytest.approx((0.1 + 0.1 + 0.0) / 3)
     assert terms["normal"].item() == pytest.approx((0.0 + 0.6 + 0.2) / 3)  # only ray 0 counts
     assert terms["latent"].item() == pytest.approx((5.0 + 1.0) / 2)
     assert terms["loss"].item() == pytest.approx(0.2 / 3 + 0.5 * 0.8 / 3 + 0.1 * 3.0)
-    nothing = deepddf_loss(predicted_inverse, rays, predicted_normals, torch.zeros_like(valid), latent)
+    nothing = deepddf_loss(
+        predicted_inverse, rays, predicted_normals, torch.zeros_like(valid), latent
+    )
     assert nothing["normal"].item() == 0.0 and not math.isnan(nothing["loss"].item())

@@ -1,6 +1,6 @@
-"""The start strategies (estimation/starts.py): each draws what its initial-estimate function draws from a batch,
-seeded per (seed, instance, trajectory) when fixed; the observed start refuses rotation modes that need the true
-pose."""
+"""The start strategies (estimation/starts.py): each draws what its initial-estimate function draws
+from a batch, seeded per (seed, instance, trajectory) when fixed; the observed start refuses
+rotation modes that need the true pose."""
 
 import numpy as np
 import pytest
@@ -17,8 +17,12 @@ def trajectories(size=3):
     generator = torch.Generator().manual_seed(4)
     rotation = torch.linalg.qr(torch.randn(size, 3, 3, generator=generator, dtype=torch.float64))[0]
     rotation = rotation * torch.linalg.det(rotation)[:, None, None]  # proper rotations
-    return {"translation": torch.randn(size, 3, generator=generator, dtype=torch.float64), "rotation": rotation,
-            "instance": torch.tensor([3, 8, 3]), "trajectory": torch.tensor([0, 0, 5])}
+    return {
+        "translation": torch.randn(size, 3, generator=generator, dtype=torch.float64),
+        "rotation": rotation,
+        "instance": torch.tensor([3, 8, 3]),
+        "trajectory": torch.tensor([0, 0, 5]),
+    }
 
 
 def assert_same(first, second):
@@ -30,9 +34,17 @@ def assert_same(first, second):
 def test_the_synthetic_start_draws_b4s_estimates_seeded_by_instance_and_trajectory(mode, max_deg):
     start, batch = SyntheticStart(0.2, (0.8, 1.1), "haar", 90.0, seed=7), trajectories()
     seeds = [sample_seed(7, i, t) for i, t in ((3, 0), (8, 0), (3, 5))]
-    expected = initial_estimate(batch["translation"], LATENT, 0.2, (0.8, 1.1), seeds, rotation=batch["rotation"],
-                                rotation_mode=mode or "haar", rotation_max_deg=90.0 if max_deg is None else max_deg,
-                                starts=2)
+    expected = initial_estimate(
+        batch["translation"],
+        LATENT,
+        0.2,
+        (0.8, 1.1),
+        seeds,
+        rotation=batch["rotation"],
+        rotation_mode=mode or "haar",
+        rotation_max_deg=90.0 if max_deg is None else max_deg,
+        starts=2,
+    )
     assert_same(start(batch, LATENT, True, 2, mode, max_deg), expected)
     assert start.description() == {"init_rotation": "haar", "init_rotation_max_deg": 90.0}
 
@@ -49,13 +61,26 @@ def test_the_observed_start_is_the_first_frames_upright_estimate_with_the_catego
     depth, mask, intrinsics, cam_to_world = observed_frames([0, 1])
     up = torch.tensor([[0.0, 0.0, 1.0], [0.3, -0.4, 2.0]], dtype=torch.float64)
     later = torch.zeros_like(depth)  # a second frame per object, which the start must not read
-    batch = {"depth": torch.stack([depth, later], 1), "mask": torch.stack([mask, mask], 1),
-             "intrinsics": torch.stack([intrinsics] * 2, 1), "cam_to_world": torch.stack([cam_to_world] * 2, 1),
-             "up": up, "instance": torch.tensor([4, 9])}
+    batch = {
+        "depth": torch.stack([depth, later], 1),
+        "mask": torch.stack([mask, mask], 1),
+        "intrinsics": torch.stack([intrinsics] * 2, 1),
+        "cam_to_world": torch.stack([cam_to_world] * 2, 1),
+        "up": up,
+        "instance": torch.tensor([4, 9]),
+    }
     start = ObservedStart(2.0, seed=5)
-    expected = observed_initial_estimate(depth, mask, intrinsics, cam_to_world, up,
-                                         torch.full((2,), 2.0, dtype=torch.float64), LATENT,
-                                         [sample_seed(5, 4, 0), sample_seed(5, 9, 0)], 3)
+    expected = observed_initial_estimate(
+        depth,
+        mask,
+        intrinsics,
+        cam_to_world,
+        up,
+        torch.full((2,), 2.0, dtype=torch.float64),
+        LATENT,
+        [sample_seed(5, 4, 0), sample_seed(5, 9, 0)],
+        3,
+    )
     assert_same(start(batch, LATENT, True, 3), expected)
     assert_same(start(batch, LATENT, True, 3, "yaw"), expected)
     np.testing.assert_allclose(start(batch, LATENT, True).s.numpy(), 2.0)

@@ -24,7 +24,9 @@ def test_intrinsics_from_fov_closed_form():
     assert K[0, 0] == K[1, 1]
     assert (K[0, 2].item(), K[1, 2].item()) == (31.5, 23.5)
     # the left edge of the image (u = -0.5) is seen at half the field of view
-    edge = unproject(K, torch.tensor([-0.5, 23.5], dtype=torch.float64), torch.tensor(1.0, dtype=torch.float64))
+    edge = unproject(
+        K, torch.tensor([-0.5, 23.5], dtype=torch.float64), torch.tensor(1.0, dtype=torch.float64)
+    )
     assert math.degrees(math.atan2(-edge[0].item(), edge[2].item())) == pytest.approx(30.0)
     with pytest.raises(ValueError, match="fov"):
         intrinsics_from_fov(180.0, 4, 4)
@@ -34,10 +36,17 @@ def test_intrinsics_from_fov_closed_form():
 
 def test_project_unproject_round_trip_and_closed_form():
     K = intrinsics_from_fov(50.0, 32, 40, dtype=torch.float64)
-    points = torch.tensor([[0.1, -0.2, 2.0], [0.0, 0.0, 1.0], [-0.3, 0.4, 0.7]], dtype=torch.float64)
+    points = torch.tensor(
+        [[0.1, -0.2, 2.0], [0.0, 0.0, 1.0], [-0.3, 0.4, 0.7]], dtype=torch.float64
+    )
     pixels = project(K, points)
-    expected = torch.stack([K[0, 0] * points[:, 0] / points[:, 2] + K[0, 2],
-                            K[1, 1] * points[:, 1] / points[:, 2] + K[1, 2]], dim=-1)
+    expected = torch.stack(
+        [
+            K[0, 0] * points[:, 0] / points[:, 2] + K[0, 2],
+            K[1, 1] * points[:, 1] / points[:, 2] + K[1, 2],
+        ],
+        dim=-1,
+    )
     torch.testing.assert_close(pixels, expected)
     torch.testing.assert_close(unproject(K, pixels, points[:, 2]), points)
 
@@ -92,7 +101,9 @@ def test_look_at_sees_target_at_principal_point_with_up_pointing_up():
     target = torch.tensor([[0.2, 0.1, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]], dtype=torch.float64)
     pose = look_at(eye, target)
     rotation = pose[:, :3, :3]
-    torch.testing.assert_close(rotation.mT @ rotation, torch.eye(3, dtype=torch.float64).expand(3, 3, 3))
+    torch.testing.assert_close(
+        rotation.mT @ rotation, torch.eye(3, dtype=torch.float64).expand(3, 3, 3)
+    )
     torch.testing.assert_close(torch.linalg.det(rotation), torch.ones(3, dtype=torch.float64))
     world_to_cam = torch.linalg.inv(pose)
     target_cam = (world_to_cam[:, :3, :3] @ target[..., None]).squeeze(-1) + world_to_cam[:, :3, 3]

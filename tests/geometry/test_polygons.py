@@ -1,4 +1,5 @@
-"""Convex hull, Sutherland–Hodgman clipping and the shoelace area against scipy's ConvexHull and brute force."""
+"""Convex hull, Sutherland–Hodgman clipping and the shoelace area against scipy's ConvexHull and
+brute force."""
 
 import numpy as np
 import pytest
@@ -33,11 +34,14 @@ def cross(a, b):
 
 
 def convex_intersection_area(polygon, rectangle):
-    """Area of the intersection of two convex polygons: the hull of the vertices of each inside the other and
-    of the edge crossings (scipy), independent of Sutherland–Hodgman."""
+    """Area of the intersection of two convex polygons: the hull of the vertices of each inside the
+    other and of the edge crossings (scipy), independent of Sutherland–Hodgman."""
+
     def inside(point, poly):
-        return all(cross(b - a, point - a) >= -1e-12 for a, b in zip(poly, np.roll(poly, -1, axis=0),
-                                                                         strict=True))
+        return all(
+            cross(b - a, point - a) >= -1e-12
+            for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True)
+        )
 
     p, r = np.asarray(polygon, dtype=float), np.asarray(rectangle, dtype=float)
     candidates = [v for v in p if inside(v, r)] + [v for v in r if inside(v, p)]
@@ -109,7 +113,9 @@ def test_clipping_by_hand():
     assert polygon_area(clip_to_rectangle(diamond, -1.0, -5, 5, 5)) == pytest.approx(7.0)
     assert polygon_area(clip_to_rectangle(diamond, -5, -1.0, 5, 5)) == pytest.approx(7.0)
     assert polygon_area(clip_to_rectangle(diamond, -5, -5, 5, 1.0)) == pytest.approx(7.0)
-    assert polygon_area(clip_to_rectangle(diamond, 0.0, 0.0, 5, 5)) == pytest.approx(2.0)  # one quadrant
+    assert polygon_area(clip_to_rectangle(diamond, 0.0, 0.0, 5, 5)) == pytest.approx(
+        2.0
+    )  # one quadrant
     assert clip_to_rectangle(diamond, -5, -5, 5, 5) == diamond  # inside: unchanged
     assert clip_to_rectangle(diamond, 3, 3, 5, 5) == []  # apart
     assert clip_to_rectangle(diamond, -5, 2.5, 5, 5) == []
@@ -123,7 +129,9 @@ def test_shoelace_area_matches_scipy_and_brute_force(seed):
     points = np.random.default_rng(seed).uniform(-3, 3, size=(20, 2))
     hull = convex_hull(points)
     assert polygon_area(hull) == pytest.approx(ConvexHull(points).volume, rel=1e-12)
-    assert polygon_area(hull[::-1]) == pytest.approx(polygon_area(hull), rel=1e-12)  # either orientation
+    assert polygon_area(hull[::-1]) == pytest.approx(
+        polygon_area(hull), rel=1e-12
+    )  # either orientation
     assert polygon_area(hull) == pytest.approx(brute_force_area(hull), rel=0.01)
 
 
@@ -131,8 +139,10 @@ def test_shoelace_area_of_simple_non_convex_polygons():
     l_shape = [(0, 0), (4, 0), (4, 1), (1, 1), (1, 3), (0, 3)]  # 4·1 + 1·2
     assert polygon_area(l_shape) == 6.0
     assert polygon_area(l_shape) == pytest.approx(brute_force_area(l_shape), rel=0.01)
-    star = [(np.cos(a) * r, np.sin(a) * r) for a, r in zip(np.linspace(0, 2 * np.pi, 10, endpoint=False),
-                                                            [2.0, 0.8] * 5, strict=True)]
+    star = [
+        (np.cos(a) * r, np.sin(a) * r)
+        for a, r in zip(np.linspace(0, 2 * np.pi, 10, endpoint=False), [2.0, 0.8] * 5, strict=True)
+    ]
     assert polygon_area(star) == pytest.approx(brute_force_area(star), rel=0.01)
     assert polygon_area([]) == 0.0 and polygon_area([(0, 0), (1, 1)]) == 0.0
     assert polygon_area([(0, 0), (2, 0), (0, 3)]) == 3.0

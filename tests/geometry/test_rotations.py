@@ -72,7 +72,9 @@ def test_two_axis_round_trip_and_green_axis_kept_exact():
     # the red axis is d_r with its component along d_g removed
     y = rebuilt[..., :, 1]
     x_expected = noisy_r - (noisy_r * y).sum(-1, keepdim=True) * y
-    torch.testing.assert_close(rebuilt[..., :, 0], x_expected / x_expected.norm(dim=-1, keepdim=True))
+    torch.testing.assert_close(
+        rebuilt[..., :, 0], x_expected / x_expected.norm(dim=-1, keepdim=True)
+    )
 
 
 @pytest.mark.parametrize(
@@ -108,12 +110,16 @@ def test_gradients_in_float64():
 
 def test_random_rotations_are_haar_distributed():
     matrix = random_rotations(20000, torch.Generator().manual_seed(3), dtype=torch.float64)
-    torch.testing.assert_close(matrix.mT @ matrix, torch.eye(3, dtype=torch.float64).expand_as(matrix))
+    torch.testing.assert_close(
+        matrix.mT @ matrix, torch.eye(3, dtype=torch.float64).expand_as(matrix)
+    )
     # E[R] = 0 under the Haar measure, and the angle CDF is (θ - sin θ) / π
     assert matrix.mean(0).abs().max() < 0.02
     angle = geodesic_angle(torch.eye(3, dtype=torch.float64), matrix).numpy()
     for theta in (0.5, 1.0, 2.0, 3.0):
-        assert np.mean(angle < theta) == pytest.approx((theta - math.sin(theta)) / math.pi, abs=0.015)
+        assert np.mean(angle < theta) == pytest.approx(
+            (theta - math.sin(theta)) / math.pi, abs=0.015
+        )
 
 
 def test_random_rotations_about_gravity_keep_up_axis():
@@ -130,16 +136,27 @@ def test_rotation_about_y_matches_scipy():
     np.testing.assert_allclose(rotation_about_y(angles).numpy(), expected, atol=1e-12)
 
 
-@pytest.mark.parametrize("label, order", [("__SYM_NONE", 1), ("__SYM_ROTATE_UP_2", 2), ("__SYM_ROTATE_UP_4", 4),
-                                          ("__SYM_ROTATE_UP_INF", 36)])
+@pytest.mark.parametrize(
+    "label, order",
+    [
+        ("__SYM_NONE", 1),
+        ("__SYM_ROTATE_UP_2", 2),
+        ("__SYM_ROTATE_UP_4", 4),
+        ("__SYM_ROTATE_UP_INF", 36),
+    ],
+)
 def test_symmetry_rotations(label, order):
     rotations = symmetry_rotations(label, dtype=torch.float64)
     assert rotations.shape == (order, 3, 3)
     torch.testing.assert_close(rotations[0], torch.eye(3, dtype=torch.float64))
-    torch.testing.assert_close(rotations[:, :, 1], torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64).expand(order, 3))
+    torch.testing.assert_close(
+        rotations[:, :, 1], torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64).expand(order, 3)
+    )
     if order > 1:
         step = rotations[1]
-        torch.testing.assert_close(torch.linalg.matrix_power(step, order), torch.eye(3, dtype=torch.float64))
+        torch.testing.assert_close(
+            torch.linalg.matrix_power(step, order), torch.eye(3, dtype=torch.float64)
+        )
         assert geodesic_angle(rotations[0], step).item() == pytest.approx(2 * math.pi / order)
 
 
@@ -150,7 +167,9 @@ def test_unknown_symmetry_label():
 
 def _covering_degrees(rotations: np.ndarray, probes: Rotation) -> tuple[float, float]:
     """(largest, median) over the probes of the angle to the nearest of ``rotations``, by scipy."""
-    angles = np.stack([(probes * Rotation.from_matrix(r).inv()).magnitude() for r in rotations], axis=1).min(1)
+    angles = np.stack(
+        [(probes * Rotation.from_matrix(r).inv()).magnitude() for r in rotations], axis=1
+    ).min(1)
     return float(np.degrees(angles.max())), float(np.degrees(np.median(angles)))
 
 
@@ -176,8 +195,11 @@ def test_spread_rotations_are_distinct_and_the_first_n_of_a_larger_set():
 
 
 def test_super_fibonacci_quaternions_have_the_uniform_second_moment():
-    """A uniform distribution on the quaternion sphere has E[q qᵀ] = I / 4 (scipy's quaternions, sign-free)."""
-    quaternions = Rotation.from_matrix(super_fibonacci_rotations(512, torch.float64).numpy()).as_quat()
+    """A uniform distribution on the quaternion sphere has E[q qᵀ] = I / 4 (scipy's quaternions,
+    sign-free)."""
+    quaternions = Rotation.from_matrix(
+        super_fibonacci_rotations(512, torch.float64).numpy()
+    ).as_quat()
     np.testing.assert_allclose(quaternions.T @ quaternions / 512, np.eye(4) / 4, atol=5e-3)
 
 

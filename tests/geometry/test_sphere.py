@@ -6,11 +6,19 @@ from geometry.sphere import ray_sphere_intersection, sample_sphere_points
 
 
 def test_closed_form_cases():
-    origins = torch.tensor([[0.0, 0.0, -3.0], [0.0, 0.0, 0.0], [0.0, 2.0, -3.0], [0.0, 0.0, 3.0],
-                            [0.0, 1.0, -3.0]], dtype=torch.float64)
+    origins = torch.tensor(
+        [[0.0, 0.0, -3.0], [0.0, 0.0, 0.0], [0.0, 2.0, -3.0], [0.0, 0.0, 3.0], [0.0, 1.0, -3.0]],
+        dtype=torch.float64,
+    )
     directions = torch.tensor([[0.0, 0.0, 1.0]] * 5, dtype=torch.float64)
     t_near, t_far, hit = ray_sphere_intersection(origins, directions)
-    assert hit.tolist() == [True, True, False, False, False]  # centre, inside, miss, behind, tangent
+    assert hit.tolist() == [
+        True,
+        True,
+        False,
+        False,
+        False,
+    ]  # centre, inside, miss, behind, tangent
     torch.testing.assert_close(t_near[:2], torch.tensor([2.0, -1.0], dtype=torch.float64))
     torch.testing.assert_close(t_far[:2], torch.tensor([4.0, 1.0], dtype=torch.float64))
     assert (t_near[2:] == 0).all() and (t_far[2:] == 0).all()
@@ -19,7 +27,9 @@ def test_closed_form_cases():
 def test_random_rays_land_on_the_sphere():
     generator = torch.Generator().manual_seed(0)
     origins = torch.randn(500, 3, generator=generator, dtype=torch.float64) * 2
-    directions = torch.nn.functional.normalize(torch.randn(500, 3, generator=generator, dtype=torch.float64), dim=-1)
+    directions = torch.nn.functional.normalize(
+        torch.randn(500, 3, generator=generator, dtype=torch.float64), dim=-1
+    )
     radius = 1.3
     t_near, t_far, hit = ray_sphere_intersection(origins, directions, radius)
     for t in (t_near, t_far):
@@ -34,7 +44,9 @@ def test_random_rays_land_on_the_sphere():
 
 
 def test_gradients_finite_on_hits_and_misses():
-    origins = torch.tensor([[0.0, 0.3, -3.0], [0.0, 5.0, -3.0]], dtype=torch.float64, requires_grad=True)
+    origins = torch.tensor(
+        [[0.0, 0.3, -3.0], [0.0, 5.0, -3.0]], dtype=torch.float64, requires_grad=True
+    )
     directions = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
     t_near, _, _ = ray_sphere_intersection(origins, directions)
     t_near.sum().backward()
@@ -47,7 +59,9 @@ def test_gradients_finite_on_hits_and_misses():
 
 
 def test_sphere_points_are_uniform():
-    points = sample_sphere_points(20000, radius=2.0, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    points = sample_sphere_points(
+        20000, radius=2.0, generator=torch.Generator().manual_seed(0), dtype=torch.float64
+    )
     torch.testing.assert_close(points.norm(dim=-1), torch.full((20000,), 2.0, dtype=torch.float64))
     assert points.mean(0).abs().max() < 0.05
     # Archimedes: the height z/r of a uniform sphere point is uniform in [-1, 1]

@@ -65,5 +65,9 @@ def test_directions_under_anisotropic_scale_keep_points_on_the_ray():
     # the point at distance t in frame b is at distance t * factor along the mapped ray in frame a
     expected = transform_points(matrix, origins + distance[..., None] * directions)
     mapped_origins = transform_points(matrix, origins)
-    torch.testing.assert_close(mapped_origins + (distance * factor)[..., None] * mapped_dirs, expected)
-    assert not np.allclose(factor.numpy(), factor.numpy()[0, 0])  # anisotropic: factor varies by ray
+    torch.testing.assert_close(
+        mapped_origins + (distance * factor)[..., None] * mapped_dirs, expected
+    )
+    assert not np.allclose(
+        factor.numpy(), factor.numpy()[0, 0]
+    )  # anisotropic: factor varies by ray

@@ -1,6 +1,7 @@
-"""Real-data fine-tuning end to end on the fixture scene in the real formats: loader, masks, selection,
-initialisation, one fine-tuning epoch, test, the benchmark's CSVs, Table 5 and the shape accuracy, from the CLI;
-an oracle written through the same conversions scores 100 % in both conventions."""
+"""Real-data fine-tuning end to end on the fixture scene in the real formats: loader, masks,
+selection, initialisation, one fine-tuning epoch, test, the benchmark's CSVs, Table 5 and the shape
+accuracy, from the CLI; an oracle written through the same conversions scores 100 % in both
+conventions."""
 
 import inspect
 import json
@@ -14,7 +15,11 @@ from datamodules.scan2cad import Scan2CADDataModule
 from lightning_modules.scan2cad_module import Scan2CADModule
 from lightning_modules.transposer_module import TransPoserModule
 from metrics.scan2cad_benchmark import evaluate
-from metrics.scan2cad_predictions import AlignmentPrediction, raw_to_scan_from_canonical, write_prediction_csvs
+from metrics.scan2cad_predictions import (
+    AlignmentPrediction,
+    raw_to_scan_from_canonical,
+    write_prediction_csvs,
+)
 from networks.transposer_config import TINY_TRANSPOSER
 from tests.fixtures.scan2cad_scene import write_scan2cad_fixture
 
@@ -27,17 +32,33 @@ def fixture(tmp_path_factory):
 @pytest.fixture(scope="module")
 def pretrained(deepddf_checkpoint, tmp_path_factory):
     """A synthetic TransPoser checkpoint (untrained weights) over the tiny DeepDDF fixture."""
-    module = TransPoserModule(deepddf_checkpoint, network=TINY_TRANSPOSER, crop_size=32, iterations=2)
+    module = TransPoserModule(
+        deepddf_checkpoint, network=TINY_TRANSPOSER, crop_size=32, iterations=2
+    )
     path = tmp_path_factory.mktemp("pretrained") / "transposer.ckpt"
-    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
-                "pytorch-lightning_version": lightning.__version__}, path)
+    torch.save(
+        {
+            "state_dict": module.state_dict(),
+            "hyper_parameters": dict(module.hparams),
+            "pytorch-lightning_version": lightning.__version__,
+        },
+        path,
+    )
     return path
 
 
 def data_arguments(fixture, cache) -> dict:
-    return dict(category="chair", scannet_root=fixture.scannet_root, annotations=fixture.annotations,
-                appearances=fixture.appearances, shapenet_root=fixture.shapenet_root,
-                splits_dir=fixture.splits["train"].parent, min_mask_pixels=50, cache_dir=cache, batch_size=2)
+    return dict(
+        category="chair",
+        scannet_root=fixture.scannet_root,
+        annotations=fixture.annotations,
+        appearances=fixture.appearances,
+        shapenet_root=fixture.shapenet_root,
+        splits_dir=fixture.splits["train"].parent,
+        min_mask_pixels=50,
+        cache_dir=cache,
+        batch_size=2,
+    )
 
 
 def test_items_hold_the_ground_truth_in_the_first_camera_frame(fixture, tmp_path):
@@ -46,13 +67,25 @@ def test_items_hold_the_ground_truth_in_the_first_camera_frame(fixture, tmp_path
     item = data.datasets["test"][0]
     truth = fixture.objects[(item["id_scan"], int(item["key"].split("/")[1]))]
     world_to_scan = item["world_to_scan"].double()
-    torch.testing.assert_close(world_to_scan[:3, :3] @ item["rotation"].double(),
-                               torch.as_tensor(truth.rotation), atol=1e-5, rtol=0)
-    torch.testing.assert_close(world_to_scan[:3, :3] @ item["translation"].double() + world_to_scan[:3, 3],
-                               torch.as_tensor(truth.translation), atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        world_to_scan[:3, :3] @ item["rotation"].double(),
+        torch.as_tensor(truth.rotation),
+        atol=1e-5,
+        rtol=0,
+    )
+    torch.testing.assert_close(
+        world_to_scan[:3, :3] @ item["translation"].double() + world_to_scan[:3, 3],
+        torch.as_tensor(truth.translation),
+        atol=1e-5,
+        rtol=0,
+    )
     torch.testing.assert_close(item["cam_to_world"][0], torch.eye(4), atol=1e-5, rtol=0)
-    assert item["mask"][item["view_valid"]].flatten(1).any(1).all()  # every real view sees the object
-    assert abs(float(item["up"] @ item["rotation"][:, 1]) - 1.0) < 1e-4  # the object stands upright on the floor
+    assert (
+        item["mask"][item["view_valid"]].flatten(1).any(1).all()
+    )  # every real view sees the object
+    assert (
+        abs(float(item["up"] @ item["rotation"][:, 1]) - 1.0) < 1e-4
+    )  # the object stands upright on the floor
 
 
 def test_oracle_predictions_score_every_object_in_both_conventions(fixture, tmp_path):
@@ -61,13 +94,18 @@ def test_oracle_predictions_score_every_object_in_both_conventions(fixture, tmp_
     predictions = []
     for item in data.datasets["test"]:
         world_to_scan = item["world_to_scan"].double()
-        raw_to_scan = raw_to_scan_from_canonical(world_to_scan[:3, :3] @ item["rotation"].double(),
-                                                 item["scale"].double(),
-                                                 world_to_scan[:3, :3] @ item["translation"].double()
-                                                 + world_to_scan[:3, 3], item["center"].double(),
-                                                 float(item["scale_factor"]))
-        predictions.append(AlignmentPrediction(item["id_scan"], item["catid"], item["id_cad"], raw_to_scan,
-                                               item["center"].double()))
+        raw_to_scan = raw_to_scan_from_canonical(
+            world_to_scan[:3, :3] @ item["rotation"].double(),
+            item["scale"].double(),
+            world_to_scan[:3, :3] @ item["translation"].double() + world_to_scan[:3, 3],
+            item["center"].double(),
+            float(item["scale_factor"]),
+        )
+        predictions.append(
+            AlignmentPrediction(
+                item["id_scan"], item["catid"], item["id_cad"], raw_to_scan, item["center"].double()
+            )
+        )
     for use_center in (True, False):
         folder = tmp_path / f"oracle_{use_center}"
         write_prediction_csvs(predictions, folder, use_center)
@@ -76,73 +114,146 @@ def test_oracle_predictions_score_every_object_in_both_conventions(fixture, tmp_
 
 
 def test_missing_data_paths_are_named_with_their_variables(fixture, tmp_path):
-    arguments = {**data_arguments(fixture, tmp_path), "scannet_root": None, "splits_dir": tmp_path / "nowhere"}
-    with pytest.raises(FileNotFoundError, match=r"scannet_root is not set \(\$SCANNET_ROOT\).*splits_dir = .*nowhere"):
+    arguments = {
+        **data_arguments(fixture, tmp_path),
+        "scannet_root": None,
+        "splits_dir": tmp_path / "nowhere",
+    }
+    with pytest.raises(
+        FileNotFoundError,
+        match=r"scannet_root is not set \(\$SCANNET_ROOT\).*splits_dir = .*nowhere",
+    ):
         Scan2CADDataModule(**arguments).setup("fit")
 
 
-def test_a_fine_tuning_config_without_its_variables_is_refused_before_anything_is_built(tmp_path, monkeypatch):
-    """Was a jsonargparse traceback about the pretrained path, and the data paths were checked only after the
-    trainer and wandb were built."""
-    for variable in ("SCANNET_ROOT", "SCAN2CAD_ANNOTATIONS", "SCAN2CAD_APPEARANCES", "SHAPENET_ROOT"):
+def test_a_fine_tuning_config_without_its_variables_is_refused_before_anything_is_built(
+    tmp_path, monkeypatch
+):
+    """Was a jsonargparse traceback about the pretrained path, and the data paths were checked only
+    after the trainer and wandb were built."""
+    for variable in (
+        "SCANNET_ROOT",
+        "SCAN2CAD_ANNOTATIONS",
+        "SCAN2CAD_APPEARANCES",
+        "SHAPENET_ROOT",
+    ):
         monkeypatch.delenv(variable, raising=False)
     monkeypatch.setenv("SCANNET_SPLITS", str(tmp_path / "splits"))
     monkeypatch.setenv("TRANSPOSER_CHECKPOINT", str(tmp_path / "pretrained.ckpt"))
     root = tmp_path / "run"
     with pytest.raises(cli.UsageError) as refused:
-        cli.main(["fit", "--config", "configs/finetune_scan2cad_chair.yaml", f"--trainer.default_root_dir={root}"])
+        cli.main(
+            [
+                "fit",
+                "--config",
+                "configs/finetune_scan2cad_chair.yaml",
+                f"--trainer.default_root_dir={root}",
+            ]
+        )
     message = str(refused.value)
-    assert f"model.init_args.pretrained_checkpoint = {tmp_path / 'pretrained.ckpt'} does not exist " \
-           "($TRANSPOSER_CHECKPOINT" in message
-    for field, variable in (("scannet_root", "SCANNET_ROOT"), ("annotations", "SCAN2CAD_ANNOTATIONS"),
-                            ("appearances", "SCAN2CAD_APPEARANCES"), ("shapenet_root", "SHAPENET_ROOT")):
+    assert (
+        f"model.init_args.pretrained_checkpoint = {tmp_path / 'pretrained.ckpt'} does not exist "
+        "($TRANSPOSER_CHECKPOINT" in message
+    )
+    for field, variable in (
+        ("scannet_root", "SCANNET_ROOT"),
+        ("annotations", "SCAN2CAD_ANNOTATIONS"),
+        ("appearances", "SCAN2CAD_APPEARANCES"),
+        ("shapenet_root", "SHAPENET_ROOT"),
+    ):
         assert f"data.init_args.{field} is not set (${variable})" in message
-    assert f"data.init_args.splits_dir = {tmp_path / 'splits'} does not exist ($SCANNET_SPLITS)" in message
+    assert (
+        f"data.init_args.splits_dir = {tmp_path / 'splits'} does not exist ($SCANNET_SPLITS)"
+        in message
+    )
     assert not root.exists()  # no trainer, no wandb folder
 
 
 def test_fine_tune_and_test_from_the_cli_write_the_benchmark_tables(fixture, pretrained, tmp_path):
     root, start = tmp_path / "run", tmp_path / "pretrained.ckpt"
     start.write_bytes(pretrained.read_bytes())
-    common = ["--config", "configs/finetune_scan2cad_chair.yaml", f"--trainer.default_root_dir={root}",
-              "--trainer.logger=false", "--trainer.enable_progress_bar=false",
-              f"--model.init_args.pretrained_checkpoint={start}", f"--model.init_args.cad_latent_dir={tmp_path}/z",
-              "--model.init_args.cad_fit_steps=2", "--model.init_args.iterations=2",
-              "--model.init_args.fusion_views_size=16", "--model.init_args.chamfer_points=300",
-              "--model.init_args.shape_points=300", *[f"--data.init_args.{k}={v}" for k, v in
-                                                       data_arguments(fixture, tmp_path / "frames").items()],
-              "--data.init_args.num_workers=0"]
+    common = [
+        "--config",
+        "configs/finetune_scan2cad_chair.yaml",
+        f"--trainer.default_root_dir={root}",
+        "--trainer.logger=false",
+        "--trainer.enable_progress_bar=false",
+        f"--model.init_args.pretrained_checkpoint={start}",
+        f"--model.init_args.cad_latent_dir={tmp_path}/z",
+        "--model.init_args.cad_fit_steps=2",
+        "--model.init_args.iterations=2",
+        "--model.init_args.fusion_views_size=16",
+        "--model.init_args.chamfer_points=300",
+        "--model.init_args.shape_points=300",
+        *[
+            f"--data.init_args.{k}={v}"
+            for k, v in data_arguments(fixture, tmp_path / "frames").items()
+        ],
+        "--data.init_args.num_workers=0",
+    ]
     cli.main(["fit", *common, "--trainer.max_epochs=1"])
     checkpoint = root / "checkpoints" / "last.ckpt"
-    assert checkpoint.is_file() and list((tmp_path / "z").rglob("*.pt"))  # the CAD latents were cached
+    assert checkpoint.is_file() and list(
+        (tmp_path / "z").rglob("*.pt")
+    )  # the CAD latents were cached
     recorded = torch.load(checkpoint, map_location="cpu", weights_only=False)["hyper_parameters"]
     own = set(inspect.signature(Scan2CADModule.__init__).parameters) - {"self"}
-    assert {name for name in recorded if not name.startswith("_")} <= own  # test --ckpt_path hands them back
-    assert recorded["deepddf_network"] is not None and recorded["network"] is not None  # from the pretrained file
+    assert {
+        name for name in recorded if not name.startswith("_")
+    } <= own  # test --ckpt_path hands them back
+    assert (
+        recorded["deepddf_network"] is not None and recorded["network"] is not None
+    )  # from the pretrained file
     start.unlink()  # the fine-tuned checkpoint is self-contained
     cli.main(["test", *common, f"--ckpt_path={checkpoint}"])
     summary = root / "summary" / "scan2cad"
-    # the configs test on the annotated validation scans (scannetv2_val.txt): Scan2CAD's test scans are hidden
-    assert sorted(p.name for p in (summary / "predictions_center").glob("*.csv")) == ["scene0001_00.csv"]
+    # the configs test on the annotated validation scans (scannetv2_val.txt): Scan2CAD's test scans
+    # are hidden
+    assert sorted(p.name for p in (summary / "predictions_center").glob("*.csv")) == [
+        "scene0001_00.csv"
+    ]
     table = (summary / "table5.md").read_text()
     assert "with center" in table and "no center" in table and "chair" in table
     scores = json.loads((summary / "table5.json").read_text())
-    again = evaluate(fixture.annotations, fixture.appearances, summary / "predictions_no_center", use_center=False)
-    assert scores["no center"]["counts"]["chair"] == {"good": again.good["chair"], "total": again.total["chair"]}
+    again = evaluate(
+        fixture.annotations,
+        fixture.appearances,
+        summary / "predictions_no_center",
+        use_center=False,
+    )
+    assert scores["no center"]["counts"]["chair"] == {
+        "good": again.good["chair"],
+        "total": again.total["chair"],
+    }
     shape = json.loads((summary / "shape_accuracy.json").read_text())
     assert 0.0 <= shape["instance_average"] <= 1.0 and "stand-in" in shape["definition"]
     assert json.loads((summary / "timing.json").read_text())["seconds_per_iteration_per_object"] > 0
     errors = json.loads((root / "summary" / "test_errors.json").read_text())
     assert len(errors["per_iteration"]["T"]) == 3  # initial estimate + 2 iterations
-    rows = (summary / "scores.csv").read_text().splitlines()  # the scores' side file: one row per estimate
-    predicted = (summary / "predictions_center" / "scene0001_00.csv").read_text().strip().splitlines()
+    rows = (
+        (summary / "scores.csv").read_text().splitlines()
+    )  # the scores' side file: one row per estimate
+    predicted = (
+        (summary / "predictions_center" / "scene0001_00.csv").read_text().strip().splitlines()
+    )
     assert rows[0] == "id_scan,catid,id_cad,score" and len(rows) - 1 == len(predicted)
-    assert all(row.startswith("scene0001_00,") and 0 < float(row.split(",")[-1]) <= 1 for row in rows[1:])
-    cli.main(["test", *common, f"--ckpt_path={checkpoint}", "--model.init_args.multi_start.starts=3"])
+    assert all(
+        row.startswith("scene0001_00,") and 0 < float(row.split(",")[-1]) <= 1 for row in rows[1:]
+    )
+    cli.main(
+        ["test", *common, f"--ckpt_path={checkpoint}", "--model.init_args.multi_start.starts=3"]
+    )
     assert errors["score_calibration"]["count"] == len(rows) - 1
     several = json.loads((root / "summary" / "test_errors.json").read_text())
     assert several["score_calibration"]["count"] == len(rows) - 1
-    cli.main(["predict", *common, f"--ckpt_path={checkpoint}", "--data.init_args.test_split=test"])  # the option
-    lines = [json.loads(line) for path in (root / "predictions").glob("*.jsonl")
-             for line in path.read_text().splitlines()]
-    assert [line["key"] for line in lines] == ["scene0002_00/0"] and len(lines[0]["per_iteration"]) == 3
+    cli.main(
+        ["predict", *common, f"--ckpt_path={checkpoint}", "--data.init_args.test_split=test"]
+    )  # the option
+    lines = [
+        json.loads(line)
+        for path in (root / "predictions").glob("*.jsonl")
+        for line in path.read_text().splitlines()
+    ]
+    assert [line["key"] for line in lines] == ["scene0002_00/0"] and len(
+        lines[0]["per_iteration"]
+    ) == 3

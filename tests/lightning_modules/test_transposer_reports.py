@@ -15,7 +15,9 @@ def test_input_panel_colours_surface_maps_and_blanks_unmasked_pixels():
     assert panel.shape == (6, 15, 3)
     np.testing.assert_allclose(panel[1, 2], [0.3, 0.3, 0.3])  # view 0, observed: xyz + 0.5
     np.testing.assert_allclose(panel[3 + 1, 10 + 2], [1.0, 0.0, 0.6])  # view 1, difference, clipped
-    assert (panel[0] == 1.0).all() and (panel[3 + 2, 5:10] == 1.0).all()  # unmasked pixels are white
+    assert (panel[0] == 1.0).all() and (
+        panel[3 + 2, 5:10] == 1.0
+    ).all()  # unmasked pixels are white
 
 
 def test_input_panel_shows_depth_images_in_grey():

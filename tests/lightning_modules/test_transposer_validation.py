@@ -1,6 +1,6 @@
-"""The validation loss is the sum of the per-iteration losses over t = 1 … T; t = 0 (the fixed initial estimate,
-which the network has not touched) is not part of it (supplement B.1: the loss is taken after every
-iteration)."""
+"""The validation loss is the sum of the per-iteration losses over t = 1 … T; t = 0 (the fixed
+initial estimate, which the network has not touched) is not part of it (supplement B.1: the loss is
+taken after every iteration)."""
 
 import math
 
@@ -13,7 +13,8 @@ from lightning_modules.transposer_module import TransPoserModule
 
 
 def naive_loss(estimate, batch, latent):
-    """λ_p MSE(p) + (1 − cos d_g) + (1 − cos d_r) + MSE(s) + MSE(z), written out for asymmetric objects."""
+    """λ_p MSE(p) + (1 − cos d_g) + (1 − cos d_r) + MSE(s) + MSE(z), written out for asymmetric
+    objects."""
     assert all(SYMMETRY_LABELS[int(code)] == "__SYM_NONE" for code in batch["symmetry"])
     rotation = batch["rotation"].double()
     total = 0.0
@@ -27,7 +28,8 @@ def naive_loss(estimate, batch, latent):
 
 
 def trained_module(deepddf_checkpoint, fast):
-    """A module whose update heads are random (as after training), so that every iteration moves the estimate."""
+    """A module whose update heads are random (as after training), so that every iteration moves the
+    estimate."""
     seed_everything(0)
     module = TransPoserModule(deepddf_checkpoint, **fast)
     with torch.no_grad():
@@ -54,21 +56,31 @@ def test_validation_loss_sums_iterations_one_to_t(deepddf_checkpoint, fast, smal
     latent = module.latent_table[batch["latent_index"]]
     per_iteration = [naive_loss(e, batch, latent) for e in estimates]
     assert per_iteration[0] > 0.05  # the initial estimate is far off: including it would show
-    assert len({round(value, 6) for value in per_iteration}) == len(per_iteration)  # every step moves
+    assert len({round(value, 6) for value in per_iteration}) == len(
+        per_iteration
+    )  # every step moves
     summary = module.evaluation.validation_summary()
     assert summary["loss"] == pytest.approx(sum(per_iteration[1:]), rel=1e-5)
     assert summary["loss"] != pytest.approx(sum(per_iteration), rel=1e-3)
 
 
-def test_logged_validation_loss_excludes_the_initial_estimate(deepddf_checkpoint, fast, small_data, tmp_path):
-    """Through Trainer.validate: ``val/loss`` is the batch mean of Σ_{t=1..T} L_t, here for an untrained
-    network (the identity update: every iteration's estimate is the initial one, so it is T · L_0, not
-    (T + 1) · L_0)."""
+def test_logged_validation_loss_excludes_the_initial_estimate(
+    deepddf_checkpoint, fast, small_data, tmp_path
+):
+    """Through Trainer.validate: ``val/loss`` is the batch mean of Σ_{t=1..T} L_t, here for an
+    untrained network (the identity update: every iteration's estimate is the initial one, so it is
+    T · L_0, not (T + 1) · L_0)."""
     seed_everything(0)
     module = TransPoserModule(deepddf_checkpoint, **fast)
     data = small_data()
-    trainer = Trainer(default_root_dir=tmp_path, logger=False, enable_progress_bar=False, enable_model_summary=False,
-                      accelerator="cpu", limit_val_batches=1)
+    trainer = Trainer(
+        default_root_dir=tmp_path,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        accelerator="cpu",
+        limit_val_batches=1,
+    )
     (logged,) = trainer.validate(module, datamodule=data)
     data.setup("fit")
     batch = next(iter(data.val_dataloader()))
@@ -79,19 +91,28 @@ def test_logged_validation_loss_excludes_the_initial_estimate(deepddf_checkpoint
     assert logged["val/loss"] == pytest.approx(iterations * first, rel=1e-4)
 
 
-def test_init_rotation_turns_the_batchs_true_rotation_in_training_and_evaluation(deepddf_checkpoint, fast,
-                                                                                small_data):
-    """``init_rotation=axis_angle`` with 0° starts every trajectory at its true rotation (fixed and training
-    draws); ``yaw`` keeps the true up axis; the translations and scales are those of ``haar``."""
+def test_init_rotation_turns_the_batchs_true_rotation_in_training_and_evaluation(
+    deepddf_checkpoint, fast, small_data
+):
+    """``init_rotation=axis_angle`` with 0° starts every trajectory at its true rotation (fixed and
+    training draws); ``yaw`` keeps the true up axis; the translations and scales are those of
+    ``haar``."""
     data = small_data()
     data.setup("fit")
     batch = next(iter(data.val_dataloader()))
     truth = batch["rotation"]
-    exact = TransPoserModule(deepddf_checkpoint, **fast, init_rotation="axis_angle", init_rotation_max_deg=0.0)
+    exact = TransPoserModule(
+        deepddf_checkpoint, **fast, init_rotation="axis_angle", init_rotation_max_deg=0.0
+    )
     haar = TransPoserModule(deepddf_checkpoint, **fast)
     for fixed in (True, False):
-        torch.testing.assert_close(exact.initial_estimate(batch, fixed).rotation(), truth, atol=1e-5, rtol=0)
-    fixed_exact, fixed_haar = exact.initial_estimate(batch, True), haar.initial_estimate(batch, True)
+        torch.testing.assert_close(
+            exact.initial_estimate(batch, fixed).rotation(), truth, atol=1e-5, rtol=0
+        )
+    fixed_exact, fixed_haar = (
+        exact.initial_estimate(batch, True),
+        haar.initial_estimate(batch, True),
+    )
     assert torch.equal(fixed_exact.p, fixed_haar.p) and torch.equal(fixed_exact.s, fixed_haar.s)
     upright = haar.initial_estimate(batch, True, rotation_mode="yaw").rotation()
     torch.testing.assert_close(upright[:, :, 1], truth[:, :, 1], atol=1e-5, rtol=0)

@@ -1,4 +1,5 @@
-"""AlignmentAccuracy / alignment_accuracy / scan2cad_rotation_error against loops over numpy and scipy."""
+"""AlignmentAccuracy / alignment_accuracy / scan2cad_rotation_error against loops over numpy and
+scipy."""
 
 import math
 
@@ -8,10 +9,22 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from metrics import AlignmentAccuracy
-from metrics.functional import SCAN2CAD_CLASS_NAMES, alignment_accuracy, alignment_errors, scan2cad_rotation_error
+from metrics.functional import (
+    SCAN2CAD_CLASS_NAMES,
+    alignment_accuracy,
+    alignment_errors,
+    scan2cad_rotation_error,
+)
 
 LABELS = ["__SYM_NONE", "__SYM_ROTATE_UP_2", "__SYM_ROTATE_UP_4", "__SYM_ROTATE_UP_INF"]
-CATIDS = ["03001627", "04379243", "02747177", "03337140", "03928116", "02933112"]  # last three: other, cabinet
+CATIDS = [
+    "03001627",
+    "04379243",
+    "02747177",
+    "03337140",
+    "03928116",
+    "02933112",
+]  # last three: other, cabinet
 
 
 def _about_up(degrees: float) -> Rotation:
@@ -19,18 +32,22 @@ def _about_up(degrees: float) -> Rotation:
 
 
 def _poses(n: int, seed: int) -> tuple[dict, dict, list[str], list[str]]:
-    """Predictions near their ground truth, so that about half fit; rotations off about the up axis too."""
+    """Predictions near their ground truth, so that about half fit; rotations off about the up axis
+    too."""
     rng = np.random.default_rng(seed)
     gt_rotation = Rotation.random(n, random_state=seed)
     tilt = Rotation.from_rotvec(rng.normal(scale=0.2, size=(n, 3)))
-    spin = Rotation.from_rotvec(np.outer(rng.choice([0.0, 90.0, 180.0, 270.0], n) * math.pi / 180, [0, 1, 0]))
+    spin = Rotation.from_rotvec(
+        np.outer(rng.choice([0.0, 90.0, 180.0, 270.0], n) * math.pi / 180, [0, 1, 0])
+    )
     target = {
         "translation": torch.from_numpy(rng.normal(size=(n, 3))),
         "rotation": torch.from_numpy(gt_rotation.as_matrix()),
         "scale": torch.from_numpy(rng.uniform(0.5, 2.0, size=(n, 3))),
     }
     preds = {
-        "translation": target["translation"] + torch.from_numpy(rng.normal(scale=0.12, size=(n, 3))),
+        "translation": target["translation"]
+        + torch.from_numpy(rng.normal(scale=0.12, size=(n, 3))),
         "rotation": torch.from_numpy((gt_rotation * spin * tilt).as_matrix()),
         "scale": target["scale"] * torch.from_numpy(rng.uniform(0.75, 1.25, size=(n, 3))),
     }
@@ -42,9 +59,13 @@ def _reference_angle(pred_matrix: torch.Tensor, gt_matrix: torch.Tensor, label: 
     (that this equals the minimum over all turns about up is checked in test_rotation.py)."""
     pred, gt = Rotation.from_matrix(pred_matrix.numpy()), Rotation.from_matrix(gt_matrix.numpy())
     if label == "__SYM_ROTATE_UP_INF":
-        return math.degrees(np.arccos(np.clip(pred.as_matrix()[:, 1] @ gt.as_matrix()[:, 1], -1, 1)))
+        return math.degrees(
+            np.arccos(np.clip(pred.as_matrix()[:, 1] @ gt.as_matrix()[:, 1], -1, 1))
+        )
     steps = {"__SYM_NONE": 1, "__SYM_ROTATE_UP_2": 2, "__SYM_ROTATE_UP_4": 4}[label]
-    return math.degrees(min((pred.inv() * gt * _about_up(360.0 * k / steps)).magnitude() for k in range(steps)))
+    return math.degrees(
+        min((pred.inv() * gt * _about_up(360.0 * k / steps)).magnitude() for k in range(steps))
+    )
 
 
 def _reference_fits(preds: dict, target: dict, labels: list[str]) -> list[bool]:
@@ -58,8 +79,15 @@ def _reference_fits(preds: dict, target: dict, labels: list[str]) -> list[bool]:
     return fits
 
 
-def _reference_accuracy(fits: list[bool], catids: list[str]) -> tuple[float, float, dict[str, float]]:
-    names = {"03001627": "chair", "04379243": "table", "02747177": "trashbin", "02933112": "cabinet"}
+def _reference_accuracy(
+    fits: list[bool], catids: list[str]
+) -> tuple[float, float, dict[str, float]]:
+    names = {
+        "03001627": "chair",
+        "04379243": "table",
+        "02747177": "trashbin",
+        "02933112": "cabinet",
+    }
     good, total = {}, {}
     for fit, catid in zip(fits, catids, strict=True):
         name = names.get(catid, "other")
@@ -74,7 +102,10 @@ def test_errors_match_scipy():
     t, r, s = alignment_errors(preds, target, labels)
     difference = (preds["translation"] - target["translation"]).numpy()
     np.testing.assert_allclose(t.numpy(), np.linalg.norm(difference, axis=1))
-    expected = [_reference_angle(preds["rotation"][i], target["rotation"][i], label) for i, label in enumerate(labels)]
+    expected = [
+        _reference_angle(preds["rotation"][i], target["rotation"][i], label)
+        for i, label in enumerate(labels)
+    ]
     np.testing.assert_allclose(r.numpy(), expected, atol=1e-6)
     ratio = (preds["scale"] / target["scale"]).numpy()
     np.testing.assert_allclose(s.numpy(), 100 * np.abs(ratio.mean(1) - 1))
@@ -101,14 +132,22 @@ def test_accuracy_matches_a_loop_over_samples():
 
 def test_thresholds_are_inclusive():
     one = torch.ones(2, 3, dtype=torch.float64)
-    target = {"translation": 0 * one, "rotation": torch.eye(3, dtype=torch.float64).expand(2, 3, 3), "scale": one}
+    target = {
+        "translation": 0 * one,
+        "rotation": torch.eye(3, dtype=torch.float64).expand(2, 3, 3),
+        "scale": one,
+    }
     preds = {
         "translation": torch.tensor([[0.2, 0.0, 0.0], [0.0, 0.0, 0.0]], dtype=torch.float64),
-        "rotation": torch.from_numpy(np.stack([_about_up(20.0).as_matrix(), _about_up(20.001).as_matrix()])),
+        "rotation": torch.from_numpy(
+            np.stack([_about_up(20.0).as_matrix(), _about_up(20.001).as_matrix()])
+        ),
         "scale": torch.tensor([[1.2, 1.2, 1.2], [1.0, 1.0, 1.0]], dtype=torch.float64),
     }
     result = alignment_accuracy(preds, target, ["03001627", "03001627"])
-    assert result["instance_average"].item() == 0.5  # the first sits on all three thresholds; the second 0.001° over
+    assert (
+        result["instance_average"].item() == 0.5
+    )  # the first sits on all three thresholds; the second 0.001° over
 
 
 @pytest.mark.parametrize("two_axis", [False, True])
@@ -129,16 +168,27 @@ def test_benchmark_rotation_error_matches_a_scipy_loop_with_its_quirks():
     rng = np.random.default_rng(3)
     gt = Rotation.random(60, random_state=4)
     pred = gt * Rotation.from_rotvec(rng.normal(scale=0.6, size=(60, 3)))
-    norms = rng.choice([1.0, 0.9, 1.1, 2.0], size=60)  # unnormalised, as a prediction file may hold them
+    norms = rng.choice(
+        [1.0, 0.9, 1.1, 2.0], size=60
+    )  # unnormalised, as a prediction file may hold them
     quaternions = pred.as_quat(scalar_first=True) * norms[:, None]
     labels = list(rng.choice(LABELS, 60))
     expected = []
     for i, label in enumerate(labels):
-        steps = {"__SYM_NONE": 1, "__SYM_ROTATE_UP_2": 2, "__SYM_ROTATE_UP_4": 4, "__SYM_ROTATE_UP_INF": 36}[label]
+        steps = {
+            "__SYM_NONE": 1,
+            "__SYM_ROTATE_UP_2": 2,
+            "__SYM_ROTATE_UP_4": 4,
+            "__SYM_ROTATE_UP_INF": 36,
+        }[label]
         errors = []
         for k in range(steps):
-            dot = abs(quaternions[i] @ (gt[i] * _about_up(360.0 * k / steps)).as_quat(scalar_first=True))
-            errors.append(0.0 if dot > 1 else math.degrees(2 * math.acos(dot)))  # acos domain error → 0
+            dot = abs(
+                quaternions[i] @ (gt[i] * _about_up(360.0 * k / steps)).as_quat(scalar_first=True)
+            )
+            errors.append(
+                0.0 if dot > 1 else math.degrees(2 * math.acos(dot))
+            )  # acos domain error → 0
         expected.append(min(errors))
     target = torch.from_numpy(gt.as_quat(scalar_first=True))
     result = scan2cad_rotation_error(torch.from_numpy(quaternions), target, labels)
@@ -146,18 +196,24 @@ def test_benchmark_rotation_error_matches_a_scipy_loop_with_its_quirks():
     assert any(e == 0.0 for e in expected) and any(e > 20 for e in expected)
     # INF is sampled every 10°, as the benchmark does: a 5° turn about up costs 5°
     turned = torch.from_numpy(_about_up(5.0).as_quat(scalar_first=True))[None]
-    five = scan2cad_rotation_error(turned, torch.tensor([[1.0, 0, 0, 0]], dtype=torch.float64), "__SYM_ROTATE_UP_INF")
+    five = scan2cad_rotation_error(
+        turned, torch.tensor([[1.0, 0, 0, 0]], dtype=torch.float64), "__SYM_ROTATE_UP_INF"
+    )
     assert five.item() == pytest.approx(5.0)
 
 
 def test_bad_input_is_named():
     preds, target, catids, labels = _poses(3, 5)
     with pytest.raises(ValueError, match="preds pose has no 'scale'"):
-        alignment_accuracy({"translation": preds["translation"], "rotation": preds["rotation"]}, target, catids)
+        alignment_accuracy(
+            {"translation": preds["translation"], "rotation": preds["rotation"]}, target, catids
+        )
     with pytest.raises(ValueError, match="class indices must be in"):
         alignment_accuracy(preds, target, torch.tensor([0, 1, 9]))
     with pytest.raises(ValueError, match="expected 3 classes"):
         alignment_accuracy(preds, target, catids[:2])
     preds["translation"][1, 0] = torch.nan
-    with pytest.raises(ValueError, match=r"preds translation contains NaN or inf \(batch indices \[1\]\)"):
+    with pytest.raises(
+        ValueError, match=r"preds translation contains NaN or inf \(batch indices \[1\]\)"
+    ):
         AlignmentAccuracy().update(preds, target, catids, labels)

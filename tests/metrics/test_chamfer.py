@@ -1,7 +1,8 @@
-"""ChamferDistance / chamfer_distance / f_score against brute-force numpy, scipy's cdist and cKDTree.
+"""ChamferDistance / chamfer_distance / f_score against brute-force numpy, scipy's cdist and
+cKDTree.
 
-Both nearest-neighbour searches (``"kdtree"``, the CPU default, and ``"blocks"``, the default on other
-devices, run here on the CPU) are checked against float64 brute force, including on clouds of
+Both nearest-neighbour searches (``"kdtree"``, the CPU default, and ``"blocks"``, the default on
+other devices, run here on the CPU) are checked against float64 brute force, including on clouds of
 near-duplicate points where a float32 ``‖g‖² − 2⟨p, g⟩`` ranking picks wrong neighbours.
 """
 
@@ -52,35 +53,43 @@ def test_nearest_neighbour_matches_kdtree(chunk_size, search):
 
 @pytest.mark.parametrize("search", SEARCHES)
 def test_nearest_neighbour_is_accurate_far_from_the_origin_in_float32(search):
-    points, reference = (cloud.float() * 0.05 + 300.0 for cloud in _clouds([500, 400], 2))  # 5 cm, 300 m away
+    points, reference = (
+        cloud.float() * 0.05 + 300.0 for cloud in _clouds([500, 400], 2)
+    )  # 5 cm, 300 m away
     expected, _ = cKDTree(reference.double().numpy()).query(points.double().numpy())
     distance = nearest_neighbor_distance(points, reference, chunk_size=64, search=search)
     np.testing.assert_allclose(distance.numpy(), expected, rtol=1e-5)
 
 
-def _near_duplicates(seed: int = 0, count: int = 1500, spacing: float = 1e-4) -> tuple[torch.Tensor, torch.Tensor]:
-    """float32 (points, reference): every reference point has a twin ``spacing`` away, stored far from it in
-    the array (shuffled), and every query lies about ``spacing / 2`` from one of them."""
+def _near_duplicates(
+    seed: int = 0, count: int = 1500, spacing: float = 1e-4
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """float32 (points, reference): every reference point has a twin ``spacing`` away, stored far
+    from it in the array (shuffled), and every query lies about ``spacing / 2`` from one of them."""
     generator = torch.Generator().manual_seed(seed)
     base = torch.rand(count, 3, generator=generator, dtype=torch.float64)
     twins = base + spacing * torch.randn(count, 3, generator=generator, dtype=torch.float64)
     reference = torch.cat([base, twins])[torch.randperm(2 * count, generator=generator)]
-    points = reference + 0.5 * spacing * torch.randn(reference.shape, generator=generator, dtype=torch.float64)
+    points = reference + 0.5 * spacing * torch.randn(
+        reference.shape, generator=generator, dtype=torch.float64
+    )
     return points.float(), reference.float()
 
 
 def _brute_force_nearest(points: torch.Tensor, reference: torch.Tensor) -> np.ndarray:
-    """float64 distance to the nearest neighbour, from every pair's coordinate differences (scipy cdist)."""
+    """float64 distance to the nearest neighbour, from every pair's coordinate differences (scipy
+    cdist)."""
     return cdist(points.double().numpy(), reference.double().numpy()).min(1)
 
 
 @pytest.mark.parametrize(
-    ("search", "chunk_size"), [(None, DEFAULT_CHUNK_SIZE), ("kdtree", 64), ("blocks", 256), ("blocks", 1000)]
+    ("search", "chunk_size"),
+    [(None, DEFAULT_CHUNK_SIZE), ("kdtree", 64), ("blocks", 256), ("blocks", 1000)],
 )
 def test_near_duplicates_get_their_exact_nearest_neighbour_in_float32(search, chunk_size):
-    """The earlier search (a float32 ranking by ‖g‖² − 2⟨p, g⟩, re-checked inside the best block only) was
-    off by up to 11× per point here and by 28–37 % in the Chamfer distance; the exact searches agree with
-    float64 brute force to float32 rounding."""
+    """The earlier search (a float32 ranking by ‖g‖² − 2⟨p, g⟩, re-checked inside the best block
+    only) was off by up to 11× per point here and by 28–37 % in the Chamfer distance; the exact
+    searches agree with float64 brute force to float32 rounding."""
     points, reference = _near_duplicates()
     options = {"chunk_size": chunk_size} | ({} if search is None else {"search": search})
     expected = _brute_force_nearest(points, reference)
@@ -116,15 +125,18 @@ def test_block_shape_is_bounded_by_the_cloud_sizes():
 
 @pytest.mark.parametrize("search", SEARCHES)
 def test_a_huge_chunk_size_on_small_clouds_allocates_no_more_than_the_clouds_need(search):
-    """chunk_size=10**5 on 300 × 200 points: no operation may allocate more than one 300 × 200 float64 block
-    (480 kB; the earlier search allocated chunk_size × 200 and gathered chunk_size × 300 points, 440 MB)."""
+    """chunk_size=10**5 on 300 × 200 points: no operation may allocate more than one 300 × 200
+    float64 block (480 kB; the earlier search allocated chunk_size × 200 and gathered chunk_size ×
+    300 points, 440 MB)."""
     points, reference = (cloud.float() for cloud in _clouds([300, 200], 21))
     with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as profiler:
         distance = nearest_neighbor_distance(points, reference, chunk_size=10**5, search=search)
     largest = max(event.cpu_memory_usage for event in profiler.events())
     assert largest <= 8 * 300 * 200
     np.testing.assert_allclose(distance.numpy(), _brute_force_nearest(points, reference), rtol=1e-6)
-    huge = nearest_neighbor_distance(points, reference, chunk_size=10**15, search=search)  # would be petabytes
+    huge = nearest_neighbor_distance(
+        points, reference, chunk_size=10**15, search=search
+    )  # would be petabytes
     torch.testing.assert_close(huge, distance)
 
 
@@ -133,13 +145,15 @@ def test_chamfer_matches_brute_force_with_bbox_normalisation(squared):
     preds, target = _clouds([12, 30, 5], 3), _clouds([20, 9, 17], 4)
     target = [cloud * scale for cloud, scale in zip(target, (1.0, 3.0, 0.2), strict=True)]
     expected = [
-        _brute_force_chamfer(p.numpy(), g.numpy(), squared, _diagonal(g)) for p, g in zip(preds, target, strict=True)
+        _brute_force_chamfer(p.numpy(), g.numpy(), squared, _diagonal(g))
+        for p, g in zip(preds, target, strict=True)
     ]
     result = chamfer_distance(preds, target, squared=squared, reduction="none", chunk_size=4)
     np.testing.assert_allclose(result.numpy(), expected, rtol=1e-10)
     raw = chamfer_distance(preds, target, squared=squared, normalize=False, reduction="none")
     expected_raw = [
-        _brute_force_chamfer(p.numpy(), g.numpy(), squared, 1.0) for p, g in zip(preds, target, strict=True)
+        _brute_force_chamfer(p.numpy(), g.numpy(), squared, 1.0)
+        for p, g in zip(preds, target, strict=True)
     ]
     np.testing.assert_allclose(raw.numpy(), expected_raw, rtol=1e-10)
 
@@ -148,23 +162,32 @@ def test_scale_tensor_replaces_the_bbox_diagonal():
     preds, target = _clouds([15, 8], 5), _clouds([10, 11], 6)
     scale = torch.tensor([0.5, 4.0], dtype=torch.float64)
     expected = [
-        _brute_force_chamfer(p.numpy(), g.numpy(), True, float(s)) for p, g, s in zip(preds, target, scale, strict=True)
+        _brute_force_chamfer(p.numpy(), g.numpy(), True, float(s))
+        for p, g, s in zip(preds, target, scale, strict=True)
     ]
-    np.testing.assert_allclose(chamfer_distance(preds, target, scale=scale, reduction="none").numpy(), expected)
+    np.testing.assert_allclose(
+        chamfer_distance(preds, target, scale=scale, reduction="none").numpy(), expected
+    )
 
 
 def test_padded_batch_with_lengths_equals_list():
     preds, target = _clouds([12, 30, 5], 7), _clouds([20, 9, 17], 8)
 
     def pad(clouds):
-        padded = torch.full((len(clouds), 40, 3), 1e6, dtype=torch.float64)  # far garbage in the padding
+        padded = torch.full(
+            (len(clouds), 40, 3), 1e6, dtype=torch.float64
+        )  # far garbage in the padding
         for i, cloud in enumerate(clouds):
             padded[i, : len(cloud)] = cloud
         return padded, torch.tensor([len(cloud) for cloud in clouds])
 
     (padded_preds, preds_lengths), (padded_target, target_lengths) = pad(preds), pad(target)
     from_padded = chamfer_distance(
-        padded_preds, padded_target, preds_lengths=preds_lengths, target_lengths=target_lengths, reduction="none"
+        padded_preds,
+        padded_target,
+        preds_lengths=preds_lengths,
+        target_lengths=target_lengths,
+        reduction="none",
     )
     torch.testing.assert_close(from_padded, chamfer_distance(preds, target, reduction="none"))
 
@@ -178,7 +201,9 @@ def test_f_score_matches_kdtree_counts():
         precision = np.mean(cKDTree(g).query(p)[0] <= threshold)
         recall = np.mean(cKDTree(p).query(g)[0] <= threshold)
         expected.append(2 * precision * recall / (precision + recall))
-    np.testing.assert_allclose(f_score(preds, target, threshold, reduction="none").numpy(), expected)
+    np.testing.assert_allclose(
+        f_score(preds, target, threshold, reduction="none").numpy(), expected
+    )
     far = [target[0] + 10.0]
     assert f_score(far, target[:1], threshold, normalize=False).item() == 0.0
 
@@ -190,8 +215,12 @@ def test_metric_batches_equal_one_shot(reduction):
     metric.update(preds[:2], target[:2])
     metric.update(preds[2:], target[2:])
     result = metric.compute()
-    torch.testing.assert_close(result["chamfer"], chamfer_distance(preds, target, reduction=reduction).float())
-    torch.testing.assert_close(result["f_score"], f_score(preds, target, 0.1, reduction=reduction).float())
+    torch.testing.assert_close(
+        result["chamfer"], chamfer_distance(preds, target, reduction=reduction).float()
+    )
+    torch.testing.assert_close(
+        result["f_score"], f_score(preds, target, 0.1, reduction=reduction).float()
+    )
     plain = ChamferDistance(squared=False, reduction=reduction)
     plain.update(preds, target)
     expected = chamfer_distance(preds, target, squared=False, reduction=reduction).float()
@@ -215,7 +244,9 @@ def test_bad_input_is_named():
     with pytest.raises(ValueError, match=r"preds\[0\] is empty"):
         chamfer_distance([torch.zeros(0, 3)], good)
     with pytest.raises(ValueError, match=r"target\[1\] is empty"):
-        chamfer_distance(torch.zeros(2, 4, 3), torch.ones(2, 4, 3), target_lengths=torch.tensor([4, 0]))
+        chamfer_distance(
+            torch.zeros(2, 4, 3), torch.ones(2, 4, 3), target_lengths=torch.tensor([4, 0])
+        )
     nan = good[0].clone()
     nan[2, 0] = torch.nan
     with pytest.raises(ValueError, match=r"target\[0\] contains NaN or inf"):
@@ -234,14 +265,16 @@ def test_bad_input_is_named():
 
 @pytest.mark.slow
 def test_100k_by_100k_points_stay_within_a_small_memory_bound():
-    """Dense distances would need 40 GB (float32); the CPU default (k-d tree, O(N + M)) must stay well under
-    1 GB. The block search's bound is checked on small clouds (allocation per operation) above."""
+    """Dense distances would need 40 GB (float32); the CPU default (k-d tree, O(N + M)) must stay
+    well under 1 GB. The block search's bound is checked on small clouds (allocation per operation)
+    above."""
     script = textwrap.dedent(
         """
         import resource, time, torch
         from metrics.functional import chamfer_distance
         generator = torch.Generator().manual_seed(0)
-        preds, target = torch.rand(1, 100_000, 3, generator=generator), torch.rand(1, 100_000, 3, generator=generator)
+        preds = torch.rand(1, 100_000, 3, generator=generator)
+        target = torch.rand(1, 100_000, 3, generator=generator)
         before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         start = time.perf_counter()
         value = chamfer_distance(preds, target)
@@ -250,6 +283,8 @@ def test_100k_by_100k_points_stay_within_a_small_memory_bound():
         print(f"{value.item():.4e} {seconds:.1f} {peak / 1024:.0f}")
         """
     )
-    output = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
+    output = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True
+    ).stdout
     _, _, extra_mib = output.split()
     assert float(extra_mib) < 1024

@@ -20,7 +20,8 @@ CATIDS = ["03001627", "04379243", "03001627", "03337140", "02747177", "03001627"
 
 
 def _data() -> dict:
-    """(prediction, ground truth) pairs: poses near their ground truth, so that some fit; clouds of varied size."""
+    """(prediction, ground truth) pairs: poses near their ground truth, so that some fit; clouds of
+    varied size."""
     generator = torch.Generator().manual_seed(0)
     target = Rotation.random(N, random_state=0)
     noise = Rotation.from_rotvec(0.15 * torch.randn(N, 3, generator=generator).numpy())
@@ -28,7 +29,9 @@ def _data() -> dict:
     scale = 0.8 + 0.4 * torch.rand(2, N, 3, generator=generator)
     sizes = torch.randint(5, 40, (2, N), generator=generator)
     return {
-        "rotation": tuple(torch.from_numpy(r.as_matrix()).float() for r in (target * noise, target)),
+        "rotation": tuple(
+            torch.from_numpy(r.as_matrix()).float() for r in (target * noise, target)
+        ),
         "translation": (translation + 0.1 * torch.randn(N, 3, generator=generator), translation),
         "scale": (scale[0], scale[1]),
         "clouds": tuple([torch.rand(int(n), 3, generator=generator) for n in row] for row in sizes),
@@ -94,6 +97,12 @@ def test_two_processes_equal_one(tmp_path):
         result = torch.load(f"{out}.{rank}")
         assert result.keys() == expected.keys()
         for name in expected:
-            torch.testing.assert_close(result[name], expected[name], equal_nan=True, msg=f"rank {rank}: {name}")
-    assert expected["rotation_none"].shape == (N,) and not math.isnan(float(expected["chamfer"]["f_score"]))
-    assert 0 < float(expected["shape"]["instance_average"]) < 1  # the sync of both counts is exercised
+            torch.testing.assert_close(
+                result[name], expected[name], equal_nan=True, msg=f"rank {rank}: {name}"
+            )
+    assert expected["rotation_none"].shape == (N,) and not math.isnan(
+        float(expected["chamfer"]["f_score"])
+    )
+    assert (
+        0 < float(expected["shape"]["instance_average"]) < 1
+    )  # the sync of both counts is exercised

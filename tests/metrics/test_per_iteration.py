@@ -14,7 +14,10 @@ def test_each_index_is_its_own_metric():
     seen = {t: [] for t in range(4)}
     for _ in range(5):
         for t in (0, 1, 3):
-            preds, target = torch.randn(6, 3, generator=generator), torch.randn(6, 3, generator=generator)
+            preds, target = (
+                torch.randn(6, 3, generator=generator),
+                torch.randn(6, 3, generator=generator),
+            )
             metric.update(t, preds, target)
             seen[t].append((preds - target).pow(2).mean(-1))
     values = metric.compute()

@@ -31,7 +31,8 @@ def _reference_discrete(pred: Rotation, gt: Rotation, order: int) -> float:
 
 
 def _reference_continuous(pred: Rotation, gt: Rotation) -> float:
-    """min over all θ of the angle between pred and gt · rot_y(θ): dense grid, then a bounded search."""
+    """min over all θ of the angle between pred and gt · rot_y(θ): dense grid, then a bounded
+    search."""
 
     def angle(theta: float) -> float:
         return (pred.inv() * gt * Rotation.from_rotvec([0.0, theta, 0.0])).magnitude()
@@ -40,7 +41,9 @@ def _reference_continuous(pred: Rotation, gt: Rotation) -> float:
     about_up = Rotation.from_rotvec(np.outer(grid, [0.0, 1.0, 0.0]))
     best = grid[np.argmin((pred.inv() * gt * about_up).magnitude())]
     step = grid[1] - grid[0]
-    return minimize_scalar(angle, bounds=(best - step, best + step), method="bounded", options={"xatol": 1e-12}).fun
+    return minimize_scalar(
+        angle, bounds=(best - step, best + step), method="bounded", options={"xatol": 1e-12}
+    ).fun
 
 
 def test_plain_angle_matches_scipy_in_radians_and_degrees():
@@ -88,10 +91,17 @@ def test_quaternion_and_two_axis_inputs_equal_matrices():
     expected = (pred.inv() * gt).magnitude()
     quaternions = torch.from_numpy(pred.as_quat(scalar_first=True))
     target = _matrices(gt)
-    np.testing.assert_allclose(rotation_error(quaternions, target, reduction="none").numpy(), expected, atol=1e-7)
+    np.testing.assert_allclose(
+        rotation_error(quaternions, target, reduction="none").numpy(), expected, atol=1e-7
+    )
     matrix = _matrices(pred)
-    two_axis = (3.0 * matrix[..., :, 1], matrix[..., :, 0] + 0.5 * matrix[..., :, 1])  # not unit, not orthogonal
-    np.testing.assert_allclose(rotation_error(two_axis, target, reduction="none").numpy(), expected, atol=1e-7)
+    two_axis = (
+        3.0 * matrix[..., :, 1],
+        matrix[..., :, 0] + 0.5 * matrix[..., :, 1],
+    )  # not unit, not orthogonal
+    np.testing.assert_allclose(
+        rotation_error(two_axis, target, reduction="none").numpy(), expected, atol=1e-7
+    )
 
 
 def test_reductions_match_numpy():
@@ -105,7 +115,13 @@ def test_reductions_match_numpy():
 @pytest.mark.parametrize("reduction", ["mean", "median", "none"])
 def test_metric_batches_equal_one_shot(reduction):
     pred, gt = _matrices(_random(10, 12)).float(), _matrices(_random(10, 13)).float()
-    labels = ["__SYM_ROTATE_UP_2", "__SYM_NONE", "__SYM_ROTATE_UP_INF", "__SYM_ROTATE_UP_4", "__SYM_NONE"] * 2
+    labels = [
+        "__SYM_ROTATE_UP_2",
+        "__SYM_NONE",
+        "__SYM_ROTATE_UP_INF",
+        "__SYM_ROTATE_UP_4",
+        "__SYM_NONE",
+    ] * 2
     metric = RotationError(degrees=True, reduction=reduction)
     for start, stop in ((0, 3), (3, 7), (7, 10)):
         metric.update(pred[start:stop], gt[start:stop], labels[start:stop])
@@ -121,9 +137,13 @@ def test_bad_input_is_named():
         rotation_error(nan, eye)
     with pytest.raises(ValueError, match="quaternion 1 has norm 2"):
         rotation_error(torch.tensor([[1.0, 0, 0, 0], [2.0, 0, 0, 0]]), eye)
-    with pytest.raises(ValueError, match=r"target: matrices at batch indices \[0\] are not rotations"):
+    with pytest.raises(
+        ValueError, match=r"target: matrices at batch indices \[0\] are not rotations"
+    ):
         rotation_error(eye, torch.stack([2 * torch.eye(3), torch.eye(3)]))
-    with pytest.raises(ValueError, match=r"target: matrices at batch indices \[0\] are not rotations"):
+    with pytest.raises(
+        ValueError, match=r"target: matrices at batch indices \[0\] are not rotations"
+    ):
         rotation_error(eye, torch.stack([-torch.eye(3), torch.eye(3)]))  # a reflection
     with pytest.raises(ValueError, match="unknown symmetry labels"):
         rotation_error(eye, eye, "__SYM_ROTATE_UP_3")

@@ -1,10 +1,11 @@
-"""Estimates → benchmark CSVs, checked by an oracle: the ground truth written as predictions scores 100 %.
+"""Estimates → benchmark CSVs, checked by an oracle: the ground truth written as predictions scores
+100 %.
 
-``write_fixture`` builds a small Scan2CAD annotation (two scans with rotated, translated ``trs``; models of
-four benchmark classes and one "other", anisotropic scales, non-zero centers, symmetric ones) in the real
-JSON formats. The ground-truth ``raw_to_scan = inv(M_scan) · M_model`` of every model is computed here with
-numpy/scipy, independently of ``metrics.scan2cad_io``, and the CSV numbers are checked against a numpy
-decomposition too.
+``write_fixture`` builds a small Scan2CAD annotation (two scans with rotated, translated ``trs``;
+models of four benchmark classes and one "other", anisotropic scales, non-zero centers, symmetric
+ones) in the real JSON formats. The ground-truth ``raw_to_scan = inv(M_scan) · M_model`` of every
+model is computed here with numpy/scipy, independently of ``metrics.scan2cad_io``, and the CSV
+numbers are checked against a numpy decomposition too.
 """
 
 import json
@@ -31,27 +32,71 @@ SCANS = [
         "scene0100_00",
         ([1.2, -0.7, 0.3], Rotation.from_euler("zx", [35.0, -90.0], degrees=True), [1.0, 1.0, 1.0]),
         [
-            ("02933112", "cab_a", "__SYM_NONE", [3.0, 1.0, 0.5], Rotation.from_rotvec([0.3, -1.1, 0.4]),
-             [0.9, 1.4, 0.6], [0.35, -0.2, 0.3]),  # |s ⊙ center| = 0.46 m: the conventions disagree
-            ("03001627", "chair_a", "__SYM_NONE", [1.0, 2.0, 0.4], Rotation.from_rotvec([-1.4, 0.2, 0.1]),
-             [0.5, 0.9, 0.55], [0.01, 0.02, -0.01]),  # 0.02 m: they agree
-            ("04379243", "table_a", "__SYM_ROTATE_UP_4", [-1.0, 0.5, 0.4], Rotation.from_rotvec([1.2, 0.5, -0.3]),
-             [1.2, 0.75, 1.2], [0.0, 0.4, 0.0]),  # 0.3 m: they disagree
+            (
+                "02933112",
+                "cab_a",
+                "__SYM_NONE",
+                [3.0, 1.0, 0.5],
+                Rotation.from_rotvec([0.3, -1.1, 0.4]),
+                [0.9, 1.4, 0.6],
+                [0.35, -0.2, 0.3],
+            ),  # |s ⊙ center| = 0.46 m: the conventions disagree
+            (
+                "03001627",
+                "chair_a",
+                "__SYM_NONE",
+                [1.0, 2.0, 0.4],
+                Rotation.from_rotvec([-1.4, 0.2, 0.1]),
+                [0.5, 0.9, 0.55],
+                [0.01, 0.02, -0.01],
+            ),  # 0.02 m: they agree
+            (
+                "04379243",
+                "table_a",
+                "__SYM_ROTATE_UP_4",
+                [-1.0, 0.5, 0.4],
+                Rotation.from_rotvec([1.2, 0.5, -0.3]),
+                [1.2, 0.75, 1.2],
+                [0.0, 0.4, 0.0],
+            ),  # 0.3 m: they disagree
         ],
     ),
     (
         "scene0200_01",
-        ([-2.0, 3.0, 0.5], Rotation.from_euler("zx", [-75.0, -90.0], degrees=True), [1.0, 1.0, 1.0]),
+        (
+            [-2.0, 3.0, 0.5],
+            Rotation.from_euler("zx", [-75.0, -90.0], degrees=True),
+            [1.0, 1.0, 1.0],
+        ),
         [
-            ("03211117", "disp_a", "__SYM_ROTATE_UP_2", [0.5, -1.0, 1.1], Rotation.from_rotvec([0.2, 2.0, -0.6]),
-             [0.6, 0.45, 0.1], [0.0, 0.05, 0.0]),  # 0.02 m: they agree
-            ("03337140", "file_a", "__SYM_NONE", [2.0, 0.0, 0.2], Rotation.from_rotvec([0.0, 0.7, 0.0]),
-             [0.4, 0.7, 0.5], [0.0, 0.0, 0.0]),  # no center at all: they agree
+            (
+                "03211117",
+                "disp_a",
+                "__SYM_ROTATE_UP_2",
+                [0.5, -1.0, 1.1],
+                Rotation.from_rotvec([0.2, 2.0, -0.6]),
+                [0.6, 0.45, 0.1],
+                [0.0, 0.05, 0.0],
+            ),  # 0.02 m: they agree
+            (
+                "03337140",
+                "file_a",
+                "__SYM_NONE",
+                [2.0, 0.0, 0.2],
+                Rotation.from_rotvec([0.0, 0.7, 0.0]),
+                [0.4, 0.7, 0.5],
+                [0.0, 0.0, 0.0],
+            ),  # no center at all: they agree
         ],
     ),
 ]
-CLASS_OF = {"02933112": "cabinet", "03001627": "chair", "04379243": "table", "03211117": "display",
-            "03337140": "other"}
+CLASS_OF = {
+    "02933112": "cabinet",
+    "03001627": "chair",
+    "04379243": "table",
+    "03211117": "display",
+    "03337140": "other",
+}
 DISAGREE = {"cabinet", "table"}  # the classes whose model has |s ⊙ center| > 0.2 m
 
 
@@ -64,8 +109,11 @@ def _matrix(translation, rotation: Rotation, scale) -> np.ndarray:
 
 
 def _trs_json(translation, rotation: Rotation, scale) -> dict:
-    return {"translation": list(translation), "rotation": rotation.as_quat(scalar_first=True).tolist(),
-            "scale": list(scale)}
+    return {
+        "translation": list(translation),
+        "rotation": rotation.as_quat(scalar_first=True).tolist(),
+        "scale": list(scale),
+    }
 
 
 def _translate(v) -> np.ndarray:
@@ -75,7 +123,8 @@ def _translate(v) -> np.ndarray:
 
 
 def write_fixture(folder: Path) -> tuple[Path, Path, list[AlignmentPrediction]]:
-    """The annotation files of ``SCANS`` and every model's ground-truth ``raw_to_scan`` as a prediction.
+    """The annotation files of ``SCANS`` and every model's ground-truth ``raw_to_scan`` as a
+    prediction.
 
     Returns ``(full_annotations.json, cad_appearances.json, predictions in annotation order)``.
     """
@@ -83,11 +132,26 @@ def write_fixture(folder: Path) -> tuple[Path, Path, list[AlignmentPrediction]]:
     for id_scan, scan_trs, models in SCANS:
         entries = []
         for catid, id_cad, sym, t, rotation, scale, center in models:
-            entries.append({"catid_cad": catid, "id_cad": id_cad, "sym": sym, "center": center,
-                            "trs": _trs_json(t, rotation, scale), "bbox": [0.5, 0.5, 0.5]})
+            entries.append(
+                {
+                    "catid_cad": catid,
+                    "id_cad": id_cad,
+                    "sym": sym,
+                    "center": center,
+                    "trs": _trs_json(t, rotation, scale),
+                    "bbox": [0.5, 0.5, 0.5],
+                }
+            )
             raw_to_scan = np.linalg.inv(_matrix(*scan_trs)) @ _matrix(t, rotation, scale)
-            predictions.append(AlignmentPrediction(id_scan, catid, id_cad, torch.from_numpy(raw_to_scan),
-                                                   torch.tensor(center, dtype=torch.float64)))
+            predictions.append(
+                AlignmentPrediction(
+                    id_scan,
+                    catid,
+                    id_cad,
+                    torch.from_numpy(raw_to_scan),
+                    torch.tensor(center, dtype=torch.float64),
+                )
+            )
         scans.append({"id_scan": id_scan, "trs": _trs_json(*scan_trs), "aligned_models": entries})
         appearances[id_scan] = {f"{m[0]}_{m[1]}": 1 for m in models}
     annotations, appearance_file = folder / "full_annotations.json", folder / "cad_appearances.json"
@@ -97,7 +161,9 @@ def write_fixture(folder: Path) -> tuple[Path, Path, list[AlignmentPrediction]]:
 
 
 def _per_class(result) -> dict[str, tuple[int, int]]:
-    return {name: (result.good[name], result.total[name]) for name in result.total if result.total[name]}
+    return {
+        name: (result.good[name], result.total[name]) for name in result.total if result.total[name]
+    }
 
 
 def _numpy_row(prediction: AlignmentPrediction, use_center: bool) -> np.ndarray:
@@ -121,27 +187,46 @@ def test_ground_truth_as_predictions_scores_100_percent_in_its_own_convention(tm
 
 
 @pytest.mark.parametrize("written, scored", [(True, False), (False, True)])
-def test_rows_of_the_other_convention_miss_the_models_with_a_large_center(tmp_path, written, scored):
+def test_rows_of_the_other_convention_miss_the_models_with_a_large_center(
+    tmp_path, written, scored
+):
     annotations, appearances, predictions = write_fixture(tmp_path)
     write_prediction_csvs(predictions, tmp_path / "csv", use_center=written)
     result = evaluate(annotations, appearances, tmp_path / "csv", use_center=scored)
     expected = {name: (0 if name in DISAGREE else 1, 1) for name in CLASS_OF.values()}
     assert _per_class(result) == expected
     cabinet = predictions[0]
-    shift = np.asarray(prediction_row(cabinet, True)[2:5]) - np.asarray(prediction_row(cabinet, False)[2:5])
-    expected_shift = np.linalg.norm(np.array([0.9, 1.4, 0.6]) * np.array([0.35, -0.2, 0.3]))  # |A · c| = |s ⊙ c|
-    assert np.linalg.norm(shift) == pytest.approx(expected_shift, rel=1e-12) and expected_shift > 0.2
+    shift = np.asarray(prediction_row(cabinet, True)[2:5]) - np.asarray(
+        prediction_row(cabinet, False)[2:5]
+    )
+    expected_shift = np.linalg.norm(
+        np.array([0.9, 1.4, 0.6]) * np.array([0.35, -0.2, 0.3])
+    )  # |A · c| = |s ⊙ c|
+    assert (
+        np.linalg.norm(shift) == pytest.approx(expected_shift, rel=1e-12) and expected_shift > 0.2
+    )
 
 
 def test_a_quarter_turn_of_the_four_fold_symmetric_table_still_fits(tmp_path):
     annotations, appearances, predictions = write_fixture(tmp_path)
     turn = np.eye(4)
-    turn[:3, :3] = Rotation.from_euler("y", 90, degrees=True).as_matrix()  # about its up axis, through center
+    turn[:3, :3] = Rotation.from_euler(
+        "y", 90, degrees=True
+    ).as_matrix()  # about its up axis, through center
     table = predictions[2]
-    turned = AlignmentPrediction(table.id_scan, table.catid, table.id_cad,
-                                 torch.from_numpy(table.raw_to_scan.numpy() @ turn), table.center)
-    assert not np.allclose(prediction_row(turned, True)[5:9], prediction_row(table, True)[5:9], atol=0.1)
-    write_prediction_csvs([turned if p is table else p for p in predictions], tmp_path / "csv", use_center=True)
+    turned = AlignmentPrediction(
+        table.id_scan,
+        table.catid,
+        table.id_cad,
+        torch.from_numpy(table.raw_to_scan.numpy() @ turn),
+        table.center,
+    )
+    assert not np.allclose(
+        prediction_row(turned, True)[5:9], prediction_row(table, True)[5:9], atol=0.1
+    )
+    write_prediction_csvs(
+        [turned if p is table else p for p in predictions], tmp_path / "csv", use_center=True
+    )
     result = evaluate(annotations, appearances, tmp_path / "csv", use_center=True)
     assert _per_class(result)["table"] == (1, 1)
 
@@ -151,14 +236,22 @@ def test_rows_match_a_numpy_decomposition_and_read_back_exactly(tmp_path, use_ce
     _, _, predictions = write_fixture(tmp_path)
     paths = write_prediction_csvs(predictions, tmp_path / "csv", use_center)
     text = paths[0].read_text()
-    assert text.startswith("02933112,cab_a,") and text.count("\n") == 3  # no header, leading zero kept
+    assert (
+        text.startswith("02933112,cab_a,") and text.count("\n") == 3
+    )  # no header, leading zero kept
     rows = [row for path in paths for row in read_predictions(path)]
     assert [(row.catid, row.id_cad, row.row) for row in rows] == [
-        ("02933112", "cab_a", 1), ("03001627", "chair_a", 2), ("04379243", "table_a", 3),
-        ("03211117", "disp_a", 1), ("03337140", "file_a", 2)]
+        ("02933112", "cab_a", 1),
+        ("03001627", "chair_a", 2),
+        ("04379243", "table_a", 3),
+        ("03211117", "disp_a", 1),
+        ("03337140", "file_a", 2),
+    ]
     for prediction, row in zip(predictions, rows, strict=True):
         written = torch.cat([row.translation, row.quaternion, row.scale]).numpy()
-        assert written.tolist() == list(prediction_row(prediction, use_center)[2:])  # repr: exact round trip
+        assert written.tolist() == list(
+            prediction_row(prediction, use_center)[2:]
+        )  # repr: exact round trip
         np.testing.assert_allclose(written, _numpy_row(prediction, use_center), rtol=0, atol=1e-12)
         assert math.isclose(np.linalg.norm(written[3:7]), 1.0, abs_tol=1e-12)
     assert not list((tmp_path / "csv").glob("*.tmp"))
@@ -176,12 +269,17 @@ def test_rows_keep_the_given_order_within_a_scene(tmp_path):
     "change, message",
     [
         (lambda m: m.__setitem__((1, 2), float("nan")), "NaN or inf"),
-        (lambda m: m.__setitem__((0, 1), m[0, 1] + 0.3), "not a rotation times a positive diagonal scale"),
+        (
+            lambda m: m.__setitem__((0, 1), m[0, 1] + 0.3),
+            "not a rotation times a positive diagonal scale",
+        ),
         (lambda m: m.__setitem__((3, 0), 0.5), "last row"),
         (lambda m: m[:3, 0].mul_(-1.0), "det R"),
     ],
 )
-def test_bad_matrices_are_refused_naming_scene_and_row_and_nothing_is_written(tmp_path, change, message):
+def test_bad_matrices_are_refused_naming_scene_and_row_and_nothing_is_written(
+    tmp_path, change, message
+):
     _, _, predictions = write_fixture(tmp_path)
     out = tmp_path / "csv"
     out.mkdir()
@@ -190,7 +288,9 @@ def test_bad_matrices_are_refused_naming_scene_and_row_and_nothing_is_written(tm
     matrix = bad.raw_to_scan.clone()
     change(matrix)
     predictions[4] = AlignmentPrediction(bad.id_scan, bad.catid, bad.id_cad, matrix, bad.center)
-    with pytest.raises(ValueError, match=f"scene scene0200_01, row 2 \\(03337140_file_a\\).*{message}"):
+    with pytest.raises(
+        ValueError, match=f"scene scene0200_01, row 2 \\(03337140_file_a\\).*{message}"
+    ):
         write_prediction_csvs(predictions, out, use_center=True)
     assert (out / "scene0100_00.csv").read_text() == "previous\n"
     assert sorted(path.name for path in out.iterdir()) == ["scene0100_00.csv"]
@@ -199,7 +299,9 @@ def test_bad_matrices_are_refused_naming_scene_and_row_and_nothing_is_written(tm
 def test_a_catid_without_its_leading_zero_is_refused(tmp_path):
     _, _, predictions = write_fixture(tmp_path)
     cabinet = predictions[0]
-    lost = AlignmentPrediction(cabinet.id_scan, "2933112", cabinet.id_cad, cabinet.raw_to_scan, cabinet.center)
+    lost = AlignmentPrediction(
+        cabinet.id_scan, "2933112", cabinet.id_cad, cabinet.raw_to_scan, cabinet.center
+    )
     with pytest.raises(ValueError, match="scene scene0100_00.*catid '2933112'"):
         prediction_row(lost, use_center=True)
 
@@ -212,8 +314,9 @@ def test_raw_to_scan_from_canonical_inverts_the_canonical_mapping():
     raw = generator.normal(scale=0.5, size=(50, 3))
     canonical = (raw - center) * scale_factor  # shapes/shapenet.py's canonical mesh
     expected = canonical * scale @ rotation.T + translation  # x_scan = R (s ⊙ x_canonical) + t
-    m = raw_to_scan_from_canonical(*(torch.from_numpy(x) for x in (rotation, scale, translation, center)),
-                                   scale_factor).numpy()
+    m = raw_to_scan_from_canonical(
+        *(torch.from_numpy(x) for x in (rotation, scale, translation, center)), scale_factor
+    ).numpy()
     np.testing.assert_allclose(raw @ m[:3, :3].T + m[:3, 3], expected, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(m[3], [0.0, 0.0, 0.0, 1.0])
 

@@ -1,5 +1,5 @@
-"""The stand-in shape accuracy against a naive numpy loop and hand cases, and the Metric's protocol (its DDP sync:
-tests/metrics/test_ddp.py)."""
+"""The stand-in shape accuracy against a naive numpy loop and hand cases, and the Metric's protocol
+(its DDP sync: tests/metrics/test_ddp.py)."""
 
 import math
 from collections import defaultdict
@@ -17,7 +17,8 @@ NAMES = {"03001627": "chair", "04379243": "table", "02933112": "cabinet", "03337
 
 
 def _clouds(seed: int = 0) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-    """Ground-truth clouds in a 1 m box and predictions displaced by 0 … 8 cm noise, so that some are accurate."""
+    """Ground-truth clouds in a 1 m box and predictions displaced by 0 … 8 cm noise, so that some
+    are accurate."""
     generator = torch.Generator().manual_seed(seed)
     target, preds = [], []
     for i in range(len(CATIDS)):
@@ -29,7 +30,8 @@ def _clouds(seed: int = 0) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
 
 
 def _naive(preds, target, tau: float, minimum: float):
-    """Per object (chamfer, f_score) by a double loop over points, and {class: (accurate, total)}."""
+    """Per object (chamfer, f_score) by a double loop over points, and {class: (accurate,
+    total)}."""
     errors, counts = [], defaultdict(lambda: [0, 0])
     for p, g, catid in zip(preds, target, CATIDS, strict=True):
         p, g = p.numpy(), g.numpy()
@@ -62,8 +64,12 @@ def test_functional_and_metric_match_a_naive_loop(tau, minimum):
         got = dict(zip(SCAN2CAD_CLASS_NAMES, values["per_class"].tolist(), strict=True))
         assert {name: got[name] for name in per_class} == pytest.approx(per_class, rel=1e-12)
         assert all(math.isnan(got[name]) for name in SCAN2CAD_CLASS_NAMES if name not in per_class)
-        assert float(values["class_average"]) == pytest.approx(np.mean(list(per_class.values())), rel=1e-12)
-        assert float(values["instance_average"]) == pytest.approx(sum(accurate.values()) / len(CATIDS), rel=1e-12)
+        assert float(values["class_average"]) == pytest.approx(
+            np.mean(list(per_class.values())), rel=1e-12
+        )
+        assert float(values["instance_average"]) == pytest.approx(
+            sum(accurate.values()) / len(CATIDS), rel=1e-12
+        )
     chair = [i for i, catid in enumerate(CATIDS) if catid == "03001627"]
     index = SCAN2CAD_CLASS_NAMES.index("chair")
     assert float(computed["chamfer"][index]) == pytest.approx(expected[chair, 0].mean(), rel=1e-12)
@@ -83,9 +89,13 @@ def test_identical_clouds_are_perfect():
     assert float(shape_accuracy([cloud], [cloud], ["03001627"])["instance_average"]) == 1.0
 
 
-@pytest.mark.parametrize("shift, tau, f", [(0.03, 0.05, 1.0), (0.0625, 0.0625, 1.0), (0.1, 0.05, 0.0)])
+@pytest.mark.parametrize(
+    "shift, tau, f", [(0.03, 0.05, 1.0), (0.0625, 0.0625, 1.0), (0.1, 0.05, 0.0)]
+)
 def test_a_shifted_cloud_has_twice_the_shift_as_chamfer_distance(shift, tau, f):
-    cloud = _grid()  # points 0.5 m apart: the nearest neighbour of a shifted point is its own original
+    cloud = (
+        _grid()
+    )  # points 0.5 m apart: the nearest neighbour of a shifted point is its own original
     moved = cloud + torch.tensor([0.0, 0.0, shift], dtype=torch.float64)
     chamfer, f_score = shape_errors([moved], [cloud], tau)
     assert float(chamfer[0]) == pytest.approx(2 * shift, rel=1e-12)
@@ -106,7 +116,10 @@ def test_extra_far_points_lower_precision_only():
 
 def test_an_f_score_of_exactly_one_half_is_accurate():
     cloud = _grid()
-    preds, target = torch.cat([cloud, cloud + 10.0]), torch.cat([cloud, cloud - 10.0])  # precision = recall = 1/2
+    preds, target = (
+        torch.cat([cloud, cloud + 10.0]),
+        torch.cat([cloud, cloud - 10.0]),
+    )  # precision = recall = 1/2
     _, f_score = shape_errors([preds], [target])
     assert f_score.tolist() == [0.5]
     assert float(shape_accuracy([preds], [target], ["03001627"])["instance_average"]) == 1.0
@@ -117,15 +130,22 @@ def test_padded_clouds_and_class_indices_give_the_same_result():
     width = max(len(c) for c in preds + target)
 
     def pad(clouds):
-        return torch.stack([torch.cat([c, torch.full((width - len(c), 3), 99.0, dtype=c.dtype)]) for c in clouds])
+        return torch.stack(
+            [torch.cat([c, torch.full((width - len(c), 3), 99.0, dtype=c.dtype)]) for c in clouds]
+        )
 
     def lengths(clouds):
         return torch.tensor([len(c) for c in clouds])
 
     indices = torch.tensor([SCAN2CAD_CLASS_NAMES.index(NAMES[c]) for c in CATIDS])
     listed = shape_accuracy(preds, target, CATIDS)
-    padded = shape_accuracy(pad(preds), pad(target), indices, preds_lengths=lengths(preds),
-                            target_lengths=lengths(target))
+    padded = shape_accuracy(
+        pad(preds),
+        pad(target),
+        indices,
+        preds_lengths=lengths(preds),
+        target_lengths=lengths(target),
+    )
     torch.testing.assert_close(padded, listed, equal_nan=True)
 
 
@@ -140,7 +160,9 @@ def test_forward_reset_and_flags():
     assert ShapeAccuracy.full_state_update is False and ShapeAccuracy.higher_is_better is True
     metric, first, everything = ShapeAccuracy(), ShapeAccuracy(), ShapeAccuracy()
     first.update(preds[:2], target[:2], CATIDS[:2])
-    torch.testing.assert_close(metric(preds[:2], target[:2], CATIDS[:2]), first.compute(), equal_nan=True)
+    torch.testing.assert_close(
+        metric(preds[:2], target[:2], CATIDS[:2]), first.compute(), equal_nan=True
+    )
     metric(preds[2:], target[2:], CATIDS[2:])
     everything.update(preds, target, CATIDS)
     torch.testing.assert_close(metric.compute(), everything.compute(), equal_nan=True)

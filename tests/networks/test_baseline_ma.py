@@ -26,8 +26,12 @@ def make_inputs(batch, views, channels=4, seed=0):
 
 def make_estimate(batch, latent_dim=SMALL.latent_dim, seed=0):
     g = torch.Generator().manual_seed(seed)
-    return Estimate.from_pose(random_rotations(batch, generator=g), 0.7 + 0.6 * torch.rand(batch, 3, generator=g),
-                              torch.rand(batch, 3, generator=g) - 0.5, torch.randn(batch, latent_dim, generator=g))
+    return Estimate.from_pose(
+        random_rotations(batch, generator=g),
+        0.7 + 0.6 * torch.rand(batch, 3, generator=g),
+        torch.rand(batch, 3, generator=g) - 0.5,
+        torch.randn(batch, latent_dim, generator=g),
+    )
 
 
 def model_of(config=SMALL):
@@ -44,14 +48,19 @@ def test_structure_is_backbone_plus_heads_only():
     assert count(model.update_heads) == heads
     assert count(model) == count(ResNet18(4, 64)) + heads
     assert not any(isinstance(m, (nn.MultiheadAttention, nn.LayerNorm)) for m in model.modules())
-    assert not any(word in name for name, _ in model.named_parameters()
-                   for word in ("encoder", "decoder", "camera_pe", "current_view"))
+    assert not any(
+        word in name
+        for name, _ in model.named_parameters()
+        for word in ("encoder", "decoder", "camera_pe", "current_view")
+    )
     assert BaselineMA(replace(SMALL, use_nocs=False)).features.backbone.conv1.weight.shape[1] == 2
     assert TINY_BASELINE_MA.latent_dim == 64
 
 
 def test_same_forward_signature_as_transposer():
-    baseline, transposer = (inspect.signature(m.forward).parameters.keys() for m in (BaselineMA, TransPoser))
+    baseline, transposer = (
+        inspect.signature(m.forward).parameters.keys() for m in (BaselineMA, TransPoser)
+    )
     assert baseline == transposer
 
 
@@ -65,10 +74,18 @@ def test_update_is_the_mean_of_single_view_updates():
     with torch.no_grad():
         update, tokens, attention = model(observed, predicted, difference, None, mask, estimate)
         for sample in range(2):
-            one = Estimate(*(t[sample:sample + 1] for t in estimate.as_tuple()))
-            singles = [model(observed[sample:sample + 1, [k]], predicted[sample:sample + 1, [k]],
-                             difference[sample:sample + 1, [k]], None, torch.ones(1, 1, dtype=torch.bool), one)
-                       for k in range(int(mask[sample].sum()))]
+            one = Estimate(*(t[sample : sample + 1] for t in estimate.as_tuple()))
+            singles = [
+                model(
+                    observed[sample : sample + 1, [k]],
+                    predicted[sample : sample + 1, [k]],
+                    difference[sample : sample + 1, [k]],
+                    None,
+                    torch.ones(1, 1, dtype=torch.bool),
+                    one,
+                )
+                for k in range(int(mask[sample].sum()))
+            ]
             for field, value in enumerate(update.as_tuple()):
                 expected = torch.stack([s.update.as_tuple()[field][0] for s in singles]).mean(0)
                 torch.testing.assert_close(value[sample], expected, atol=1e-5, rtol=1e-5)
@@ -83,8 +100,14 @@ def test_order_and_previous_tokens_do_not_matter():
     order = torch.tensor([2, 0, 1])
     with torch.no_grad():
         update = model(*inputs, None, mask, make_estimate(1)).update
-        permuted = model(*(x[:, order] for x in inputs), torch.randn(1, 3, 7), mask, make_estimate(1),
-                         torch.randn(1, 2, 9), torch.ones(1, 2, dtype=torch.bool)).update
+        permuted = model(
+            *(x[:, order] for x in inputs),
+            torch.randn(1, 3, 7),
+            mask,
+            make_estimate(1),
+            torch.randn(1, 2, 9),
+            torch.ones(1, 2, dtype=torch.bool),
+        ).update
     for a, b in zip(update.as_tuple(), permuted.as_tuple(), strict=True):
         torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
 
@@ -106,6 +129,8 @@ def test_bad_input_gets_a_clear_error():
     with pytest.raises(ValueError, match="at least one valid view"):
         model(*inputs, None, torch.zeros(1, 2, dtype=torch.bool), make_estimate(1))
     with pytest.raises(ValueError, match=r"\(B, K, 2, H, W\)"):
-        model_of(replace(SMALL, use_nocs=False))(*inputs, None, torch.ones(1, 2, dtype=torch.bool), make_estimate(1))
+        model_of(replace(SMALL, use_nocs=False))(
+            *inputs, None, torch.ones(1, 2, dtype=torch.bool), make_estimate(1)
+        )
     with pytest.raises(ValueError, match="latent_dim"):
         model(*inputs, None, torch.ones(1, 2, dtype=torch.bool), make_estimate(1, latent_dim=3))

@@ -19,8 +19,16 @@ from networks.deepddf_rendering import (
     sphere_crossings,
 )
 
-TINY = DeepDDFConfig(latent_dim=16, decoder_fc_dim=64, num_upsamplings=3, samples_per_ray=8, first_dim=26,
-                     hidden_dim=32, num_layers=6, skip_layer=4)
+TINY = DeepDDFConfig(
+    latent_dim=16,
+    decoder_fc_dim=64,
+    num_upsamplings=3,
+    samples_per_ray=8,
+    first_dim=26,
+    hidden_dim=32,
+    num_layers=6,
+    skip_layer=4,
+)
 
 
 def linear(fan_in, fan_out):
@@ -33,8 +41,14 @@ def test_default_network_matches_the_papers_description():
     decoder = linear(256, 512) + sum(c * (c // 2) * 4**3 + c // 2 for c in (512, 256, 128, 64))
     # f_mlp: 32 samples x 32 channels = 1024 -> 250; (250 + 6) -> 512; 4 x 512 -> 512; layer 7 sees
     # 512 + 256; 4 x 512 -> 512; 512 -> 1: twelve FC layers
-    mlp = (linear(1024, 250) + linear(256, 512) + 4 * linear(512, 512) + linear(512 + 256, 512)
-           + 4 * linear(512, 512) + linear(512, 1))
+    mlp = (
+        linear(1024, 250)
+        + linear(256, 512)
+        + 4 * linear(512, 512)
+        + linear(512 + 256, 512)
+        + 4 * linear(512, 512)
+        + linear(512, 1)
+    )
     assert sum(p.numel() for p in model.decoder.parameters()) == decoder
     assert sum(p.numel() for p in model.mlp.parameters()) == mlp
     assert len(model.mlp.layers) == 12
@@ -42,8 +56,9 @@ def test_default_network_matches_the_papers_description():
     assert model.voxel_grid(latent).shape == (2, 32, 16, 16, 16)
     entry = torch.nn.functional.normalize(torch.randn(2, 5, 3), dim=-1)
     assert model.ray_features(model.voxel_grid(latent), entry, -entry).shape == (2, 5, 1024)
-    torch.testing.assert_close(model.sample_distances[[0, -1]], torch.tensor([1 - math.sqrt(3) / 2,
-                                                                              1 + math.sqrt(3) / 2]))
+    torch.testing.assert_close(
+        model.sample_distances[[0, -1]], torch.tensor([1 - math.sqrt(3) / 2, 1 + math.sqrt(3) / 2])
+    )
 
 
 def test_trilinear_features_match_a_hand_interpolation():
@@ -66,9 +81,14 @@ def test_trilinear_features_match_a_hand_interpolation():
         for dx in (0, 1):
             for dy in (0, 1):
                 for dz in (0, 1):
-                    w = ((weight[0] if dx else 1 - weight[0]) * (weight[1] if dy else 1 - weight[1])
-                         * (weight[2] if dz else 1 - weight[2]))
-                    expected += w * grid[0, :, low[2] + dz, low[1] + dy, low[0] + dx]  # (D, H, W) = (z, y, x)
+                    w = (
+                        (weight[0] if dx else 1 - weight[0])
+                        * (weight[1] if dy else 1 - weight[1])
+                        * (weight[2] if dz else 1 - weight[2])
+                    )
+                    expected += (
+                        w * grid[0, :, low[2] + dz, low[1] + dy, low[0] + dx]
+                    )  # (D, H, W) = (z, y, x)
         torch.testing.assert_close(features[sample], expected, atol=1e-5, rtol=1e-5)
     assert (features == 0).any() and (features != 0).any()
 
@@ -82,7 +102,9 @@ def camera_setup(distance):
 
 def test_depth_outside_the_sphere_is_sphere_distance_plus_entry_depth():
     torch.manual_seed(1)
-    model = DeepDDF(replace(TINY, hit_threshold=0.0, surface_radius=1.0))  # hits: before the sphere exit
+    model = DeepDDF(
+        replace(TINY, hit_threshold=0.0, surface_radius=1.0)
+    )  # hits: before the sphere exit
     latent = torch.randn(1, 16)
     _, pose, directions = camera_setup(2.5)
     result = query_camera_rays(model, latent, pose, directions)
@@ -101,12 +123,13 @@ def test_depth_outside_the_sphere_is_sphere_distance_plus_entry_depth():
     for ray in torch.nonzero(inside[0])[:5, 0]:
         at_entry = pose.clone()
         at_entry[0, :3, 3] = entry[0, ray]
-        moved = query_camera_rays(model, latent, at_entry, directions[:, ray:ray + 1])
+        moved = query_camera_rays(model, latent, at_entry, directions[:, ray : ray + 1])
         torch.testing.assert_close(moved.distance[0, 0] + t_near[0, ray], result.distance[0, ray])
 
 
 class ConstantDDF(DeepDDF):
-    """A stand-in that puts the surface at ``distance`` from every entry point, whatever the latent."""
+    """A stand-in that puts the surface at ``distance`` from every entry point, whatever the
+    latent."""
 
     def __init__(self, config, distance=1.5):
         super().__init__(config)
@@ -133,14 +156,21 @@ def test_a_surface_predicted_beyond_the_sphere_exit_is_no_hit():
 
 @pytest.mark.parametrize("radius", [0.55, 0.8])
 def test_a_surface_point_outside_the_surface_radius_is_no_hit(radius):
-    """Rays at impact parameter b from the centre (closest approach) put the constant-distance surface at
-    radius² = b² + (d − √(1 − b²))² from the centre (entry at √(1 − b²) before the closest point)."""
-    model = ConstantDDF(replace(TINY, use_voxel_grid=False, hit_threshold=0.0, surface_radius=radius), distance=0.9)
+    """Rays at impact parameter b from the centre (closest approach) put the constant-distance
+    surface at radius² = b² + (d − √(1 − b²))² from the centre (entry at √(1 − b²) before the
+    closest point)."""
+    model = ConstantDDF(
+        replace(TINY, use_voxel_grid=False, hit_threshold=0.0, surface_radius=radius), distance=0.9
+    )
     pose = look_at(torch.tensor([[0.0, 0.0, -3.0]]), torch.zeros(1, 3))
-    directions = torch.nn.functional.normalize(torch.stack([
-        torch.linspace(-0.32, 0.32, 41), torch.zeros(41), torch.ones(41)], dim=-1), dim=-1)[None]
+    directions = torch.nn.functional.normalize(
+        torch.stack([torch.linspace(-0.32, 0.32, 41), torch.zeros(41), torch.ones(41)], dim=-1),
+        dim=-1,
+    )[None]
     result = query_camera_rays(model, torch.zeros(1, 16), pose, directions)
-    impact = 3.0 * torch.linalg.vector_norm(directions[0, :, :2], dim=-1)  # b = 3 sin(angle to the axis)
+    impact = 3.0 * torch.linalg.vector_norm(
+        directions[0, :, :2], dim=-1
+    )  # b = 3 sin(angle to the axis)
     half_chord = (1.0 - impact.square()).clamp_min(0).sqrt()
     surface_radius = (impact.square() + (0.9 - half_chord).square()).sqrt()
     expected = (impact < 1.0) & (surface_radius <= radius)
@@ -165,7 +195,9 @@ def test_only_rays_entering_the_sphere_are_queried_with_the_same_values_and_grad
     counts = on_sphere.sum(1)
     assert counts[1] < counts[0] < on_sphere.shape[1]
     queried = []
-    handle = model.mlp.register_forward_hook(lambda module, args, output: queried.append(output.shape[1]))
+    handle = model.mlp.register_forward_hook(
+        lambda module, args, output: queried.append(output.shape[1])
+    )
     culled = query_entering_rays(model, latent, entry, object_dirs, on_sphere)
     handle.remove()
     assert queried == [int(counts[0])]  # the model ran on the largest image's entering rays only
@@ -179,8 +211,9 @@ def test_only_rays_entering_the_sphere_are_queried_with_the_same_values_and_grad
 
 
 def test_cpu_inference_packs_the_entering_rays_of_all_images_into_one_query():
-    """Without gradients on the CPU the model runs once on exactly the entering rays of all images (no padding to
-    the largest image's count), with the values of a call on every ray; packed sampling needs the table lookup."""
+    """Without gradients on the CPU the model runs once on exactly the entering rays of all images
+    (no padding to the largest image's count), with the values of a call on every ray; packed
+    sampling needs the table lookup."""
     torch.manual_seed(2)
     model = DeepDDF(TINY)
     latent = torch.randn(2, 16)
@@ -192,18 +225,28 @@ def test_cpu_inference_packs_the_entering_rays_of_all_images_into_one_query():
     pose, directions = torch.cat(poses), torch.cat(directions)
     rays = sphere_crossings(pose, directions)
     queried = []
-    handle = model.mlp.register_forward_hook(lambda module, args, output: queried.append(output.numel()))
+    handle = model.mlp.register_forward_hook(
+        lambda module, args, output: queried.append(output.numel())
+    )
     with torch.no_grad():
         packed = query_entering_rays(model, latent, rays.entry, rays.directions, rays.on_sphere)
         reference = model(latent, rays.entry, rays.directions)
     handle.remove()
     assert queried[0] == int(rays.on_sphere.sum()) < 2 * int(rays.on_sphere.sum(1).max())
-    torch.testing.assert_close(packed[rays.on_sphere], reference[rays.on_sphere], atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(
+        packed[rays.on_sphere], reference[rays.on_sphere], atol=1e-6, rtol=1e-5
+    )
     assert (packed[~rays.on_sphere] == 0).all()
     grid = model.voxel_grid(latent)
-    with pytest.raises(RuntimeError, match="packed rays are sampled on the CPU without gradients only"):
-        model.ray_features(grid, rays.entry[:1], rays.directions[:1], torch.zeros(1, rays.entry.shape[1],
-                                                                                  dtype=torch.long))
+    with pytest.raises(
+        RuntimeError, match="packed rays are sampled on the CPU without gradients only"
+    ):
+        model.ray_features(
+            grid,
+            rays.entry[:1],
+            rays.directions[:1],
+            torch.zeros(1, rays.entry.shape[1], dtype=torch.long),
+        )
 
 
 def test_scaling_the_object_scales_the_distances():
@@ -214,7 +257,9 @@ def test_scaling_the_object_scales_the_distances():
     # world = camera frame here; object pose in the world: x_world = 2 x_obj (uniform scale 2)
     obj_to_world = sim3_matrix(torch.eye(3)[None], torch.full((1, 3), 2.0), torch.zeros(1, 3))
     scaled_pose = pose.clone()
-    scaled_pose[:, :3, 3] *= 2.0  # camera twice as far in the world: same view of the doubled object
+    scaled_pose[:, :3, 3] *= (
+        2.0  # camera twice as far in the world: same view of the doubled object
+    )
     cam_to_obj = torch.linalg.inv(obj_to_world) @ scaled_pose
     plain = query_camera_rays(model, latent, pose, directions)
     scaled = query_camera_rays(model, latent, cam_to_obj, directions)
@@ -223,7 +268,8 @@ def test_scaling_the_object_scales_the_distances():
 
 
 def two_views():
-    """A seeded tiny DeepDDF, two latents and two 12² views 1.5 units from it: (model, latent, K, pose, directions)."""
+    """A seeded tiny DeepDDF, two latents and two 12² views 1.5 units from it: (model, latent, K,
+    pose, directions)."""
     torch.manual_seed(3)
     model = DeepDDF(TINY)
     latent = torch.randn(2, 16)
@@ -247,7 +293,9 @@ def test_render_depth_in_a_region_equals_the_full_rendering_there_and_skips_the_
     region[0, 2:9, 3:7] = True
     region[1, 5:12, 0:12] = True
     queried = []
-    handle = model.mlp.register_forward_hook(lambda module, args, output: queried.append(output.shape[1]))
+    handle = model.mlp.register_forward_hook(
+        lambda module, args, output: queried.append(output.shape[1])
+    )
     whole = render_depth(model, latent, K, pose, 12, 12)
     for chunk_rays in (16384, 7):
         queried.clear()
@@ -259,18 +307,26 @@ def test_render_depth_in_a_region_equals_the_full_rendering_there_and_skips_the_
         if chunk_rays > 144:  # one call, on at most the largest region's rays instead of all 144
             assert len(queried) == 1 and queried[0] <= int(region.flatten(1).sum(1).max()) < 144
     handle.remove()
-    assert whole.mask[region].any() and whole.mask[~region].any()  # the region cuts through the object
+    assert (
+        whole.mask[region].any() and whole.mask[~region].any()
+    )  # the region cuts through the object
 
 
 def test_neighbour_directions_turn_right_and_down_by_the_offset():
-    directions = torch.randn(50, 3, dtype=torch.float64) * 0.2 + torch.tensor([0, 0, 1.0], dtype=torch.float64)
+    directions = torch.randn(50, 3, dtype=torch.float64) * 0.2 + torch.tensor(
+        [0, 0, 1.0], dtype=torch.float64
+    )
     directions = torch.nn.functional.normalize(directions, dim=-1)
     right, down = neighbour_directions(directions)
     for turned in (right, down):
         torch.testing.assert_close(turned.norm(dim=-1), torch.ones(50, dtype=torch.float64))
         angle = torch.acos((turned * directions).sum(-1).clamp(max=1.0))
-        # a rotation by ε about the camera y (x) axis turns a ray by ε times the sine of its angle to that axis
-        assert angle.max() <= NORMAL_OFFSET_RADIANS * (1 + 1e-9) and angle.min() > 0.8 * NORMAL_OFFSET_RADIANS
+        # a rotation by ε about the camera y (x) axis turns a ray by ε times the sine of its angle
+        # to that axis
+        assert (
+            angle.max() <= NORMAL_OFFSET_RADIANS * (1 + 1e-9)
+            and angle.min() > 0.8 * NORMAL_OFFSET_RADIANS
+        )
     assert (right[:, 0] > directions[:, 0]).all() and (down[:, 1] > directions[:, 1]).all()
 
 
@@ -287,30 +343,42 @@ def test_normals_from_neighbours_recover_a_plane():
     _, pose, directions = camera_setup(1.2)
     normals, valid = normals_from_neighbours(model, torch.zeros(1, 16), pose, directions)
     assert valid.sum() > 50
-    expected = pose[0, :3, :3].T @ torch.tensor([0.0, 0.0, -1.0])  # the plane's normal facing a camera at z < 0
+    expected = pose[0, :3, :3].T @ torch.tensor(
+        [0.0, 0.0, -1.0]
+    )  # the plane's normal facing a camera at z < 0
     angle = torch.rad2deg(torch.acos((normals[valid] @ expected).clamp(max=1.0)))
     assert angle.max() < 0.5
     assert (normals[~valid] == 0).all()
 
 
 class RoundingPlaneDDF(PlaneDDF):
-    """The plane, its output rounded to bf16 whenever autocast is on (what a bf16 network's last layer does)."""
+    """The plane, its output rounded to bf16 whenever autocast is on (what a bf16 network's last
+    layer does)."""
 
     def forward(self, latent, entry, direction, grid=None):
         value = super().forward(latent, entry, direction, grid)
-        return value.to(torch.bfloat16).to(value.dtype) if torch.is_autocast_enabled("cpu") else value
+        return (
+            value.to(torch.bfloat16).to(value.dtype) if torch.is_autocast_enabled("cpu") else value
+        )
 
 
 def test_normals_under_bf16_autocast_are_computed_in_fp32():
-    model = RoundingPlaneDDF(replace(TINY, use_voxel_grid=False, hit_threshold=0.0, surface_radius=1.0))
+    model = RoundingPlaneDDF(
+        replace(TINY, use_voxel_grid=False, hit_threshold=0.0, surface_radius=1.0)
+    )
     _, pose, directions = camera_setup(1.2)
     latent = torch.zeros(1, 16)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         rounded = query_camera_rays(model, latent, pose, directions).inverse
         normals, valid = normals_from_neighbours(model, latent, pose, directions)
-    assert (rounded != query_camera_rays(model, latent, pose, directions).inverse).any()  # the stand-in rounds
+    assert (
+        rounded != query_camera_rays(model, latent, pose, directions).inverse
+    ).any()  # the stand-in rounds
     expected = pose[0, :3, :3].T @ torch.tensor([0.0, 0.0, -1.0])
-    assert valid.sum() > 50 and torch.rad2deg(torch.acos((normals[valid] @ expected).clamp(max=1.0))).max() < 0.5
+    assert (
+        valid.sum() > 50
+        and torch.rad2deg(torch.acos((normals[valid] @ expected).clamp(max=1.0))).max() < 0.5
+    )
     network = DeepDDF(TINY).eval()  # a real network: the same normals as without autocast
     latent = 0.1 * torch.randn(1, TINY.latent_dim, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
@@ -325,7 +393,9 @@ def test_normals_under_bf16_autocast_are_computed_in_fp32():
 
 def test_ablation_without_voxel_grid_builds_no_decoder():
     model = DeepDDF(replace(TINY, use_voxel_grid=False))
-    assert model.decoder is None and not any(n.startswith("decoder") for n, _ in model.named_parameters())
+    assert model.decoder is None and not any(
+        n.startswith("decoder") for n, _ in model.named_parameters()
+    )
     entry = torch.nn.functional.normalize(torch.randn(3, 4, 3), dim=-1)
     assert model(torch.randn(3, 16), entry, -entry).shape == (3, 4)
     with pytest.raises(RuntimeError, match="use_voxel_grid"):

@@ -1,4 +1,5 @@
-"""DeepSDF's network against its published description: layer sizes, the skip input, weight norm, dropout, tanh."""
+"""DeepSDF's network against its published description: layer sizes, the skip input, weight norm,
+dropout, tanh."""
 
 import pytest
 import torch
@@ -10,18 +11,29 @@ SMALL = DeepSDFConfig(latent_dim=5, hidden_dim=16, num_layers=6, skip_layers=(3,
 
 
 def linear(fan_in, fan_out, weight_norm=True):
-    return fan_in * fan_out + fan_out + (fan_out if weight_norm else 0)  # weight, bias, the norm's gain g
+    return (
+        fan_in * fan_out + fan_out + (fan_out if weight_norm else 0)
+    )  # weight, bias, the norm's gain g
 
 
 def test_the_default_network_is_deepsdfs_published_one():
     model = DeepSDF()
     assert model.config == PAPER_DEEPSDF and PAPER_DEEPSDF.latent_dim == 256
     # [z, x] = 259 → 512 → 512 → 512 → 253 (so that layer 4 sees 253 + 259 = 512) → 512 × 4 → 1
-    expected = (linear(259, 512) + 2 * linear(512, 512) + linear(512, 253) + 4 * linear(512, 512)
-                + linear(512, 1, weight_norm=False))
+    expected = (
+        linear(259, 512)
+        + 2 * linear(512, 512)
+        + linear(512, 253)
+        + 4 * linear(512, 512)
+        + linear(512, 1, weight_norm=False)
+    )
     assert sum(p.numel() for p in model.parameters()) == expected
     assert len(model.hidden) == 8 and model.hidden[4].in_features == 512
-    assert (TINY_DEEPSDF.latent_dim, TINY_DEEPSDF.hidden_dim, TINY_DEEPSDF.skip_layers) == (64, 128, (4,))
+    assert (TINY_DEEPSDF.latent_dim, TINY_DEEPSDF.hidden_dim, TINY_DEEPSDF.skip_layers) == (
+        64,
+        128,
+        (4,),
+    )
     assert PAPER_DEEPSDF.dropout == 0.2 and PAPER_DEEPSDF.weight_norm and PAPER_DEEPSDF.final_tanh
 
 
@@ -29,16 +41,23 @@ def test_the_skip_layer_receives_the_network_input():
     torch.manual_seed(0)
     model = DeepSDF(SMALL).eval()
     seen = {}
-    model.hidden[3].register_forward_pre_hook(lambda module, args: seen.setdefault("input", args[0]))
+    model.hidden[3].register_forward_pre_hook(
+        lambda module, args: seen.setdefault("input", args[0])
+    )
     latent, points = torch.randn(2, 5), torch.randn(2, 7, 3)
     model(latent, points)
-    assert seen["input"].shape == (2, 7, 16)  # (16 − 8) features of layer 2, then the 8 input values
+    assert seen["input"].shape == (
+        2,
+        7,
+        16,
+    )  # (16 − 8) features of layer 2, then the 8 input values
     torch.testing.assert_close(seen["input"][..., -8:-3], latent[:, None].expand(-1, 7, -1))
     torch.testing.assert_close(seen["input"][..., -3:], points)
 
 
 def test_forward_matches_a_hand_written_mlp():
-    """Reference: relu after each hidden layer, the input concatenated before layer 3, tanh on the output."""
+    """Reference: relu after each hidden layer, the input concatenated before layer 3, tanh on the
+    output."""
     torch.manual_seed(1)
     model = DeepSDF(SMALL).eval()
     latent, points = torch.randn(3, 5), torch.randn(3, 4, 3)
@@ -56,10 +75,19 @@ def test_every_hidden_layer_is_weight_normalised_and_the_output_is_not():
     model = DeepSDF(SMALL)
     for layer in model.hidden:
         assert parametrize.is_parametrized(layer, "weight")
-        gain, direction = layer.parametrizations.weight.original0, layer.parametrizations.weight.original1
-        torch.testing.assert_close(layer.weight, gain * direction / direction.norm(dim=1, keepdim=True))
+        gain, direction = (
+            layer.parametrizations.weight.original0,
+            layer.parametrizations.weight.original1,
+        )
+        torch.testing.assert_close(
+            layer.weight, gain * direction / direction.norm(dim=1, keepdim=True)
+        )
     assert not parametrize.is_parametrized(model.output, "weight")
-    plain = DeepSDF(DeepSDFConfig(latent_dim=5, hidden_dim=16, num_layers=6, skip_layers=(3,), weight_norm=False))
+    plain = DeepSDF(
+        DeepSDFConfig(
+            latent_dim=5, hidden_dim=16, num_layers=6, skip_layers=(3,), weight_norm=False
+        )
+    )
     assert not any(parametrize.is_parametrized(layer) for layer in plain.hidden)
 
 
@@ -71,7 +99,9 @@ def test_dropout_acts_in_training_mode_only():
     assert not torch.allclose(model(latent, points), model(latent, points))
     model.eval()
     torch.testing.assert_close(model(latent, points), model(latent, points))
-    no_dropout = DeepSDF(DeepSDFConfig(latent_dim=5, hidden_dim=16, num_layers=6, skip_layers=(3,), dropout=0.0))
+    no_dropout = DeepSDF(
+        DeepSDFConfig(latent_dim=5, hidden_dim=16, num_layers=6, skip_layers=(3,), dropout=0.0)
+    )
     no_dropout.train()
     torch.testing.assert_close(no_dropout(latent, points), no_dropout(latent, points))
 
@@ -79,7 +109,9 @@ def test_dropout_acts_in_training_mode_only():
 def test_the_output_goes_through_a_tanh():
     torch.manual_seed(4)
     model = DeepSDF(SMALL).eval()
-    plain = DeepSDF(DeepSDFConfig(latent_dim=5, hidden_dim=16, num_layers=6, skip_layers=(3,), final_tanh=False))
+    plain = DeepSDF(
+        DeepSDFConfig(latent_dim=5, hidden_dim=16, num_layers=6, skip_layers=(3,), final_tanh=False)
+    )
     plain.load_state_dict(model.state_dict())
     with torch.no_grad():
         for network in (model, plain):
@@ -116,13 +148,19 @@ def test_bad_sizes_are_refused_naming_the_field():
         DeepSDF(SMALL)(torch.zeros(2, 4), torch.zeros(2, 3, 3))
 
 
-PLAIN_TWO_SKIPS = DeepSDFConfig(latent_dim=5, hidden_dim=16, num_layers=6, skip_layers=(1, 4), weight_norm=False,
-                                final_tanh=False)
+PLAIN_TWO_SKIPS = DeepSDFConfig(
+    latent_dim=5,
+    hidden_dim=16,
+    num_layers=6,
+    skip_layers=(1, 4),
+    weight_norm=False,
+    final_tanh=False,
+)
 
 
 def perturbed(config, seed):
-    """A network whose weight norms' gains differ from the directions' norms (at initialisation they are
-    equal, which would hide a field that skipped the normalisation), in eval mode."""
+    """A network whose weight norms' gains differ from the directions' norms (at initialisation they
+    are equal, which would hide a field that skipped the normalisation), in eval mode."""
     torch.manual_seed(seed)
     model = DeepSDF(config).eval()
     with torch.no_grad():
@@ -138,7 +176,8 @@ def test_the_folded_field_equals_the_network(config):
     values = model.sdf_of(latent)(points)
     expected = model(latent[None], points[None])[0]
     assert expected.std() > 1e-2  # not a constant field
-    # rtol: the plain network's values, without the tanh, reach ~2, where 1e-6 is a few float32 steps
+    # rtol: the plain network's values, without the tanh, reach ~2, where 1e-6 is a few float32
+    # steps
     torch.testing.assert_close(values, expected, atol=1e-6, rtol=1e-6)
 
 
@@ -149,7 +188,9 @@ def test_the_folded_field_drops_out_as_the_network_does_in_training_mode():
     torch.manual_seed(7)
     expected = model(latent[None], points[None])[0]
     torch.manual_seed(7)
-    torch.testing.assert_close(sdf(points), expected, atol=1e-6, rtol=0)  # the same masks, drawn in the same order
+    torch.testing.assert_close(
+        sdf(points), expected, atol=1e-6, rtol=0
+    )  # the same masks, drawn in the same order
     model.eval()
     torch.testing.assert_close(sdf(points), model(latent[None], points[None])[0], atol=1e-6, rtol=0)
 
@@ -171,19 +212,24 @@ def test_the_folded_field_passes_the_networks_gradients(config):
     assert latent_grad.abs().sum() > 0
     torch.testing.assert_close(folded_latent, latent_grad, atol=1e-5, rtol=0)
     assert folded.keys() == expected.keys()
-    for name in expected:  # every layer: the folded first and skip layers, the plain ones, the output
+    for (
+        name
+    ) in expected:  # every layer: the folded first and skip layers, the plain ones, the output
         # rtol: sums over 400 points, these gradients reach ~15
         torch.testing.assert_close(folded[name], expected[name], atol=1e-5, rtol=1e-5, msg=name)
 
 
 def test_the_folded_fields_latent_graph_survives_point_gradients_and_no_grad_creation():
-    """A tracer takes normals by a gradient w.r.t. the points, then back-propagates its loss to the latent; a
-    field created under no_grad still passes gradients to the latent when called with autograd on."""
+    """A tracer takes normals by a gradient w.r.t. the points, then back-propagates its loss to the
+    latent; a field created under no_grad still passes gradients to the latent when called with
+    autograd on."""
     model = perturbed(SMALL, 9)
     latent = torch.randn(5, requires_grad=True)
     points = torch.randn(50, 3, requires_grad=True)
     sdf = model.sdf_of(latent)
-    (normals,) = torch.autograd.grad(sdf(points).sum(), points)  # frees its graph, not the folded quantities'
+    (normals,) = torch.autograd.grad(
+        sdf(points).sum(), points
+    )  # frees its graph, not the folded quantities'
     assert normals.abs().sum() > 0
     sdf(points.detach()).sum().backward()
     expected = torch.autograd.grad(model(latent[None], points[None].detach())[0].sum(), latent)[0]
@@ -203,7 +249,9 @@ def test_the_folded_field_normalises_the_weights_once_not_per_call(monkeypatch):
     model = perturbed(SMALL, 10)
     latent, points = torch.randn(5), torch.randn(20, 3)
     model(latent[None], points[None])
-    assert len(calls) == SMALL.num_layers  # the patch sees the parametrisation: forward normalises every layer
+    assert (
+        len(calls) == SMALL.num_layers
+    )  # the patch sees the parametrisation: forward normalises every layer
     sdf = model.sdf_of(latent)
     assert len(calls) == 2 * SMALL.num_layers
     for _ in range(3):

@@ -16,8 +16,17 @@ from networks.transposer_config import PAPER_TRANSPOSER, TINY_TRANSPOSER, TransP
 from networks.value_checks import VARIABLE
 
 # small enough for the CPU, dropout off so train-mode outputs are deterministic
-SMALL = TransPoserConfig(latent_dim=8, d_model=32, d_ff=64, attention_heads=4, encoder_layers=2, decoder_layers=2,
-                         backbone_width=4, head_hidden=16, dropout=0.0)
+SMALL = TransPoserConfig(
+    latent_dim=8,
+    d_model=32,
+    d_ff=64,
+    attention_heads=4,
+    encoder_layers=2,
+    decoder_layers=2,
+    backbone_width=4,
+    head_hidden=16,
+    dropout=0.0,
+)
 SIZE = 32  # image side: the ResNet's last stage is 1x1
 
 
@@ -42,13 +51,18 @@ def make_inputs(batch, views, config=SMALL, size=SIZE, seed=0):
 def make_estimate(batch, latent_dim=SMALL.latent_dim, seed=0):
     g = torch.Generator().manual_seed(seed)
     rotation = random_rotations(batch, generator=g)
-    return Estimate.from_pose(rotation, 0.7 + 0.6 * torch.rand(batch, 3, generator=g),
-                              torch.rand(batch, 3, generator=g) - 0.5, torch.randn(batch, latent_dim, generator=g))
+    return Estimate.from_pose(
+        rotation,
+        0.7 + 0.6 * torch.rand(batch, 3, generator=g),
+        torch.rand(batch, 3, generator=g) - 0.5,
+        torch.randn(batch, latent_dim, generator=g),
+    )
 
 
 def model_of(config=SMALL, seed=0):
-    """A TransPoser whose heads' last layers are random (as after training), so that outputs depend on inputs;
-    at initialisation they are zero (the identity update, see test_untrained_network_keeps_the_estimate)."""
+    """A TransPoser whose heads' last layers are random (as after training), so that outputs depend
+    on inputs; at initialisation they are zero (the identity update, see
+    test_untrained_network_keeps_the_estimate)."""
     torch.manual_seed(seed)
     model = TransPoser(config)
     with torch.no_grad():
@@ -78,12 +92,19 @@ def take(inputs, rows, views):
     return tuple(x[rows][:, views] for x in inputs)
 
 
-# ------------------------------------------------------------------------------------ config / structure
+# ------------------------------------------------------------------------------------ config /
+# structure
 
 
 def test_paper_defaults_and_sizes():
     c = PAPER_TRANSPOSER
-    assert (c.latent_dim, c.d_model, c.d_ff, c.attention_heads, c.dropout) == (256, 256, 1024, 8, 0.1)
+    assert (c.latent_dim, c.d_model, c.d_ff, c.attention_heads, c.dropout) == (
+        256,
+        256,
+        1024,
+        8,
+        0.1,
+    )
     assert (c.encoder_layers, c.decoder_layers, c.backbone_width, c.head_hidden) == (3, 3, 64, 256)
     assert c.use_decoder and c.use_nocs and c.use_camera_pe and c.use_current_view_token
     model = TransPoser(c)
@@ -97,7 +118,9 @@ def test_paper_defaults_and_sizes():
     assert all(count(layer) == 2 * attention + feed_forward for layer in model.decoder_layers)
     for projection in (model.encoder_token_proj, model.decoder_token_proj, model.current_view_proj):
         assert count(projection) == feature * d + d
-    assert model.camera_pe.weight.shape == (d, 7) and model.camera_pe.bias is None  # W_PE (7 x 256), transposed
+    assert (
+        model.camera_pe.weight.shape == (d, 7) and model.camera_pe.bias is None
+    )  # W_PE (7 x 256), transposed
     head_inputs = {name: head[0].in_features for name, head in model.update_heads.mlps.items()}
     assert head_inputs == {"p": d + 3, "d_g": d + 3, "d_r": d + 3, "s": d + 3, "z": d + 256}
     head_outputs = {name: head[-1].out_features for name, head in model.update_heads.mlps.items()}
@@ -105,7 +128,10 @@ def test_paper_defaults_and_sizes():
     mlps = model.update_heads.mlps.values()
     assert all(head[0].out_features == 256 and isinstance(head[1], nn.LeakyReLU) for head in mlps)
     assert not any(isinstance(m, nn.LayerNorm) for m in model.modules())
-    assert not any(isinstance(m, (nn.LayerNorm, nn.GroupNorm, nn.InstanceNorm1d)) for m in TransPoser(SMALL).modules())
+    assert not any(
+        isinstance(m, (nn.LayerNorm, nn.GroupNorm, nn.InstanceNorm1d))
+        for m in TransPoser(SMALL).modules()
+    )
     assert TINY_TRANSPOSER.latent_dim == 64  # TINY_DEEPDDF's latent size
 
 
@@ -123,7 +149,9 @@ def test_ablation_flags_change_what_is_built():
     assert count(TransPoser(SMALL)) - count(no_pe) == 7 * SMALL.d_model
 
     no_current = TransPoser(replace(SMALL, use_current_view_token=False))
-    assert not any("current_view" in n for n in names(no_current)) and any("decoder" in n for n in names(no_current))
+    assert not any("current_view" in n for n in names(no_current)) and any(
+        "decoder" in n for n in names(no_current)
+    )
     feature = 3 * 8 * SMALL.backbone_width
     assert count(TransPoser(SMALL)) - count(no_current) == feature * SMALL.d_model + SMALL.d_model
 
@@ -149,7 +177,8 @@ def test_invalid_configs_are_rejected():
     TransPoserConfig(decoder_layers=0, use_decoder=False)  # no decoder: fine
 
 
-# ------------------------------------------------------------------------------------------------ forward
+# ------------------------------------------------------------------------------------------------
+# forward
 
 
 def test_shapes_for_one_to_five_views_and_fast_backward():
@@ -162,9 +191,12 @@ def test_shapes_for_one_to_five_views_and_fast_backward():
         observed, predicted, difference, condition = make_inputs(2, views, TINY_TRANSPOSER, size=64)
         mask = torch.ones(2, views, dtype=torch.bool)
         estimate = make_estimate(2, z)
-        previous_mask = None if previous is None else torch.ones(previous.shape[:2], dtype=torch.bool)
-        update, tokens, attention = model(observed, predicted, difference, condition, mask, estimate,
-                                          previous, previous_mask)
+        previous_mask = (
+            None if previous is None else torch.ones(previous.shape[:2], dtype=torch.bool)
+        )
+        update, tokens, attention = model(
+            observed, predicted, difference, condition, mask, estimate, previous, previous_mask
+        )
         assert [t.shape for t in update.as_tuple()] == [(2, 3)] * 4 + [(2, z)]
         assert (update.s > 0).all()
         width = 3 * 8 * TINY_TRANSPOSER.backbone_width + 7
@@ -172,7 +204,10 @@ def test_shapes_for_one_to_five_views_and_fast_backward():
         queries = views if previous is None else previous.shape[1] + 1  # + the current-view token
         assert attention.shape == (2, queries, views)
         new = apply_update(estimate, update)
-        loss = sum((x - y).square().mean() for x, y in zip(new.as_tuple(), estimate.as_tuple(), strict=True))
+        loss = sum(
+            (x - y).square().mean()
+            for x, y in zip(new.as_tuple(), estimate.as_tuple(), strict=True)
+        )
         model.zero_grad()
         loss.backward()
         previous = tokens.detach()
@@ -189,9 +224,18 @@ def test_attention_rows_are_distributions_over_valid_views():
     previous = torch.randn(2, 3, model.query_input_dim)
     previous_mask = torch.tensor([[True, True, False], [True, True, True]])
     with torch.no_grad():
-        _, _, attention = model(observed, predicted, difference, condition, mask, make_estimate(2),
-                                previous, previous_mask)
-    # sample 0: 2 valid previous tokens, 3 views: a view was added; sample 1: 3 tokens, 4 views: also added
+        _, _, attention = model(
+            observed,
+            predicted,
+            difference,
+            condition,
+            mask,
+            make_estimate(2),
+            previous,
+            previous_mask,
+        )
+    # sample 0: 2 valid previous tokens, 3 views: a view was added; sample 1: 3 tokens, 4 views:
+    # also added
     assert attention.shape == (2, 4, 4)
     valid_queries = torch.tensor([[True, True, False, True], [True, True, True, True]])
     torch.testing.assert_close(attention.sum(-1), valid_queries.float())
@@ -206,31 +250,45 @@ def test_current_view_token_is_the_newest_view_projection():
     observed, predicted, difference, condition = make_inputs(2, 3)
     mask = torch.tensor([[True, True, False], [True, True, True]])
     previous = torch.randn(2, 2, model.query_input_dim)
-    previous_mask = torch.tensor([[True, False], [True, True]])  # sample 0: 2 > 1 views; sample 1: 3 > 2
+    previous_mask = torch.tensor(
+        [[True, False], [True, True]]
+    )  # sample 0: 2 > 1 views; sample 1: 3 > 2
     with torch.no_grad():
         features = model.features(observed, predicted, difference, mask)
         tokens = torch.cat([features, condition], dim=-1)
         queries, query_mask = model._decoder_queries(tokens, mask, previous, previous_mask)
         newest = torch.stack([features[0, 1], features[1, 2]])
         newest_condition = torch.stack([condition[0, 1], condition[1, 2]])
-        expected = newest @ model.current_view_proj.weight.T + model.current_view_proj.bias \
+        expected = (
+            newest @ model.current_view_proj.weight.T
+            + model.current_view_proj.bias
             + newest_condition @ model.camera_pe.weight.T
-        # the previous tokens [features, condition] become m^{t-1}_k through the decoder projection and W_PE
+        )
+        # the previous tokens [features, condition] become m^{t-1}_k through the decoder projection
+        # and W_PE
         feature_dim = model.features.feature_dim
-        expected_previous = previous[1, :, :feature_dim] @ model.decoder_token_proj.weight.T \
-            + model.decoder_token_proj.bias + previous[1, :, feature_dim:] @ model.camera_pe.weight.T
+        expected_previous = (
+            previous[1, :, :feature_dim] @ model.decoder_token_proj.weight.T
+            + model.decoder_token_proj.bias
+            + previous[1, :, feature_dim:] @ model.camera_pe.weight.T
+        )
     assert queries.shape == (2, 3, SMALL.d_model)
     torch.testing.assert_close(queries[:, 2], expected)
     torch.testing.assert_close(queries[1, :2], expected_previous)
     assert (queries[0, 1] == 0).all()  # padded
     assert query_mask.tolist() == [[True, False, True], [True, True, True]]
     # no view added: the extra slot is padded; without the token there is no extra slot
-    _, query_mask = model._decoder_queries(tokens, mask, previous[:, :2], torch.tensor([[True, True], [True, True]]))
+    _, query_mask = model._decoder_queries(
+        tokens, mask, previous[:, :2], torch.tensor([[True, True], [True, True]])
+    )
     assert query_mask.tolist() == [[True, True, False], [True, True, True]]
     no_token = model_of(replace(SMALL, use_current_view_token=False)).eval()
     with torch.no_grad():
         queries, query_mask = no_token._decoder_queries(tokens, mask, previous, previous_mask)
-    assert queries.shape == (2, 2, SMALL.d_model) and query_mask.tolist() == [[True, False], [True, True]]
+    assert queries.shape == (2, 2, SMALL.d_model) and query_mask.tolist() == [
+        [True, False],
+        [True, True],
+    ]
 
 
 def test_first_step_queries_are_every_views_current_view_token():
@@ -242,37 +300,52 @@ def test_first_step_queries_are_every_views_current_view_token():
         features = model.features(observed, predicted, difference, mask)
         tokens = torch.cat([features, condition], dim=-1)
         queries, query_mask = model._decoder_queries(tokens, mask, None, None)
-        expected = features @ model.current_view_proj.weight.T + model.current_view_proj.bias \
+        expected = (
+            features @ model.current_view_proj.weight.T
+            + model.current_view_proj.bias
             + condition @ model.camera_pe.weight.T
+        )
         no_token_features = no_token.features(observed, predicted, difference, mask)
         no_token_tokens = torch.cat([no_token_features, condition], dim=-1)
         plain, plain_mask = no_token._decoder_queries(no_token_tokens, mask, None, None)
-        expected_plain = no_token_features @ no_token.decoder_token_proj.weight.T + no_token.decoder_token_proj.bias \
+        expected_plain = (
+            no_token_features @ no_token.decoder_token_proj.weight.T
+            + no_token.decoder_token_proj.bias
             + condition @ no_token.camera_pe.weight.T
+        )
     assert torch.equal(query_mask, mask) and torch.equal(plain_mask, mask)
     torch.testing.assert_close(queries[mask], expected[mask])
-    torch.testing.assert_close(plain[mask], expected_plain[mask])  # without the token: the decoder projection
+    torch.testing.assert_close(
+        plain[mask], expected_plain[mask]
+    )  # without the token: the decoder projection
     assert (queries[~mask] == 0).all() and (plain[~mask] == 0).all()
 
 
 @pytest.mark.parametrize("train", [False, True])
 def test_padded_views_do_not_change_the_output(train):
-    """A sample padded with garbage views (NaN images, conditions and previous tokens) gives the same
-    output as the unpadded sample on its own."""
+    """A sample padded with garbage views (NaN images, conditions and previous tokens) gives the
+    same output as the unpadded sample on its own."""
     model = model_of().train(train)
     observed, predicted, difference, condition = make_inputs(2, 5)
     estimate = make_estimate(2)
     previous = torch.randn(2, 5, model.query_input_dim)
     mask = torch.tensor([[True, True, True, False, False], [True] * 5])
-    previous_mask = torch.tensor([[True, True, False, False, False], [True] * 5])  # sample 0 just added a view
+    previous_mask = torch.tensor(
+        [[True, True, False, False, False], [True] * 5]
+    )  # sample 0 just added a view
     for tensor in (observed, predicted, difference, condition):
         tensor[0, 3:] = float("nan")
     previous[0, 2:] = float("nan")
 
     def run(rows, views, previous_views):
         images = take((observed, predicted, difference, condition), rows, views)
-        return model(*images, mask[rows][:, views], Estimate(*(t[rows] for t in estimate.as_tuple())),
-                     previous[rows][:, previous_views], previous_mask[rows][:, previous_views])
+        return model(
+            *images,
+            mask[rows][:, views],
+            Estimate(*(t[rows] for t in estimate.as_tuple())),
+            previous[rows][:, previous_views],
+            previous_mask[rows][:, previous_views],
+        )
 
     padded = run([0], slice(None), slice(None))  # batch of one, padded
     alone = run([0], slice(0, 3), slice(0, 2))  # the same sample, unpadded
@@ -280,12 +353,20 @@ def test_padded_views_do_not_change_the_output(train):
     torch.testing.assert_close(padded.query_inputs[:, :3], alone.query_inputs, atol=1e-5, rtol=1e-5)
     assert torch.isfinite(padded.query_inputs).all() and (padded.query_inputs[:, 3:] == 0).all()
     # attention: queries (2 previous, 3 padded, 1 current) vs (2 previous, 1 current)
-    torch.testing.assert_close(padded.attention[:, [0, 1, 5]][..., :3], alone.attention, atol=1e-5, rtol=1e-5)
-    if not train:  # in eval mode BatchNorm does not mix the samples: batch the padded one with another
+    torch.testing.assert_close(
+        padded.attention[:, [0, 1, 5]][..., :3], alone.attention, atol=1e-5, rtol=1e-5
+    )
+    if (
+        not train
+    ):  # in eval mode BatchNorm does not mix the samples: batch the padded one with another
         batched = run([0, 1], slice(None), slice(None))
-        assert_updates_close(Update(*(t[:1] for t in batched.update.as_tuple())), alone.update, atol=1e-5, rtol=1e-5)
+        assert_updates_close(
+            Update(*(t[:1] for t in batched.update.as_tuple())), alone.update, atol=1e-5, rtol=1e-5
+        )
         other = run([1], slice(None), slice(None))
-        assert_updates_close(Update(*(t[1:] for t in batched.update.as_tuple())), other.update, atol=1e-5, rtol=1e-5)
+        assert_updates_close(
+            Update(*(t[1:] for t in batched.update.as_tuple())), other.update, atol=1e-5, rtol=1e-5
+        )
 
 
 def test_encoder_only_variant_is_invariant_to_the_order_of_views():
@@ -300,7 +381,9 @@ def test_encoder_only_variant_is_invariant_to_the_order_of_views():
     assert tokens is None and permuted.query_inputs is None
     assert_updates_close(update, permuted.update, atol=1e-5, rtol=1e-5)
     assert attention.shape == (2, 4, 4)  # the last encoder self-attention
-    torch.testing.assert_close(permuted.attention, attention[:, order][:, :, order], atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(
+        permuted.attention, attention[:, order][:, :, order], atol=1e-6, rtol=1e-5
+    )
     # previous tokens are ignored without a decoder
     with torch.no_grad():
         ignored = model(*inputs, mask, estimate, torch.randn(2, 3, 5))
@@ -327,15 +410,25 @@ def test_viewing_condition_and_previous_tokens_matter_only_when_built():
     with torch.no_grad():
         full = model_of().eval()
         previous = torch.randn(1, 2, full.query_input_dim)
-        assert not torch.allclose(full(*inputs, mask, estimate).update.p, full(*changed, mask, estimate).update.p)
+        assert not torch.allclose(
+            full(*inputs, mask, estimate).update.p, full(*changed, mask, estimate).update.p
+        )
         a = full(*inputs, mask, estimate, previous).update.p
-        assert not torch.allclose(a, full(*inputs, mask, estimate, previous + 1.0).update.p)  # momentum input
+        assert not torch.allclose(
+            a, full(*inputs, mask, estimate, previous + 1.0).update.p
+        )  # momentum input
         no_pe = model_of(replace(SMALL, use_camera_pe=False)).eval()
-        torch.testing.assert_close(no_pe(*inputs, mask, estimate).update.p, no_pe(*changed, mask, estimate).update.p)
-        assert_updates_close(no_pe(*inputs[:3], None, mask, estimate).update, no_pe(*inputs, mask, estimate).update)
+        torch.testing.assert_close(
+            no_pe(*inputs, mask, estimate).update.p, no_pe(*changed, mask, estimate).update.p
+        )
+        assert_updates_close(
+            no_pe(*inputs[:3], None, mask, estimate).update, no_pe(*inputs, mask, estimate).update
+        )
         # the heads see the current estimate
         moved = Estimate(estimate.p + 0.1, estimate.d_g, estimate.d_r, estimate.s, estimate.z)
-        assert not torch.allclose(full(*inputs, mask, estimate).update.p, full(*inputs, mask, moved).update.p)
+        assert not torch.allclose(
+            full(*inputs, mask, estimate).update.p, full(*inputs, mask, moved).update.p
+        )
 
 
 def test_no_nocs_variant_takes_two_channel_images():
@@ -356,7 +449,14 @@ def test_bad_input_gets_a_clear_error():
     mask = torch.ones(2, 2, dtype=torch.bool)
     estimate = make_estimate(2)
     with pytest.raises(ValueError, match="at least one valid view"):
-        model(observed, predicted, difference, condition, torch.tensor([[True, True], [False, False]]), estimate)
+        model(
+            observed,
+            predicted,
+            difference,
+            condition,
+            torch.tensor([[True, True], [False, False]]),
+            estimate,
+        )
     broken = predicted.clone()
     broken[1, 0, 0, 0, 0] = float("inf")
     with pytest.raises(ValueError, match="predicted images contain NaN or inf"):
@@ -377,13 +477,22 @@ def test_bad_input_gets_a_clear_error():
         model(observed, predicted, difference, condition, mask, estimate, broken_tokens)
     no_token = model_of(replace(SMALL, use_current_view_token=False)).eval()
     with pytest.raises(ValueError, match="no valid previous token"):
-        no_token(observed, predicted, difference, condition, mask, estimate, torch.randn(2, 2, model.query_input_dim),
-                 torch.tensor([[True, True], [False, False]]))
+        no_token(
+            observed,
+            predicted,
+            difference,
+            condition,
+            mask,
+            estimate,
+            torch.randn(2, 2, model.query_input_dim),
+            torch.tensor([[True, True], [False, False]]),
+        )
 
 
 def test_without_the_value_checks_a_nan_input_is_still_caught_by_the_estimate_guard(monkeypatch):
-    """The switch (networks/value_checks.py) drops the per-iteration value checks, not the shape checks; a NaN
-    input then reaches the output, where the guard after the update names the iteration."""
+    """The switch (networks/value_checks.py) drops the per-iteration value checks, not the shape
+    checks; a NaN input then reaches the output, where the guard after the update names the
+    iteration."""
     monkeypatch.setenv(VARIABLE, "0")
     model = model_of().eval()
     observed, predicted, difference, condition = make_inputs(2, 2)
@@ -401,5 +510,15 @@ def test_without_the_value_checks_a_nan_input_is_still_caught_by_the_estimate_gu
 
 def test_forward_signature_is_documented_order():
     parameters = list(inspect.signature(TransPoser.forward).parameters)
-    assert parameters == ["self", "observed", "predicted", "difference", "view_condition", "view_mask", "estimate",
-                          "previous_query_inputs", "previous_mask", "latent_direction"]
+    assert parameters == [
+        "self",
+        "observed",
+        "predicted",
+        "difference",
+        "view_condition",
+        "view_mask",
+        "estimate",
+        "previous_query_inputs",
+        "previous_mask",
+        "latent_direction",
+    ]

@@ -34,7 +34,12 @@ FLOOR_PARTS = {
     "cabinet": {"leg", "plinth"},
     "display": {"foot", "base"},
 }
-HIGHEST_PARTS = {"chair": {"back"}, "table": {"top"}, "cabinet": {"top"}, "display": {"panel", "back"}}
+HIGHEST_PARTS = {
+    "chair": {"back"},
+    "table": {"top"},
+    "cabinet": {"top"},
+    "display": {"panel", "back"},
+}
 VARIANTS = {
     "chair": {
         "legs": {"straight", "splayed", "pedestal"},
@@ -61,7 +66,8 @@ VARIANTS = {
 
 
 def _turn_up(points, angle):
-    """points (N, 3) turned by angle (radians) about +Y, right-handed: +Z goes to +X for angle = pi / 2."""
+    """points (N, 3) turned by angle (radians) about +Y, right-handed: +Z goes to +X for angle = pi
+    / 2."""
     c, s = math.cos(angle), math.sin(angle)
     return points @ np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]).T
 
@@ -72,11 +78,13 @@ def _distance_to_surface(points, mesh, pairs_per_chunk=400_000):
     per_chunk = max(1, pairs_per_chunk // len(triangles))
     distances = []
     for start in range(0, len(points), per_chunk):
-        chunk = points[start:start + per_chunk]
+        chunk = points[start : start + per_chunk]
         queries = np.repeat(chunk, len(triangles), axis=0)
         candidates = np.broadcast_to(triangles, (len(chunk), *triangles.shape)).reshape(-1, 3, 3)
         closest = trimesh.triangles.closest_point(candidates, queries)
-        distances.append(np.linalg.norm(closest - queries, axis=1).reshape(len(chunk), -1).min(axis=1))
+        distances.append(
+            np.linalg.norm(closest - queries, axis=1).reshape(len(chunk), -1).min(axis=1)
+        )
     return np.concatenate(distances)
 
 
@@ -87,7 +95,8 @@ def _deviation_after_turn(mesh, angle, count=300):
 
 
 def _inside(primitive, points, tolerance=1e-9):
-    """(N,) whether points (N, 3) lie in the closed solid of primitive, written out independently."""
+    """(N,) whether points (N, 3) lie in the closed solid of primitive, written out
+    independently."""
     local = (points - primitive.translation_vector) @ primitive.rotation_matrix
     if primitive.kind == "box":
         return np.all(np.abs(local) <= np.array(primitive.size) + tolerance, axis=1)
@@ -142,10 +151,24 @@ def test_parameters_are_unique_plain_values_covering_every_variant(category):
 
 def test_constants_and_keys():
     assert CATEGORIES == ("chair", "table", "cabinet", "display")
-    assert SYNSET_IDS == {"cabinet": "02933112", "chair": "03001627", "display": "03211117", "table": "04379243"}
-    assert SYMMETRIES == ("__SYM_NONE", "__SYM_ROTATE_UP_2", "__SYM_ROTATE_UP_4", "__SYM_ROTATE_UP_INF")
+    assert SYNSET_IDS == {
+        "cabinet": "02933112",
+        "chair": "03001627",
+        "display": "03211117",
+        "table": "04379243",
+    }
+    assert SYMMETRIES == (
+        "__SYM_NONE",
+        "__SYM_ROTATE_UP_2",
+        "__SYM_ROTATE_UP_4",
+        "__SYM_ROTATE_UP_INF",
+    )
     instance = generate("cabinet", 42, seed=3)
-    assert (instance.key, instance.index, instance.seed) == ("procedural/cabinet/00042/seed3", 42, 3)
+    assert (instance.key, instance.index, instance.seed) == (
+        "procedural/cabinet/00042/seed3",
+        42,
+        3,
+    )
     assert [i.index for i in generate_many("table", 3, seed=1, start=5)] == [5, 6, 7]
 
 
@@ -173,8 +196,9 @@ def test_generation_is_deterministic_and_seeded(category):
 def test_parameters_do_not_depend_on_the_process_hash_seed():
     code = "from shapes.furniture import sample_params; print(repr(sample_params('table', 7, 3)))"
     env = {**os.environ, "PYTHONHASHSEED": "12345", "PYTHONPATH": str(REPO)}
-    output = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True,
-                            check=True).stdout
+    output = subprocess.run(
+        [sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True, check=True
+    ).stdout
     assert output.strip() == repr(sample_params("table", 7, 3))
 
 
@@ -192,7 +216,9 @@ def test_instances_are_frozen_picklable_and_cache_their_mesh(monkeypatch):
 
     calls = []
     build = furniture.primitives_to_mesh
-    monkeypatch.setattr(furniture, "primitives_to_mesh", lambda *args: calls.append(args) or build(*args))
+    monkeypatch.setattr(
+        furniture, "primitives_to_mesh", lambda *args: calls.append(args) or build(*args)
+    )
     fresh = generate("display", 5)
     calls.clear()
     mesh = fresh.mesh()
@@ -216,7 +242,9 @@ def test_floor_legs_end_exactly_on_the_floor(profile):
     legs = corner_legs(profile, 0.3, 0.3, 0.45, 0.03, splay=0.2)
     vertices = [leg.to_mesh().vertices for leg in legs]
     turned = _turn_up(vertices[0], math.pi / 2.0)
-    assert any(np.abs(np.sort(turned, axis=0) - np.sort(v, axis=0)).max() < 1e-12 for v in vertices[1:])
+    assert any(
+        np.abs(np.sort(turned, axis=0) - np.sort(v, axis=0)).max() < 1e-12 for v in vertices[1:]
+    )
 
 
 @pytest.mark.parametrize("category", CATEGORIES)
@@ -252,22 +280,29 @@ def test_cabinet_fronts_and_handles_face_minus_z():
         assert len(handles) == len(fronts) > 0
         handle_z, front_z = _vertices(handles)[:, 2], _vertices(fronts)[:, 2]
         assert handle_z.min() == pytest.approx(z_min, abs=1e-12), instance.key
-        # Fronts stand proud of the body (sunk only slightly into it); handles stand proud of the fronts.
-        assert front_z.min() < body_front - 0.004 and front_z.max() < body_front + 0.005, instance.key
+        # Fronts stand proud of the body (sunk only slightly into it); handles stand proud of the
+        # fronts.
+        assert front_z.min() < body_front - 0.004 and front_z.max() < body_front + 0.005, (
+            instance.key
+        )
         assert handle_z.max() < front_z.min() + 0.005, instance.key
 
 
 def test_display_screens_face_minus_z_with_nothing_in_front():
     for instance in generate_many("display", 100):
         (screen,) = _parts(instance, "screen")
-        normal = -screen.rotation_matrix[:, 2]  # the screen's thin axis is local Z, its front local -Z
+        normal = -screen.rotation_matrix[
+            :, 2
+        ]  # the screen's thin axis is local Z, its front local -Z
         assert normal[2] < -math.cos(math.radians(13.0)), instance.key
         half = np.array(screen.size)
         for primitive in instance.primitives:
             if primitive is screen:
                 continue
             mesh = primitive.to_mesh()
-            points = np.concatenate([mesh.vertices, trimesh.sample.sample_surface(mesh, 500, seed=0)[0]])
+            points = np.concatenate(
+                [mesh.vertices, trimesh.sample.sample_surface(mesh, 500, seed=0)[0]]
+            )
             local = (points - screen.translation_vector) @ screen.rotation_matrix
             facing = np.all(np.abs(local[:, :2]) <= half[:2], axis=1)
             assert np.all(local[facing, 2] >= -half[2] - 1e-12), (instance.key, primitive.part)
@@ -280,9 +315,15 @@ def test_parts_form_one_connected_piece(category):
         points = []
         for part in parts:
             mesh = part.to_mesh()
-            points.append(np.concatenate([mesh.vertices, trimesh.sample.sample_surface(mesh, 100, seed=0)[0]]))
-        touching = [(i, j) for i in range(len(parts)) for j in range(len(parts))
-                    if i != j and _inside(parts[j], points[i]).any()]
+            points.append(
+                np.concatenate([mesh.vertices, trimesh.sample.sample_surface(mesh, 100, seed=0)[0]])
+            )
+        touching = [
+            (i, j)
+            for i in range(len(parts))
+            for j in range(len(parts))
+            if i != j and _inside(parts[j], points[i]).any()
+        ]
         assert _component_count(len(parts), touching) == 1, instance.key
 
 

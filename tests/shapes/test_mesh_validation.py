@@ -1,7 +1,9 @@
-"""Unusable meshes are refused when a source (a split) is built, naming the ShapeNet file or the procedural key.
+"""Unusable meshes are refused when a source (a split) is built, naming the ShapeNet file or the
+procedural key.
 
 ShapeNet fixtures are hand-written OBJ files in the dataset's layout
-(``<root>/<synset>/<model_id>/models/model_normalized.obj``) in ShapeNet's OBJ style (mtllib, vt/vn, ``f a/t/n``).
+(``<root>/<synset>/<model_id>/models/model_normalized.obj``) in ShapeNet's OBJ style (mtllib, vt/vn,
+``f a/t/n``).
 """
 
 import itertools
@@ -17,16 +19,34 @@ from shapes.splits import split_of
 
 CHAIR = "03001627"
 CUBE = [(x, y, z) for x in (-0.3, 0.3) for y in (-0.3, 0.3) for z in (-0.2, 0.2)]
-CUBE_FACES = [(1, 2, 4), (1, 4, 3), (5, 7, 8), (5, 8, 6), (1, 5, 6), (1, 6, 2), (3, 4, 8), (3, 8, 7),
-              (1, 3, 7), (1, 7, 5), (2, 6, 8), (2, 8, 4)]
+CUBE_FACES = [
+    (1, 2, 4),
+    (1, 4, 3),
+    (5, 7, 8),
+    (5, 8, 6),
+    (1, 5, 6),
+    (1, 6, 2),
+    (3, 4, 8),
+    (3, 8, 7),
+    (1, 3, 7),
+    (1, 7, 5),
+    (2, 6, 8),
+    (2, 8, 4),
+]
 
 # OBJ texts of unusable models, and what the error says about each (besides the file)
 BAD_OBJS = {
     "nan_vertex": ("v 0 0 0\nv 0.5 0 nan\nv 0 0.5 0\nf 1/1/1 2/1/1 3/1/1\n", "NaN"),
     "inf_vertex": ("v 0 0 0\nv 0.5 0 1e400\nv 0 0.5 0\nf 1/1/1 2/1/1 3/1/1\n", "NaN or inf"),
     "no_faces": ("v 0 0 0\nv 0.5 0 0\nv 0 0.5 0\n", "no triangle faces"),
-    "coincident": ("v 0.1 0.1 0.1\nv 0.1 0.1 0.1\nv 0.1 0.1 0.1\nf 1/1/1 2/1/1 3/1/1\n", "coincide"),
-    "collinear": ("v 0 0 0\nv 0.5 0.5 0.5\nv 1 1 1\nf 1/1/1 2/1/1 3/1/1\nf 1/1/1 3/1/1 2/1/1\n", "degenerate"),
+    "coincident": (
+        "v 0.1 0.1 0.1\nv 0.1 0.1 0.1\nv 0.1 0.1 0.1\nf 1/1/1 2/1/1 3/1/1\n",
+        "coincide",
+    ),
+    "collinear": (
+        "v 0 0 0\nv 0.5 0.5 0.5\nv 1 1 1\nf 1/1/1 2/1/1 3/1/1\nf 1/1/1 3/1/1 2/1/1\n",
+        "degenerate",
+    ),
     "missing_vertex": ("v 0 0 0\nv 0.5 0 0\nf 1/1/1 2/1/1 9/1/1\n", ""),
 }
 
@@ -35,7 +55,10 @@ def write_obj(root, model_id, text):
     """A ShapeNet-style ``model_normalized.obj`` with the given geometry lines; returns its path."""
     folder = root / CHAIR / model_id / "models"
     folder.mkdir(parents=True)
-    header = "# hand-made fixture\nmtllib model_normalized.mtl\no mesh\ng part_0\nvt 0.0 0.0\nvn 0.0 1.0 0.0\n"
+    header = (
+        "# hand-made fixture\nmtllib model_normalized.mtl\no mesh\ng part_0\n"
+        "vt 0.0 0.0\nvn 0.0 1.0 0.0\n"
+    )
     path = folder / "model_normalized.obj"
     path.write_text(header + "usemtl material_0\n" + text if text else "")
     (folder / "model_normalized.mtl").write_text("newmtl material_0\nKd 0.5 0.5 0.5\n")
@@ -44,7 +67,8 @@ def write_obj(root, model_id, text):
 
 def cube_text():
     return "".join(f"v {x} {y} {z}\n" for x, y, z in CUBE) + "".join(
-        f"f {a}/1/1 {b}/1/1 {c}/1/1\n" for a, b, c in CUBE_FACES)
+        f"f {a}/1/1 {b}/1/1 {c}/1/1\n" for a, b, c in CUBE_FACES
+    )
 
 
 def model_id_in(split, stem, taken=()):
@@ -58,7 +82,9 @@ def model_id_in(split, stem, taken=()):
 @pytest.fixture
 def good_root(tmp_path):
     """Two usable models in each split."""
-    ids = {split: [model_id_in(split, f"good_{split}_"), None] for split in ("train", "val", "test")}
+    ids = {
+        split: [model_id_in(split, f"good_{split}_"), None] for split in ("train", "val", "test")
+    }
     for split in ids:
         ids[split][1] = model_id_in(split, f"good_{split}_", taken=ids[split])
         for model_id in ids[split]:
@@ -73,7 +99,9 @@ def test_usable_models_pass_in_every_mode(good_root):
             source = ShapeNetSource(root, CHAIR, split=split, validate=validate)
             assert source.model_ids == sorted(ids[split])
             mesh = source.mesh(0)
-            assert len(mesh.faces) == 12 and np.isclose(np.linalg.norm(np.ptp(mesh.vertices, axis=0)), 1.0)
+            assert len(mesh.faces) == 12 and np.isclose(
+                np.linalg.norm(np.ptp(mesh.vertices, axis=0)), 1.0
+            )
 
 
 @pytest.mark.parametrize("case", sorted(BAD_OBJS))
@@ -94,8 +122,10 @@ def test_a_bad_test_model_is_refused_when_the_test_split_is_built_naming_its_fil
 
 def test_every_bad_model_of_a_split_is_listed_in_one_error(good_root):
     root, _ = good_root
-    paths = [write_obj(root, model_id_in("test", f"bad_{case}_"), BAD_OBJS[case][0]) for case in ("nan_vertex",
-                                                                                                  "collinear")]
+    paths = [
+        write_obj(root, model_id_in("test", f"bad_{case}_"), BAD_OBJS[case][0])
+        for case in ("nan_vertex", "collinear")
+    ]
     with pytest.raises(InvalidMeshError, match="2 of 4 meshes") as caught:
         ShapeNetSource(root, CHAIR, split="test")
     assert all(str(path) in str(caught.value) for path in paths)
@@ -111,7 +141,9 @@ def test_a_zero_byte_obj_is_refused_at_construction_of_any_split(good_root):
     assert str(path) in str(caught.value)
 
 
-def test_a_bad_training_model_fails_at_first_access_naming_its_file_and_is_remembered(good_root, monkeypatch):
+def test_a_bad_training_model_fails_at_first_access_naming_its_file_and_is_remembered(
+    good_root, monkeypatch
+):
     root, ids = good_root
     model_id = model_id_in("train", "bad_train_")
     path = write_obj(root, model_id, BAD_OBJS["collinear"][0])
@@ -136,7 +168,9 @@ def test_a_bad_training_model_fails_at_first_access_naming_its_file_and_is_remem
 def test_the_trajectory_test_set_is_refused_at_setup_not_at_a_test_step(good_root):
     root, _ = good_root
     path = write_obj(root, model_id_in("test", "bad_nan_"), BAD_OBJS["nan_vertex"][0])
-    data = TrajectoryDataModule(category="chair", shapenet_root=root, image_size=32, views_per_trajectory=2)
+    data = TrajectoryDataModule(
+        category="chair", shapenet_root=root, image_size=32, views_per_trajectory=2
+    )
     with pytest.raises(InvalidMeshError, match=str(path)):
         data.setup("test")
 
@@ -147,7 +181,9 @@ def _nan_mesh():
 
 def test_a_bad_procedural_mesh_is_refused_at_construction_naming_its_key(monkeypatch):
     count = 40
-    test_indices = [i for i in range(count) if split_of(furniture.generate("chair", i, 0).key) == "test"]
+    test_indices = [
+        i for i in range(count) if split_of(furniture.generate("chair", i, 0).key) == "test"
+    ]
     assert test_indices
     bad_key = furniture.generate("chair", test_indices[0], 0).key
     original = furniture.FurnitureInstance.mesh
@@ -163,20 +199,27 @@ def test_a_bad_procedural_mesh_is_refused_at_construction_naming_its_key(monkeyp
     with pytest.raises(InvalidMeshError, match=bad_key):
         lazy.mesh(lazy.keys.index(bad_key))
     assert len(ProceduralSource("chair", count, split="train")) == count - len(test_indices) - sum(
-        split_of(furniture.generate("chair", i, 0).key) == "val" for i in range(count))
+        split_of(furniture.generate("chair", i, 0).key) == "val" for i in range(count)
+    )
 
 
 def test_validate_mesh_cases():
     box = trimesh.creation.box(extents=(0.4, 0.5, 0.6))
     assert validate_mesh(box, "box") is box
-    quad = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2], [0, 2, 3]], process=False)
+    quad = trimesh.Trimesh(
+        [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2], [0, 2, 3]], process=False
+    )
     assert validate_mesh(quad, "quad") is quad  # flat (zero extent along z only) is usable
     cases = {
         "empty mesh": trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=int)),
         "outside 0": trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 3]], process=False),
         "1 of 3 vertices are NaN or inf": _nan_mesh(),
-        "zero-size bounding box": trimesh.Trimesh([[0.2, 0.2, 0.2]] * 3, [[0, 1, 2]], process=False),
-        "every face is degenerate": trimesh.Trimesh([[0, 0, 0], [1, 1, 1], [2, 2, 2]], [[0, 1, 2]], process=False),
+        "zero-size bounding box": trimesh.Trimesh(
+            [[0.2, 0.2, 0.2]] * 3, [[0, 1, 2]], process=False
+        ),
+        "every face is degenerate": trimesh.Trimesh(
+            [[0, 0, 0], [1, 1, 1], [2, 2, 2]], [[0, 1, 2]], process=False
+        ),
     }
     for says, mesh in cases.items():
         with pytest.raises(InvalidMeshError, match="^procedural/x: .*" + says.split(" (")[0]):

@@ -38,10 +38,16 @@ def _same_point_sets(a, b, atol=1e-12):
         ({"kind": "box", "size": (1.0, float("nan"), 1.0)}, "size"),
         ({"kind": "box", "size": (1, 1, 1), "rotation": (1.0,) * 8}, "rotation"),
         ({"kind": "box", "size": (1, 1, 1), "rotation": 2.0 * np.eye(3)}, "rotation"),
-        ({"kind": "box", "size": (1, 1, 1), "rotation": [[1, 0.1, 0], [0, 1, 0], [0, 0, 1]]}, "rotation"),
+        (
+            {"kind": "box", "size": (1, 1, 1), "rotation": [[1, 0.1, 0], [0, 1, 0], [0, 0, 1]]},
+            "rotation",
+        ),
         ({"kind": "box", "size": (1, 1, 1), "rotation": np.diag([1.0, 1.0, -1.0])}, "rotation"),
         ({"kind": "box", "size": (1, 1, 1), "translation": (0.0, 0.0)}, "translation"),
-        ({"kind": "box", "size": (1, 1, 1), "translation": (0.0, float("inf"), 0.0)}, "translation"),
+        (
+            {"kind": "box", "size": (1, 1, 1), "translation": (0.0, float("inf"), 0.0)},
+            "translation",
+        ),
     ],
 )
 def test_invalid_primitives_name_the_field(kwargs, field):
@@ -51,7 +57,9 @@ def test_invalid_primitives_name_the_field(kwargs, field):
 
 def test_fields_are_float_tuples_and_primitives_compare_by_value():
     a = Primitive("box", np.array([1, 2, 3]), np.array(QUARTER_Z), np.array([4, 5, 6]), "seat")
-    b = Primitive("box", [1.0, 2.0, 3.0], [v for row in QUARTER_Z for v in row], (4.0, 5.0, 6.0), "seat")
+    b = Primitive(
+        "box", [1.0, 2.0, 3.0], [v for row in QUARTER_Z for v in row], (4.0, 5.0, 6.0), "seat"
+    )
     assert a == b and hash(a) == hash(b)
     assert a.size == (1.0, 2.0, 3.0) and all(type(v) is float for v in a.rotation + a.translation)
     np.testing.assert_array_equal(a.rotation_matrix, np.array(QUARTER_Z))
@@ -81,7 +89,8 @@ def test_cylinder_mesh_bounds_and_prism_volume(sections):
     radius, half_height, centre = 0.3, 0.7, np.array([0.1, 0.2, -0.4])
     mesh = cylinder(radius, half_height, centre).to_mesh(sections)
     assert mesh.is_watertight
-    # Axis along +Y, a vertex on +X: with sections divisible by 4 the bounds are those of the cylinder.
+    # Axis along +Y, a vertex on +X: with sections divisible by 4 the bounds are those of the
+    # cylinder.
     extent = np.array([radius, half_height, radius])
     np.testing.assert_allclose(mesh.bounds, [centre - extent, centre + extent], atol=1e-12)
     # The prism over the inscribed regular polygon: area n/2 r^2 sin(2 pi / n).
@@ -116,7 +125,9 @@ def test_transformed_and_mirrored_move_the_surface():
     vertices = part.to_mesh().vertices
     rotation, translation = axis_rotation((1.0, 2.0, 3.0), 0.7), np.array([1.0, 2.0, 3.0])
     moved = part.transformed(rotation, translation)
-    np.testing.assert_allclose(moved.to_mesh().vertices, vertices @ rotation.T + translation, atol=1e-12)
+    np.testing.assert_allclose(
+        moved.to_mesh().vertices, vertices @ rotation.T + translation, atol=1e-12
+    )
     for axis in range(3):
         reflection = np.ones(3)
         reflection[axis] = -1.0
@@ -134,31 +145,45 @@ def test_support_function_is_the_maximum_over_the_solid():
     tube = cylinder(0.2, 0.9, (0.3, -0.1, 0.5), GENERIC)
     box_vertices, tube_vertices = solid_box.to_mesh().vertices, tube.to_mesh(720).vertices
     for direction in directions:
-        # A box's support is attained at a vertex; a fine polygon approaches the cylinder from inside.
-        assert solid_box.support(direction) == pytest.approx((box_vertices @ direction).max(), abs=1e-12)
+        # A box's support is attained at a vertex; a fine polygon approaches the cylinder from
+        # inside.
+        assert solid_box.support(direction) == pytest.approx(
+            (box_vertices @ direction).max(), abs=1e-12
+        )
         polygon = (tube_vertices @ direction).max()
         assert polygon <= tube.support(direction) + 1e-12
-        assert polygon == pytest.approx(tube.support(direction), abs=1e-5 * np.linalg.norm(direction))
+        assert polygon == pytest.approx(
+            tube.support(direction), abs=1e-5 * np.linalg.norm(direction)
+        )
 
 
 def test_rotations_and_struts():
-    np.testing.assert_allclose(axis_rotation((0.0, 0.0, 2.0), math.pi / 2.0), np.array(QUARTER_Z), atol=1e-15)
+    np.testing.assert_allclose(
+        axis_rotation((0.0, 0.0, 2.0), math.pi / 2.0), np.array(QUARTER_Z), atol=1e-15
+    )
     for direction in [(0.0, 1.0, 0.0), (0.0, -3.0, 0.0), (1.0, -2.0, 0.5), (-1.0, 0.0, 0.0)]:
         rotation = rotation_from_y(direction)
         np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-12)
         assert np.linalg.det(rotation) == pytest.approx(1.0)
-        np.testing.assert_allclose(rotation[:, 1], np.array(direction) / np.linalg.norm(direction), atol=1e-12)
+        np.testing.assert_allclose(
+            rotation[:, 1], np.array(direction) / np.linalg.norm(direction), atol=1e-12
+        )
     start, end = np.array([0.1, 1.0, -0.2]), np.array([0.4, 0.0, 0.2])
     for kind in ("box", "cylinder"):
         leg = strut(kind, start, end, 0.05, part="leg")
         axis = leg.rotation_matrix[:, 1] * leg.size[1]
-        np.testing.assert_allclose([leg.translation_vector - axis, leg.translation_vector + axis], [start, end],
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            [leg.translation_vector - axis, leg.translation_vector + axis], [start, end], atol=1e-12
+        )
         assert leg.size[0] == 0.05 and leg.part == "leg"
 
 
 def test_primitives_to_mesh_concatenates_parts():
-    parts = [box((0.5, 0.5, 0.5)), cylinder(0.25, 1.0, (2.0, 0.0, 0.0)), box((0.1, 0.1, 0.1), (0, 3, 0))]
+    parts = [
+        box((0.5, 0.5, 0.5)),
+        cylinder(0.25, 1.0, (2.0, 0.0, 0.0)),
+        box((0.1, 0.1, 0.1), (0, 3, 0)),
+    ]
     mesh = primitives_to_mesh(parts, sections=16)
     singles = [part.to_mesh(16) for part in parts]
     assert len(mesh.vertices) == sum(len(m.vertices) for m in singles)

@@ -25,7 +25,9 @@ def renderer():
 
 
 def camera(eye, target=(0.0, 0.0, 0.0)):
-    pose = look_at(torch.tensor(eye, dtype=torch.float64), torch.tensor(target, dtype=torch.float64))
+    pose = look_at(
+        torch.tensor(eye, dtype=torch.float64), torch.tensor(target, dtype=torch.float64)
+    )
     return intrinsics_from_fov(50.0, SIZE, SIZE, dtype=torch.float64).numpy(), pose.numpy()
 
 
@@ -47,7 +49,8 @@ def angle_degrees(a, b):
 
 
 def ellipsoid_closed_form(K, pose, rotation, scale, centre):
-    """Hit mask, z-depth, camera normals and camera rays of the ellipsoid R·diag(s)·(unit sphere) + c."""
+    """Hit mask, z-depth, camera normals and camera rays of the ellipsoid R·diag(s)·(unit sphere) +
+    c."""
     world_dirs, z_per_distance, camera_dirs = camera_rays(K, pose)
     origin = (pose[:3, 3] - centre) @ rotation / scale  # camera centre in the unit-sphere frame
     dirs = world_dirs @ rotation / scale
@@ -70,7 +73,9 @@ def test_sphere_depth_and_normals_match_closed_form(renderer, eye):
     sphere = trimesh.creation.icosphere(subdivisions=6, radius=radius)
     K, pose = camera(eye)
     view = renderer.render(sphere, K, pose)
-    hit, depth, normals, rays = ellipsoid_closed_form(K, pose, np.eye(3), np.full(3, radius), np.zeros(3))
+    hit, depth, normals, rays = ellipsoid_closed_form(
+        K, pose, np.eye(3), np.full(3, radius), np.zeros(3)
+    )
     keep = interior(hit)
     assert np.array_equal(view.mask[keep], hit[keep])
     inside = keep & hit
@@ -90,7 +95,9 @@ def test_anisotropic_object_pose_renders_the_ellipsoid(renderer):
     obj_to_world = sim3_matrix(rotation, scale, centre).numpy()
     K, pose = camera((0.9, 0.7, -1.6), target=centre.tolist())
     view = renderer.render(sphere, K, pose, obj_to_world)
-    hit, depth, normals, _ = ellipsoid_closed_form(K, pose, rotation.numpy(), scale.numpy(), centre.numpy())
+    hit, depth, normals, _ = ellipsoid_closed_form(
+        K, pose, rotation.numpy(), scale.numpy(), centre.numpy()
+    )
     keep = interior(hit)
     inside = keep & hit
     assert inside.sum() > 500
@@ -100,7 +107,8 @@ def test_anisotropic_object_pose_renders_the_ellipsoid(renderer):
 
 
 def box_closed_form(K, pose, half):
-    """Slab-method hits of the axis-aligned box [-half, half]: mask, z-depth, camera normals, face ids."""
+    """Slab-method hits of the axis-aligned box [-half, half]: mask, z-depth, camera normals, face
+    ids."""
     world_dirs, z_per_distance, _ = camera_rays(K, pose)
     origin = pose[:3, 3]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -125,7 +133,9 @@ def test_box_depth_and_normals_match_closed_form(renderer, eye):
     K, pose = camera(eye)
     view = renderer.render(box, K, pose)
     hit, depth, normals, face = box_closed_form(K, pose, half)
-    same_face = maximum_filter(face, size=3) == minimum_filter(face, size=3)  # no edges, no silhouettes
+    same_face = maximum_filter(face, size=3) == minimum_filter(
+        face, size=3
+    )  # no edges, no silhouettes
     inside = same_face & hit
     assert inside.sum() > 500 and len(np.unique(face[inside])) == 3  # three faces visible
     assert np.array_equal(view.mask[same_face], hit[same_face])
@@ -143,8 +153,8 @@ def test_inverted_winding_gives_the_same_normals(renderer):
 
 
 def test_zero_area_faces_render_as_without_them_and_warn_nowhere(renderer):
-    """A real CAD's zero-area faces (coincident or collinear corners) printed ``RuntimeWarning: invalid value`` in
-    every process: their normal is 0, and was divided by its length."""
+    """A real CAD's zero-area faces (coincident or collinear corners) printed ``RuntimeWarning:
+    invalid value`` in every process: their normal is 0, and was divided by its length."""
     box = trimesh.creation.box(extents=[0.5, 0.4, 0.6])
     vertices = np.concatenate([box.vertices, [[0.1, 0.1, 0.3]]])  # a point on the +z face
     faces = np.concatenate([box.faces, [[0, 1, 1], [0, 6, 0], [0, 8, 8]]])

@@ -9,18 +9,50 @@ from shapes.shapenet import list_models, load_model, model_path
 
 CHAIR = "03001627"
 
-# An "L"-shaped solid (a seat and a back) whose vertex centroid is not its bbox centre, in original units.
+# An "L"-shaped solid (a seat and a back) whose vertex centroid is not its bbox centre, in original
+# units.
 L_SHAPE = np.array(
-    [[0, 0, 0], [4, 0, 0], [4, 1, 0], [0, 1, 0], [0, 0, 3], [4, 0, 3], [4, 1, 3], [0, 1, 3],
-     [0, 1, 2.5], [4, 1, 2.5], [4, 5, 2.5], [0, 5, 2.5], [0, 1, 3], [4, 1, 3], [4, 5, 3], [0, 5, 3]],
+    [
+        [0, 0, 0],
+        [4, 0, 0],
+        [4, 1, 0],
+        [0, 1, 0],
+        [0, 0, 3],
+        [4, 0, 3],
+        [4, 1, 3],
+        [0, 1, 3],
+        [0, 1, 2.5],
+        [4, 1, 2.5],
+        [4, 5, 2.5],
+        [0, 5, 2.5],
+        [0, 1, 3],
+        [4, 1, 3],
+        [4, 5, 3],
+        [0, 5, 3],
+    ],
     dtype=np.float64,
 )
-BOX_FACES = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
-                      [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
+BOX_FACES = np.array(
+    [
+        [0, 2, 1],
+        [0, 3, 2],
+        [4, 5, 6],
+        [4, 6, 7],
+        [0, 1, 5],
+        [0, 5, 4],
+        [1, 2, 6],
+        [1, 6, 5],
+        [2, 3, 7],
+        [2, 7, 6],
+        [3, 0, 4],
+        [3, 4, 7],
+    ]
+)
 
 
 def write_shapenet_model(root, synset, model_id, vertices, faces):
-    """Write a model the way ShapeNetCore v2 ships it: normalised OBJ with mtllib/usemtl, vt/vn, json."""
+    """Write a model the way ShapeNetCore v2 ships it: normalised OBJ with mtllib/usemtl, vt/vn,
+    json."""
     centroid = vertices.mean(0)
     low, high = vertices.min(0), vertices.max(0)
     normalized = (vertices - centroid) / np.linalg.norm(high - low)
@@ -33,7 +65,14 @@ def write_shapenet_model(root, synset, model_id, vertices, faces):
     (folder / "model_normalized.obj").write_text("\n".join(lines) + "\n")
     (folder / "model_normalized.mtl").write_text("newmtl material_0\nKd 0.5 0.5 0.5\n")
     (folder / "model_normalized.json").write_text(
-        json.dumps({"id": model_id, "centroid": centroid.tolist(), "min": low.tolist(), "max": high.tolist()})
+        json.dumps(
+            {
+                "id": model_id,
+                "centroid": centroid.tolist(),
+                "min": low.tolist(),
+                "max": high.tolist(),
+            }
+        )
     )
     return normalized
 
