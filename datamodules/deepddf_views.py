@@ -207,8 +207,8 @@ class DeepDDFDataModule(LightningDataModule):
         views_per_instance: training views per instance (200).
         views_per_epoch: views of each instance drawn per epoch (the supplement: 1). More give each
             latent more optimiser steps per epoch: the tiny configs' few epochs leave latents near
-                their
-            initialisation otherwise (docs/benchmarks.md, "Do DeepDDF's latents carry shape?").
+            their initialisation otherwise (docs/benchmarks.md, "Do DeepDDF's latents carry
+            shape?").
         image_size: training image size (512 in the paper). fov_degrees: 60.
         val_views_per_instance: fixed validation views per training instance.
         test_image_size: image size of the test views (256).

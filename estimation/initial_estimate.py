@@ -239,9 +239,8 @@ def observed_initial_estimate(
     Returns:
         An :class:`Estimate` of B·H rows (object-major) in the world frame, in ``depth``'s device
         and dtype: ``p`` the masked points' median, ``R`` with ``R[:, 1]`` = ``up`` and a yaw about
-            it uniform in [0, 2π),
-        ``s = diagonal · (1, 1, 1)`` (the canonical box has a unit diagonal), ``z`` =
-        ``mean_latent`` expanded.
+        it uniform in [0, 2π), ``s = diagonal · (1, 1, 1)`` (the canonical box has a unit diagonal),
+        ``z`` = ``mean_latent`` expanded.
 
     Raises:
         ValueError: for a zero-length or non-finite ``up``, a non-positive or non-finite

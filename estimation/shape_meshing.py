@@ -34,9 +34,8 @@ def carve_occupancy(
     bound]³``.
 
     Args:
-        depth: (V, H, W) z-depth of each view (object units), mask: (V, H, W) bool, intrinsics: (3,
-            3) or
-        (V, 3, 3), cam_to_obj: (V, 4, 4) camera → object frame (OpenCV axes).
+        depth: (V, H, W) z-depth of each view (object units). mask: (V, H, W) bool.
+        intrinsics: (3, 3) or (V, 3, 3). cam_to_obj: (V, 4, 4) camera → object frame (OpenCV axes).
     """
     views, height, width = depth.shape
     axis = (torch.arange(resolution, dtype=depth.dtype) + 0.5) / resolution * 2 * bound - bound

@@ -72,8 +72,7 @@ class TracingSettings:
             as DIST does outside its optimisation.
         max_step: the largest step, or None (None). DIST clamps every step to DeepSDF's training
             clamp (0.1 in its unit-sphere units): a learned SDF's values beyond its clamp are
-                extrapolation. Give a learned
-            SDF its training clamp δ here; leave None for exact SDFs.
+            extrapolation. Give a learned SDF its training clamp δ here; leave None for exact SDFs.
         radius: the bounding sphere where rays start and leave (0.5: the canonical frame's objects
             fit in it).
         normals: ``"autograd"`` (default: the SDF's exact gradient by one backward pass; needs an

@@ -65,8 +65,8 @@ class Scan2CADModule(TransPoserModule):
     Args:
         pretrained_checkpoint: the synthetic TransPoser checkpoint of the category to start from
             (read only when the network's sizes are not already given, i.e. to start a fine-tune).
-        lr: Adam (1e-5 chair/table, 5e-6 cabinet/display). iterations, views_every: 10, a view every
-            2.
+        lr: Adam (1e-5 chair/table, 5e-6 cabinet/display).
+        iterations, views_every: 10, a view every 2.
         lambda_p … lambda_z: the synthetic run's loss weights (10, 1, 1, 1, 1; λ_r 0.1 for tables).
         chamfer_points, fusion_views_size: shape evaluation (points on the CAD, DeepDDF views).
         cad_latent_dir, cad_fit_steps: the fitted CAD latents' cache folder and Adam steps per CAD.

@@ -71,10 +71,9 @@ class TransPoserModule(EstimationModule):
         init_translation_noise, init_scale_range: initial estimates (±0.3, [0.7, 1.3]).
         init_rotation, init_rotation_max_deg: how the initial rotation is drawn, in training and
             evaluation alike (:data:`estimation.initial_estimate.INIT_ROTATIONS`): ``haar`` (uniform
-                on SO(3), today's
-            reading of the paper), ``axis_angle`` (the truth turned about a random axis by U[0, max]
-            degrees; 90 is the authors' code, 0 starts at the true rotation) or ``yaw`` (upright,
-            random yaw).
+            on SO(3), today's reading of the paper), ``axis_angle`` (the truth turned about a random
+            axis by U[0, max] degrees; 90 is the authors' code, 0 starts at the true rotation) or
+            ``yaw`` (upright, random yaw).
         chamfer_points, fusion_views_size: shape evaluation (points on the true mesh; DeepDDF
             views).
         synthetic_shape_fraction: the fraction of training trajectories whose shape is a latent mix
