@@ -12,7 +12,7 @@ figures.
 - :func:`write_demo_report`: ``report.md`` linking all of it with the contact sheet and the DeepDDF
   test.
 
-Every file is written whole or not at all (:func:`lightning_modules.run_outputs.atomic_file`).
+Every file is written whole or not at all (:func:`reports.files.atomic_file`).
 """
 
 from __future__ import annotations
@@ -33,9 +33,10 @@ from estimation.loop import active_views, prepare_step
 from estimation.online import OnlineEstimate
 from geometry.rotations import geodesic_angle
 from lightning_modules.error_distributions import rotation_degrees
-from lightning_modules.metric_figures import METRICS, write_metric_panels
-from lightning_modules.run_outputs import atomic_file, markdown_table, write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule
+from reports.figures import METRICS, write_metric_panels
+from reports.files import atomic_file, write_text_atomic
+from reports.tables import markdown_table
 
 
 def _vector(values: torch.Tensor) -> str:

@@ -26,7 +26,7 @@ cabinets); ``--refine_steps N``, the final estimate's pose refined over all fram
 
 Checkpoints: a TransPoser one, or a Scan2CAD fine-tune (:func:`checkpoint_class` reads which class
 it records). Every file is written whole or not at all
-(:func:`lightning_modules.run_outputs.atomic_file`).
+(:func:`reports.files.atomic_file`).
 """
 
 from __future__ import annotations
@@ -48,15 +48,11 @@ from estimation.pose_refinement import PoseRefinement
 from estimation.shape_inference import fuse_point_cloud
 from estimation.shape_meshing import shape_mesh
 from geometry.transforms import invert_affine, sim3_matrix, transform_points
-from lightning_modules.run_outputs import (
-    atomic_file,
-    write_ply_atomic,
-    write_text_atomic,
-    written_figure,
-)
+from lightning_modules.run_outputs import write_ply_atomic
 from lightning_modules.transposer_module import TransPoserModule
 from networks.deepddf import DeepDDF
 from networks.deepddf_rendering import render_depth
+from reports.files import atomic_file, write_text_atomic, written_figure
 
 ESTIMATES_FORMAT = "transposer.predict_folder.v3"
 """v2: every record's ``score`` and ``hypotheses``; the run's ``multi_start``, ``up`` and

@@ -198,7 +198,7 @@ def trim_history(path: Path, step: int) -> int:
     """Drop the records of the JSON-lines history ``path`` whose ``step`` lies beyond ``step``
     (validations of a run's future that a resume from an earlier checkpoint replays); returns how
     many went."""
-    from lightning_modules.run_outputs import write_text_atomic
+    from reports.files import write_text_atomic
 
     if not path.is_file():
         return 0

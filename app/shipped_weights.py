@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 
 from app.run_folders import UsageError
-from lightning_modules.run_outputs import atomic_file, write_text_atomic
+from reports.files import atomic_file, write_text_atomic
 
 KEPT = (
     "state_dict",

@@ -10,7 +10,7 @@ from pathlib import Path
 import yaml
 
 from lightning_modules.error_distributions import rotation_degrees
-from lightning_modules.metric_figures import METRICS
+from reports.figures import METRICS
 
 KNOWN_SHAPES = "known_shapes"
 """The sub-folder of a sweep run where its known-shape test (the validation chairs) writes its

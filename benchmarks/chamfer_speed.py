@@ -43,8 +43,8 @@ import numpy as np
 import scipy
 import torch
 
-from lightning_modules.run_outputs import write_text_atomic
 from metrics.functional.chamfer import DEFAULT_CHUNK_SIZE, chamfer_distance
+from reports.files import write_text_atomic
 
 
 def old_float32_block_nearest_neighbor_distance(

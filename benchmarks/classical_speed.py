@@ -29,7 +29,8 @@ from benchmarks.synthetic_scene import build_networks, synthetic_scene
 from benchmarks.timing import machine_description, timed_on
 from estimation.classical import ClassicalSettings, optimise_shape_and_pose
 from estimation.loop import estimate_shape_and_pose
-from lightning_modules.run_outputs import write_text_atomic
+from reports.files import write_text_atomic
+from reports.tables import markdown_table
 
 METHODS = {
     "Adam, 8 steps, every pixel": ClassicalSettings(
@@ -78,6 +79,18 @@ def main(argv: list[str] | None = None) -> dict:
     if args.json:
         write_text_atomic(args.json, json.dumps(result, indent=1) + "\n")
     return result
+
+
+def table(result: dict) -> str:
+    """Markdown: seconds per iteration per trajectory of each method and its ratio to
+    TransPoser's, from :func:`main`'s result."""
+    return markdown_table(
+        ["method", "s per iteration per trajectory", "× TransPoser"],
+        [
+            [name, f"{seconds:.4f}", f"{result['ratio_to_transposer'][name]:.1f}×"]
+            for name, seconds in result["seconds_per_iteration_per_trajectory"].items()
+        ],
+    )
 
 
 def parse_arguments(argv: list[str] | None) -> argparse.Namespace:

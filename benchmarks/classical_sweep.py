@@ -40,11 +40,12 @@ from benchmarks.time_to_accuracy import load_test_batches
 from benchmarks.timing import machine_description
 from estimation.classical import ClassicalSettings, optimise_shape_and_pose
 from lightning_modules.error_distributions import SCORED_SUCCESS, SUCCESS_THRESHOLDS
-from lightning_modules.run_outputs import markdown_table, write_text_atomic
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from lightning_modules.transposer_module import TransPoserModule
 from metrics.functional.rotation import rotation_error
 from metrics.functional.translation import translation_error
+from reports.files import write_text_atomic
+from reports.tables import markdown_table
 
 DEFAULT_VARY = (
     "steps_per_iteration=1,2,4",

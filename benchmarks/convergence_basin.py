@@ -65,12 +65,13 @@ from estimation.loop import estimate_shape_and_pose
 from estimation.pose_refinement import PoseRefinement, refine_pose
 from estimation.shape_inference import sample_surface
 from lightning_modules.error_distributions import ErrorDistributions, rotation_degrees
-from lightning_modules.run_outputs import markdown_table, write_text_atomic, written_figure
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from lightning_modules.transposer_module import TransPoserModule
 from metrics.functional.rotation import rotation_error
 from metrics.functional.translation import translation_error
 from networks.estimate import Estimate
+from reports.files import write_text_atomic, written_figure
+from reports.tables import markdown_table
 
 DEFAULT_STARTS = ("0", "15", "30", "45", "90", "135", "haar")
 NAMED_STARTS = ("haar", "yaw")

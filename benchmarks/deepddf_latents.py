@@ -32,8 +32,9 @@ import torch
 from datamodules.contracts import latent_table_identity
 from estimation.shape_inference import fuse_point_cloud, sample_surface
 from lightning_modules.deepddf_module import DeepDDFModule
-from lightning_modules.run_outputs import write_text_atomic
 from metrics.functional.chamfer import chamfer_distance
+from reports.files import write_text_atomic
+from reports.tables import markdown_table
 from shapes.furniture import sample_params
 from shapes.sources import ProceduralSource
 
@@ -163,6 +164,35 @@ def training_source(checkpoint: str) -> ProceduralSource:
             f"{identity}"
         )
     return source
+
+
+def table(result: dict) -> str:
+    """Markdown: how far the latents moved, the S they give against the mean latent, and the
+    cross-validated R² of each generator parameter from the learned latents and from their initial
+    codes (the control), from :func:`main`'s result."""
+    moved = result["displacement"]
+    floor = result["floor"]
+    rows = [
+        [
+            "latents moved (‖z − z₀‖ / ‖z₀‖)",
+            f"{moved['ratio']:.2f}" if moved["recorded"] else "not recorded",
+            "0",
+        ],
+        [
+            f"S at the true / the mean latent (×10⁻³, {floor['shapes']} training shapes)",
+            f"{floor['S_true_latent']:.2f} / {floor['S_mean_latent']:.2f} = {floor['ratio']:.2f}",
+            "—",
+        ],
+    ]
+    rows += [
+        [
+            f"R² of {name}",
+            f"{r2['learned']:.2f}",
+            f"{r2['initial']:.2f}" if "initial" in r2 else "—",
+        ]
+        for name, r2 in result["readout_r2"].items()
+    ]
+    return markdown_table(["", "learned latents", "initial codes (control)"], rows)
 
 
 def main(argv: list[str] | None = None) -> dict:

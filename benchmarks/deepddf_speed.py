@@ -79,10 +79,10 @@ from benchmarks.timing import (
     timed,
 )
 from geometry.cameras import intrinsics_from_fov, look_at
-from lightning_modules.run_outputs import write_text_atomic
 from networks.deepddf import DeepDDF
 from networks.deepddf_config import PAPER_DEEPDDF, TINY_DEEPDDF, DeepDDFConfig
 from networks.deepddf_rendering import render_depth
+from reports.files import write_text_atomic
 
 NETWORKS: dict[str, DeepDDFConfig] = {"paper": PAPER_DEEPDDF, "tiny": TINY_DEEPDDF}
 DTYPES: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.bfloat16}

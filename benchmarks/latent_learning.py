@@ -49,10 +49,10 @@ from torch.utils.data import default_collate
 from datamodules.trajectories import TrajectoryDataModule
 from estimation.synthetic_shapes import synthetic_shape_views
 from estimation.transposer_losses import transposer_loss
-from lightning_modules.run_outputs import write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule
 from networks.estimate import Estimate
 from networks.transposer_config import TINY_TRANSPOSER
+from reports.files import write_text_atomic
 
 REPORTED_ITERATIONS = (0, 2, 4, 6)
 

@@ -43,9 +43,9 @@ from estimation.latent_gradient import latent_descent_direction
 from estimation.loop import active_views
 from estimation.shape_inference import sample_surface
 from geometry.rotations import geodesic_angle
-from lightning_modules.run_outputs import write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule, build_network
 from networks.estimate import Estimate
+from reports.files import write_text_atomic
 
 
 def probe_data(

@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from lightning_modules.error_distributions import rotation_degrees
-from lightning_modules.run_outputs import write_text_atomic, written_figure
+from reports.files import write_text_atomic, written_figure
 
 CURVES = {
     "R_median_deg": "median R after the last iteration (°)",

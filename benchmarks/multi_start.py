@@ -42,9 +42,10 @@ from benchmarks.convergence_basin import (
 from benchmarks.timing import machine_description
 from estimation.multi_start import MultiStart
 from lightning_modules.error_distributions import ErrorDistributions, rotation_degrees
-from lightning_modules.run_outputs import markdown_table, write_text_atomic, written_figure
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from lightning_modules.transposer_module import TransPoserModule
+from reports.files import write_text_atomic, written_figure
+from reports.tables import markdown_table
 
 KEPT_UP = "_kept_up"
 """The suffix of an ``--init-rotations`` mode whose hypotheses keep their start's up axis."""

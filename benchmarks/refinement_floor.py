@@ -48,11 +48,12 @@ from estimation.classical import autograd_copies
 from estimation.pose_refinement import PoseRefinement, adam_phase, pose_and_latent_masks
 from estimation.shape_inference import sample_surface
 from lightning_modules.frozen_deepddf import check_latent_data, load_frozen_deepddf
-from lightning_modules.run_outputs import markdown_table, write_text_atomic
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from metrics.functional.rotation import rotation_error
 from metrics.functional.translation import translation_error
 from networks.estimate import Estimate
+from reports.files import write_text_atomic
+from reports.tables import markdown_table
 
 LATENTS = ("mean", "fitted", "true")
 

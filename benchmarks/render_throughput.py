@@ -1,6 +1,6 @@
 """Rendering throughput of shapes.rendering on a procedural chair, as ratios against plain pyrender.
 
-    python -m benchmarks.render_throughput [--sizes 128 512] [--renders 100]
+    python -m benchmarks.render_throughput [--sizes 128 512] [--renders 100] [--json OUT]
 
 Baseline, measured in the same run: pyrender's own depth-only render of the same mesh and cameras
 (its standard shaders, one GL context). Ours renders depth, mask and exact face normals in one pass
@@ -11,6 +11,7 @@ spawned worker processes (worker start-up excluded).
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import numpy as np
@@ -18,7 +19,10 @@ import pyrender
 import torch
 from torch.utils.data import DataLoader
 
+from benchmarks.timing import machine_description
 from datamodules.rendered_views import RenderedViewsDataset
+from reports.files import write_text_atomic
+from reports.tables import markdown_table
 from shapes.furniture import generate
 from shapes.rendering import DepthNormalRenderer
 from shapes.sources import ProceduralSource
@@ -79,21 +83,43 @@ def worker_rate(dataset: RenderedViewsDataset, workers: int) -> float:
     return images / (time.perf_counter() - start)
 
 
-def main(argv: list[str] | None = None) -> None:
+def table(rows: list[dict]) -> str:
+    """The markdown table of :func:`main`'s rows (images per second and the ratios to pyrender)."""
+    return markdown_table(
+        [
+            "size",
+            "pyrender depth-only (img/s)",
+            "ours, 1 process (img/s)",
+            "ratio",
+            "ours, 2 workers (img/s)",
+            "ratio",
+        ],
+        [
+            [
+                f"{row['size']}²",
+                f"{row['pyrender']:.0f}",
+                f"{row['ours']:.0f}",
+                f"{row['ours'] / row['pyrender']:.2f}",
+                f"{row['two_workers']:.0f}",
+                f"{row['two_workers'] / row['pyrender']:.2f}",
+            ]
+            for row in rows
+        ],
+    )
+
+
+def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[128, 512])
     parser.add_argument("--renders", type=int, default=100)
+    parser.add_argument("--json", help="also write the results to this file")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     mesh = generate("chair", 0).mesh()
     print(f"procedural chair: {len(mesh.faces)} triangles; {args.renders} renders per measurement")
     # one plain pyrender context for the whole run: deleting it would end EGL for the whole process
     baseline_renderer = pyrender.OffscreenRenderer(64, 64)
-    print(
-        "| size | pyrender depth-only (img/s) | ours, 1 process (img/s) | ratio | ours, 2 workers "
-        "(img/s) | ratio |"
-    )
-    print("|---|---|---|---|---|---|")
+    rows = []
     for size in args.sizes:
         dataset = RenderedViewsDataset(
             ProceduralSource("chair", count=1),
@@ -101,14 +127,26 @@ def main(argv: list[str] | None = None) -> None:
             height=size,
             width=size,
         )
-        baseline = plain_pyrender_depth_rate(baseline_renderer, mesh, dataset, size, args.renders)
-        single = our_rate(mesh, dataset, size, args.renders)
-        parallel = worker_rate(dataset, workers=2)
-        print(
-            f"| {size}² | {baseline:.0f} | {single:.0f} | {single / baseline:.2f} | {parallel:.0f} "
-            "| "
-            f"{parallel / baseline:.2f} |"
+        rows.append(
+            {
+                "size": size,
+                "pyrender": plain_pyrender_depth_rate(
+                    baseline_renderer, mesh, dataset, size, args.renders
+                ),
+                "ours": our_rate(mesh, dataset, size, args.renders),
+                "two_workers": worker_rate(dataset, workers=2),
+            }
         )
+    print(table(rows))
+    result = {
+        "machine": machine_description(),
+        "arguments": vars(args),
+        "triangles": len(mesh.faces),
+        "rows": rows,
+    }
+    if args.json:
+        write_text_atomic(args.json, json.dumps(result, indent=1) + "\n")
+    return result
 
 
 if __name__ == "__main__":

@@ -78,9 +78,9 @@ from estimation.sphere_tracing_settings import TracedDepth, TracingSettings
 from geometry.cameras import intrinsics_from_fov
 from lightning_modules.deepsdf_module import load_deepsdf
 from lightning_modules.frozen_deepddf import load_frozen_deepddf
-from lightning_modules.run_outputs import write_text_atomic
 from metrics.chamfer import ChamferDistance
 from networks.deepddf_rendering import render_depth
+from reports.files import write_text_atomic
 
 TRACERS = {"dist": DEEPSDF_TRACING, "exact": DEEPSDF_EXACT_TRACING}
 """``--tracer``'s settings for the DeepSDF (module docstring)."""

@@ -98,12 +98,12 @@ from estimation.classical import ClassicalSettings, optimise_shape_and_pose
 from estimation.loop import Views, estimate_shape_and_pose
 from estimation.shape_inference import sample_surface
 from lightning_modules.frozen_deepddf import load_frozen_deepddf
-from lightning_modules.metric_figures import METRICS
-from lightning_modules.run_outputs import write_text_atomic
 from lightning_modules.transposer_evaluation import TransPoserEvaluation
 from lightning_modules.transposer_module import TransPoserModule
 from networks.deepddf import DeepDDF
 from networks.estimate import Estimate
+from reports.figures import METRICS
+from reports.files import write_text_atomic
 
 LEARNED = {"TransPoser": "transposer", "Baseline (Ma et al.)": "baseline"}
 """The learned methods: their keys in ``cli.SHIPPED_WEIGHTS``."""

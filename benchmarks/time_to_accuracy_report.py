@@ -9,8 +9,9 @@ import json
 import math
 from pathlib import Path
 
-from lightning_modules.metric_figures import METRICS, write_metric_panels
-from lightning_modules.run_outputs import markdown_table, write_text_atomic
+from reports.figures import METRICS, write_metric_panels
+from reports.files import write_text_atomic
+from reports.tables import markdown_table
 
 
 def seconds_text(seconds: float | None) -> str:

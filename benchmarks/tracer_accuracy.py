@@ -42,7 +42,7 @@ from estimation.shape_inference import OCTAHEDRON_DIRECTIONS, sphere_cameras
 from estimation.sphere_tracing import trace_depth
 from estimation.sphere_tracing_settings import TracedDepth, TracingSettings
 from lightning_modules.deepsdf_module import load_deepsdf
-from lightning_modules.run_outputs import write_text_atomic
+from reports.files import write_text_atomic
 
 REFERENCE = replace(DEEPSDF_EXACT_TRACING, levels=(1,), omega=1.0, max_steps=2000, grad_steps=0)
 """The converged reference trace (module docstring)."""

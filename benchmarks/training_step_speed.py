@@ -39,8 +39,8 @@ from lightning.pytorch import Callback, Trainer
 import shapes.rendering  # noqa: F401  (selects the EGL platform before anything imports PyOpenGL)
 from app.demo_stages import checkpoint_data_settings
 from datamodules.trajectories import TrajectoryDataModule
-from lightning_modules.run_outputs import write_text_atomic
 from lightning_modules.transposer_module import TransPoserModule
+from reports.files import write_text_atomic
 
 
 class BatchCPUTimes(Callback):

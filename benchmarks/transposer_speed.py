@@ -92,9 +92,9 @@ from benchmarks.timing import (
 )
 from estimation import loop as estimation_loop
 from estimation.loop import estimate_shape_and_pose
-from lightning_modules.run_outputs import write_text_atomic
 from networks.deepddf import DeepDDF
 from networks.transposer import TransPoser
+from reports.files import write_text_atomic
 
 VIEWS_EVERY = inspect.signature(estimate_shape_and_pose).parameters["views_every"].default  # 2
 PAPER_GPU_SECONDS_PER_ITERATION = 0.06

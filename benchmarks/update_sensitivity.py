@@ -43,11 +43,12 @@ from benchmarks.convergence_basin import (
 )
 from estimation.loop import StepInputs, active_views, prepare_step
 from geometry.rotations import geodesic_angle
-from lightning_modules.run_outputs import markdown_table, write_text_atomic
 from lightning_modules.transposer_evaluation import batch_symmetry_labels
 from lightning_modules.transposer_module import TransPoserModule
 from metrics.functional.rotation import rotation_error
 from networks.estimate import Estimate, apply_update
+from reports.files import write_text_atomic
+from reports.tables import markdown_table
 
 VARIANTS = ("as observed", "difference zeroed", "difference swapped", "observation swapped")
 

@@ -5,18 +5,14 @@ Every image and plot is written as a PNG under ``<run folder>/summary/`` whateve
 also sent to Weights & Biases when the run logs there (offline by default: ``wandb sync`` uploads
 later).
 
-Every file here is written whole or not at all (:func:`atomic_file`): to ``<name>.tmp`` beside it,
-then renamed over ``<name>``, so a run killed while writing leaves the previous complete file (and
-at most a stale ``<name>.tmp``); :func:`append_json_line` rewrites the history the same way instead
-of appending in place.
+Every file here is written whole or not at all (:func:`reports.files.atomic_file`), so a run killed
+while writing leaves the previous complete file; :func:`append_json_line` rewrites the history the
+same way instead of appending in place.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -25,31 +21,7 @@ from lightning.pytorch import LightningModule
 from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger, WandbLogger
 
 from estimation.shape_inference import write_ply
-
-
-@contextlib.contextmanager
-def atomic_file(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path`` (``<name>.tmp``) to write; on success it replaces
-    ``path`` (one rename, after an fsync), on an exception it is removed and ``path`` is left as it
-    was. The parent folder is created when missing."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(path.name + ".tmp")
-    try:
-        yield temporary
-        with temporary.open("rb") as stream:
-            os.fsync(stream.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
-
-
-def write_text_atomic(path: str | Path, text: str) -> Path:
-    """``Path(path).write_text(text)``, whole or not at all (:func:`atomic_file`)."""
-    with atomic_file(path) as temporary:
-        temporary.write_text(text)
-    return Path(path)
+from reports.files import atomic_file, write_text_atomic, written_figure
 
 
 def write_ply_atomic(points: torch.Tensor, path: str | Path) -> Path:
@@ -57,49 +29,6 @@ def write_ply_atomic(points: torch.Tensor, path: str | Path) -> Path:
     with atomic_file(path) as temporary:
         write_ply(points, temporary)
     return Path(path)
-
-
-def save_figure_atomic(figure, path: str | Path, **kwargs) -> Path:
-    """``figure.savefig(path, **kwargs)`` as a PNG, whole or not at all (:func:`atomic_file`)."""
-    with atomic_file(path) as temporary:
-        figure.savefig(temporary, format="png", **kwargs)
-    return Path(path)
-
-
-@contextlib.contextmanager
-def written_figure(path: str | Path, dpi: int = 100, **figure_settings) -> Iterator:
-    """A matplotlib figure (``pyplot.figure(**figure_settings)``, Agg backend) for the block to draw
-    into (e.g. ``axes = figure.subplots(1, 3)``); when the block ends the figure is written to
-    ``path`` as a PNG (:func:`save_figure_atomic`: whole or not at all) and closed; when it raises,
-    closed without writing."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure = plt.figure(**figure_settings)
-    try:
-        yield figure
-        save_figure_atomic(figure, path, dpi=dpi)
-    finally:
-        plt.close(figure)
-
-
-def markdown_table(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
-    """A Markdown table: the ``header`` cells, the separator, one line per row of cells (each cell's
-    ``str``), ending in a newline.
-
-    Example:
-        >>> rows = [["0°", "5.0"], ["90°", "4.1"]]
-        >>> print(markdown_table(["start", "median R (°)"], rows), end="")
-        | start | median R (°) |
-        |---|---|
-        | 0° | 5.0 |
-        | 90° | 4.1 |
-    """
-    lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
-    lines += ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
 
 
 def summary_folder(trainer) -> Path:

@@ -38,7 +38,7 @@ from estimation.shape_inference import fuse_point_cloud, sample_surface
 from estimation.starts import ObservedStart
 from estimation.transposer_losses import PAPER_WEIGHTS
 from geometry.transforms import transform_points
-from lightning_modules.run_outputs import summary_dir, write_json, write_text_atomic
+from lightning_modules.run_outputs import summary_dir, write_json
 from lightning_modules.transposer_module import TransPoserModule
 from metrics.alignment import AlignmentAccuracy
 from metrics.scan2cad_benchmark import evaluate
@@ -50,6 +50,7 @@ from metrics.scan2cad_predictions import (
 from metrics.scan2cad_tables import table5_markdown
 from metrics.shape_accuracy import ShapeAccuracy
 from networks.transposer_config import TransPoserConfig
+from reports.files import write_text_atomic
 
 CONVENTIONS = {
     "with center": ("predictions_center", True),

@@ -1,8 +1,8 @@
 """TransPoser's test report: the per-iteration errors as a table and the paper's convergence plot,
 and the attention over views per iteration (the paper's attended-views figure).
 
-Each file is written whole or not at all (:func:`lightning_modules.run_outputs.atomic_file`): a test
-run killed while writing its report leaves the previous complete one."""
+Each file is written whole or not at all (:func:`reports.files.atomic_file`): a test run killed
+while writing its report leaves the previous complete one."""
 
 from __future__ import annotations
 
@@ -11,21 +11,10 @@ from pathlib import Path
 import numpy as np
 from lightning.pytorch import LightningModule
 
-from lightning_modules.run_outputs import (
-    log_figure,
-    log_images,
-    markdown_table,
-    summary_dir,
-    write_json,
-    write_text_atomic,
-    written_figure,
-)
-
-LABELS = {
-    "T": "translation MSE (×10⁻²)",
-    "R": "rotation, Riemannian (×10⁻¹ rad)",
-    "S": "shape, Chamfer (×10⁻³)",
-}
+from lightning_modules.run_outputs import log_figure, log_images, summary_dir, write_json
+from reports.figures import LABELS, input_panel
+from reports.files import write_text_atomic, written_figure
+from reports.tables import markdown_table
 
 
 def convergence_table(curves: dict[str, list[float]]) -> str:
@@ -101,34 +90,6 @@ def write_attention_report(
         figure.suptitle(title)
         figure.tight_layout()
     return log_figure(module, path, "test/attended_views")
-
-
-def input_panel(observed: np.ndarray, predicted: np.ndarray, difference: np.ndarray) -> np.ndarray:
-    """One trajectory's network inputs as an image: a row per view, columns observed | predicted |
-    difference.
-
-    Args:
-        observed, predicted, difference: (K, C, h, w) the crops of one sample (C = 4: surface map in
-            the estimated object frame + mask, coloured as ``xyz + 0.5``; C = 2: depth + mask, grey,
-            scaled by the largest observed depth). Pixels outside a crop's mask are white.
-
-    Returns:
-        (K·h, 3·w, 3) float image in [0, 1].
-    """
-    rows = []
-    depth_scale = max(float(np.abs(observed[:, 0]).max()), 1e-6)
-    for views in zip(observed, predicted, difference, strict=True):
-        cells = []
-        for image in views:
-            values, mask = image[:-1], image[-1] > 0.5
-            colour = (
-                values + 0.5
-                if values.shape[0] == 3
-                else np.repeat(values / depth_scale + 0.5, 3, axis=0)
-            )
-            cells.append(np.where(mask[None], np.clip(colour, 0.0, 1.0), 1.0).transpose(1, 2, 0))
-        rows.append(np.concatenate(cells, axis=1))
-    return np.concatenate(rows, axis=0)
 
 
 def write_score_report(module: LightningModule, calibration: dict, title: str) -> Path | None:

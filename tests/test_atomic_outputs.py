@@ -14,6 +14,7 @@ from torch.utils.data import DataLoader
 
 from lightning_modules import run_outputs, transposer_reports
 from lightning_modules.estimate_writer import EstimateWriter
+from reports.files import written_figure
 
 
 class Killed(RuntimeError):
@@ -162,10 +163,10 @@ def test_a_written_figure_is_saved_when_its_block_ends_and_closed_either_way(tmp
     from PIL import Image
 
     before = len(plt.get_fignums())
-    with run_outputs.written_figure(tmp_path / "ok.png", dpi=50, figsize=(2, 1)) as figure:
+    with written_figure(tmp_path / "ok.png", dpi=50, figsize=(2, 1)) as figure:
         figure.subplots().plot([0, 1], [1, 0])
     assert Image.open(tmp_path / "ok.png").size == (100, 50)
     with pytest.raises(RuntimeError, match="drawing failed"):
-        with run_outputs.written_figure(tmp_path / "failed.png") as figure:
+        with written_figure(tmp_path / "failed.png") as figure:
             raise RuntimeError("drawing failed")
     assert not (tmp_path / "failed.png").exists() and len(plt.get_fignums()) == before

@@ -9,12 +9,21 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 ALLOWED = {  # package: the project packages it may import
     "geometry": set(),
+    "reports": set(),
     "shapes": {"geometry"},
     "networks": {"geometry"},
     "metrics": {"geometry"},
     "datamodules": {"geometry", "shapes", "metrics"},
     "estimation": {"geometry", "shapes", "networks", "metrics"},
-    "lightning_modules": {"geometry", "shapes", "networks", "metrics", "datamodules", "estimation"},
+    "lightning_modules": {
+        "geometry",
+        "shapes",
+        "networks",
+        "metrics",
+        "datamodules",
+        "estimation",
+        "reports",
+    },
     "app": {
         "geometry",
         "shapes",
@@ -23,9 +32,21 @@ ALLOWED = {  # package: the project packages it may import
         "datamodules",
         "estimation",
         "lightning_modules",
+        "reports",
+    },
+    "benchmarks": {
+        "geometry",
+        "shapes",
+        "networks",
+        "metrics",
+        "datamodules",
+        "estimation",
+        "lightning_modules",
+        "reports",
+        "app",
     },
 }
-WITHOUT_LIGHTNING = ("geometry", "shapes", "networks", "metrics", "estimation")
+WITHOUT_LIGHTNING = ("geometry", "shapes", "networks", "metrics", "estimation", "reports")
 
 
 def imported_modules(path: Path) -> list[tuple[int, str]]:

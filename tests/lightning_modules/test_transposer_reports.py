@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from lightning_modules.transposer_reports import input_panel
+from reports.figures import input_panel
 
 
 def test_input_panel_colours_surface_maps_and_blanks_unmasked_pixels():
