@@ -19,7 +19,7 @@ time with ``--threads 1`` is meaningful on a loaded machine.
 
 To compare two versions of the code (the speed-up of a change), run this same file in both
 checkouts, alternately (copy it into the older one when it predates it), on the same machine:
-docs/benchmarks.md, "Training step".
+docs/benchmarks.md, "Earlier investigations" ("A cheaper training step").
 """
 
 from __future__ import annotations

@@ -1,12 +1,12 @@
 """A classical pose refinement after the learned iterations: Adam on the pose alone, through the
 frozen DeepDDF.
 
-The learned optimiser ends close to the true pose but not on it (docs/benchmarks.md, "Pose
-refinement"): its update at a small residual is imprecise. Supplement A.4's objective (Eq. 6,
-:mod:`estimation.classical`) compares DeepDDF's inverse ray distance at the estimate with the
-observed one along a fixed set of rays; from a start within ~15° its gradient in the pose points the
-right way, so a few Adam steps on the pose, with the latent kept at the learned estimate's, take the
-rotation further towards the truth.
+The learned optimiser ends close to the true pose but not on it (docs/benchmarks.md, "The
+learned optimiser near the truth"): its update at a small residual is imprecise. Supplement A.4's
+objective (Eq. 6, :mod:`estimation.classical`) compares DeepDDF's inverse ray distance at the
+estimate with the observed one along a fixed set of rays; from a start within ~15° its gradient in
+the pose points the right way, so a few Adam steps on the pose, with the latent kept at the learned
+estimate's, take the rotation further towards the truth.
 
 **What moves.** An increment ``(δp, δω, δlog s)`` of :func:`estimation.classical.retract`
 (world-frame translation, a rotation about the object's own axes, the logarithm of the scale), from

@@ -1,5 +1,6 @@
 """The tiny weights shipped in weights/tiny/: their checksums, that each loads as its model, and
-(slow) that testing them reproduces the table in weights/README.md and docs/benchmarks.md."""
+(slow) that testing them reproduces their committed test reports (docs/results/, the tables of
+docs/benchmarks.md)."""
 
 import json
 from pathlib import Path
@@ -15,11 +16,12 @@ from lightning_modules.deepsdf_module import load_deepsdf
 from lightning_modules.transposer_module import TransPoserModule
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "tiny"
-# last iteration of the shipped models' test (docs/benchmarks.md), T ×1e-2, R ×1e-1, S ×1e-3
+RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 DOCUMENTED = {
-    "transposer": {"T": 0.166, "R": 2.375, "S": 12.349},
-    "baseline": {"T": 0.165, "R": 3.326, "S": 13.807},
+    "transposer": "test_shipped_transposer.json",
+    "baseline": "test_shipped_baseline.json",
 }
+"""The shipped models' committed test reports, which docs/benchmarks.md's tables render."""
 
 
 def test_the_shipped_weights_match_their_checksums_and_load():
@@ -54,7 +56,7 @@ def test_the_shipped_weights_match_their_checksums_and_load():
 
 STAYS_AT_THE_TRUTH_DEG = 20.0
 """The most the shipped TransPoser's median final rotation error may be when it starts at the true
-pose (11.8° on 30 trajectories, docs/benchmarks.md; the aim is a few degrees)."""
+pose (11.1° on 30 trajectories, docs/benchmarks.md; the aim is a few degrees)."""
 
 
 REFINED_NEAR_THE_TRUTH_DEG = 10.0
@@ -99,5 +101,6 @@ def test_testing_the_shipped_weights_reproduces_the_documented_table(model, tmp_
         ]
     )
     errors = json.loads((tmp_path / "summary" / "test_errors.json").read_text())["per_iteration"]
-    for metric, documented in DOCUMENTED[model].items():
-        assert errors[metric][-1] == pytest.approx(documented, rel=0.02), metric
+    documented = json.loads((RESULTS / DOCUMENTED[model]).read_text())["per_iteration"]
+    for metric in ("T", "R", "S"):  # every iteration; 2 %: another CPU's rounding moves S by 0.3 %
+        assert errors[metric] == pytest.approx(documented[metric], rel=0.02), metric
