@@ -24,8 +24,8 @@ cabinets); ``--refine_steps N``, the final estimate's pose refined over all fram
 (:mod:`estimation.pose_refinement`). Every estimate carries its score
 (:mod:`estimation.estimate_score`: 0 best, 1 worst), a confidence signal (docs/confidence.md).
 
-Checkpoints: a TransPoser one, or a Scan2CAD fine-tune (:func:`checkpoint_class` reads which class
-it records). Every file is written whole or not at all
+Checkpoints: a TransPoser one, synthetic or a Scan2CAD fine-tune (:func:`checkpoint_class` checks
+the class it records). Every file is written whole or not at all
 (:func:`reports.files.atomic_file`).
 """
 
@@ -59,7 +59,6 @@ ESTIMATES_FORMAT = "transposer.predict_folder.v3"
 ``initial_size``. v3: the run's ``refinement`` and the ``refined`` record (null without
 refinement)."""
 TRANSPOSER_CLASS = "lightning_modules.transposer_module.TransPoserModule"
-SCAN2CAD_CLASS = "lightning_modules.scan2cad_module.Scan2CADModule"
 """The classes a checkpoint may record (LightningCLI's ``hyper_parameters["_class_path"]``) for
 predict_folder."""
 OVERLAY_DPI = 100
@@ -92,10 +91,8 @@ def estimate_record(name: str, estimate: OnlineEstimate) -> dict:
 
 def checkpoint_class(checkpoint: Path) -> type[TransPoserModule]:
     """The module class to load a TransPoser ``checkpoint`` with, from the class it records
-    (``hyper_parameters["_class_path"]``, read without loading the weights): ``Scan2CADModule`` for
-    a Scan2CAD fine-tune (:data:`SCAN2CAD_CLASS`; Lightning refuses a recorded class that is not
-    imported, and ``TransPoserModule.load_from_checkpoint`` cannot read its hyper-parameters),
-    ``TransPoserModule`` for any other TransPoser checkpoint, also one that records no class.
+    (``hyper_parameters["_class_path"]``, read without loading the weights): ``TransPoserModule``
+    for a TransPoser checkpoint (synthetic or a Scan2CAD fine-tune), also one that records no class.
 
     Raises:
         ValueError: a checkpoint of another class (e.g. a DeepDDF), naming the file and the class.
@@ -103,16 +100,11 @@ def checkpoint_class(checkpoint: Path) -> type[TransPoserModule]:
     saved = torch.load(checkpoint, map_location="cpu", weights_only=True, mmap=True)
     class_path = saved.get("hyper_parameters", {}).get("_class_path")
     del saved
-    if class_path == SCAN2CAD_CLASS:
-        from lightning_modules.scan2cad_module import Scan2CADModule
-
-        return Scan2CADModule
     if class_path in (None, TRANSPOSER_CLASS):
         return TransPoserModule
     raise ValueError(
         f"--checkpoint {checkpoint}: a {class_path} checkpoint; predict_folder needs a TransPoser "
-        "one "
-        f"({TRANSPOSER_CLASS}, or a Scan2CAD fine-tune, {SCAN2CAD_CLASS})"
+        f"one ({TRANSPOSER_CLASS})"
     )
 
 

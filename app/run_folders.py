@@ -53,8 +53,7 @@ def check_data_source(data) -> None:
 
 
 PRETRAINED_VARIABLE = "TRANSPOSER_CHECKPOINT"
-"""The environment variable the fine-tuning configs read ``model.init_args.pretrained_checkpoint``
-from."""
+"""The environment variable the fine-tuning configs read ``model.init_args.init_weights`` from."""
 
 
 def _init_arguments(component, class_name: str) -> dict | None:
@@ -69,32 +68,34 @@ def _init_arguments(component, class_name: str) -> dict | None:
 
 
 def check_scan2cad_paths(model, data) -> None:
-    """A Scan2CAD run's files checked before anything is built: the pretrained TransPoser checkpoint
-    of a fine-tune that starts (no network sizes given yet) and the data paths. The module and the
-    datamodule check them too, but the module's error arrived inside a jsonargparse traceback and
-    the datamodule's after the trainer and wandb were built. One :class:`UsageError` names every
-    unset or missing path, its config field and the environment variable the fine-tuning configs
-    read it from."""
+    """A Scan2CAD run's files checked before anything is built: the data paths, and the TransPoser
+    checkpoint a fine-tune starts from (``init_weights``, when the model's frozen DeepDDF is not
+    given otherwise). The module and the datamodule check them too, but the module's error arrived
+    inside a jsonargparse traceback and the datamodule's after the trainer and wandb were built. One
+    :class:`UsageError` names every unset or missing path, its config field and the environment
+    variable the fine-tuning configs read it from."""
+    data_arguments = _init_arguments(data, "Scan2CADDataModule")
+    if data_arguments is None:
+        return
+    from datamodules.scan2cad import PATHS, path_problems
+
     problems = []
-    arguments = _init_arguments(model, "Scan2CADModule")
-    if arguments is not None and (
-        arguments.get("network") is None or arguments.get("deepddf_network") is None
+    arguments = _init_arguments(model, "TransPoserModule")
+    if (
+        arguments is not None
+        and arguments.get("deepddf_network") is None
+        and arguments.get("deepddf_checkpoint") is None
     ):
-        path, variable = arguments.get("pretrained_checkpoint"), f"${PRETRAINED_VARIABLE}"
+        path, variable = arguments.get("init_weights"), f"${PRETRAINED_VARIABLE}"
         if path is None or str(path) == "":
-            problems.append(f"model.init_args.pretrained_checkpoint is not set ({variable})")
+            problems.append(f"model.init_args.init_weights is not set ({variable})")
         elif not Path(path).is_file():
             problems.append(
-                f"model.init_args.pretrained_checkpoint = {path} does not exist ({variable}: the "
+                f"model.init_args.init_weights = {path} does not exist ({variable}: the "
                 "TransPoser checkpoint trained on synthetic trajectories that fine-tuning starts "
-                "from, "
-                f"python cli.py fit --config configs/transposer_<category>.yaml)"
+                "from, python cli.py fit --config configs/transposer_<category>.yaml)"
             )
-    arguments = _init_arguments(data, "Scan2CADDataModule")
-    if arguments is not None:
-        from datamodules.scan2cad import PATHS, path_problems
-
-        problems += path_problems({name: arguments.get(name) for name in PATHS})
+    problems += path_problems({name: data_arguments.get(name) for name in PATHS})
     if problems:
         raise UsageError(
             "the Scan2CAD run needs ScanNet, Scan2CAD, ShapeNet and (to start a fine-tune) a "

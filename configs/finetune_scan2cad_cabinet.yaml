@@ -31,15 +31,17 @@ trainer:
         save_last: true
         save_on_train_epoch_end: true
     - class_path: lightning_modules.estimate_writer.EstimateWriter  # predict: <root>/predictions/*.jsonl (first-camera frame)
+    - class_path: lightning_modules.scan2cad_outputs.Scan2CADBenchmarkWriter  # test: <root>/summary/scan2cad/
 model:
-  class_path: lightning_modules.scan2cad_module.Scan2CADModule
+  class_path: lightning_modules.transposer_module.TransPoserModule  # on real scans: the data decides the start and targets
   init_args:
-    pretrained_checkpoint: ${oc.env:TRANSPOSER_CHECKPOINT,outputs/transposer_cabinet/checkpoints/last.ckpt}
+    init_weights: ${oc.env:TRANSPOSER_CHECKPOINT,outputs/transposer_cabinet/checkpoints/last.ckpt}
     lr: 5.0e-6
     iterations: 10
     views_every: 2
+    warmup_iterations: 10   # no curriculum
+    warmup_epochs: 0
     # loss weights λ_p … λ_z: the paper's (PAPER_WEIGHTS in estimation/transposer_losses.py)
-    cad_latent_dir: outputs/cad_latents
 data:
   class_path: datamodules.scan2cad.Scan2CADDataModule
   init_args:
@@ -57,5 +59,6 @@ data:
     mask_tolerance: 0.1
     min_mask_pixels: 400
     cache_dir: outputs/scan2cad_frames
+    cad_latent_dir: outputs/cad_latents   # each CAD's fitted DeepDDF latent (the targets)
     batch_size: 4
     num_workers: 4

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import inspect
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import trimesh
@@ -84,6 +85,8 @@ class ScanObjectsData(Protocol):
             meshes.
         benchmark_files: ``(full_annotations.json, cad_appearances.json)`` the benchmark scores
             against.
+        cad_latent_dir, cad_fit_steps: where the CADs' fitted DeepDDF latents are cached, and the
+            Adam steps of each fit (:mod:`estimation.cad_latents`).
     """
 
     @property
@@ -94,6 +97,12 @@ class ScanObjectsData(Protocol):
 
     @property
     def benchmark_files(self) -> tuple: ...
+
+    @property
+    def cad_latent_dir(self) -> Path: ...
+
+    @property
+    def cad_fit_steps(self) -> int: ...
 
     def cad_mesh(self, row: int) -> trimesh.Trimesh:
         """The canonical mesh of CAD row ``row``."""
@@ -110,19 +119,25 @@ def latent_table_identity(category: str, keys: list[str]) -> dict:
     return {"category": category, "instances": len(keys), "keys_sha256": digest}
 
 
-def check_contract(datamodule, protocol: type, module: str) -> None:
-    """Raise ``TypeError`` naming the missing members when ``datamodule`` does not implement
-    ``protocol``.
-
-    Looks the members up statically (``inspect.getattr_static``): a property is not evaluated, so
-    checking costs nothing (some properties list the training shapes, e.g. a ShapeNet folder, the
-    first time)."""
+def missing_members(datamodule, protocol: type) -> list[str]:
+    """The members of ``protocol`` that ``datamodule`` lacks, looked up statically
+    (``inspect.getattr_static``): a property is not evaluated, so this costs nothing (some
+    properties list the training shapes, e.g. a ShapeNet folder, the first time)."""
     members = [name for name in vars(protocol) if not name.startswith("_")]
-    missing = (
-        members
-        if datamodule is None
-        else [name for name in members if not _has_static(datamodule, name)]
-    )
+    if datamodule is None:
+        return members
+    return [name for name in members if not _has_static(datamodule, name)]
+
+
+def implements(datamodule, protocol: type) -> bool:
+    """Whether ``datamodule`` has every member of ``protocol`` (:func:`missing_members`)."""
+    return not missing_members(datamodule, protocol)
+
+
+def check_contract(datamodule, protocol: type, module: str) -> None:
+    """Raise ``TypeError`` naming the members :func:`missing_members` finds, when ``datamodule``
+    does not implement ``protocol``."""
+    missing = missing_members(datamodule, protocol)
     if missing:
         raise TypeError(
             f"{module} needs a datamodule implementing datamodules.contracts.{protocol.__name__}; "

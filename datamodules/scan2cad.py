@@ -250,6 +250,9 @@ class Scan2CADDataModule(LightningDataModule):
         mask_tolerance: |rendered − measured| depth in metres kept in a mask (0.1). min_mask_pixels:
             fewer kept pixels = not visible in that frame (400, for 640 × 480 depth).
         cache_dir: where the per-scene frame index is cached.
+        cad_latent_dir, cad_fit_steps: where each CAD's DeepDDF latent is cached once an
+            estimation module has fitted it to the CAD (its target latent), and the Adam steps of
+            that fit (200).
         batch_size, num_workers (spawned), seed (the training frame draws).
         train_split, val_split, test_split: the scene list each stage reads,
             ``scannetv2_<name>.txt`` of ``splits_dir`` (module docstring; ``test_split`` ``val``:
@@ -269,6 +272,8 @@ class Scan2CADDataModule(LightningDataModule):
         mask_tolerance: float = 0.1,
         min_mask_pixels: int = 400,
         cache_dir: Path = Path("outputs/scan2cad_frames"),
+        cad_latent_dir: Path = Path("outputs/cad_latents"),
+        cad_fit_steps: int = 200,
         batch_size: int = 4,
         num_workers: int = 0,
         seed: int = 0,
@@ -284,6 +289,14 @@ class Scan2CADDataModule(LightningDataModule):
         self.models: dict[tuple[str, str], ShapeNetModel] = {}
         self.cad_rows: dict[tuple[str, str], int] = {}
         self.summary: dict[str, dict] = {}
+
+    @property
+    def cad_latent_dir(self) -> Path:
+        return Path(self.hparams.cad_latent_dir)
+
+    @property
+    def cad_fit_steps(self) -> int:
+        return self.hparams.cad_fit_steps
 
     @property
     def paths(self) -> dict[str, Path]:

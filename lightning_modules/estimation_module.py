@@ -32,7 +32,7 @@ from lightning.pytorch import LightningModule
 from lightning.pytorch.core.mixins import HyperparametersMixin
 from lightning.pytorch.utilities.parsing import collect_init_args
 
-from datamodules.contracts import TrajectoryData, check_contract
+from datamodules.contracts import ScanObjectsData, TrajectoryData, check_contract
 from estimation.estimators import Estimator, Schedule
 from estimation.loop import Views
 from estimation.multi_start import SINGLE_START, MultiStart, ScoredResult
@@ -45,6 +45,12 @@ from lightning_modules.frozen_deepddf import (
     frozen_deepddf,
     load_frozen_deepddf,
     renamed_latent_table,
+)
+from lightning_modules.scan_objects import (
+    cad_target,
+    fitted_cad_latents,
+    is_scan_objects,
+    observed_start,
 )
 from lightning_modules.transposer_evaluation import TransPoserEvaluation
 from lightning_modules.transposer_reports import write_test_reports
@@ -143,6 +149,10 @@ class EstimationModule(LightningModule):
             "latent_table", latents
         )  # DeepDDF's (N, Z) latents, one row per training shape
         self.register_load_state_dict_pre_hook(renamed_latent_table)
+        # real scans: each CAD's latent fitted to this DeepDDF (lightning_modules/scan_objects.py)
+        self.register_buffer(
+            "cad_latents", latents.new_zeros(0, latents.shape[-1]), persistent=False
+        )
         self.deepddf_checkpoint, self.deepddf_data = deepddf_checkpoint, deepddf_data
         self.multi_start = (
             MultiStart(**multi_start) if isinstance(multi_start, dict) else multi_start
@@ -175,17 +185,23 @@ class EstimationModule(LightningModule):
         self.deepddf_loaded = True  # the state_dict holds the frozen DeepDDF and its latents
 
     def setup(self, stage: str) -> None:
-        """Check the data contract and that the data's latent indices point into this DeepDDF's
-        latent table (one row per DeepDDF training instance): a DeepDDF trained on other instances
-        would give wrong or out-of-range targets."""
+        """Check the data contract. Synthetic trajectories: the data's latent indices must point
+        into this DeepDDF's latent table (one row per DeepDDF training instance: a DeepDDF trained
+        on other instances would give wrong or out-of-range targets). Real scans
+        (:mod:`lightning_modules.scan_objects`): the start becomes the observed one."""
         data = self.trainer.datamodule
+        if is_scan_objects(data):
+            check_contract(data, ScanObjectsData, type(self).__name__)
+            self.initialisation = observed_start(data, self.initialisation.seed)
+            return
         check_contract(data, TrajectoryData, type(self).__name__)
         check_latent_table(data, self.latent_table, self.deepddf_data, self.deepddf_checkpoint)
 
     def _require_deepddf(self) -> None:
         """Before a run: without a checkpoint to restore from, the frozen DeepDDF comes from
         ``deepddf_checkpoint`` (only a config that was copied from a checkpoint's hyper-parameters
-        gets here)."""
+        gets here). On real scans each CAD's latent is then fitted to it, or read from the
+        cache."""
         if not self.deepddf_loaded:
             deepddf, latents, _ = load_frozen_deepddf(
                 self.deepddf_checkpoint, self.deepddf.config, len(self.latent_table)
@@ -193,6 +209,12 @@ class EstimationModule(LightningModule):
             self.deepddf.load_state_dict(deepddf.state_dict())
             self.latent_table.copy_(latents)
             self.deepddf_loaded = True
+        data = self.trainer.datamodule
+        if is_scan_objects(data):
+            self.cad_latents, message = fitted_cad_latents(
+                self.deepddf, data, self.latent_table.mean(0)
+            )
+            self.print(message)
 
     def on_test_start(self) -> None:
         self._require_deepddf()
@@ -221,6 +243,11 @@ class EstimationModule(LightningModule):
         return views
 
     def target(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The batch's true pose, symmetry and latent: the latent-table row of a synthetic
+        trajectory's shape (``has_latent`` False where it has none), a scanned object's fitted CAD
+        latent (:func:`lightning_modules.scan_objects.cad_target`)."""
+        if "cad_index" in batch:
+            return cad_target(batch, self.cad_latents)
         index = batch["latent_index"]
         latent = self.latent_table[index.clamp_min(0)]
         return {

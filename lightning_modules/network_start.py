@@ -15,18 +15,13 @@ NETWORK_PREFIX = "net."
 ``deepddf.``)."""
 
 
-def load_network_start(
-    net: nn.Module, checkpoint: str | Path, mode: str, deepddf_data: dict | None
-) -> int:
-    """Copy the network weights of the TransPoser ``checkpoint`` into ``net`` and return the
-    optimiser steps that checkpoint had taken. Only the network is read: this fit's optimiser, epoch
-    counter and curriculum start afresh (``fit --ckpt_path`` is the way to *resume* a run instead).
+def read_network_start(checkpoint: str | Path) -> dict:
+    """The TransPoser ``checkpoint`` a fit starts from: its ``hyper_parameters`` and ``state_dict``
+    (read directly: inside LightningCLI, ``load_from_checkpoint`` would take this run's config).
 
     Raises:
         FileNotFoundError: no such file, naming the ``init_weights`` field.
-        ValueError: the checkpoint is of another mode, was trained on another DeepDDF's latents (by
-            the recorded identity) or its network has other sizes (missing, unexpected or mis-shaped
-            tensors).
+        ValueError: the file holds no TransPoser (no recorded network or frozen DeepDDF).
     """
     if not Path(checkpoint).is_file():
         raise FileNotFoundError(
@@ -35,6 +30,32 @@ def load_network_start(
         )
     saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
     hparams = saved.get("hyper_parameters", {})
+    missing = [
+        name for name in ("network", "deepddf_network", "num_latents") if name not in hparams
+    ]
+    if missing:
+        raise ValueError(
+            f"model.init_args.init_weights {checkpoint}: not a TransPoser checkpoint (its "
+            f"hyper-parameters lack {', '.join(missing)})"
+        )
+    return saved
+
+
+def load_network_start(
+    net: nn.Module, checkpoint: str | Path, mode: str, deepddf_data: dict | None
+) -> int:
+    """Copy the network weights of the TransPoser ``checkpoint`` into ``net`` and return the
+    optimiser steps that checkpoint had taken. Only the network is read: this fit's optimiser, epoch
+    counter and curriculum start afresh (``fit --ckpt_path`` is the way to *resume* a run instead).
+
+    Raises:
+        FileNotFoundError, ValueError: as :func:`read_network_start`.
+        ValueError: the checkpoint is of another mode, was trained on another DeepDDF's latents (by
+            the recorded identity) or its network has other sizes (missing, unexpected or mis-shaped
+            tensors).
+    """
+    saved = read_network_start(checkpoint)
+    hparams = saved["hyper_parameters"]
     if hparams.get("mode", "transposer") != mode:
         raise ValueError(
             f"model.init_args.init_weights {checkpoint}: a {hparams.get('mode')!r} checkpoint, "

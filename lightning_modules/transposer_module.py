@@ -34,13 +34,14 @@ from estimation.pose_refinement import NO_REFINEMENT, PoseRefinement
 from estimation.synthetic_shapes import synthetic_shape_views
 from estimation.transposer_losses import PAPER_WEIGHTS, LossWeights, transposer_loss
 from lightning_modules.estimation_module import EstimationModule
-from lightning_modules.network_start import load_network_start
+from lightning_modules.network_start import load_network_start, read_network_start
 from lightning_modules.nonfinite_guard import (
     NonFiniteGuard,
     check_finite_state,
     guarded_manual_step,
 )
 from lightning_modules.run_outputs import append_json_line
+from lightning_modules.scan_objects import is_scan_objects
 from lightning_modules.settings_checks import check_learning_rates, check_per_iteration_strategy
 from lightning_modules.transposer_reports import log_input_panel
 from lightning_modules.transposer_settings import Curriculum
@@ -52,6 +53,8 @@ from networks.transposer_config import TransPoserConfig
 logger = logging.getLogger(__name__)
 PAPER_SIZES = TransPoserConfig()
 """The paper's network with the latent size left to the DeepDDF."""
+PAPER_CROP_SIZE = 128
+"""The paper's side of the cropped, resampled surface maps."""
 
 
 class TransPoserModule(EstimationModule):
@@ -62,12 +65,14 @@ class TransPoserModule(EstimationModule):
             when the frozen DeepDDF is not already part of this module's own checkpoint (to start a
             ``fit``).
         network: TransPoser's sizes and ablation switches (:class:`TransPoserConfig`: the only place
-            they are set; ``latent_dim`` unset takes the DeepDDF's).
-        mode: ``"transposer"`` or ``"baseline_ma"`` (Table 3's "Baseline based on Ma et al.").
+            they are set; ``latent_dim`` unset takes the DeepDDF's). None: the paper's, or
+            ``init_weights``' when the fit starts from that checkpoint alone (below).
+        mode: ``"transposer"`` or ``"baseline_ma"`` (Table 3's "Baseline based on Ma et al."); None:
+            ``"transposer"``, or ``init_weights``'.
         iterations, views_every: 10 iterations, a view added every 2.
         warmup_iterations, warmup_epochs: the curriculum (5 iterations for the first 80 epochs).
         lr: Adam (1e-4). lambda_p … lambda_z: loss weights (10, 1, 1, 1, 1; λ_r 0.1 for tables).
-        crop_size: side of the cropped, resampled surface maps (128).
+        crop_size: side of the cropped, resampled surface maps (None: 128, or ``init_weights``').
         init_translation_noise, init_scale_range: initial estimates (±0.3, [0.7, 1.3]).
         init_rotation, init_rotation_max_deg: how the initial rotation is drawn, in training and
             evaluation alike (:data:`estimation.initial_estimate.INIT_ROTATIONS`): ``haar`` (uniform
@@ -100,14 +105,17 @@ class TransPoserModule(EstimationModule):
         init_weights: fine-tuning: a TransPoser checkpoint of the same mode, sizes and DeepDDF whose
             network weights start this fit (read when a fit starts without ``--ckpt_path``; the
             optimiser, epochs and curriculum start afresh, so set ``warmup_epochs`` for the new
-            run). None: a fresh network.
+            run). None: a fresh network. Without ``deepddf_checkpoint`` the fit starts from this
+            checkpoint alone: its frozen DeepDDF and latent table, and its ``network``, ``mode``
+            and ``crop_size`` where those are unset (the real-data fine-tune,
+            ``configs/finetune_scan2cad_*.yaml``).
     """
 
     def __init__(
         self,
         deepddf_checkpoint: str | Path | None = None,
-        network: TransPoserConfig = PAPER_SIZES,
-        mode: str = "transposer",
+        network: TransPoserConfig | None = None,
+        mode: str | None = None,
         iterations: int = 10,
         views_every: int = 2,
         warmup_iterations: int = 5,
@@ -118,7 +126,7 @@ class TransPoserModule(EstimationModule):
         lambda_r: float = PAPER_WEIGHTS.r,
         lambda_s: float = PAPER_WEIGHTS.s,
         lambda_z: float = PAPER_WEIGHTS.z,
-        crop_size: int = 128,
+        crop_size: int | None = None,
         init_translation_noise: float = 0.3,
         init_scale_range: tuple[float, float] = (0.7, 1.3),
         init_rotation: str = "haar",
@@ -135,6 +143,24 @@ class TransPoserModule(EstimationModule):
         max_nonfinite_steps: int = 10,
         init_weights: str | Path | None = None,
     ):
+        if init_weights is not None and deepddf_checkpoint is None and deepddf_network is None:
+            # a fine-tune from a TransPoser checkpoint alone: its DeepDDF, sizes, mode and crops
+            pretrained = read_network_start(init_weights)
+            saved = pretrained["hyper_parameters"]
+            network = saved["network"] if network is None else network
+            mode = saved.get("mode", "transposer") if mode is None else mode
+            crop_size = saved["crop_size"] if crop_size is None else crop_size
+            deepddf_network, num_latents, deepddf_data = (
+                saved["deepddf_network"],
+                saved["num_latents"],
+                saved.get("deepddf_data"),
+            )
+        else:
+            pretrained = None
+        network = PAPER_SIZES if network is None else network
+        network = TransPoserConfig(**network) if isinstance(network, dict) else network
+        mode = "transposer" if mode is None else mode
+        crop_size = PAPER_CROP_SIZE if crop_size is None else crop_size
         if mode not in MODES:  # before the DeepDDF is read
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         check_learning_rates(lr=lr)
@@ -174,15 +200,29 @@ class TransPoserModule(EstimationModule):
         self.net, self.config = build_network(mode, network, self.deepddf.config.latent_dim)
         self.weights = LossWeights(lambda_p, lambda_g, lambda_r, lambda_s, lambda_z)
         self.nonfinite = NonFiniteGuard(max_nonfinite_steps)
+        if pretrained is not None:
+            self.load_state_dict(pretrained["state_dict"])  # the network and the frozen DeepDDF
+            self.deepddf_loaded = True
 
     # ------------------------------------------------------------------------------------ set-up
 
     def setup(self, stage: str) -> None:
         """The data checks (:meth:`EstimationModule.setup`) and DDP's for fit; synthetic shapes mix
-        only the latents of TransPoser's training instances."""
+        only the latents of TransPoser's training instances, and only on synthetic data.
+
+        Raises:
+            ValueError: ``synthetic_shape_fraction`` > 0 on real scans.
+        """
         self.check_strategy(stage)
         super().setup(stage)
-        self.training_rows = torch.as_tensor(self.trainer.datamodule.training_latent_rows)
+        data = self.trainer.datamodule
+        if not is_scan_objects(data):
+            self.training_rows = torch.as_tensor(data.training_latent_rows)
+        elif self.synthetic_shape_fraction > 0:
+            raise ValueError(
+                f"model.init_args.synthetic_shape_fraction {self.synthetic_shape_fraction}: "
+                f"synthetic shapes are a synthetic-data option, {type(data).__name__} holds scans"
+            )
 
     def check_strategy(self, stage: str) -> None:
         check_per_iteration_strategy(self.trainer.strategy, stage)

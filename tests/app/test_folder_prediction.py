@@ -3,6 +3,7 @@ run directly; multi-start, the up vector and the initial size; a Scan2CAD fine-t
 
 import json
 import shutil
+from pathlib import Path
 
 import lightning
 import numpy as np
@@ -23,7 +24,7 @@ from lightning_modules.transposer_module import TransPoserModule
 from networks.estimate import Estimate
 from networks.transposer_config import TINY_TRANSPOSER
 from tests.fixtures.scan2cad_scene import write_scan2cad_fixture
-from tests.lightning_modules.test_scan2cad_module import data_arguments
+from tests.lightning_modules.test_scan2cad_fine_tuning import data_arguments
 from tests.lightning_modules.test_transposer_module import SMALL_RUN
 
 FUSION_SIZE = 16
@@ -467,13 +468,12 @@ def fine_tuned(deepddf_checkpoint, tmp_path_factory):
             "--trainer.max_epochs=1",
             "--trainer.limit_train_batches=1",
             "--trainer.limit_val_batches=0",
-            f"--model.init_args.pretrained_checkpoint={start}",
-            f"--model.init_args.cad_latent_dir={root / 'z'}",
-            "--model.init_args.cad_fit_steps=2",
+            f"--model.init_args.init_weights={start}",
+            f"--data.init_args.cad_latent_dir={root / 'z'}",
+            "--data.init_args.cad_fit_steps=2",
             "--model.init_args.iterations=2",
             "--model.init_args.fusion_views_size=16",
             "--model.init_args.chamfer_points=300",
-            "--model.init_args.shape_points=300",
             "--data.init_args.num_workers=0",
             *[
                 f"--data.init_args.{k}={v}"
@@ -485,17 +485,16 @@ def fine_tuned(deepddf_checkpoint, tmp_path_factory):
 
 
 def test_a_scan2cad_fine_tuned_checkpoint_predicts_a_folder(fine_tuned, frames_folder, tmp_path):
-    """Was refused: the checkpoint records Scan2CADModule as its class (Lightning refuses it
-    unimported) and TransPoserModule.load_from_checkpoint cannot read its hyper-parameters."""
-    from lightning_modules.scan2cad_module import Scan2CADModule
-
+    """A fine-tune is a TransPoserModule checkpoint, self-contained: it loads without the
+    checkpoint it started from (an earlier Scan2CAD subclass was refused unimported)."""
     saved = torch.load(fine_tuned, map_location="cpu", weights_only=True, mmap=True)[
         "hyper_parameters"
     ]
-    assert saved["_class_path"] == "lightning_modules.scan2cad_module.Scan2CADModule"
+    assert saved["_class_path"] == "lightning_modules.transposer_module.TransPoserModule"
+    Path(saved["init_weights"]).unlink()
     folder, frames = frames_folder
     report = run_predict_folder(fine_tuned, folder, tmp_path / "out", "--initial_size", "2")
-    estimator = Scan2CADModule.load_from_checkpoint(
+    estimator = TransPoserModule.load_from_checkpoint(
         fine_tuned, map_location="cpu"
     ).online_estimator(initial_scale=2.0)
     assert report["iterations_per_frame"] == estimator.iterations_per_frame == 2

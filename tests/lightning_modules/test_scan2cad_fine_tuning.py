@@ -12,7 +12,8 @@ import torch
 
 import cli
 from datamodules.scan2cad import Scan2CADDataModule
-from lightning_modules.scan2cad_module import Scan2CADModule
+from estimation.initial_estimate import INITIAL_DIAGONAL_METRES
+from estimation.starts import ObservedStart
 from lightning_modules.transposer_module import TransPoserModule
 from metrics.scan2cad_benchmark import evaluate
 from metrics.scan2cad_predictions import (
@@ -152,7 +153,7 @@ def test_a_fine_tuning_config_without_its_variables_is_refused_before_anything_i
         )
     message = str(refused.value)
     assert (
-        f"model.init_args.pretrained_checkpoint = {tmp_path / 'pretrained.ckpt'} does not exist "
+        f"model.init_args.init_weights = {tmp_path / 'pretrained.ckpt'} does not exist "
         "($TRANSPOSER_CHECKPOINT" in message
     )
     for field, variable in (
@@ -178,13 +179,12 @@ def test_fine_tune_and_test_from_the_cli_write_the_benchmark_tables(fixture, pre
         f"--trainer.default_root_dir={root}",
         "--trainer.logger=false",
         "--trainer.enable_progress_bar=false",
-        f"--model.init_args.pretrained_checkpoint={start}",
-        f"--model.init_args.cad_latent_dir={tmp_path}/z",
-        "--model.init_args.cad_fit_steps=2",
+        f"--model.init_args.init_weights={start}",
+        f"--data.init_args.cad_latent_dir={tmp_path}/z",
+        "--data.init_args.cad_fit_steps=2",
         "--model.init_args.iterations=2",
         "--model.init_args.fusion_views_size=16",
         "--model.init_args.chamfer_points=300",
-        "--model.init_args.shape_points=300",
         *[
             f"--data.init_args.{k}={v}"
             for k, v in data_arguments(fixture, tmp_path / "frames").items()
@@ -197,7 +197,7 @@ def test_fine_tune_and_test_from_the_cli_write_the_benchmark_tables(fixture, pre
         (tmp_path / "z").rglob("*.pt")
     )  # the CAD latents were cached
     recorded = torch.load(checkpoint, map_location="cpu", weights_only=False)["hyper_parameters"]
-    own = set(inspect.signature(Scan2CADModule.__init__).parameters) - {"self"}
+    own = set(inspect.signature(TransPoserModule.__init__).parameters) - {"self"}
     assert {
         name for name in recorded if not name.startswith("_")
     } <= own  # test --ckpt_path hands them back
@@ -257,3 +257,60 @@ def test_fine_tune_and_test_from_the_cli_write_the_benchmark_tables(fixture, pre
     assert [line["key"] for line in lines] == ["scene0002_00/0"] and len(
         lines[0]["per_iteration"]
     ) == 3
+
+
+def test_on_scans_the_module_starts_from_the_first_frame_and_targets_each_cads_fitted_latent(
+    fixture, pretrained, tmp_path
+):
+    """No subclass: a TransPoserModule started from the pretrained file alone, on Scan2CAD data,
+    takes the observed start of the data's category and the CAD-fitted target latents."""
+    module = TransPoserModule(init_weights=str(pretrained), iterations=2, fusion_views_size=16)
+    saved = torch.load(pretrained, map_location="cpu", weights_only=False)
+    assert module.config == saved["hyper_parameters"]["network"]  # sizes from the file
+    assert module.crop_size == 32 and module.mode == "transposer"
+    torch.testing.assert_close(module.latent_table, saved["state_dict"]["latent_table"])
+    torch.testing.assert_close(
+        module.net.state_dict(),
+        {k[len("net.") :]: v for k, v in saved["state_dict"].items() if k.startswith("net.")},
+    )
+    data = Scan2CADDataModule(
+        **data_arguments(fixture, tmp_path / "frames"),
+        cad_latent_dir=tmp_path / "z",
+        cad_fit_steps=2,
+    )
+    seen = {}
+
+    class Look(lightning.Callback):
+        def on_test_batch_start(self, trainer, pl_module, batch, batch_idx, dataloader_idx=0):
+            seen["start"] = pl_module.initialisation
+            seen["initial"] = pl_module.initial_estimate(batch, fixed=True)
+            seen["expected"] = ObservedStart(INITIAL_DIAGONAL_METRES["chair"], 0)(
+                batch, pl_module.latent_table.mean(0), True
+            )
+            seen["target"] = pl_module.target(batch)["latent"]
+            seen["cad"] = pl_module.cad_latents[batch["cad_index"]]
+
+    trainer = lightning.Trainer(
+        logger=False,
+        enable_progress_bar=False,
+        default_root_dir=tmp_path,
+        limit_test_batches=1,
+        callbacks=[Look()],
+    )
+    trainer.test(module, datamodule=data)
+    assert isinstance(seen["start"], ObservedStart) and seen["start"].diagonal_metres == 1.0
+    for field in ("p", "s", "z"):
+        torch.testing.assert_close(
+            getattr(seen["initial"], field), getattr(seen["expected"], field)
+        )
+    torch.testing.assert_close(seen["target"], seen["cad"])
+    assert len(list((tmp_path / "z").rglob("*.pt"))) == len(data.cad_keys)  # fitted and cached
+    assert not torch.equal(seen["target"][0], module.latent_table.mean(0))  # fitted, not the mean
+
+
+def test_synthetic_shapes_are_refused_on_scans(fixture, pretrained, tmp_path):
+    module = TransPoserModule(init_weights=str(pretrained), synthetic_shape_fraction=0.5)
+    data = Scan2CADDataModule(**data_arguments(fixture, tmp_path / "frames"))
+    trainer = lightning.Trainer(logger=False, enable_progress_bar=False, default_root_dir=tmp_path)
+    with pytest.raises(ValueError, match="synthetic_shape_fraction 0.5: synthetic shapes are a"):
+        trainer.fit(module, datamodule=data)
