@@ -21,7 +21,6 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
-import numpy as np
 import torch
 from lightning.pytorch import LightningModule
 from torch import nn
@@ -35,13 +34,12 @@ from lightning_modules.latent_table import LatentTable
 from lightning_modules.nonfinite_guard import NonFiniteGuard, SkipNonFiniteSteps
 from lightning_modules.run_outputs import (
     append_json_line,
-    log_images,
-    log_latent_pca,
     summary_dir,
     write_json,
     write_ply_atomic,
 )
 from lightning_modules.settings_checks import check_learning_rates
+from lightning_modules.validation_images import DeepDDFViewImages, LatentPCAImage
 from metrics.chamfer import ChamferDistance
 from networks.deepddf import DeepDDF
 from networks.deepddf_config import PAPER_DEEPDDF, DeepDDFConfig
@@ -51,7 +49,6 @@ from networks.deepddf_rendering import (
     query_camera_rays,
     render_depth,
 )
-from shapes.contact_sheet import depth_to_rgb, normals_to_rgb
 
 
 class DeepDDFModule(LatentTable, SkipNonFiniteSteps, LightningModule):
@@ -215,7 +212,10 @@ class DeepDDFModule(LatentTable, SkipNonFiniteSteps, LightningModule):
         )
         return batch
 
-    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> dict:
+        """The batch's validation errors; returns the checked batch, DeepDDF's rendering at the
+        learned latents and its neighbour-ray normals (with their validity) for the image
+        callbacks."""
         batch = self.checked(batch, "val")
         target = inverse_ray_distance(batch["depth"], batch["mask"], batch["intrinsics"])
         predicted = self._render(self.latents(batch["instance"]), batch)
@@ -236,51 +236,8 @@ class DeepDDFModule(LatentTable, SkipNonFiniteSteps, LightningModule):
         self.val_normal_error.update(
             torch.rad2deg(torch.acos(cosine))
         )  # every view of every batch and rank
-        if batch_idx == 0:
-            self._log_views(batch, predicted, normals, valid)
-
-    def _log_views(
-        self, batch: dict[str, torch.Tensor], predicted, normals: torch.Tensor, valid: torch.Tensor
-    ) -> None:
-        """Truth vs DeepDDF depth and normal images of the first ``logged_views`` views (rank 0
-        writes them)."""
-        count = min(self.hparams.logged_views, len(batch["depth"]))
-        images, captions = [], []
-        for i in range(count):
-            truth_depth, truth_mask = (
-                batch["depth"][i].cpu().numpy(),
-                batch["mask"][i].cpu().numpy(),
-            )
-            depth, mask = predicted.depth[i].cpu().numpy(), predicted.mask[i].cpu().numpy()
-            near_far = (
-                (float(truth_depth[truth_mask].min()), float(truth_depth[truth_mask].max()))
-                if truth_mask.any()
-                else None
-            )
-            shape = truth_mask.shape
-            row_depth = np.concatenate(
-                [
-                    depth_to_rgb(truth_depth, truth_mask, near_far),
-                    depth_to_rgb(depth, mask, near_far),
-                ],
-                axis=1,
-            )
-            row_normals = np.concatenate(
-                [
-                    normals_to_rgb(batch["normals"][i].cpu().numpy(), truth_mask),
-                    normals_to_rgb(
-                        normals[i].reshape(*shape, 3).cpu().numpy(),
-                        valid[i].reshape(shape).cpu().numpy(),
-                    ),
-                ],
-                axis=1,
-            )
-            images.append(np.concatenate([row_depth, row_normals], axis=0))
-            captions.append(
-                f"instance {int(batch['instance'][i])}: truth | DeepDDF (depth above, normals "
-                "below)"
-            )
-        log_images(self, "val/views", images, captions)
+        # the first batch's images: lightning_modules/validation_images.py's DeepDDFViewImages
+        return {"batch": batch, "predicted": predicted, "normals": normals, "valid": valid}
 
     def on_validation_epoch_end(self) -> None:
         values = {
@@ -301,7 +258,10 @@ class DeepDDFModule(LatentTable, SkipNonFiniteSteps, LightningModule):
                     **{k: float(v) for k, v in values.items()},
                 },
             )
-        log_latent_pca(self, self.latents.weight)
+
+    def configure_callbacks(self) -> list:
+        """The validation images: truth against DeepDDF of the first views, the latents' PCA."""
+        return [DeepDDFViewImages(self.hparams.logged_views), LatentPCAImage()]
 
     def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         batch = self.checked(batch, "test")

@@ -28,7 +28,8 @@ from torchmetrics import MeanMetric
 
 from lightning_modules.latent_table import LatentTable
 from lightning_modules.nonfinite_guard import NonFiniteGuard, SkipNonFiniteSteps
-from lightning_modules.run_outputs import append_json_line, log_latent_pca
+from lightning_modules.run_outputs import append_json_line
+from lightning_modules.validation_images import LatentPCAImage
 from networks.deepsdf import PAPER_DEEPSDF, DeepSDF, DeepSDFConfig
 
 
@@ -163,7 +164,10 @@ class DeepSDFModule(LatentTable, SkipNonFiniteSteps, LightningModule):
                     **{k: float(v) for k, v in values.items()},
                 },
             )
-        log_latent_pca(self, self.latents.weight)
+
+    def configure_callbacks(self) -> list:
+        """The validation image: the latents' PCA."""
+        return [LatentPCAImage()]
 
 
 def load_deepsdf(checkpoint: str | Path) -> tuple[DeepSDF, torch.Tensor, dict]:

@@ -43,8 +43,8 @@ from lightning_modules.nonfinite_guard import (
 from lightning_modules.run_outputs import append_json_line
 from lightning_modules.scan_objects import is_scan_objects
 from lightning_modules.settings_checks import check_learning_rates, check_per_iteration_strategy
-from lightning_modules.transposer_reports import log_input_panel
 from lightning_modules.transposer_settings import Curriculum
+from lightning_modules.validation_images import TransPoserInputPanel
 from networks.deepddf_config import DeepDDFConfig
 from networks.estimate import Estimate
 from networks.learned_optimisers import MODES, build_network
@@ -277,6 +277,10 @@ class TransPoserModule(EstimationModule):
             else self.latent_table[rows.to(self.latent_table.device)]
         )
 
+    def configure_callbacks(self) -> list:
+        """The validation image: the first trajectory's last network inputs."""
+        return [TransPoserInputPanel()]
+
     def configure_optimizers(self):
         return torch.optim.Adam(self.net.parameters(), lr=self.lr)
 
@@ -377,15 +381,14 @@ class TransPoserModule(EstimationModule):
     # ------------------------------------------------------------------------------------
     # evaluation
 
-    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int):
         target = self.target(batch)
         result = self.run(
             batch, fixed=True, iterations=self.schedule.iterations, views=self.views(batch, "val")
         )
         loss = sum(transposer_loss(e, target, self.weights)["loss"] for e in result.estimates[1:])
-        if batch_idx == 0 and not self.trainer.sanity_checking:
-            log_input_panel(self, result.inputs)
         self.evaluation.update_validation(result.estimates, batch, target["latent"], loss)
+        return result  # its last network inputs: validation_images.TransPoserInputPanel
 
     def on_validation_epoch_end(self) -> None:
         summary = self.evaluation.validation_summary()

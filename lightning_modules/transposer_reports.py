@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 from lightning.pytorch import LightningModule
 
-from lightning_modules.run_outputs import log_figure, log_images, summary_dir, write_json
-from reports.figures import LABELS, input_panel
+from lightning_modules.run_outputs import log_figure, summary_dir, write_json
+from reports.figures import LABELS
 from reports.files import write_text_atomic, written_figure
 from reports.tables import markdown_table
 
@@ -150,22 +150,3 @@ def write_test_reports(
             module, summary["attention_per_iteration"], *attention_example, title
         )
     write_json(module, "test_errors.json", summary)
-
-
-def log_input_panel(module: LightningModule, inputs) -> None:
-    """Log the first trajectory's last network inputs (``inputs``: the loop's ``NetworkInputs``; its
-    active views' observed, predicted and difference crops) as one image, ``val/inputs``."""
-    active = inputs.view_mask[0]
-    crops = [
-        images[0, active].float().cpu().numpy()
-        for images in (inputs.observed, inputs.predicted, inputs.difference)
-    ]
-    log_images(
-        module,
-        "val/inputs",
-        [input_panel(*crops)],
-        [
-            f"epoch {module.current_epoch}: observed | DeepDDF at the estimate | difference, last "
-            "iteration"
-        ],
-    )
