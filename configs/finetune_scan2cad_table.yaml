@@ -41,8 +41,8 @@ model:
     views_every: 2
     warmup_iterations: 10   # no curriculum
     warmup_epochs: 0
-    # loss weights λ_p … λ_z: the paper's (PAPER_WEIGHTS in estimation/transposer_losses.py), but λ_r 0.1 for tables
-    lambda_r: 0.1
+    # loss weights λ_p … λ_z: the paper's (PAPER_WEIGHTS in estimation/transposer_losses.py)
+    lambda_r: 0.1  # supplement B: λ_r 0.1 for tables
 data:
   class_path: datamodules.scan2cad.Scan2CADDataModule
   init_args:

@@ -37,9 +37,9 @@ model:
     views_every: 2
     warmup_iterations: 5
     warmup_epochs: 80
-    # loss weights λ_p … λ_z: the paper's (PAPER_WEIGHTS in estimation/transposer_losses.py), but λ_r 0.1 for tables
-    lambda_r: 0.1
+    # loss weights λ_p … λ_z: the paper's (PAPER_WEIGHTS in estimation/transposer_losses.py)
     crop_size: 128
+    lambda_r: 0.1  # supplement B: λ_r 0.1 for tables
 data:
   class_path: datamodules.trajectories.TrajectoryDataModule
   init_args:

@@ -11,8 +11,8 @@
 Instances come from a ShapeNetCore v2 folder (``source="shapenet"``, ``shapenet_root``) or from the
 embedded procedural generator (``source="procedural"``); a config names its source, and ``shapenet``
 without a folder is an error (:func:`data_source`), never a silent switch to the procedural shapes.
-Views are rendered on the fly: at 128² the renderer makes ~300 images/s on one core, far faster than
-a training step consumes them (docs/benchmarks.md), so nothing is cached on disk.
+Views are rendered on the fly: the renderer makes them far faster than a training step consumes them
+(docs/benchmarks.md, "Ground-truth rendering throughput"), so nothing is cached on disk.
 Worker processes are started with ``spawn`` (EGL contexts do not survive ``fork``,
 docs/rendering.md).
 """
