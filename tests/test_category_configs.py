@@ -105,3 +105,13 @@ def test_a_setting_the_chairs_file_lacks_is_added_to_its_block():
     assert "    lr: 5.0e-6  # Adam\n" in changed  # the line's comment kept
     with pytest.raises(KeyError, match="trainer.max_epochs: no 'trainer'"):
         category_configs.with_setting(text, "trainer.max_epochs", "3")
+
+
+def test_a_new_category_gets_its_three_configs_from_the_writer(tmp_path, monkeypatch):
+    shutil.copytree(CONFIGS, tmp_path / "configs")
+    monkeypatch.setattr(category_configs, "CATEGORIES", (*CATEGORIES, "sofa"))
+    expected = [f"configs/{family}_sofa.yaml" for family in FAMILIES]
+    assert category_configs.stale_configs(tmp_path, write=True) == expected
+    written = yaml.safe_load((tmp_path / "configs" / "transposer_sofa.yaml").read_text())
+    assert written["data"]["init_args"]["category"] == "sofa"
+    assert category_configs.stale_configs(tmp_path) == []
