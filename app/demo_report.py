@@ -189,15 +189,18 @@ def comparison_table(curves: dict[str, dict[str, list[float]]]) -> str:
     methods = list(curves)
     steps = max(len(values["T"]) for values in curves.values())
     header = [f"{metric} {method}" for metric in METRICS for method in methods]
-    lines = ["| iteration | " + " | ".join(header) + " |", "|---" * (len(header) + 1) + "|"]
-    for t in range(steps):
-        cells = [
-            f"{curves[m][metric][t]:.3f}" if t < len(curves[m][metric]) else "-"
-            for metric in METRICS
-            for m in methods
+    rows = [
+        [
+            t,
+            *(
+                f"{curves[m][metric][t]:.3f}" if t < len(curves[m][metric]) else "-"
+                for metric in METRICS
+                for m in methods
+            ),
         ]
-        lines.append(f"| {t} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+        for t in range(steps)
+    ]
+    return markdown_table(["iteration", *header], rows)
 
 
 def success_table(reports: dict[str, dict]) -> str:
@@ -453,9 +456,9 @@ def write_demo_report(
         *provenance,
         "",
         *lead,
-        "| stage | time |",
-        "|---|---|",
-        *[f"| {name} | {seconds:.0f} s |" for name, seconds in stages],
+        *markdown_table(
+            ["stage", "time"], [[name, f"{seconds:.0f} s"] for name, seconds in stages]
+        ).splitlines(),
         "",
         "## The data",
         "",

@@ -11,6 +11,7 @@ import yaml
 
 from lightning_modules.error_distributions import rotation_degrees
 from reports.figures import METRICS
+from reports.tables import markdown_table
 
 KNOWN_SHAPES = "known_shapes"
 """The sub-folder of a sweep run where its known-shape test (the validation chairs) writes its
@@ -144,14 +145,13 @@ def per_iteration_lines(
         "",
         title,
         "",
-        "| Model | " + " | ".join(str(t) for t in range(steps)) + " |",
-        "|---" * (steps + 1) + "|",
-        *[
-            f"| {names[variant]} | "
-            + " | ".join(mean_std(values, digits=digits) for values in curve)
-            + " |"
-            for variant, curve in curves.items()
-        ],
+        *markdown_table(
+            ["Model", *(str(t) for t in range(steps))],
+            [
+                [names[variant], *(mean_std(values, digits=digits) for values in curve)]
+                for variant, curve in curves.items()
+            ],
+        ).splitlines(),
     ]
 
 
@@ -168,10 +168,8 @@ def distribution_lines(
         "15°, "
         "30° and 5 cm (mean ± std over the seeds):",
         "",
-        "| Model | median R (°) | R ≤ 5° | R ≤ 15° | R ≤ 30° | t ≤ 5 cm | seeds |",
-        "|---" * 7 + "|",
     ]
-    numbers = {}
+    rows, numbers = [], {}
     for variant, runs in reports.items():
         if not all("success_per_iteration" in r for r in runs):
             continue
@@ -180,11 +178,16 @@ def distribution_lines(
             "R_median_deg": median,
             **{rate: [r["success_per_iteration"][rate][-1] for r in runs] for rate in rates},
         }
-        lines.append(
-            f"| {names[variant]} | {mean_std(median, digits=1)} | "
-            + " | ".join(f"{mean_std(numbers[variant][rate], 100, 0)} %" for rate in rates)
-            + f" | {len(runs)} |"
+        rows.append(
+            [
+                names[variant],
+                mean_std(median, digits=1),
+                *(f"{mean_std(numbers[variant][rate], 100, 0)} %" for rate in rates),
+                len(runs),
+            ]
         )
+    header = ["Model", "median R (°)", "R ≤ 5°", "R ≤ 15°", "R ≤ 30°", "t ≤ 5 cm", "seeds"]
+    lines += markdown_table(header, rows).splitlines()
     return (lines if numbers else []), numbers
 
 
@@ -200,10 +203,8 @@ def known_shape_lines(
         "S_true = S of "
         "the true latents, the floor DeepDDF sets; gap closed = (S_0 - S_T) / (S_0 - S_true)):",
         "",
-        "| Model | T | R | S_0 → S_T | S_true | gap closed | latent MSE 0 → T | seeds |",
-        "|---" * 8 + "|",
     ]
-    numbers = {}
+    rows, numbers = [], {}
     for variant, runs in reports.items():
         curves = seed_curves(runs)
         floor = [r["S_true_latent"] for r in runs]
@@ -218,13 +219,20 @@ def known_shape_lines(
             "gap_closed": gap,
             "latent_mse_per_iteration": latent,
         }
-        lines.append(
-            f"| {names[variant]} | {mean_std(curves['T'][-1])} | {mean_std(curves['R'][-1])} | "
-            f"{mean_std(curves['S'][0])} → {mean_std(curves['S'][-1])} | {mean_std(floor)} | "
-            f"{mean_std(gap, 100)} % | {mean_std(latent[0], digits=4)} → "
-            f"{mean_std(latent[-1], digits=4)} "
-            f"| {len(runs)} |"
+        rows.append(
+            [
+                names[variant],
+                mean_std(curves["T"][-1]),
+                mean_std(curves["R"][-1]),
+                f"{mean_std(curves['S'][0])} → {mean_std(curves['S'][-1])}",
+                mean_std(floor),
+                f"{mean_std(gap, 100)} %",
+                f"{mean_std(latent[0], digits=4)} → {mean_std(latent[-1], digits=4)}",
+                len(runs),
+            ]
         )
+    header = ["Model", "T", "R", "S_0 → S_T", "S_true", "gap closed", "latent MSE 0 → T", "seeds"]
+    lines += markdown_table(header, rows).splitlines()
     lines += per_iteration_lines(
         "Known shapes: latent MSE per iteration (raw units; mean ± std over the seeds):",
         {v: n["latent_mse_per_iteration"] for v, n in numbers.items()},
@@ -255,31 +263,30 @@ def write_ablation_table(
             f"seed {seed}: {Path(tested_checkpoint(run)).name} {' / '.join(wandb_runs[-2:]) or '-'}"
         )
     category = next(iter(reports.values()))[0]["category"] if runs else "?"
-    lines = [
-        f"| Model | {category} T | {category} R | {category} S | seeds | configs | checkpoint, "
-        "wandb runs "
-        f"(fit / test) |",
-        "|---" * 7 + "|",
-    ]
-    summary = {}
+    header = ["Model", *(f"{category} {m}" for m in METRICS), "seeds", "configs"]
+    header += ["checkpoint, wandb runs (fit / test)"]
+    rows, summary = [], {}
     for variant in reports:
         curves = seed_curves(reports[variant])
         summary[variant] = {"last": {m: curves[m][-1] for m in METRICS}, "per_iteration": curves}
         configs = [shown_path(config)] + (
             [] if variant == "transposer" else [f"configs/ablations/{variant}.yaml"]
         )
-        lines.append(
-            f"| {names[variant]} | "
-            + " | ".join(mean_std(curves[m][-1]) for m in METRICS)
-            + f" | {len(reports[variant])} | {' + '.join(configs)}"
-            + f" | {'; '.join(details[variant])} |"
+        rows.append(
+            [
+                names[variant],
+                *(mean_std(curves[m][-1]) for m in METRICS),
+                len(reports[variant]),
+                " + ".join(configs),
+                "; ".join(details[variant]),
+            ]
         )
     if runs:
         first = reports[variants[0]][0]["per_iteration"]
-        lines.append(
-            f"| (initial estimate) | {first['T'][0]:.2f} | {first['R'][0]:.2f} | "
-            f"{first['S'][0]:.2f} | | | |"
-        )
+        initial = [f"{first[m][0]:.2f}" for m in METRICS]
+        rows.append(["(initial estimate)", *initial, "", "", ""])
+    lines = markdown_table(header, rows).splitlines()
+    if runs:
         for metric in METRICS:
             lines += per_iteration_lines(
                 f"{metric} per iteration (0 = the initial estimate; mean ± std over the seeds):",

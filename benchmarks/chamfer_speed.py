@@ -45,6 +45,7 @@ import torch
 
 from metrics.functional.chamfer import DEFAULT_CHUNK_SIZE, chamfer_distance
 from reports.files import write_text_atomic
+from reports.tables import markdown_table
 
 
 def old_float32_block_nearest_neighbor_distance(
@@ -223,15 +224,20 @@ def report(summary: dict) -> str:
         "thread(s), "
         f"chunk_size {summary['chunk_size']}, median of {summary['repeats']}; {summary['cpu']}; "
         f"torch {summary['torch']}, scipy {summary['scipy']}",
-        "| search | seconds | ratio (baseline / this) | Chamfer | rel. diff. vs exact |",
-        "|---|---|---|---|---|",
+        *markdown_table(
+            ["search", "seconds", "ratio (baseline / this)", "Chamfer", "rel. diff. vs exact"],
+            [
+                [
+                    entry["search"],
+                    f"{entry['seconds']:.4f}",
+                    f"{entry['ratio']:.1f}",
+                    f"{entry['chamfer']:.6e}",
+                    f"{entry['relative_difference']:.1e}",
+                ]
+                for entry in summary["results"]
+            ],
+        ).splitlines(),
     ]
-    for entry in summary["results"]:
-        lines.append(
-            f"| {entry['search']} | {entry['seconds']:.4f} | {entry['ratio']:.1f} | "
-            f"{entry['chamfer']:.6e} | "
-            f"{entry['relative_difference']:.1e} |"
-        )
     if summary["kdtree_over_point_cloud_utils"] is not None:
         lines.append(
             f"k-d tree time / point-cloud-utils {summary['point_cloud_utils']} time: "

@@ -83,6 +83,7 @@ from networks.deepddf import DeepDDF
 from networks.deepddf_config import PAPER_DEEPDDF, TINY_DEEPDDF, DeepDDFConfig
 from networks.deepddf_rendering import render_depth
 from reports.files import write_text_atomic
+from reports.tables import markdown_table
 
 NETWORKS: dict[str, DeepDDFConfig] = {"paper": PAPER_DEEPDDF, "tiny": TINY_DEEPDDF}
 DTYPES: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.bfloat16}
@@ -364,37 +365,46 @@ def bf16_agreement(
 
 
 def format_table(results: list[Result]) -> str:
-    header = (
-        "| network | size | dtype | s/image | rays/s | peak MiB | GFLOP/image | achieved GFLOP/s "
-        "| GEMM GFLOP/s | fraction | decoder | sampling | MLP | rest |"
-    )
-    lines = [header, "|" + "---|" * (header.count("|") - 1)]
+    header = ["network", "size", "dtype", "s/image", "rays/s", "peak MiB", "GFLOP/image"]
+    header += ["achieved GFLOP/s", "GEMM GFLOP/s", "fraction", "decoder", "sampling", "MLP", "rest"]
+    rows = []
     for r in results:
         share = {k: r.stages[k] / r.stages["total"] for k in ("decoder", "sampling", "mlp", "rest")}
-        lines.append(
-            f"| {r.network} | {r.size}² | {r.dtype} | {r.seconds:.3g} | {r.rays_per_second:,.0f} "
-            f"| {r.peak_bytes / 2**20:.0f} | {r.flops / 1e9:.3g} | {r.achieved_gflops:.3g} | "
-            f"{r.gemm_gflops:.3g} "
-            f"| {r.fraction:.0%} | {share['decoder']:.1%} | {share['sampling']:.1%} | "
-            f"{share['mlp']:.1%} "
-            f"| {share['rest']:.1%} |"
+        rows.append(
+            [
+                r.network,
+                f"{r.size}²",
+                r.dtype,
+                f"{r.seconds:.3g}",
+                f"{r.rays_per_second:,.0f}",
+                f"{r.peak_bytes / 2**20:.0f}",
+                f"{r.flops / 1e9:.3g}",
+                f"{r.achieved_gflops:.3g}",
+                f"{r.gemm_gflops:.3g}",
+                f"{r.fraction:.0%}",
+                *(f"{share[k]:.1%}" for k in ("decoder", "sampling", "mlp", "rest")),
+            ]
         )
-    return "\n".join(lines)
+    return markdown_table(header, rows).rstrip("\n")
 
 
 def format_agreement(rows: list[tuple[str, Agreement]]) -> str:
-    lines = [
-        "| network | views | size | max abs Δ inverse | mean abs Δ | mean inverse (fp32) | mask "
-        "disagree "
-        "| both hit |",
-        "|---|---|---|---|---|---|---|---|",
+    header = ["network", "views", "size", "max abs Δ inverse", "mean abs Δ", "mean inverse (fp32)"]
+    header += ["mask disagree", "both hit"]
+    cells = [
+        [
+            network,
+            a.views,
+            f"{a.size}²",
+            f"{a.max_abs:.3g}",
+            f"{a.mean_abs:.3g}",
+            f"{a.mean_fp32:.3g}",
+            f"{a.mask_disagreement:.2%}",
+            f"{a.both_hit:.1%}",
+        ]
+        for network, a in rows
     ]
-    for network, a in rows:
-        lines.append(
-            f"| {network} | {a.views} | {a.size}² | {a.max_abs:.3g} | {a.mean_abs:.3g} "
-            f"| {a.mean_fp32:.3g} | {a.mask_disagreement:.2%} | {a.both_hit:.1%} |"
-        )
-    return "\n".join(lines)
+    return markdown_table(header, cells).rstrip("\n")
 
 
 def main(argv: list[str] | None = None) -> None:

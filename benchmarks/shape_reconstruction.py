@@ -81,6 +81,7 @@ from lightning_modules.frozen_deepddf import load_frozen_deepddf
 from metrics.chamfer import ChamferDistance
 from networks.deepddf_rendering import render_depth
 from reports.files import write_text_atomic
+from reports.tables import markdown_table
 
 TRACERS = {"dist": DEEPSDF_TRACING, "exact": DEEPSDF_EXACT_TRACING}
 """``--tracer``'s settings for the DeepSDF (module docstring)."""
@@ -345,18 +346,26 @@ def report(result: dict, args: argparse.Namespace) -> str:
         "clock; "
         f"{result['machine']}",
         "",
-        "| model | s / render | peak MiB / render | s / reconstruction | Chamfer x1e-3 mean | "
-        "median | empty |",
-        "|---|---|---|---|---|---|---|",
     ]
+    rows = []
     for name in ("DeepDDF", "DIST"):
         entry, chamfer = result[name], result[name]["chamfer_x1e3"]
         mean = "-" if chamfer["mean"] is None else f"{chamfer['mean']:.2f}"
         median = "-" if chamfer["median"] is None else f"{chamfer['median']:.2f}"
-        lines.append(
-            f"| {name} | {entry['seconds_per_render']:.4f} | {entry['peak_mib_per_render']:.0f} | "
-            f"{entry['seconds_per_reconstruction']:.2f} | {mean} | {median} | {chamfer['empty']} |"
+        rows.append(
+            [
+                name,
+                f"{entry['seconds_per_render']:.4f}",
+                f"{entry['peak_mib_per_render']:.0f}",
+                f"{entry['seconds_per_reconstruction']:.2f}",
+                mean,
+                median,
+                chamfer["empty"],
+            ]
         )
+    header = ["model", "s / render", "peak MiB / render", "s / reconstruction"]
+    header += ["Chamfer x1e-3 mean", "median", "empty"]
+    lines += markdown_table(header, rows).splitlines()
     ratios, spread = (
         result["ratios_dist_over_deepddf"],
         result.get("ratio_spread_dist_over_deepddf", {}),

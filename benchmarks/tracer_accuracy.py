@@ -43,6 +43,7 @@ from estimation.sphere_tracing import trace_depth
 from estimation.sphere_tracing_settings import TracedDepth, TracingSettings
 from lightning_modules.deepsdf_module import load_deepsdf
 from reports.files import write_text_atomic
+from reports.tables import markdown_table
 
 REFERENCE = replace(DEEPSDF_EXACT_TRACING, levels=(1,), omega=1.0, max_steps=2000, grad_steps=0)
 """The converged reference trace (module docstring)."""
@@ -110,19 +111,26 @@ def report(results: dict[str, dict[str, float]], args: argparse.Namespace) -> st
     lines = [
         f"{args.shapes} DeepSDF training shapes, one {args.size}² view each, depth only; "
         f"{machine_description()}",
-        "| tracer | SDF points / image | CPU s / image | mask mismatch | depth error median ×10⁻³ "
-        "| p95 |",
-        "|---|---|---|---|---|---|",
     ]
+    rows = []
     for name, row in results.items():
         median, p95 = (
             ("-" if row[key] is None else f"{row[key]:.3f}")
             for key in ("depth_error_median_x1e3", "depth_error_p95_x1e3")
         )
-        lines.append(
-            f"| {name} | {row['sdf_points_per_image']:,.0f} | {row['cpu_seconds_per_image']:.2f} | "
-            f"{100 * row['mask_mismatch']:.2f} % | {median} | {p95} |"
+        rows.append(
+            [
+                name,
+                f"{row['sdf_points_per_image']:,.0f}",
+                f"{row['cpu_seconds_per_image']:.2f}",
+                f"{100 * row['mask_mismatch']:.2f} %",
+                median,
+                p95,
+            ]
         )
+    header = ["tracer", "SDF points / image", "CPU s / image", "mask mismatch"]
+    header += ["depth error median ×10⁻³", "p95"]
+    lines += markdown_table(header, rows).splitlines()
     return "\n".join(lines)
 
 

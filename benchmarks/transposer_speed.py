@@ -95,6 +95,7 @@ from estimation.loop import estimate_shape_and_pose
 from networks.deepddf import DeepDDF
 from networks.transposer import TransPoser
 from reports.files import write_text_atomic
+from reports.tables import markdown_table
 
 VIEWS_EVERY = inspect.signature(estimate_shape_and_pose).parameters["views_every"].default  # 2
 PAPER_GPU_SECONDS_PER_ITERATION = 0.06
@@ -397,18 +398,22 @@ def benchmark(
 def format_table(results: list[Result]) -> str:
     """The markdown table of the module docstring, one row per result."""
     iterations = sorted({r.iterations for r in results})
-    header = (
-        f"| network | size | views | s/iteration | s/estimate ({'/'.join(map(str, iterations))} "
-        "it.) | " + " | ".join(f"{PART_TITLES[p]} %" for p in PARTS) + " | GEMM GFLOP/s |"
-    )
-    lines = [header, "|" + "---|" * (header.count("|") - 1)]
-    for r in results:
-        shares = " | ".join(f"{r.fractions[p]:.1%}" for p in PARTS)
-        lines.append(
-            f"| {r.network} | {r.size}² | {r.views} | {r.seconds_per_iteration:.3g} "
-            f"| {r.seconds_per_estimate:.3g} | {shares} | {r.gemm_gflops:.3g} |"
-        )
-    return "\n".join(lines)
+    header = ["network", "size", "views", "s/iteration"]
+    header += [f"s/estimate ({'/'.join(map(str, iterations))} it.)"]
+    header += [f"{PART_TITLES[p]} %" for p in PARTS] + ["GEMM GFLOP/s"]
+    rows = [
+        [
+            r.network,
+            f"{r.size}²",
+            r.views,
+            f"{r.seconds_per_iteration:.3g}",
+            f"{r.seconds_per_estimate:.3g}",
+            *(f"{r.fractions[p]:.1%}" for p in PARTS),
+            f"{r.gemm_gflops:.3g}",
+        ]
+        for r in results
+    ]
+    return markdown_table(header, rows).rstrip("\n")
 
 
 def format_details(result: Result) -> str:
