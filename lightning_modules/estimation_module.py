@@ -46,12 +46,7 @@ from lightning_modules.frozen_deepddf import (
     load_frozen_deepddf,
     renamed_latent_table,
 )
-from lightning_modules.scan_objects import (
-    cad_target,
-    fitted_cad_latents,
-    is_scan_objects,
-    observed_start,
-)
+from lightning_modules.scan_objects import fitted_cad_latents, is_scan_objects, observed_start
 from lightning_modules.transposer_evaluation import TransPoserEvaluation
 from lightning_modules.transposer_reports import write_test_reports
 from lightning_modules.transposer_settings import ShapeEvaluation
@@ -244,19 +239,21 @@ class EstimationModule(LightningModule):
 
     def target(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """The batch's true pose, symmetry and latent: the latent-table row of a synthetic
-        trajectory's shape (``has_latent`` False where it has none), a scanned object's fitted CAD
-        latent (:func:`lightning_modules.scan_objects.cad_target`)."""
+        trajectory's shape (``has_latent`` False where it has none), a scanned object's CAD latent
+        (``cad_index`` rows of ``cad_latents``, fitted in :meth:`_require_deepddf`)."""
         if "cad_index" in batch:
-            return cad_target(batch, self.cad_latents)
-        index = batch["latent_index"]
-        latent = self.latent_table[index.clamp_min(0)]
+            latent = self.cad_latents[batch["cad_index"]]
+            has_latent = torch.ones(len(latent), dtype=torch.bool, device=latent.device)
+        else:
+            index = batch["latent_index"]
+            latent, has_latent = self.latent_table[index.clamp_min(0)], index >= 0
         return {
             "translation": batch["translation"],
             "rotation": batch["rotation"],
             "scale": batch["scale"],
             "latent": latent,
             "symmetry": batch["symmetry"],
-            "has_latent": index >= 0,
+            "has_latent": has_latent,
         }
 
     def initial_estimate(

@@ -53,19 +53,3 @@ def fitted_cad_latents(
         else mean_latent.new_zeros(0, mean_latent.shape[-1])
     )
     return stacked, f"CAD latents: {cache.fitted} fitted, {cache.reused} from {cache.folder}"
-
-
-def cad_target(
-    batch: dict[str, torch.Tensor], cad_latents: torch.Tensor
-) -> dict[str, torch.Tensor]:
-    """The target of a batch of scanned objects: their pose in the first camera's frame and their
-    CAD's fitted latent (``batch["cad_index"]`` rows of ``cad_latents``); every object has one."""
-    latent = cad_latents[batch["cad_index"]]
-    return {
-        "translation": batch["translation"],
-        "rotation": batch["rotation"],
-        "scale": batch["scale"],
-        "latent": latent,
-        "symmetry": batch["symmetry"],
-        "has_latent": torch.ones(len(latent), dtype=torch.bool, device=latent.device),
-    }

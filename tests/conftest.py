@@ -4,15 +4,16 @@ processes inherit it)."""
 
 import os
 
-import lightning
 import pytest
 import torch
 
 from datamodules.trajectories import TrajectoryDataModule
 from lightning_modules.deepddf_module import DeepDDFModule
+from lightning_modules.transposer_module import TransPoserModule
 from networks.deepddf_config import TINY_DEEPDDF
 from networks.transposer_config import TINY_TRANSPOSER
 from networks.value_checks import VARIABLE
+from tests.fixtures.checkpoints import save_checkpoint
 
 os.environ.setdefault(VARIABLE, "1")
 
@@ -48,16 +49,18 @@ def deepddf_checkpoint(tmp_path_factory):
     data.setup("fit")
     torch.manual_seed(0)
     module = DeepDDFModule(network=TINY_DEEPDDF, num_instances=data.num_latents)
-    path = tmp_path_factory.mktemp("deepddf") / "tiny.ckpt"
-    torch.save(
-        {
-            "state_dict": module.state_dict(),
-            "hyper_parameters": dict(module.hparams),
-            "pytorch-lightning_version": lightning.__version__,
-        },
-        path,
+    return save_checkpoint(module, tmp_path_factory.mktemp("deepddf") / "tiny.ckpt")
+
+
+@pytest.fixture(scope="session")
+def untrained_transposer(deepddf_checkpoint, tmp_path_factory):
+    """A TransPoser checkpoint of untrained tiny weights over :func:`deepddf_checkpoint` (2
+    iterations, 32² crops): its update is the identity, so every estimate is the start. Copy it
+    before changing or deleting it: the session shares it."""
+    module = TransPoserModule(
+        deepddf_checkpoint, network=TINY_TRANSPOSER, crop_size=32, iterations=2
     )
-    return path
+    return save_checkpoint(module, tmp_path_factory.mktemp("untrained") / "transposer.ckpt")
 
 
 @pytest.fixture(scope="session")

@@ -7,6 +7,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+BELOW_THE_MODULES = {
+    "geometry",
+    "shapes",
+    "networks",
+    "metrics",
+    "datamodules",
+    "estimation",
+    "reports",
+}
 ALLOWED = {  # package: the project packages it may import
     "geometry": set(),
     "reports": set(),
@@ -15,36 +24,9 @@ ALLOWED = {  # package: the project packages it may import
     "metrics": {"geometry"},
     "datamodules": {"geometry", "shapes", "metrics"},
     "estimation": {"geometry", "shapes", "networks", "metrics"},
-    "lightning_modules": {
-        "geometry",
-        "shapes",
-        "networks",
-        "metrics",
-        "datamodules",
-        "estimation",
-        "reports",
-    },
-    "app": {
-        "geometry",
-        "shapes",
-        "networks",
-        "metrics",
-        "datamodules",
-        "estimation",
-        "lightning_modules",
-        "reports",
-    },
-    "benchmarks": {
-        "geometry",
-        "shapes",
-        "networks",
-        "metrics",
-        "datamodules",
-        "estimation",
-        "lightning_modules",
-        "reports",
-        "app",
-    },
+    "lightning_modules": BELOW_THE_MODULES,
+    "app": BELOW_THE_MODULES | {"lightning_modules"},
+    "benchmarks": BELOW_THE_MODULES | {"lightning_modules", "app"},
 }
 WITHOUT_LIGHTNING = ("geometry", "shapes", "networks", "metrics", "estimation", "reports")
 

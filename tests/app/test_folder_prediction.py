@@ -5,7 +5,6 @@ import json
 import shutil
 from pathlib import Path
 
-import lightning
 import numpy as np
 import pytest
 import torch
@@ -22,7 +21,6 @@ from estimation.shape_meshing import shape_mesh
 from geometry.transforms import sim3_matrix
 from lightning_modules.transposer_module import TransPoserModule
 from networks.estimate import Estimate
-from networks.transposer_config import TINY_TRANSPOSER
 from tests.fixtures.scan2cad_scene import write_scan2cad_fixture
 from tests.lightning_modules.test_scan2cad_fine_tuning import data_arguments
 from tests.lightning_modules.test_transposer_module import SMALL_RUN
@@ -53,22 +51,10 @@ def checkpoint(deepddf_checkpoint, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def untrained(deepddf_checkpoint, tmp_path_factory):
+def untrained(untrained_transposer):
     """A TransPoser checkpoint of untrained weights: its update is the identity, so every estimate
     is the start."""
-    module = TransPoserModule(
-        deepddf_checkpoint, network=TINY_TRANSPOSER, crop_size=32, iterations=2
-    )
-    path = tmp_path_factory.mktemp("untrained") / "transposer.ckpt"
-    torch.save(
-        {
-            "state_dict": module.state_dict(),
-            "hyper_parameters": dict(module.hparams),
-            "pytorch-lightning_version": lightning.__version__,
-        },
-        path,
-    )
-    return path
+    return untrained_transposer
 
 
 @pytest.fixture(scope="module")
@@ -440,23 +426,13 @@ def test_a_checkpoint_of_another_class_is_refused_naming_it(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def fine_tuned(deepddf_checkpoint, tmp_path_factory):
+def fine_tuned(untrained_transposer, tmp_path_factory):
     """A Scan2CAD fine-tuned checkpoint, fitted from the command line (one batch of the fixture
     scene, tiny settings) from an untrained synthetic TransPoser over the tiny DeepDDF fixture."""
     root = tmp_path_factory.mktemp("finetune")
     scene = write_scan2cad_fixture(root / "scene")
-    module = TransPoserModule(
-        deepddf_checkpoint, network=TINY_TRANSPOSER, crop_size=32, iterations=2
-    )
     start = root / "pretrained.ckpt"
-    torch.save(
-        {
-            "state_dict": module.state_dict(),
-            "hyper_parameters": dict(module.hparams),
-            "pytorch-lightning_version": lightning.__version__,
-        },
-        start,
-    )
+    shutil.copy(untrained_transposer, start)  # the test deletes it
     cli.main(
         [
             "fit",

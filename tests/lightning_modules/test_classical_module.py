@@ -4,7 +4,6 @@ tiny (untrained) DeepDDF; a DeepDDF from a TransPoser checkpoint; fit refused.""
 import inspect
 import json
 
-import lightning
 import pytest
 import torch
 
@@ -13,6 +12,7 @@ from app.run_folders import UsageError
 from lightning_modules.classical_module import ClassicalModule
 from lightning_modules.transposer_module import TransPoserModule
 from networks.transposer_config import TINY_TRANSPOSER
+from tests.fixtures.checkpoints import save_checkpoint
 
 SMALL_RUN = [
     "--trainer.logger=false",
@@ -85,15 +85,7 @@ def test_the_deepddf_of_a_transposer_checkpoint_is_used(deepddf_checkpoint, tmp_
         transposer.latent_table.add_(1.0)  # unlike the DeepDDF checkpoint's
         next(transposer.deepddf.parameters()).mul_(2.0)
     path = tmp_path / "transposer.ckpt"
-    torch.save(
-        {
-            "state_dict": transposer.state_dict(),
-            "hyper_parameters": dict(transposer.hparams),
-            "pytorch-lightning_version": lightning.__version__,
-        },
-        path,
-    )
-    module = ClassicalModule(str(path))
+    module = ClassicalModule(str(save_checkpoint(transposer, path)))
     torch.testing.assert_close(module.latent_table, transposer.latent_table)
     for name, value in transposer.deepddf.state_dict().items():
         torch.testing.assert_close(module.deepddf.state_dict()[name], value)

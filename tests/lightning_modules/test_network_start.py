@@ -2,28 +2,19 @@
 
 from dataclasses import replace
 
-import lightning
 import pytest
 import torch
 from lightning.pytorch import Trainer, seed_everything
 from lightning.pytorch.callbacks import ModelCheckpoint
 
 from lightning_modules.transposer_module import TransPoserModule
+from tests.fixtures.checkpoints import save_checkpoint
 
 LR = 1e-4
 
 
 def save_module(module, path):
-    torch.save(
-        {
-            "state_dict": module.state_dict(),
-            "hyper_parameters": dict(module.hparams),
-            "global_step": 7,
-            "pytorch-lightning_version": lightning.__version__,
-        },
-        path,
-    )
-    return path
+    return save_checkpoint(module, path, global_step=7)
 
 
 def network(module) -> torch.Tensor:

@@ -21,7 +21,6 @@ from metrics.scan2cad_predictions import (
     raw_to_scan_from_canonical,
     write_prediction_csvs,
 )
-from networks.transposer_config import TINY_TRANSPOSER
 from tests.fixtures.scan2cad_scene import write_scan2cad_fixture
 
 
@@ -31,21 +30,9 @@ def fixture(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def pretrained(deepddf_checkpoint, tmp_path_factory):
+def pretrained(untrained_transposer):
     """A synthetic TransPoser checkpoint (untrained weights) over the tiny DeepDDF fixture."""
-    module = TransPoserModule(
-        deepddf_checkpoint, network=TINY_TRANSPOSER, crop_size=32, iterations=2
-    )
-    path = tmp_path_factory.mktemp("pretrained") / "transposer.ckpt"
-    torch.save(
-        {
-            "state_dict": module.state_dict(),
-            "hyper_parameters": dict(module.hparams),
-            "pytorch-lightning_version": lightning.__version__,
-        },
-        path,
-    )
-    return path
+    return untrained_transposer
 
 
 def data_arguments(fixture, cache) -> dict:
