@@ -67,9 +67,8 @@ def write_trajectory_figure(module: TransPoserModule, item: dict, path: Path) ->
     with tempfile.TemporaryDirectory() as scratch:
         rows = []
         for t, estimate in enumerate(estimates):
-            active = active_views(
-                views, max(t - 1, 0), schedule.views_every
-            )  # the views iteration t used
+            # the views iteration t used
+            active = active_views(views, max(t - 1, 0), schedule.views_every)
             newest = int(active[0].nonzero().max())
             with torch.no_grad():
                 inputs = prepare_step(

@@ -130,9 +130,8 @@ def stored_data_settings(checkpoint: Path) -> dict:
     stored = torch.load(checkpoint, map_location="cpu", weights_only=True).get(
         "datamodule_hyper_parameters"
     )
-    return {
-        k: v for k, v in (stored or {}).items() if not k.startswith("_")
-    }  # not _class_path, _instantiator
+    # not _class_path, _instantiator
+    return {k: v for k, v in (stored or {}).items() if not k.startswith("_")}
 
 
 def checkpoint_data_settings(config: Path, checkpoint: Path) -> dict:

@@ -271,14 +271,14 @@ def predict_folder(
         keep_up,
         refine_steps,
     )
-    verify_if_listed(
-        checkpoint
-    )  # the shipped weights: checked against their SHA256SUMS, as the demo does
+    # the shipped weights: checked against their SHA256SUMS, as the demo does
+    verify_if_listed(checkpoint)
     module_class = checkpoint_class(checkpoint)
+    # read (and checked) before the model loads
     names, frames = (
         frame_names(folder),
         read_depth_folder(folder),
-    )  # read (and checked) before the model loads
+    )
     for name, frame in zip(names, frames, strict=True):  # the estimation loop's checks, also before
         OnlineEstimator.check_frame(*frame, f"{folder / 'depth' / name}.png")
     module = module_class.load_from_checkpoint(checkpoint, map_location=device).eval()

@@ -40,9 +40,8 @@ def transposer_cli() -> type:
         the folder free for the corrected run."""
 
         def __init__(self, *args, **kwargs):
-            omegaconf = {
-                "parser_mode": "omegaconf"
-            }  # ${...} interpolation and resolvers such as oc.env
+            # ${...} interpolation and resolvers such as oc.env
+            omegaconf = {"parser_mode": "omegaconf"}
             kwargs.setdefault(
                 "parser_kwargs", {**omegaconf, **{name: omegaconf for name in self.subcommands()}}
             )
@@ -81,9 +80,8 @@ def transposer_cli() -> type:
         def parse_arguments(self, parser, args) -> None:
             """The ablation switches' aliases resolved (:func:`resolve_aliases`) before LightningCLI
             parses."""
-            if args is not None and not isinstance(
-                args, list
-            ):  # a dict or Namespace: no command-line spellings
+            # a dict or Namespace: no command-line spellings
+            if args is not None and not isinstance(args, list):
                 super().parse_arguments(parser, args)
                 return
             try:

@@ -29,9 +29,8 @@ class RunConfigCallback(SaveConfigCallback):
     """The ``config.yaml`` this fit wrote where there was none (rank 0 only), else None."""
 
     def setup(self, trainer, pl_module, stage: str) -> None:
-        path = (
-            summary_folder(trainer).parent / self.config_filename
-        )  # trainer.log_dir without its broadcast
+        # trainer.log_dir without its broadcast
+        path = summary_folder(trainer).parent / self.config_filename
         fresh = (
             stage == "fit"
             and trainer.is_global_zero

@@ -36,9 +36,8 @@ def decoder_flops(model: DeepDDF) -> int:
     for index, conv in enumerate(model.decoder.upsamplings):
         taps = 2**3 if index == 0 else math.prod(conv.kernel_size)
         flops += 2 * conv.in_channels * conv.out_channels * taps * side**3
-        side = (
-            (side - 1) * conv.stride[0] - 2 * conv.padding[0] + conv.kernel_size[0]
-        )  # 2·side here
+        # 2·side here
+        side = (side - 1) * conv.stride[0] - 2 * conv.padding[0] + conv.kernel_size[0]
     return flops
 
 

@@ -181,9 +181,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 on_iteration=step,
                 views=views,
             )
-            if (
-                not per_iteration
-            ):  # the iterations' estimates are detached between iterations: one sum of grads
+            # the iterations' estimates are detached between iterations: one sum of grads
+            if not per_iteration:
                 optimizer.step()
         if (epoch + 1) % args.eval_every == 0 or epoch + 1 == args.epochs:
             record = {

@@ -59,9 +59,8 @@ def write_plot(path: Path, curves: dict[str, dict], title: str) -> Path:
         axis.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:g}"))
         axis.set_xlim(left=0)
         errors = [e for values in curves.values() for e in values[metric] if math.isfinite(e)]
-        if (
-            max(errors) > 3 * min(errors) > 0
-        ):  # e.g. a diverging method: the others' curves stay readable
+        # e.g. a diverging method: the others' curves stay readable
+        if max(errors) > 3 * min(errors) > 0:
             axis.set_yscale("log")
             axis.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda y, _: f"{y:g}"))
             axis.yaxis.set_minor_formatter(

@@ -281,9 +281,8 @@ class DeepDDFDataModule(LightningDataModule):
                 h.fov_degrees,
                 seed=h.seed + 1,
             )
-        if (
-            self.test_views is None
-        ):  # at fit too: a bad test mesh is refused before training, not after
+        # at fit too: a bad test mesh is refused before training, not after
+        if self.test_views is None:
             self.test_views = RenderedViewsDataset(
                 self._source("test"),
                 1,

@@ -212,9 +212,8 @@ class DeepSDFDataModule(LightningDataModule):
             )
             self.train_set = SDFSubsetsDataset(self.train_samples, h.samples_per_item, h.seed)
             self.val_set = SDFValidationDataset(self.val_samples)
-        if (
-            self.test_source is None
-        ):  # at fit too: a bad test mesh is refused before training, not after
+        # at fit too: a bad test mesh is refused before training, not after
+        if self.test_source is None:
             self.test_source = self._source("test")
 
     # ------------------------------------------------------------------

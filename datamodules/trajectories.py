@@ -227,9 +227,8 @@ class TrajectoryDataModule(LightningDataModule):
             self.val_set = self._dataset(
                 deepddf_train, h.val_trajectories_per_instance, h.seed + 1, False, val, True
             )
-        if (
-            self.test_set is None
-        ):  # at fit too: a bad test mesh is refused before training, not after
+        # at fit too: a bad test mesh is refused before training, not after
+        if self.test_set is None:
             if h.test_instances == "test":
                 source, instances, has_latents = self._source("test"), None, False
             else:

@@ -171,9 +171,8 @@ def sample_camera_path(
             "the "
             f"object's box (half extents {half.round(3).tolist()}) + clearance {clearance}"
         )
-    extent = (
-        int(np.abs(grid).max()) + max_move
-    )  # occupancy of the admissible points, padded by one move
+    # occupancy of the admissible points, padded by one move
+    extent = int(np.abs(grid).max()) + max_move
     admissible = np.zeros((2 * extent + 1,) * 3, dtype=bool)
     admissible[tuple((grid + extent).T)] = True
     span = np.arange(-max_move, max_move + 1)
@@ -190,9 +189,8 @@ def sample_camera_path(
             else:
                 candidates = indices[-1] + moves
                 candidates = candidates[admissible[tuple((candidates + extent).T)]]
-                if not len(
-                    candidates
-                ):  # cannot happen for a hemisphere of ≥ 2 steps; stated for clarity
+                # cannot happen for a hemisphere of ≥ 2 steps; stated for clarity
+                if not len(candidates):
                     raise RuntimeError(f"grid point {indices[-1].tolist()} has no admissible move")
                 index = candidates[rng.integers(len(candidates))]
             position = centre + grid_step * index

@@ -280,9 +280,8 @@ def residual_jacobian(
     if deepddf.config.use_voxel_grid:
         with torch.no_grad():
             grid = deepddf.voxel_grid(estimate.z)
-            grid_jacobian = vmap(jacfwd(lambda z: deepddf.voxel_grid(z[None])[0]))(
-                estimate.z
-            )  # (B, C, G, G, G, Z)
+            # (B, C, G, G, G, Z)
+            grid_jacobian = vmap(jacfwd(lambda z: deepddf.voxel_grid(z[None])[0]))(estimate.z)
         copies = grid[ray_trajectory].requires_grad_(True)
         inverse = query_camera_rays(
             deepddf, per_ray.z, cam_to_obj, directions, grid=copies
@@ -408,9 +407,8 @@ def _levenberg_marquardt(deepddf: DeepDDF, initial: Estimate, settings: Classica
         estimate: Estimate, views: Views, sample: PixelSample, active: torch.Tensor
     ) -> Estimate:
         nonlocal damping
-        per_ray = settings.lambda_depth / (active.sum(1) * sample.target.shape[2]).clamp_min(
-            1
-        )  # (B,) c
+        # (B,) c
+        per_ray = settings.lambda_depth / (active.sum(1) * sample.target.shape[2]).clamp_min(1)
         latent_entries = torch.cat(
             [estimate.p.new_zeros(POSE_DIMS), estimate.p.new_ones(estimate.z.shape[1])]
         )

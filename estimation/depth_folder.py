@@ -208,9 +208,8 @@ def _read_png(path: Path, field: str) -> np.ndarray:
             f"{path}: {field}: expected a single-channel image, got shape {array.shape}"
         )
     if array.dtype == np.int32 and field == "depth" and array.min() >= 0 and array.max() <= 65535:
-        array = array.astype(
-            np.uint16
-        )  # some PIL versions open 16-bit PNGs as 32-bit integers ("I")
+        # some PIL versions open 16-bit PNGs as 32-bit integers ("I")
+        array = array.astype(np.uint16)
     return array
 
 

@@ -151,11 +151,12 @@ def sample_labels(batch: Mapping[str, object]) -> list[str]:
     trajectory 1)"``; ``"sample b"`` when it carries none of them."""
     count = len(batch["depth"])
     keys = batch.get("key")
+    # one read-back per field, not per sample
     fields = {
         name: torch.as_tensor(batch[name]).reshape(-1).tolist()
         for name in ("instance", "trajectory", "view")
         if name in batch
-    }  # one read-back per field, not per sample
+    }
     labels = []
     for b in range(count):
         numbers = [f"{name} {int(values[b])}" for name, values in fields.items()]
@@ -328,6 +329,7 @@ def check_observations(
     p_proper = determinant > 0
 
     require = torch.full_like(empty, policy.require_mask)
+    # (P, B, K)
     bad = (
         torch.stack(
             [
@@ -343,7 +345,7 @@ def check_observations(
             ]
         )
         & valid
-    )  # (P, B, K)
+    )
     no_valid_view = ~valid.any(dim=1)  # (B,)
     cleaned = (n_invalid + n_outside) > 0
     summary = torch.stack(

@@ -149,9 +149,8 @@ class OnlineEstimator:
         if self.up is None or world_from_camera is None:
             upright = UPRIGHT_IN_CAMERA.to(device, torch.float64)
         else:
-            up = world_from_camera[:3, :3].double().T @ self.up.to(
-                device
-            )  # into the first camera's frame
+            # into the first camera's frame
+            up = world_from_camera[:3, :3].double().T @ self.up.to(device)
             upright = two_axis_to_matrix(
                 up, torch.tensor(CAMERA_RIGHT, dtype=torch.float64, device=device)
             )
@@ -254,9 +253,8 @@ class OnlineEstimator:
         )
         best = int(score.argmin())
         estimate = self.best = self.state.estimate.rows(torch.tensor([best], device=score.device))
-        mismatch = (
-            step.inputs.difference[best, :, -1].flatten(1).mean(1)
-        )  # the XOR channel, per view
+        # the XOR channel, per view
+        mismatch = step.inputs.difference[best, :, -1].flatten(1).mean(1)
         schedule = self.multi_start
         if (
             rows > schedule.kept

@@ -180,9 +180,8 @@ def refine_pose(
                 settings.rays_per_view,
                 settings.seed + 2 * round_,
             )
-    bounds = bounds_of_views(
-        views.boxes, views.valid
-    )  # the caller's views: their boxes may be computed already
+    # the caller's views: their boxes may be computed already
+    bounds = bounds_of_views(views.boxes, views.valid)
     try:
         return guarded(refined.detach(), settings.steps, bounds)
     except FloatingPointError as error:

@@ -44,9 +44,8 @@ def carve_occupancy(
     intrinsics = intrinsics.expand(views, 3, 3).to(depth)
     seen_through = torch.zeros(len(grid), dtype=torch.bool)
     for v in range(views):
-        points = transform_points(
-            invert_affine(cam_to_obj[v].to(depth)), grid
-        )  # (N, 3) camera frame
+        # (N, 3) camera frame
+        points = transform_points(invert_affine(cam_to_obj[v].to(depth)), grid)
         z = points[:, 2]
         pixels = points @ intrinsics[v].T
         u = torch.round(pixels[:, 0] / z.clamp_min(1e-9)).long()
@@ -67,9 +66,8 @@ def occupancy_mesh(occupancy: torch.Tensor, bound: float = 0.55) -> trimesh.Trim
     voxel = 2 * bound / resolution
     padded = np.pad(occupancy.numpy().astype(np.float32), 1)  # closed at the grid's border
     vertices, faces, _, _ = marching_cubes(padded, level=0.5, spacing=(voxel, voxel, voxel))
-    vertices = (
-        vertices - bound - voxel / 2
-    )  # padded index 1 is the first voxel centre, at -bound + voxel / 2
+    # padded index 1 is the first voxel centre, at -bound + voxel / 2
+    vertices = vertices - bound - voxel / 2
     return trimesh.Trimesh(vertices, faces[:, ::-1], process=True)  # outward normals
 
 

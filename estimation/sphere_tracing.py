@@ -90,9 +90,8 @@ def trace_depth(
                 safe if settings.level_steps is None else torch.where(rays.crosses, distance, 0.0)
             )
             coarse = (reached, rays.shape, stride)
-    rays = _level_rays(
-        intrinsics, cam_to_obj, height, width, 1, settings.radius
-    )  # now with autograd
+    # now with autograd
+    rays = _level_rays(intrinsics, cam_to_obj, height, width, 1, settings.radius)
     hits = hit.nonzero()[:, 0]
     directions = rays.directions[hits]
     distance = distance[hits]
@@ -178,9 +177,8 @@ def _level_rays(
     blocks)."""
     shape = (math.ceil(height / stride), math.ceil(width / stride))
     shift = torch.eye(3, dtype=intrinsics.dtype, device=intrinsics.device)
-    shift[:2, 2] = (
-        -(stride - 1) / 2.0
-    )  # block (i, j) is centred at full-resolution pixel stride·(j, i) + shift
+    # block (i, j) is centred at full-resolution pixel stride·(j, i) + shift
+    shift[:2, 2] = -(stride - 1) / 2.0
     block_intrinsics = (
         torch.diag(intrinsics.new_tensor([1.0 / stride, 1.0 / stride, 1.0])) @ shift @ intrinsics
     )
@@ -249,17 +247,15 @@ def _march(
     covered, blocked = t.clone(), torch.zeros_like(t, dtype=torch.bool)
     previous_t, previous_d = t.clone(), torch.zeros_like(t)
     omega = torch.full_like(t, settings.omega)
-    frozen = directions.new_zeros(
-        0, 3
-    )  # the finished rays' last points, evaluated again without pruning
+    # the finished rays' last points, evaluated again without pruning
+    frozen = directions.new_zeros(0, 3)
     steps = 0
     while len(index) and steps < max_steps:
         points = rays.origin + t[:, None] * directions
         d = field(points if settings.prune else torch.cat([points, frozen]))[: len(points)]
         if settings.max_step is not None:
-            d = d.clamp(
-                -settings.max_step, settings.max_step
-            )  # still a bound on the distance to the surface
+            # still a bound on the distance to the surface
+            d = d.clamp(-settings.max_step, settings.max_step)
         # the unbounding spheres of this point and the previous one do not overlap: a surface may
         # lie between
         overshot = (omega > 1.0) & (d.abs() + previous_d.abs() < (t - previous_t).abs())
@@ -268,9 +264,8 @@ def _march(
         extend = ~blocked & (t - reach <= covered)
         covered = torch.where(extend, torch.maximum(covered, t + reach), covered)
         converged = (d.abs() < settings.threshold) & ~overshot
-        stepped = torch.where(
-            overshot, previous_t + previous_d, t + omega * d
-        )  # negative d steps back
+        # negative d steps back
+        stepped = torch.where(overshot, previous_t + previous_d, t + omega * d)
         previous_t, previous_d = (
             torch.where(overshot, previous_t, t),
             torch.where(overshot, previous_d, d),

@@ -74,9 +74,8 @@ class ClassicalModule(EstimationModule):
         num_latents: int | None = None,
         deepddf_data: dict | None = None,
     ):
-        deepddf_checkpoint = (
-            None if deepddf_checkpoint is None else str(deepddf_checkpoint)
-        )  # a plain string
+        # a plain string
+        deepddf_checkpoint = None if deepddf_checkpoint is None else str(deepddf_checkpoint)
         transposer_state = None
         if (
             deepddf_network is None

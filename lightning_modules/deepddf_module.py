@@ -233,9 +233,8 @@ class DeepDDFModule(LatentTable, SkipNonFiniteSteps, LightningModule):
         truth_normals = batch["normals"].reshape(count, -1, 3)
         both = valid & batch["mask"].reshape(count, -1)
         cosine = (normals[both] * truth_normals[both]).sum(-1).clamp(-1.0, 1.0)
-        self.val_normal_error.update(
-            torch.rad2deg(torch.acos(cosine))
-        )  # every view of every batch and rank
+        # every view of every batch and rank
+        self.val_normal_error.update(torch.rad2deg(torch.acos(cosine)))
         # the first batch's images: lightning_modules/validation_images.py's DeepDDFViewImages
         return {"batch": batch, "predicted": predicted, "normals": normals, "valid": valid}
 

@@ -65,9 +65,8 @@ class EstimateWriter(BasePredictionWriter):
     def on_predict_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
         partial = self.partial_path(trainer)
         partial.parent.mkdir(parents=True, exist_ok=True)
-        partial.write_text(
-            ""
-        )  # one predict run per file; the complete file of an earlier run stays
+        # one predict run per file; the complete file of an earlier run stays
+        partial.write_text("")
 
     def on_predict_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         partial = self.partial_path(trainer)

@@ -122,27 +122,23 @@ class EstimationModule(LightningModule):
         deepddf_data: dict | None = None,
     ):
         super().__init__()
-        record_own_arguments(
-            self, inspect.currentframe()
-        )  # a subclass turns paths into strings before calling
-        self.deepddf_loaded = (
-            deepddf_network is None
-        )  # else the weights come from a checkpoint (or at start)
+        # a subclass turns paths into strings before calling
+        record_own_arguments(self, inspect.currentframe())
+        # else the weights come from a checkpoint (or at start)
+        self.deepddf_loaded = deepddf_network is None
         deepddf, latents, identity = frozen_deepddf(
             deepddf_checkpoint, deepddf_network, num_latents
         )
-        if (
-            deepddf_network is None
-        ):  # plain values: jsonargparse writes them into config.yaml from the checkpoint
+        # plain values: jsonargparse writes them into config.yaml from the checkpoint
+        if deepddf_network is None:
             self.hparams.deepddf_network, self.hparams.num_latents = (
                 asdict(deepddf.config),
                 len(latents),
             )
             self.hparams.deepddf_data = deepddf_data = identity
         self.deepddf = deepddf.requires_grad_(False).eval()
-        self.register_buffer(
-            "latent_table", latents
-        )  # DeepDDF's (N, Z) latents, one row per training shape
+        # DeepDDF's (N, Z) latents, one row per training shape
+        self.register_buffer("latent_table", latents)
         self.register_load_state_dict_pre_hook(renamed_latent_table)
         # real scans: each CAD's latent fitted to this DeepDDF (lightning_modules/scan_objects.py)
         self.register_buffer(
@@ -155,10 +151,11 @@ class EstimationModule(LightningModule):
         self.refinement = (
             PoseRefinement(**refinement) if isinstance(refinement, dict) else refinement
         )
+        # plain dicts, as config.yaml and the CLI write them
         for name in (
             "multi_start",
             "refinement",
-        ):  # plain dicts, as config.yaml and the CLI write them
+        ):
             if name in self.hparams:  # where the class has the argument
                 self.hparams[name] = asdict(getattr(self, name))
         self.schedule = Schedule(iterations, views_every)

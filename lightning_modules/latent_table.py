@@ -63,9 +63,8 @@ class LatentTable:
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         if self.latents is None:
             self.make_latents(checkpoint["state_dict"]["latents.weight"].shape[0])
-        self.initial_latents = checkpoint.get(
-            "initial_latents"
-        )  # None: a checkpoint from before they were kept
+        # None: a checkpoint from before they were kept
+        self.initial_latents = checkpoint.get("initial_latents")
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         check_finite_state(checkpoint)

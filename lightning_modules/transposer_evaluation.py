@@ -122,9 +122,8 @@ class TransPoserEvaluation(nn.Module):
             lambda: PerIteration(MeanMetric, self.max_views), iterations
         )
         self.test_distributions = ErrorDistributions(test_steps, with_shape=True)
-        self.test_shape_missing = PerIteration(
-            SumMetric, test_steps
-        )  # S values dropped: DeepDDF drew no surface
+        # S values dropped: DeepDDF drew no surface
+        self.test_shape_missing = PerIteration(SumMetric, test_steps)
         self.test_shape_floor = MeanMetric()  # S of the true latents, for test items that have one
         self.test_latent_error = PerIteration(MeanMetric, test_steps)
         self.test_latent_steps = LatentSteps(test_steps - 1)
@@ -188,9 +187,8 @@ class TransPoserEvaluation(nn.Module):
             self.test_errors["S"].update(t, errors[finite])
             self.test_shape_missing.update(t, (~finite).sum())
         known = target["has_latent"]
-        if (
-            floor is not None
-        ):  # the floor of S (DeepDDF's own shape for the true latent) and the latent's error
+        # the floor of S (DeepDDF's own shape for the true latent) and the latent's error
+        if floor is not None:
             self.test_shape_floor.update(floor[known & torch.isfinite(floor)])
             _latent_updates(self.test_latent_error, estimates, target["latent"], known)
             self.test_latent_steps.update(estimates, target["latent"], known)

@@ -347,9 +347,8 @@ class TransPoserModule(EstimationModule):
             self.log("train/synthetic_shapes", replaced.float().mean(), batch_size=size)
         totals: dict[str, float] = {}
         taken = 0  # optimiser steps taken in this batch
-        good_buffers = [
-            b.detach().clone() for b in self.net.buffers()
-        ]  # BatchNorm statistics before the batch
+        # BatchNorm statistics before the batch
+        good_buffers = [b.detach().clone() for b in self.net.buffers()]
 
         def step(t: int, estimate: Estimate) -> None:
             nonlocal taken

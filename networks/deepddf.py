@@ -201,31 +201,29 @@ class DeepDDF(nn.Module):
         # sample s of a ray at entry + t_s · direction, in voxel units: (x / GRID_HALF_EXTENT +
         # 1)·(size − 1)/2
         scale = (grid_size - 1.0) / (2.0 * GRID_HALF_EXTENT)
-        origin = (entry * scale + (grid_size - 1.0) / 2.0).permute(2, 0, 1)[
-            ..., None
-        ]  # (3, B, N, 1)
+        # (3, B, N, 1)
+        origin = (entry * scale + (grid_size - 1.0) / 2.0).permute(2, 0, 1)[..., None]
         step = (direction * scale).permute(2, 0, 1)[..., None]
         voxel = torch.addcmul(origin, step, self.sample_distances)  # (3, B, N, S), planar
-        inside = ((voxel >= 0.0) & (voxel <= (grid_size - 1.0).view(3, 1, 1, 1))).all(
-            0
-        )  # the grid's cube
+        # the grid's cube
+        inside = ((voxel >= 0.0) & (voxel <= (grid_size - 1.0).view(3, 1, 1, 1))).all(0)
         return trilinear_rows(grid, voxel, inside, image).flatten(2)
 
     def _ray_features_grid_sample(
         self, grid: torch.Tensor, entry: torch.Tensor, direction: torch.Tensor
     ) -> torch.Tensor:
         """:meth:`ray_features` with ``F.grid_sample`` (the reference; used off the CPU)."""
-        points = (
-            entry[:, :, None, :] + self.sample_distances[:, None] * direction[:, :, None, :]
-        )  # (B, N, S, 3)
+        # (B, N, S, 3)
+        points = entry[:, :, None, :] + self.sample_distances[:, None] * direction[:, :, None, :]
         normalized = points / GRID_HALF_EXTENT
+        # (B, C, N, S, 1)
         sampled = F.grid_sample(
             grid,
             normalized[:, :, :, None, :],
             mode="bilinear",
             padding_mode="border",
             align_corners=True,
-        )  # (B, C, N, S, 1)
+        )
         sampled = sampled[..., 0].permute(0, 2, 3, 1)  # (B, N, S, C)
         inside = (normalized.abs() <= 1.0).all(dim=-1, keepdim=True)
         return (sampled * inside).flatten(2)

@@ -42,31 +42,29 @@ def trilinear_rows(
     # coordinates' dtype
     table = grid.to(voxel.dtype).permute(0, 2, 3, 4, 1).reshape(-1, channels).contiguous()
     last = voxel.new_tensor([width - 1.0, height - 1.0, depth - 1.0]).view(3, *[1] * len(points))
-    voxel = torch.where(
-        inside, voxel, 0.0
-    )  # masked samples: a valid corner (their weights are 0 below)
+    # masked samples: a valid corner (their weights are 0 below)
+    voxel = torch.where(inside, voxel, 0.0)
     # lower corner in [0, size − 2], so the upper one is in the grid too (at exactly size − 1:
     # weight 1 on it)
     low = torch.clamp(voxel.floor(), min=torch.zeros_like(last), max=last - 1.0)
     upper = voxel - low  # weight of the upper corner along each axis
     strides = voxel.new_tensor([1.0, width, width * height]).view(3, *[1] * len(points))
-    index = (
-        (low * strides).sum(0).to(torch.int64)
-    )  # flat row of the lower corner (exact: small integers)
+    # flat row of the lower corner (exact: small integers)
+    index = (low * strides).sum(0).to(torch.int64)
     if image is not None:
         index = index + (image * (depth * height * width))[..., None]
     elif batch > 1:
         first_rows = torch.arange(batch, device=index.device) * (depth * height * width)
         index = index + first_rows.view(batch, *[1] * (len(points) - 1))
+    # row offsets of the 8 corners, dx fastest
     corners = torch.tensor(
         [dz * width * height + dy * width + dx for dz in (0, 1) for dy in (0, 1) for dx in (0, 1)],
         device=index.device,
-    )  # row offsets of the 8 corners, dx fastest
+    )
     wx, wy, wz = torch.stack([1.0 - upper, upper], dim=1).unbind(0)  # each (2, B, *P): lower, upper
     wz = wz * inside.to(wz.dtype)
-    weights = (wz[:, None, None] * wy[None, :, None] * wx[None, None, :]).reshape(
-        8, -1
-    )  # same corner order
+    # same corner order
+    weights = (wz[:, None, None] * wy[None, :, None] * wx[None, None, :]).reshape(8, -1)
     sampled = F.embedding_bag(
         index.reshape(-1, 1) + corners,
         table,

@@ -101,9 +101,8 @@ def query_camera_rays(
     inverse_from_entry = query_entering_rays(
         model, latent, rays.entry, rays.directions, queried, grid
     )
-    denominator = (
-        1.0 + inverse_from_entry * rays.t_near
-    )  # > 0 iff the surface lies in front of the camera
+    # > 0 iff the surface lies in front of the camera
+    denominator = 1.0 + inverse_from_entry * rays.t_near
     valid = queried & (denominator > 1e-6)
     safe_denominator = torch.where(valid, denominator, torch.ones_like(denominator))
     inverse = torch.where(
@@ -111,9 +110,8 @@ def query_camera_rays(
     )
     ahead = inverse_from_entry > 0
     from_entry = 1.0 / torch.where(ahead, inverse_from_entry, torch.ones_like(inverse_from_entry))
-    point = (
-        rays.entry + from_entry[..., None] * rays.directions
-    )  # the predicted surface, object frame
+    # the predicted surface, object frame
+    point = rays.entry + from_entry[..., None] * rays.directions
     within = ahead & (point.square().sum(dim=-1) <= model.config.surface_radius**2)
     hit = valid & (inverse_from_entry > model.config.hit_threshold) & within
     safe_inverse = torch.where(hit, inverse, torch.ones_like(inverse))
@@ -160,9 +158,8 @@ def query_entering_rays(
     """
     if on_sphere.all():
         return model(latent, entry, directions, grid=grid)
-    if (
-        entry.device.type == "cpu" and not torch.is_grad_enabled()
-    ):  # CPU inference: no padding at all
+    # CPU inference: no padding at all
+    if entry.device.type == "cpu" and not torch.is_grad_enabled():
         image, ray = on_sphere.nonzero(as_tuple=True)
         if model.config.use_voxel_grid:
             inverse = model(
@@ -174,9 +171,8 @@ def query_entering_rays(
             )[:, 0]
         return inverse.new_zeros(on_sphere.shape).index_put((image, ray), inverse)
     count = int(on_sphere.sum(dim=1).max())
-    order = torch.argsort((~on_sphere).to(torch.uint8), dim=1, stable=True)[
-        :, :count
-    ]  # entering rays first
+    # entering rays first
+    order = torch.argsort((~on_sphere).to(torch.uint8), dim=1, stable=True)[:, :count]
     rows = order[..., None].expand(-1, -1, 3)
     inverse = model(latent, entry.gather(1, rows), directions.gather(1, rows), grid=grid)
     inverse = torch.where(on_sphere.gather(1, order), inverse, torch.zeros_like(inverse))

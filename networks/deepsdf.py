@@ -175,9 +175,8 @@ class DeepSDF(nn.Module):
         point_weights, latent_terms, feature_weights = [], [], []
         with torch.enable_grad():
             for index, layer in enumerate(self.hidden):
-                weight = (
-                    layer.weight
-                )  # weight-normalised once here (the parametrisation recomputes it on access)
+                # weight-normalised once here (the parametrisation recomputes it on access)
+                weight = layer.weight
                 # [z, x] is the first layer's whole input and the last Z + 3 of a skip layer's
                 latent_columns = (
                     slice(0, config.latent_dim) if index == 0 else slice(-3 - config.latent_dim, -3)

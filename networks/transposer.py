@@ -258,9 +258,8 @@ class TransPoser(nn.Module):
     ) -> torch.Tensor:
         """(B, K, query_input_dim) ``[features, condition]`` → (B, K, d) decoder queries through
         ``projection`` (the decoder-token projection by default: ``m_k``), 0 where not ``mask``."""
-        query_inputs = torch.where(
-            mask[..., None], query_inputs, torch.zeros_like(query_inputs)
-        )  # padded: never read
+        # padded: never read
+        query_inputs = torch.where(mask[..., None], query_inputs, torch.zeros_like(query_inputs))
         feature_dim = self.features.feature_dim
         condition = query_inputs[..., feature_dim:] if self.camera_pe is not None else None
         embedded = self._embed(

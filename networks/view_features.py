@@ -37,9 +37,8 @@ class ViewFeatures(nn.Module):
     ) -> torch.Tensor:
         """Images (B, K, C, H, W) ×3, ``view_mask`` (B, K) bool → (B, K, 3·8·width), 0 at padded
         views."""
-        images = torch.stack(
-            [observed[view_mask], predicted[view_mask], difference[view_mask]]
-        )  # (3, N, C, H, W)
+        # (3, N, C, H, W)
+        images = torch.stack([observed[view_mask], predicted[view_mask], difference[view_mask]])
         count = images.shape[1]
         features = (
             self.backbone(images.flatten(0, 1))

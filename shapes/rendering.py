@@ -254,7 +254,6 @@ def _triangle_normal_table(mesh, cam_to_world, obj_to_world) -> np.ndarray:
     corner = (
         np.asarray(mesh.vertices)[mesh.faces[:, 0]] @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
     )
-    normals *= np.where(
-        (normals * corner).sum(-1, keepdims=True) > 0, -1.0, 1.0
-    )  # face the camera at 0
+    # face the camera at 0
+    normals *= np.where((normals * corner).sum(-1, keepdims=True) > 0, -1.0, 1.0)
     return np.concatenate([np.zeros((1, 3)), normals, normals]).astype(np.float32)

@@ -143,9 +143,8 @@ def mesh_sdf(
     surface, faces = trimesh.sample.sample_surface(_checked(mesh), surface_samples, seed=seed)
     distance, nearest = cKDTree(surface).query(points, k=min(SIGN_NEIGHBOURS, surface_samples))
     distance, nearest = distance.reshape(len(points), -1), nearest.reshape(len(points), -1)
-    normal = mesh.face_normals[faces[nearest]].sum(
-        axis=1
-    )  # (N, 3), about the pseudo-normal at edges
+    # (N, 3), about the pseudo-normal at edges
+    normal = mesh.face_normals[faces[nearest]].sum(axis=1)
     side = np.einsum("ij,ij->i", points - surface[nearest[:, 0]], normal)
     return np.where(side < 0.0, -distance[:, 0], distance[:, 0])
 

@@ -79,12 +79,13 @@ def test_a_killed_predict_keeps_the_previous_estimates_and_leaves_its_own_as_par
         predict(tmp_path, 2.0, KillAtBatch(1))
     assert final.read_text() == complete  # the previous run's, whole
     written = [json.loads(line) for line in partial.read_text().splitlines()]
+    # batches 0 and 1, then the kill
     assert [record["trajectory"] for record in written] == [
         0,
         1,
         2,
         3,
-    ]  # batches 0 and 1, then the kill
+    ]
     assert written[0]["per_iteration"][0]["translation"] == [2.0, 2.0, 2.0]
     predict(tmp_path, 3.0)  # a complete run replaces both
     records = [json.loads(line) for line in final.read_text().splitlines()]
@@ -115,9 +116,8 @@ def test_an_interrupted_json_summary_leaves_the_previous_one(module, monkeypatch
     with pytest.raises(Killed):
         run_outputs.write_json(module, "test_errors.json", {"T": [9.0, 9.0]})
     assert json.loads(path.read_text()) == {"T": [1.0, 0.5]}
-    assert sorted(p.name for p in path.parent.iterdir()) == [
-        "test_errors.json"
-    ]  # no temporary left behind
+    # no temporary left behind
+    assert sorted(p.name for p in path.parent.iterdir()) == ["test_errors.json"]
 
 
 def test_an_interrupted_history_append_keeps_every_earlier_line(module, monkeypatch):

@@ -51,9 +51,8 @@ def test_demo_runs_the_whole_pipeline(tmp_path):
         errors = json.loads((tmp_path / run / "summary" / "test_errors.json").read_text())
         assert set(errors["per_iteration"]) == {"T", "R", "S"} and errors["mode"] == mode
         config = (tmp_path / run / "config.yaml").read_text()
-        assert (
-            str(tmp_path / "deepddf_tiny" / "checkpoints") in config
-        )  # the DeepDDF it just trained
+        # the DeepDDF it just trained
+        assert str(tmp_path / "deepddf_tiny" / "checkpoints") in config
         assert "init_rotation: axis_angle" in config  # fitted with the shipped models' recipe
     assert "Trained from scratch by this run" in report.read_text()
     assert (tmp_path / "figures" / "trajectory_0.png").is_file()

@@ -171,11 +171,12 @@ def test_the_table_holds_both_methods_test_errors(demo):
 
 def test_each_trajectory_figure_has_a_row_per_iteration(demo):
     out, _, _ = demo
+    # the initial estimate and one per iteration
     rows = len(
         json.loads((out / "transposer_tiny" / "summary" / "test_errors.json").read_text())[
             "per_iteration"
         ]["T"]
-    )  # the initial estimate and one per iteration
+    )
     height, width = overlay_size(32, 32)
     for index in range(cli.DEMO_TRAJECTORIES):
         image = Image.open(out / "figures" / f"trajectory_{index}.png")
@@ -241,9 +242,8 @@ def test_an_overwriting_demo_killed_midway_leaves_no_report_pointing_at_deleted_
     for report in out.rglob("report.md"):
         for markdown, html in LINK.findall(report.read_text()):
             assert (report.parent / (markdown or html)).is_file(), markdown or html
-    assert (
-        not (out / "convergence.png").exists() and not (out / "figures").exists()
-    )  # the old run's figures
+    # the old run's figures
+    assert not (out / "convergence.png").exists() and not (out / "figures").exists()
     assert (
         out / "transposer_tiny" / "summary" / "test_errors.json"
     ).is_file()  # not reached: kept until its test
@@ -264,9 +264,8 @@ def test_missing_or_changed_weights_stop_the_demo_before_anything_runs(weights, 
     ):
         cli.demo(out=tmp_path / "out", weights=changed)
     shutil.copy(weights / "transposer_tiny.ckpt", changed)
-    (changed / "SHA256SUMS").write_text(
-        (changed / "SHA256SUMS").read_text().split("\n", 1)[1]
-    )  # one unlisted
+    # one unlisted
+    (changed / "SHA256SUMS").write_text((changed / "SHA256SUMS").read_text().split("\n", 1)[1])
     with pytest.raises(WeightsError, match=r"does not list baseline_ma_tiny\.ckpt"):
         cli.demo(out=tmp_path / "out", weights=changed)
     assert not (tmp_path / "out").exists()

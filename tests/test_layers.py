@@ -62,9 +62,8 @@ def test_the_checker_finds_an_upward_import_and_lightning(tmp_path):
     (tmp_path / "estimation").mkdir()
     source = "import torch\nfrom lightning_modules import x\nimport lightning\n"
     (tmp_path / "estimation" / "upward.py").write_text(source)
-    bad = "/".join(
-        ["estimation", "upward.py"]
-    )  # a path of the temporary tree, not of the repository
+    # a path of the temporary tree, not of the repository
+    bad = "/".join(["estimation", "upward.py"])
     assert violations("estimation", tmp_path) == [
         f"{bad}:2 imports lightning_modules",
         f"{bad}:3 imports lightning",

@@ -99,13 +99,11 @@ def test_ckpt_path_last_without_a_last_checkpoint_is_refused_in_a_used_folder(tm
         cli.RunFolderInUse, match="--ckpt_path last finds no last.ckpt there"
     ) as refused:
         fit(run, 2, "--ckpt_path=last")
-    assert "--ckpt_path " + str(run / "checkpoints") in str(
-        refused.value
-    )  # the newest checkpoint left to resume
+    # the newest checkpoint left to resume
+    assert "--ckpt_path " + str(run / "checkpoints") in str(refused.value)
     assert snapshot(run) == before
-    fit(
-        tmp_path / "fresh", 1, "--ckpt_path=last"
-    )  # an empty folder: nothing to mix, Lightning starts afresh
+    # an empty folder: nothing to mix, Lightning starts afresh
+    fit(tmp_path / "fresh", 1, "--ckpt_path=last")
 
 
 def test_the_command_line_prints_the_refusal_without_a_traceback(tmp_path):
@@ -132,18 +130,18 @@ def test_overwrite_starts_over_so_last_ckpt_and_history_are_the_new_runs(tmp_pat
     (tmp_path / "predictions").mkdir()
     (tmp_path / "predictions" / "estimates_rank0.jsonl").write_text("{}\n")
     fit(tmp_path, 1, "--overwrite=true")
+    # nothing of the 2-epoch run, no last-v1
     assert sorted(path.name for path in (tmp_path / "checkpoints").iterdir()) == [
         "best-epoch=0.ckpt",
         "epoch=0-step=1.ckpt",
         "last.ckpt",
-    ]  # nothing of the 2-epoch run, no last-v1
+    ]
     assert epoch_of(tmp_path / "checkpoints" / "last.ckpt") == 0
     assert [record["epoch"] for record in history(tmp_path)] == [0]
     assert not (tmp_path / "predictions").exists()
     config = (tmp_path / "config.yaml").read_text()
-    assert (
-        "max_epochs: 1" in config and "overwrite: false" in config
-    )  # re-running it deletes nothing
+    # re-running it deletes nothing
+    assert "max_epochs: 1" in config and "overwrite: false" in config
 
 
 def test_resume_continues_its_own_history_and_drops_records_past_its_checkpoint(tmp_path):

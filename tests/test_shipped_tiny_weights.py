@@ -48,9 +48,8 @@ def test_the_shipped_weights_match_their_checksums_and_load():
         assert torch.equal(module.latent_table, stored) and torch.equal(
             stored, deepddf.latents.weight
         )
-    _, latents, identity = load_deepsdf(
-        WEIGHTS / "deepsdf_tiny.ckpt"
-    )  # the DIST baseline's, on the same shapes
+    # the DIST baseline's, on the same shapes
+    _, latents, identity = load_deepsdf(WEIGHTS / "deepsdf_tiny.ckpt")
     assert len(latents) == 106 and identity == deepddf.hparams.data_identity
 
 

@@ -27,9 +27,8 @@ def test_each_command_names_its_wandb_run_and_group(tmp_path):
         str(tmp_path),
     )
     unnamed = transposer_cli()(args=args[:3], run=False).trainer.logger._wandb_init
-    assert (
-        unnamed["name"] == "deepddf_tiny_chair" and unnamed["group"] is None
-    )  # the config's own name
+    # the config's own name
+    assert unnamed["name"] == "deepddf_tiny_chair" and unnamed["group"] is None
 
 
 def test_the_wandb_settings_of_a_subcommand_carry_its_stage():
@@ -54,9 +53,8 @@ def test_slurm_launcher_writes_one_task_per_variant_and_seed(tmp_path):
         launcher="slurm",
     )
     text = script.read_text()
-    assert (
-        "#SBATCH --array=0-3" in text and not (tmp_path / "sweep" / "transposer").exists()
-    )  # nothing ran
+    # nothing ran
+    assert "#SBATCH --array=0-3" in text and not (tmp_path / "sweep" / "transposer").exists()
     tasks = [
         line.strip()
         for line in text.splitlines()
@@ -86,21 +84,21 @@ def test_collect_averages_the_seeds_per_iteration(tmp_path):
         out=tmp_path, variants=("transposer", "no_decoder"), seeds=(0, 1), launcher="collect"
     )
     rows = [line.split(" | ") for line in table.read_text().splitlines()[2:5]]
+    # sample std
     assert rows[0][:5] == [
         "| TransPoser",
         "2.00 ± 1.41",
         "4.00 ± 1.41",
         "9.00 ± 1.41",
         "2",
-    ]  # sample std
+    ]
     assert rows[1][1:4] == ["2.00 ± 0.00", "4.00 ± 0.00", "11.00 ± 0.00"]
     assert rows[2][:4] == ["| (initial estimate)", "5.00", "9.00", "12.00"]
     numbers = json.loads((tmp_path / "ablation_table.json").read_text())
     assert numbers["transposer"]["per_iteration"]["S"] == [[12.0, 12.0], [10.0, 8.0]]
     assert "| TransPoser | 12.00 ± 0.00 | 9.00 ± 1.41 |" in table.read_text()  # S per iteration
-    assert (
-        rows[1][5] == "configs/transposer_tiny.yaml + configs/ablations/no_decoder.yaml"
-    )  # as typed (from the repo)
+    # as typed (from the repo)
+    assert rows[1][5] == "configs/transposer_tiny.yaml + configs/ablations/no_decoder.yaml"
 
 
 def test_two_commands_in_one_process_log_to_two_wandb_runs(tmp_path, monkeypatch):
@@ -150,9 +148,8 @@ def test_known_shapes_part_reports_the_gap_to_the_true_latents(tmp_path):
         "| 16.00 ± 0.00 → 11.00 ± 1.41 | 8.00 ± 0.00 | 62.50 ± 17.68 % | 0.4000 ± 0.0000 → 0.2500 "
         "± 0.0707 |" in row
     )
-    assert (
-        "| TransPoser | 0.4000 ± 0.0000 | 0.2500 ± 0.0707 |" in text
-    )  # the latent MSE per iteration
+    # the latent MSE per iteration
+    assert "| TransPoser | 0.4000 ± 0.0000 | 0.2500 ± 0.0707 |" in text
     numbers = json.loads((tmp_path / "ablation_table.json").read_text())["known_shapes"][
         "transposer"
     ]

@@ -62,9 +62,8 @@ def score_calibration(
     ]
     kept = torch.arange(1, count + 1, dtype=torch.float64)
     running = ranked_success.cumsum(0) / kept
-    last_tie = torch.cat(
-        [ranked_score[1:] != ranked_score[:-1], torch.ones(1, dtype=torch.bool)]
-    )  # cut after ties
+    # cut after ties
+    last_tie = torch.cat([ranked_score[1:] != ranked_score[:-1], torch.ones(1, dtype=torch.bool)])
     good = ((running >= precision) & last_tie).nonzero().flatten()
     threshold = None
     if len(good):

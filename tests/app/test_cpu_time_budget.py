@@ -58,9 +58,8 @@ def fit(
 def test_the_fit_stops_at_the_first_batch_past_the_budget(tmp_path, clock):
     budget = CPUTimeBudget(hours=5.5 / 3600)
     trainer = fit(tmp_path, clock, budget)
-    assert (
-        trainer.global_step == 6
-    )  # the sixth batch crossed 5.5 s: mid-way through the second epoch of five
+    # the sixth batch crossed 5.5 s: mid-way through the second epoch of five
+    assert trainer.global_step == 6
     assert budget.spent_seconds == 6.0
 
 

@@ -102,9 +102,8 @@ def test_predict_folder_writes_the_online_estimates_the_cloud_and_overlays(
     data.setup("test")
     item = data.test_set[0]
     views = item["depth"].shape[0]
-    depth_mm = (
-        torch.round(item["depth"] * 1000).to(torch.int32).float() / 1000
-    )  # what the folder holds
+    # what the folder holds
+    depth_mm = torch.round(item["depth"] * 1000).to(torch.int32).float() / 1000
     frames = [
         (depth_mm[k], item["mask"][k], item["intrinsics"][k], item["cam_to_world"][k])
         for k in range(views)
@@ -173,14 +172,12 @@ def test_predict_folder_writes_the_online_estimates_the_cloud_and_overlays(
     )
     assert len(points) > 0
     torch.testing.assert_close(points, world, rtol=1e-5, atol=1e-5)
-    mesh = trimesh.load(
-        out / "shape_mesh.ply", force="mesh"
-    )  # the same shape carved into a mesh, world frame
+    # the same shape carved into a mesh, world frame
+    mesh = trimesh.load(out / "shape_mesh.ply", force="mesh")
     expected_mesh = shape_mesh(estimator.deepddf, expected.latent, FUSION_SIZE)
     expected_mesh.apply_transform(sim3_matrix(rotation, scale, translation).double().numpy())
-    assert len(mesh.faces) == len(
-        expected_mesh.faces
-    )  # may be 0: a barely trained DeepDDF's views need not agree
+    # may be 0: a barely trained DeepDDF's views need not agree
+    assert len(mesh.faces) == len(expected_mesh.faces)
     np.testing.assert_allclose(
         np.sort(mesh.vertices, axis=0), np.sort(expected_mesh.vertices, axis=0), atol=1e-5
     )
@@ -233,9 +230,8 @@ def test_three_starts_write_the_best_scored_hypothesis_after_every_frame(frames_
     start = module.online_estimator(multi_start=MultiStart(3)).initial_estimate(
         depth, mask, intrinsics, world_from_camera
     )
-    rotation = (
-        world_from_camera[:3, :3] @ start.rotation()
-    )  # the three yaws, in the folder's world frame
+    # the three yaws, in the folder's world frame
+    rotation = world_from_camera[:3, :3] @ start.rotation()
     translation = start.p @ world_from_camera[:3, :3].T + world_from_camera[:3, 3]
     starts = Estimate.from_pose(rotation, start.s, translation, start.z)
     alone = [module.online_estimator() for _ in range(3)]
@@ -287,9 +283,8 @@ def test_up_and_initial_size_set_the_first_estimate(untrained, frames_folder, tm
     torch.testing.assert_close(
         torch.tensor(first_default["rotation"])[:, 1], camera_up, atol=1e-5, rtol=0
     )
-    assert (
-        float(torch.tensor(first_default["rotation"])[:, 1] @ up / up.norm()) < 0.99
-    )  # --up changed it
+    # --up changed it
+    assert float(torch.tensor(first_default["rotation"])[:, 1] @ up / up.norm()) < 0.99
     torch.testing.assert_close(
         torch.tensor(first["scale"]), 2 * torch.tensor(first_default["scale"])
     )

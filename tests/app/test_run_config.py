@@ -38,9 +38,8 @@ def test_a_setup_refusal_leaves_the_folder_free_for_the_corrected_fit(deepddf_ch
     with pytest.raises(
         ValueError, match=r"holds \d+ latents, but the data has \d+ DeepDDF training instances"
     ):
-        cli.main(
-            [*fit, "--data.init_args.num_procedural=40"]
-        )  # not the DeepDDF's chairs: refused in setup
+        # not the DeepDDF's chairs: refused in setup
+        cli.main([*fit, "--data.init_args.num_procedural=40"])
     assert not (run / "config.yaml").exists()
     cli.main([*fit, "--data.init_args.num_procedural=24"])  # corrected: the DeepDDF's chairs
     assert (run / "checkpoints" / "last.ckpt").is_file()

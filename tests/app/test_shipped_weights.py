@@ -59,9 +59,8 @@ def test_an_export_drops_the_training_state_and_still_loads_and_tests(fitted, tm
     full = torch.load(fitted, map_location="cpu", weights_only=False)
     assert {"optimizer_states", "loops", "callbacks"} <= set(full)
     exported = export_weights(fitted, tmp_path / "weights" / "deepddf.ckpt")
-    reduced = torch.load(
-        exported, map_location="cpu", weights_only=True
-    )  # as LightningCLI reads --ckpt_path
+    # as LightningCLI reads --ckpt_path
+    reduced = torch.load(exported, map_location="cpu", weights_only=True)
     assert set(reduced) == {key for key in KEPT if key in full}
     assert not {"optimizer_states", "lr_schedulers", "loops", "callbacks"} & set(reduced)
     assert {
@@ -70,9 +69,8 @@ def test_an_export_drops_the_training_state_and_still_loads_and_tests(fitted, tm
         "datamodule_hyper_parameters",
         "initial_latents",
     } <= set(reduced)
-    assert (
-        exported.stat().st_size < 0.5 * fitted.stat().st_size
-    )  # Adam's two moments per weight are gone
+    # Adam's two moments per weight are gone
+    assert exported.stat().st_size < 0.5 * fitted.stat().st_size
     assert not list(exported.parent.glob("*.tmp"))
     loaded = DeepDDFModule.load_from_checkpoint(exported, map_location="cpu")
     for name, value in full["state_dict"].items():
@@ -179,9 +177,8 @@ def test_a_tampered_listed_checkpoint_is_refused_by_predict_folder(tmp_path):
 
     shipped = Path(__file__).resolve().parents[2] / "weights" / "tiny"
     verify_if_listed(shipped / "transposer_tiny.ckpt")  # the shipped file as listed
-    verify_if_listed(
-        tmp_path / "run.ckpt"
-    )  # no SHA256SUMS beside it: a run's checkpoint, not checked
+    # no SHA256SUMS beside it: a run's checkpoint, not checked
+    verify_if_listed(tmp_path / "run.ckpt")
     folder = tmp_path / "weights"
     folder.mkdir()
     shutil.copy(shipped / "SHA256SUMS", folder)

@@ -30,12 +30,13 @@ def test_command_times_every_search_and_writes_json(tmp_path, capsys):
     table = capsys.readouterr().out
     assert "300 × 200 points (float32), 1 thread(s), chunk_size 64" in table
     names = [entry["search"] for entry in summary["results"]]
+    # the dev extra's
     assert names == [
         "kdtree",
         "old float32 blocks (baseline)",
         "blocks",
         "point-cloud-utils",
-    ]  # the dev extra's
+    ]
     ratio = summary["results"][0]["seconds"] / summary["results"][3]["seconds"]
     assert summary["kdtree_over_point_cloud_utils"] == ratio
     assert f"point-cloud-utils {summary['point_cloud_utils']} time: {ratio:.2f}" in table
@@ -46,9 +47,8 @@ def test_command_times_every_search_and_writes_json(tmp_path, capsys):
     expected = (distance.min(1) ** 2).mean() + (distance.min(0) ** 2).mean()
     for entry in summary["results"]:
         assert entry["seconds"] > 0
-        np.testing.assert_allclose(
-            entry["chamfer"], expected, rtol=1e-5
-        )  # benign clouds: all agree
+        # benign clouds: all agree
+        np.testing.assert_allclose(entry["chamfer"], expected, rtol=1e-5)
     baseline = summary["results"][1]
     assert baseline["ratio"] == 1.0
     assert summary["results"][0]["ratio"] == baseline["seconds"] / summary["results"][0]["seconds"]
@@ -83,6 +83,5 @@ def test_the_baseline_is_the_old_inexact_search():
         .numpy()
     )
     assert np.max(np.abs(old - expected) / expected) > 0.5
-    assert np.all(
-        old >= expected * (1 - 1e-6)
-    )  # it still returns a true distance, only to the wrong point
+    # it still returns a true distance, only to the wrong point
+    assert np.all(old >= expected * (1 - 1e-6))

@@ -61,9 +61,8 @@ def test_an_optimiser_that_never_moves_ends_at_its_starting_angle(standing_still
     assert row["R_median_deg_per_iteration"] == pytest.approx([float(start)] * 3, abs=0.05)
     assert row["R_within_5deg"] == (1.0 if start == "0" else 0.0)
     assert row["R_within_30deg"] == (0.0 if start == "135" else 1.0)
-    assert (
-        row["up_tilt_median_deg"] <= row["R_median_deg"] + 1e-3
-    )  # part of the turn (all of it about a level axis)
+    # part of the turn (all of it about a level axis)
+    assert row["up_tilt_median_deg"] <= row["R_median_deg"] + 1e-3
 
 
 def test_the_refinement_ends_the_rows_and_turns_towards_the_truth(standing_still):
@@ -224,6 +223,5 @@ def test_an_exact_start_is_the_truth_but_for_the_turned_rotation(standing_still)
     torch.testing.assert_close(exact.z, module.latent_table[batch["latent_index"]])
     assert (noisy.p - batch["translation"]).abs().max() > 1e-3  # the test's start is noisy
     with pytest.raises(SystemExit):
-        basin.parse_arguments(
-            ["--checkpoint", CHECKPOINT, "--exact-start"]
-        )  # unseen chairs have no latent
+        # unseen chairs have no latent
+        basin.parse_arguments(["--checkpoint", CHECKPOINT, "--exact-start"])

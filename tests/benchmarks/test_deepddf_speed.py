@@ -36,9 +36,8 @@ def independent_flops(c: DeepDDFConfig, pixels: int) -> int:
     decoder = 2 * c.latent_dim * c.decoder_fc_dim
     for level in range(c.num_upsamplings):  # input grid 2^level per side, kernel 4³
         c_in = c.decoder_fc_dim // 2**level
-        taps = (
-            2**3 if level == 0 else 4**3
-        )  # from a single voxel only the 2³ central taps reach the output
+        # from a single voxel only the 2³ central taps reach the output
+        taps = 2**3 if level == 0 else 4**3
         decoder += 2 * c_in * (c_in // 2) * taps * (2**level) ** 3
     return decoder + pixels * mlp
 
@@ -80,9 +79,8 @@ def test_flop_count_agrees_with_flop_counter_mode():
     _, intrinsics, cam_to_obj = speed.views(model, 1)
     radius = model.config.surface_radius
     rays = flops.entering_rays(intrinsics(16), cam_to_obj, 16, radius)
-    assert (
-        rays == naive_entering_rays(intrinsics(16), cam_to_obj, 16, radius) < 16 * 16
-    )  # some rays are skipped
+    # some rays are skipped
+    assert rays == naive_entering_rays(intrinsics(16), cam_to_obj, 16, radius) < 16 * 16
     analytical = flops.flops_per_image(model, 16, 16, rays)
     counted = speed.counted_flops(model, 16, chunk_rays=100)
     # FlopCounterMode also counts the 3×3 ray-geometry products, nothing else

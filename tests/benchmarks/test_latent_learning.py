@@ -76,24 +76,21 @@ def test_iteration_0_is_the_mean_latent_and_the_report_is_written(tmp_path, monk
             str(report),
         ]
     )
-    assert (
-        len(calls) == -(-len(data.train_set) // 4) * 6
-    )  # the default: one step after each of the 6 iterations
+    # the default: one step after each of the 6 iterations
+    assert len(calls) == -(-len(data.train_set) // 4) * 6
     table = deepddf.latents.weight.detach()
     for split, dataset in (
         ("train", data.train_set),
         ("train_batch_statistics", data.train_set),
         ("val", data.val_set),
     ):
-        rows = (
-            dataset.instances
-        )  # = the latent rows (TransPoser instances are DeepDDF training instances)
+        # = the latent rows (TransPoser instances are DeepDDF training instances)
+        rows = dataset.instances
         expected = (table.mean(0) - table[rows]).pow(2).mean(-1).mean()
         assert records[0][split][0] == pytest.approx(float(expected), rel=1e-3)
         assert len(records[0][split]) == len(latent_learning.REPORTED_ITERATIONS)
-    assert records[0]["val_synthetic"][0] != pytest.approx(
-        records[0]["val"][0], rel=1e-3
-    )  # other targets
+    # other targets
+    assert records[0]["val_synthetic"][0] != pytest.approx(records[0]["val"][0], rel=1e-3)
     assert json.loads(report.read_text())["records"] == records
 
 
@@ -125,9 +122,8 @@ def test_per_batch_updates_take_one_step_per_batch_and_frozen_pose_heads_stay_id
     )
     assert batches >= 1 and len(calls) == batches
     heads = modules[0].net.update_heads.mlps
-    for name in (
-        latent_learning.POSE_HEADS
-    ):  # still the identity update: zero last layer (Δs: softplus⁻¹(1))
+    # still the identity update: zero last layer (Δs: softplus⁻¹(1))
+    for name in latent_learning.POSE_HEADS:
         assert not heads[name][-1].weight.any() and not heads[name][-1].weight.requires_grad
     assert heads["z"][-1].weight.abs().sum() > 0  # the Δz head was trained
 

@@ -60,9 +60,8 @@ def test_the_gradient_step_is_added_to_the_trained_network(module):
         views.cam_to_world,
         active_views(views, 0, module.hparams.views_every),
     )
-    torch.testing.assert_close(
-        added[1].z, plain[1].z + 0.2 * direction
-    )  # the first iteration: same pose, same Δz
+    # the first iteration: same pose, same Δz
+    torch.testing.assert_close(added[1].z, plain[1].z + 0.2 * direction)
     assert module.net is not stepped  # estimate_with puts the module's own network back
 
 

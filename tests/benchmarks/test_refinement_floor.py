@@ -49,16 +49,14 @@ def test_the_fitted_latent_explains_the_views_better_than_the_mean_one(known_cha
     with torch.inference_mode(False), torch.enable_grad():
         mean, views = floor.start_at_truth(module, batch, "mean", 0, 0.003, 64, 0)
         fitted, _ = floor.start_at_truth(module, batch, "fitted", 20, 0.003, 64, 0)
-        sample = sample_pixels(
-            views, 64, 1, per_view_position=True
-        )  # the fit's own rays (seed + 1)
+        # the fit's own rays (seed + 1)
+        sample = sample_pixels(views, 64, 1, per_view_position=True)
         values = [
             objective(module.deepddf, e, views, sample, views.valid, DEFAULT_SETTINGS).detach()
             for e in (mean, fitted)
         ]
-    torch.testing.assert_close(
-        fitted.rotation(), mean.rotation(), atol=1e-6, rtol=0
-    )  # only the latent moved
+    # only the latent moved
+    torch.testing.assert_close(fitted.rotation(), mean.rotation(), atol=1e-6, rtol=0)
     assert (values[1] < values[0]).all(), values
 
 

@@ -113,8 +113,7 @@ def test_the_command_fits_both_models_times_both_renders_and_writes_the_ratios(t
         min(pairs),
         max(pairs),
     ]
-    assert (
-        min(pairs) <= ratios["render time"] <= max(pairs)
-    )  # the ratio of the medians lies within the pairs'
+    # the ratio of the medians lies within the pairs'
+    assert min(pairs) <= ratios["render time"] <= max(pairs)
     assert "over the repeats" in table and "over the shapes" in table
     assert json.loads(out.read_text()) == json.loads(json.dumps(result))

@@ -29,9 +29,8 @@ def test_a_linear_curve_reaches_a_level_at_the_first_iteration_at_or_below_it(le
 def test_levels_never_reached_at_the_initial_estimate_or_past_nan():
     seconds, errors = [0.0, 1.0, 2.0], [4.0, 3.0, 2.0]
     assert time_to_reach(seconds, errors, 1.99) is None
-    assert (
-        time_to_reach(seconds, errors, 4.0) == 0.0
-    )  # the initial estimate is at the level already
+    # the initial estimate is at the level already
+    assert time_to_reach(seconds, errors, 4.0) == 0.0
     assert time_to_reach(seconds, [4.0, math.nan, 1.0], 2.0) == 2.0  # a NaN error reaches nothing
     assert time_to_reach(seconds, [math.nan] * 3, 10.0) is None
     with pytest.raises(ValueError, match="3 times for 2 errors"):
@@ -70,9 +69,8 @@ def test_comparisons_at_both_final_accuracies():
         None,
         None,
     )
-    r_at_c = rows[
-        "R", "C"
-    ]  # C ends worse (8) than the shared initial estimate (5): both at 0 s, no ratio
+    # C ends worse (8) than the shared initial estimate (5): both at 0 s, no ratio
+    r_at_c = rows["R", "C"]
     assert (r_at_c["learned_seconds"], r_at_c["classical_seconds"], r_at_c["ratio"]) == (
         0.0,
         0.0,
@@ -119,13 +117,11 @@ def test_the_timer_reads_the_clock_after_every_iteration_and_starts_at_zero():
     assert estimates == ["estimate"] * 4
     assert seconds[0] == cpu_seconds[0] == 0.0
     steps = [b - a for a, b in zip(seconds, seconds[1:], strict=False)]
-    for t, step in enumerate(
-        steps
-    ):  # sleeps of 30, 60, 90 ms; a load spike may add to them, never 300 ms
+    # sleeps of 30, 60, 90 ms; a load spike may add to them, never 300 ms
+    for t, step in enumerate(steps):
         assert 0.03 * (t + 1) <= step < 0.03 * (t + 1) + 0.1
-    assert (
-        cpu_seconds == sorted(cpu_seconds) and cpu_seconds[-1] < 0.05
-    )  # sleeping takes no CPU time
+    # sleeping takes no CPU time
+    assert cpu_seconds == sorted(cpu_seconds) and cpu_seconds[-1] < 0.05
 
     def always_three(views, initial, iterations, on_iteration):
         return run(views, initial, 3, on_iteration)
@@ -192,18 +188,16 @@ def check_curves(result):
         assert len(values["R_median"]) == iterations + 1 and all(
             0 <= v <= 1 for v in values["R_within_15deg"]
         )
-        assert values["R_median"][0] == pytest.approx(
-            curves["TransPoser"]["R_median"][0]
-        )  # the shared start
+        # the shared start
+        assert values["R_median"][0] == pytest.approx(curves["TransPoser"]["R_median"][0])
     for metric in ("T", "R", "S"):  # one shared initial estimate: equal errors at t = 0
         initial = {name: values[metric][0] for name, values in curves.items()}
         assert max(initial.values()) - min(initial.values()) <= 1e-9 * max(initial.values()), (
             metric,
             initial,
         )
-    assert (
-        curves["TransPoser"]["T"][-1] < curves["TransPoser"]["T"][0]
-    )  # the trained network moves the estimate
+    # the trained network moves the estimate
+    assert curves["TransPoser"]["T"][-1] < curves["TransPoser"]["T"][0]
 
 
 @pytest.mark.slow  # the command end to end (15-35 s); the default suite keeps its parts' tests
@@ -211,9 +205,8 @@ def test_the_command_writes_consistent_curves(measured):
     out, result = measured
     assert json.loads((out / "time_to_accuracy.json").read_text()) == result
     assert result["trajectories"] == 2 and len(set(result["items"])) == 2
-    assert all(
-        item.endswith("trajectory 0") for item in result["items"]
-    )  # a subset spreads over the chairs
+    # a subset spreads over the chairs
+    assert all(item.endswith("trajectory 0") for item in result["items"])
     check_curves(result)
     assert result["methods"]["Adam"]["settings"]["pixels_per_view"] is None
     assert result["methods"]["Adam, 256 px per view"]["settings"]["pixels_per_view"] == 256

@@ -28,9 +28,8 @@ def test_a_fresh_process_measures_the_first_call_whatever_this_process_freed_bef
     torch.ones(
         size // 4
     ).sum()  # freed here and possibly kept by this process's allocator: not seen there
-    allocate = partial(
-        partial, torch.ones
-    )  # allocate(n)() allocates n floats: built there, called once
+    # allocate(n)() allocates n floats: built there, called once
+    allocate = partial(partial, torch.ones)
     grown, method = peak_memory_in_fresh_process(allocate, size // 4)
     assert method.endswith("fresh process")
     if method.startswith("VmHWM reset"):

@@ -31,9 +31,8 @@ def test_scene_frames_and_masks(tiny):
     _, deepddf, scene = tiny
     views = scene.views
     assert views.depth.shape == views.mask.shape == (2, VIEWS, SIZE, SIZE)
-    torch.testing.assert_close(
-        views.cam_to_world[:, 0], torch.eye(4).expand(2, 4, 4)
-    )  # world = first camera
+    # world = first camera
+    torch.testing.assert_close(views.cam_to_world[:, 0], torch.eye(4).expand(2, 4, 4))
     assert views.mask.flatten(2).any(-1).all()  # mask_box needs every observed mask
     # every camera looks at the object: its centre lies ~1.5 units ahead of the camera's optical
     # axis
@@ -100,11 +99,12 @@ def test_loop_sections_enclose_rendering_and_the_network():
             crop_size=CROP,
             sections=sections,
         )
+    # the last: not here
     assert set(estimation_loop.SECTIONS) == {
         "rendering",
         "network",
         "latent_gradient",
-    }  # the last: not here
+    }
     assert entered == ["rendering", "network"] * ITERATIONS
     assert deepddf_in and set(deepddf_in) == {("rendering",)}
     assert features_in == [("network",)] * ITERATIONS
@@ -129,9 +129,8 @@ def test_split_sums_to_one_and_counts_every_call(tiny):
         ),
     ):
         result = measure(tiny, repeats=2)
-    assert (
-        not network.features._forward_pre_hooks and not network.features._forward_hooks
-    )  # removed
+    # removed
+    assert not network.features._forward_pre_hooks and not network.features._forward_hooks
 
     estimates = 1 + 2  # warm-up + repeats
     schedule = [min(1 + t // 2, VIEWS) for t in range(ITERATIONS)]  # the loop's views per iteration
@@ -139,12 +138,13 @@ def test_split_sums_to_one_and_counts_every_call(tiny):
     assert rendered == [2 * k for k in schedule] * estimates
     assert backbone_images == [3 * 2 * k for k in schedule] * estimates  # 3 images per active view
     # the sections: one rendering and one network section per iteration, one backbone call in each
+    # the paper's network takes no gradient step
     assert result.calls == {
         "rendering": ITERATIONS,
         "backbone": ITERATIONS,
         "network": ITERATIONS,
         "latent_gradient": 0,
-    }  # the paper's network takes no gradient step
+    }
     assert all(seconds > 0 for calls in result.call_seconds.values() for seconds in calls)
     assert result.active_views == schedule
 
@@ -194,9 +194,8 @@ def test_the_latent_gradient_is_its_own_part():
         )
     ):
         result = speed.measure("tiny", network, deepddf, scene, ITERATIONS, CROP, 1, square_gemm=64)
-    assert (
-        inside == [False, True] * ITERATIONS * 2
-    )  # rendering, then the direction; warm-up + 1 repeat
+    # rendering, then the direction; warm-up + 1 repeat
+    assert inside == [False, True] * ITERATIONS * 2
     assert result.calls["latent_gradient"] == ITERATIONS and result.fractions["latent_gradient"] > 0
     assert sum(result.fractions.values()) == pytest.approx(1.0, abs=1e-6)
     with timers.active():

@@ -17,9 +17,8 @@ def test_the_datamodules_implement_their_contracts():
         trajectories.num_latents,
         trajectories.latent_keys,
     )
-    assert (
-        trajectories.train_set is None and trajectories.test_set is None
-    )  # reading them set nothing up
+    # reading them set nothing up
+    assert trajectories.train_set is None and trajectories.test_set is None
     trajectories.setup("fit")
     assert rows == list(trajectories.train_set.instances) and count == len(
         trajectories.train_set.source

@@ -30,9 +30,8 @@ def test_a_paper_config_without_shapenet_root_stops_with_both_ways_on(config, mo
         "SHAPENET_ROOT=/path/to/ShapeNetCore.v2" in message
         and "--data.init_args.source=procedural" in message
     )
-    monkeypatch.setenv(
-        "SHAPENET_ROOT", ""
-    )  # set but empty: reaches the config as ".", the working directory
+    # set but empty: reaches the config as ".", the working directory
+    monkeypatch.setenv("SHAPENET_ROOT", "")
     with pytest.raises(cli.UsageError, match="no ShapeNetCore v2 folder is given"):
         build(config)
 
@@ -41,9 +40,8 @@ def test_the_procedural_data_is_chosen_explicitly_for_a_paper_config(monkeypatch
     monkeypatch.delenv("SHAPENET_ROOT", raising=False)
     built = build("configs/deepddf_chair.yaml", "--data.init_args.source=procedural")
     assert built.datamodule.source == "procedural" and built.datamodule.hparams.image_size == 512
-    monkeypatch.setenv(
-        "SHAPENET_ROOT", "/data/ShapeNetCore.v2"
-    )  # both at once: which one was meant?
+    # both at once: which one was meant?
+    monkeypatch.setenv("SHAPENET_ROOT", "/data/ShapeNetCore.v2")
     with pytest.raises(
         cli.UsageError, match=r"shapenet_root is set \(/data/ShapeNetCore.v2.*shapenet_root=null"
     ):
@@ -73,9 +71,8 @@ def test_the_tiny_configs_read_the_procedural_furniture_whatever_shapenet_root_s
     config, tmp_path, monkeypatch
 ):
     monkeypatch.setenv("SHAPENET_ROOT", str(tmp_path))
-    if config.startswith(
-        "configs/transposer"
-    ):  # only the data is wanted: the datamodule from the parsed config
+    # only the data is wanted: the datamodule from the parsed config
+    if config.startswith("configs/transposer"):
         from omegaconf import OmegaConf
 
         init_args = OmegaConf.to_container(OmegaConf.load(config).data.init_args, resolve=True)
@@ -167,6 +164,5 @@ def test_testing_an_empty_test_split_is_refused_naming_the_split(tmp_path):
     trajectories = TrajectoryDataModule(num_procedural=4, image_size=16, source="procedural")
     with pytest.raises(ValueError, match=r"no test instances of 'chair'.*shapes.splits"):
         trajectories.setup("test")
-    DeepDDFDataModule(num_procedural=4, image_size=16, source="procedural").setup(
-        "fit"
-    )  # fit does not need one
+    # fit does not need one
+    DeepDDFDataModule(num_procedural=4, image_size=16, source="procedural").setup("fit")

@@ -22,9 +22,8 @@ def test_sampler_draws_several_views_per_instance_in_separate_passes():
     assert len(indices) == len(sampler) == 21
     for start in (0, 7, 14):  # each pass holds every instance once
         assert sorted(i // 200 for i in indices[start : start + 7]) == list(range(7))
-    assert indices[:7] == list(
-        ViewsPerInstanceSampler(7, 200, seed=3)
-    )  # pass 1 = the one-view epoch
+    # pass 1 = the one-view epoch
+    assert indices[:7] == list(ViewsPerInstanceSampler(7, 200, seed=3))
     assert len(set(indices)) > 14  # the passes draw other views
     with pytest.raises(ValueError, match="views_per_epoch"):
         ViewsPerInstanceSampler(7, 200, views_per_epoch=0)
@@ -43,9 +42,8 @@ def test_datamodule_splits_and_views():
     data.setup("test")
     train_keys = set(data.train_views.source.keys)
     assert data.num_train_instances == len(train_keys) > 15
-    assert (
-        data.val_views.source.keys == data.train_views.source.keys
-    )  # held-out views, same instances
+    # held-out views, same instances
+    assert data.val_views.source.keys == data.train_views.source.keys
     assert train_keys.isdisjoint(data.test_views.source.keys) and len(data.test_views.source) > 0
     assert data.val_views.camera_pose(0, 0).tolist() != data.train_views.camera_pose(0, 0).tolist()
     batch = next(iter(data.train_dataloader()))

@@ -51,16 +51,14 @@ def test_procedural_items_hold_exact_distances_of_their_instance():
     assert batch["points"].shape == (4, 200, 3) and batch["sdf"].shape == (4, 200)
     assert batch["points"].dtype == batch["sdf"].dtype == torch.float32
     for row, instance in enumerate(batch["instance"].tolist()):
-        _, category, index, seed = data.train_keys[instance].split(
-            "/"
-        )  # procedural/chair/00042/seed0
+        # procedural/chair/00042/seed0
+        _, category, index, seed = data.train_keys[instance].split("/")
         chair = generate(category, int(index), int(seed.removeprefix("seed")))
         exact = union_sdf(chair.primitives, batch["points"][row].double().numpy())
         np.testing.assert_allclose(batch["sdf"][row].numpy(), exact, atol=1e-6)
         stored = data.train_samples[instance].points
-        assert (
-            len(np.unique(batch["points"][row].numpy(), axis=0)) == 200
-        )  # drawn without replacement
+        # drawn without replacement
+        assert len(np.unique(batch["points"][row].numpy(), axis=0)) == 200
         assert np.isin(
             batch["points"][row].numpy()[:, 0], stored[:, 0]
         ).all()  # a subset of the stored samples
@@ -101,9 +99,8 @@ def test_shapenet_meshes_get_mesh_distances_and_the_same_split_as_deepddf(tmp_pa
     for number in range(12):
         model_id = f"m{number:02d}"
         extents = np.array([0.4 + 0.05 * number, 0.3, 0.2])
-        sizes[model_id] = extents / np.linalg.norm(
-            extents
-        )  # model_normalized: a unit bbox diagonal
+        # model_normalized: a unit bbox diagonal
+        sizes[model_id] = extents / np.linalg.norm(extents)
         folder = tmp_path / "03001627" / model_id / "models"
         folder.mkdir(parents=True)
         trimesh.creation.box(extents=sizes[model_id]).export(folder / "model_normalized.obj")

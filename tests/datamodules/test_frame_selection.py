@@ -76,9 +76,8 @@ def test_random_walks_match_the_naive_loop(seed):
     steps = rng.normal(size=(n, 3)) * rng.uniform(0.0, 0.1, size=(n, 1))
     steps[rng.random(n) < 0.2] = 0.0  # the camera pauses now and then
     positions = np.cumsum(steps, axis=0)
-    pixels = np.where(
-        rng.random(n) < 0.4, 0, rng.integers(0, 30, size=n)
-    )  # many ties and invisible frames
+    # many ties and invisible frames
+    pixels = np.where(rng.random(n) < 0.4, 0, rng.integers(0, 30, size=n))
     for length, min_pixels in ((0.5, 1), (0.3, 10), (2.0, 1)):
         expected = naive_selection(positions, pixels, length, min_pixels)
         assert select_frames(positions, pixels, length, min_pixels) == expected

@@ -208,9 +208,8 @@ def test_the_frustum_test_drops_only_frames_the_render_finds_empty(inputs, scann
     assert contents(everything) == contents(scanned["scene0000_00"])
     render_calls.clear()
     scan_scene(scene, objects, models, POLICY)
-    assert (
-        len(render_calls) <= rendered_all - everything.usable_frames
-    )  # the chair behind the cameras, at least
+    # the chair behind the cameras, at least
+    assert len(render_calls) <= rendered_all - everything.usable_frames
 
 
 def test_the_sphere_test_keeps_every_sphere_with_a_point_in_view(dataset):
@@ -279,9 +278,8 @@ def test_the_cache_reuses_its_file_and_rescans_when_a_setting_changes(
 
     cache.get_or_scan(scene, objects, models, POLICY)
     render_calls.clear()
-    pose = sorted((scene.scene_dir / "pose").glob("*.txt"))[
-        0
-    ]  # an edited pose: the old selection may be wrong
+    # an edited pose: the old selection may be wrong
+    pose = sorted((scene.scene_dir / "pose").glob("*.txt"))[0]
     pose.write_text(pose.read_text() + "\n")
     cache.get_or_scan(scene, objects, models, POLICY)
     assert render_calls, "an edited pose file must invalidate the cached frame selection"

@@ -176,9 +176,8 @@ def test_the_inspect_word_and_categories_are_accepted(dataset, partial_root, tmp
     status, _, report = run(
         dataset, tmp_path / "r.json", "--categories", "table", scannet_root=partial_root
     )
-    assert status == 0 and report["settings"]["scenes"] == [
-        "scene0001_00"
-    ]  # only the folder present
+    # only the folder present
+    assert status == 0 and report["settings"]["scenes"] == ["scene0001_00"]
     assert [entry["category"] for entry in report["objects"]] == ["table"]
     assert report["skipped"]["objects"]["category_not_selected"] == 1
     argv = [

@@ -122,10 +122,11 @@ def test_canonical_pose_places_the_canonical_mesh_on_the_scan_model(dataset):
         raw = raw_vertices(obj.mesh_path)
         expected = raw @ truth.raw_to_scan[:3, :3].T + truth.raw_to_scan[:3, 3]
         assert np.allclose(placed.numpy(), expected, atol=1e-5), obj.key
+    # the fixture exercises scale_factor
     assert any(
         abs(load_model(dataset.shapenet_root, o.catid_cad, o.id_cad).scale_factor - 1) > 1e-3
         for o in index(dataset, "train").objects
-    )  # the fixture exercises scale_factor
+    )
 
 
 def test_the_depth_shows_each_visible_object_where_its_pose_puts_it(dataset):
@@ -233,9 +234,8 @@ def test_raw_to_scan_and_canonical_pose_by_hand(tmp_path):
         translation, torch.tensor([0.2, 1.0, 0.0], dtype=torch.float64), atol=1e-12
     )
     camera = torch.eye(4, dtype=torch.float64)
-    camera[:3, 3] = torch.tensor(
-        [0.0, 0.0, -2.0]
-    )  # camera 2 m below the scan origin, looking up +z
+    # camera 2 m below the scan origin, looking up +z
+    camera[:3, 3] = torch.tensor([0.0, 0.0, -2.0])
     assert torch.allclose(cam_from_cad(camera, obj), invert_rigid(camera) @ expected)
     assert torch.allclose(
         cam_from_cad(camera, obj)[:3, 3], torch.tensor([0.0, 1.0, 2.0], dtype=torch.float64)

@@ -51,9 +51,8 @@ def test_grid_matches_a_naive_enumeration():
 
 def test_projected_box_fraction_closed_form():
     box_min, box_max = np.array([-0.5, -0.5, -0.1]), np.array([0.5, 0.5, 0.1])
-    pose = np.eye(
-        4
-    )  # OpenCV camera at z = -2 looking along +z: the near face (z = -0.1) is 1.9 away
+    # OpenCV camera at z = -2 looking along +z: the near face (z = -0.1) is 1.9 away
+    pose = np.eye(4)
     pose[2, 3] = -2.0
     side = K128[0, 0] * 1.0 / 1.9
     assert projected_box_fraction(box_min, box_max, pose, K128, 128, 128) == pytest.approx(
@@ -77,15 +76,13 @@ def test_sampled_paths_satisfy_the_constraints():
         box_min, box_max = _random_box(rng)
         path = sample_camera_path(rng, box_min, box_max, 5, K128, (128, 128))
         offsets = path.positions - (box_min + box_max) / 2
-        np.testing.assert_allclose(
-            offsets / 0.3, np.round(offsets / 0.3), atol=1e-9
-        )  # on the 0.3 grid
+        # on the 0.3 grid
+        np.testing.assert_allclose(offsets / 0.3, np.round(offsets / 0.3), atol=1e-9)
         assert (offsets[:, 1] >= -1e-12).all() and (
             np.linalg.norm(offsets, axis=1) <= 1.5 + 1e-9
         ).all()
-        assert (
-            (np.abs(offsets) > (box_max - box_min) / 2 + 0.1 - 1e-9).any(axis=1).all()
-        )  # outside the box
+        # outside the box
+        assert (np.abs(offsets) > (box_max - box_min) / 2 + 0.1 - 1e-9).any(axis=1).all()
         steps = np.abs(np.diff(np.round(offsets / 0.3), axis=0)).max(axis=1)
         assert ((steps >= 1) & (steps <= 2)).all()
         chebyshev.update(steps.tolist())
@@ -101,9 +98,8 @@ def test_sampled_paths_satisfy_the_constraints():
             np.testing.assert_allclose(
                 project(torch.from_numpy(K128), target_cam).numpy(), [63.5, 63.5], atol=1e-6
             )
-            assert (
-                math.degrees(math.asin(abs(rotation[1, 0]))) <= 10.0 + 1e-9
-            )  # image x stays near horizontal
+            # image x stays near horizontal
+            assert math.degrees(math.asin(abs(rotation[1, 0]))) <= 10.0 + 1e-9
             assert projected_box_fraction(box_min, box_max, pose, K128, 128, 128) >= 0.02
     assert chebyshev == {1, 2}
 
@@ -123,9 +119,8 @@ def test_rejected_views_are_redrawn_and_impossible_constraints_raise():
 
     def accept(view, pose):
         calls.append((view, pose))
-        return (
-            view != 1 or sum(v == 1 for v, _ in calls) > 15
-        )  # reject view 1 15 times: a new move too
+        # reject view 1 15 times: a new move too
+        return view != 1 or sum(v == 1 for v, _ in calls) > 15
 
     path = sample_camera_path(np.random.default_rng(1), *box, 3, K128, (128, 128), accept=accept)
     assert [v for v, _ in calls] == [0] + [1] * 16 + [2]
@@ -182,12 +177,13 @@ def test_items_carry_consistent_ground_truth(chairs):
         )
         for mask, box in zip(item["mask"], item["boxes"], strict=True):
             v, u = torch.nonzero(mask, as_tuple=True)
+            # pixel edges
             assert box.tolist() == [
                 u.min() - 0.5,
                 v.min() - 0.5,
                 u.max() + 0.5,
                 v.max() + 0.5,
-            ]  # pixel edges
+            ]
         # the cameras, seen from the object: the 0.3 grid in the upper hemisphere, moves of 1-2
         # steps per axis
         cameras = _object_frame_cameras(item)
@@ -237,15 +233,13 @@ def test_determinism_and_epochs(chairs):
     assert not torch.equal(train[(2, 0)]["cam_to_world"], train[(2, 1)]["cam_to_world"])
     assert not torch.equal(train[(2, 0)]["scale"], train[(2, 1)]["scale"])
     assert torch.equal(val[(3, 0)]["cam_to_world"], val[(3, 7)]["cam_to_world"])
-    assert not torch.equal(
-        val[2]["cam_to_world"], val[3]["cam_to_world"]
-    )  # two trajectories of one instance
+    # two trajectories of one instance
+    assert not torch.equal(val[2]["cam_to_world"], val[3]["cam_to_world"])
     other_seed = TrajectoryDataset(chairs, 2, fresh_each_epoch=False, seed=2)
     assert not torch.equal(val[3]["cam_to_world"], other_seed[3]["cam_to_world"])
     subset = TrajectoryDataset(chairs, 2, fresh_each_epoch=False, seed=1, instances=[1, 7])
-    assert torch.equal(
-        subset[1]["depth"], val[3]["depth"]
-    )  # seeded by the source index, not the position
+    # seeded by the source index, not the position
+    assert torch.equal(subset[1]["depth"], val[3]["depth"])
     with pytest.raises(IndexError):
         val[len(val)]
     with pytest.raises(ValueError, match="scale_range"):
@@ -355,6 +349,7 @@ def test_shapenet_trajectories_carry_scan2cad_symmetry_labels(tmp_path):
         folder.mkdir(parents=True)
         trimesh.creation.box(extents=(0.5, 0.6, 0.5)).export(folder / "model_normalized.obj")
     annotations = tmp_path / "full_annotations.json"
+    # another synset
     annotations.write_text(
         json.dumps(
             [
@@ -368,7 +363,7 @@ def test_shapenet_trajectories_carry_scan2cad_symmetry_labels(tmp_path):
                 }
             ]
         )
-    )  # another synset
+    )
     data = TrajectoryDataModule(
         category="chair",
         shapenet_root=tmp_path / "shapenet",

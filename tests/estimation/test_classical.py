@@ -177,9 +177,8 @@ def test_the_jacobian_is_the_finite_differences(use_voxel_grid):
     with torch.no_grad():
         base = predicted_inverse(deepddf, start, views, sample, active) - sample.target
         for j in range(jacobian.shape[2]):
-            step = (
-                1e-6 if j < 9 else 1e-5
-            )  # the latent moves the untrained DeepDDF's output far less
+            # the latent moves the untrained DeepDDF's output far less
+            step = 1e-6 if j < 9 else 1e-5
             delta = torch.zeros(2, jacobian.shape[2], dtype=torch.float64)
             delta[:, j] = step
             plus, minus = (
@@ -193,10 +192,11 @@ def test_the_jacobian_is_the_finite_differences(use_voxel_grid):
         residual, (base * active[..., None]).reshape(2, -1), rtol=0, atol=1e-12
     )
     assert (jacobian[0, 12:] == 0).all() and jacobian[0, :12, :9].abs().max() > 1e-2
+    # the latent's derivatives are far smaller than the pose's
     for block in (
         slice(0, 9),
         slice(9, None),
-    ):  # the latent's derivatives are far smaller than the pose's
+    ):
         scale = float(differences[..., block].abs().max())
         assert scale > 0
         torch.testing.assert_close(
@@ -209,9 +209,8 @@ def test_the_scale_stays_positive_and_within_the_loops_limits():
         torch.eye(3)[None], torch.ones(1, 3), torch.zeros(1, 3), torch.zeros(1, 4)
     )
     delta = torch.zeros(1, 13)
-    delta[0, 6:9] = torch.tensor(
-        [-50.0, 0.0, 50.0]
-    )  # a linear step s + δs would turn the first scale negative
+    # a linear step s + δs would turn the first scale negative
+    delta[0, 6:9] = torch.tensor([-50.0, 0.0, 50.0])
     assert retract(estimate, delta).s[0].tolist() == pytest.approx(
         [SCALE_LIMITS[0], 1.0, SCALE_LIMITS[1]]
     )

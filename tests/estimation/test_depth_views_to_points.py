@@ -18,9 +18,8 @@ def test_points_of_a_fronto_parallel_plane_land_on_the_plane_in_the_object_frame
     assert points.shape == (2, 3)
     for point, (view, row, column) in zip(points, [(0, 2, 5), (1, 7, 0)], strict=True):
         fx, cx = float(intrinsics[0, 0]), float(intrinsics[0, 2])
-        camera = torch.tensor(
-            [(column - cx) / fx * 0.75, (row - cx) / fx * 0.75, 0.75, 1.0]
-        )  # square, centred
+        # square, centred
+        camera = torch.tensor([(column - cx) / fx * 0.75, (row - cx) / fx * 0.75, 0.75, 1.0])
         torch.testing.assert_close(point, (poses[view] @ camera)[:3])
     # each camera sits on the unit sphere looking at 0: a plane 0.75 in front is 0.25 from 0 along
     # its axis

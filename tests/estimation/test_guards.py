@@ -95,9 +95,8 @@ def test_guard_clamps_the_translation_into_the_bounds_and_lets_gradients_through
     assert clamped.p.tolist() == [[1.0, 0.25, 2.0], [1e6, -1e6, 3.0]]
     clamped.p.sum().backward()
     assert estimate.p.grad.tolist() == [[0.0, 1.0, 0.0], [1.0, 1.0, 1.0]]
-    assert torch.equal(
-        guarded(estimate, 0).p, estimate.p
-    )  # no bounds: the translation is not guarded
+    # no bounds: the translation is not guarded
+    assert torch.equal(guarded(estimate, 0).p, estimate.p)
 
 
 def test_guard_clamps_the_scale_and_names_non_finite_parameters():

@@ -141,9 +141,8 @@ def test_fixed_estimates_depend_only_on_their_seed():
         assert torch.equal(getattr(single, name)[0], value[1])
         assert torch.equal(getattr(pair, name), value[[3, 1]])
     noise = full.p - translation
-    assert (
-        len({tuple(row) for row in noise.tolist()}) == 4
-    )  # different trajectories, different estimates
+    # different trajectories, different estimates
+    assert len({tuple(row) for row in noise.tolist()}) == 4
     assert len({tuple(row) for row in full.s.tolist()}) == 4
     assert len({tuple(row) for row in full.d_g.tolist()}) == 4
     # without seeds the draw follows the global generator

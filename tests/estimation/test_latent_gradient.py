@@ -126,9 +126,8 @@ def test_only_active_views_count_and_inference_mode_gives_the_same(setting):
 
 def test_no_signal_gives_no_direction(setting):
     deepddf, estimate, batch, active = setting
-    behind = replace(
-        estimate, p=estimate.p - 100.0 * batch["cam_to_world"][:, 0, :3, 2]
-    )  # far behind camera 0
+    # far behind camera 0
+    behind = replace(estimate, p=estimate.p - 100.0 * batch["cam_to_world"][:, 0, :3, 2])
     only_first = torch.tensor([[True, False, False]] * 2)
     direction = latent_descent_direction(
         deepddf,
@@ -186,7 +185,6 @@ def test_the_loop_moves_an_untrained_network_s_latent_by_the_step_along_the_dire
         first,
     )
     moved = result.estimates[1]
-    torch.testing.assert_close(
-        moved.z, estimate.z + step * direction
-    )  # the untrained heads add nothing else
+    # the untrained heads add nothing else
+    torch.testing.assert_close(moved.z, estimate.z + step * direction)
     torch.testing.assert_close(moved.p, estimate.p)

@@ -106,18 +106,16 @@ def test_invalid_depth_inside_the_mask_is_masked_out_and_counted_like_a_per_pixe
                         counts["outside"] += 1
                         expected_depth[b, k, v, u] = 0.0
                         cleaned_views.add((b, k))
-    assert counts == dict(
-        nonfinite=3, nonpositive=2, outside=2
-    )  # the reference sees what the edits made
+    # the reference sees what the edits made
+    assert counts == dict(nonfinite=3, nonpositive=2, outside=2)
     with caplog.at_level(logging.WARNING, logger="estimation.observation_checks"):
         checked, report = check_observations(views, NAMES)
     assert report == ObservationReport(
         5, len(cleaned_views), counts["nonfinite"], counts["nonpositive"], counts["outside"]
     )
     assert torch.equal(checked.mask, expected_mask)
-    assert torch.equal(
-        checked.depth.nan_to_num(7.0), expected_depth.nan_to_num(7.0)
-    )  # padded NaNs stay
+    # padded NaNs stay
+    assert torch.equal(checked.depth.nan_to_num(7.0), expected_depth.nan_to_num(7.0))
     assert torch.isnan(checked.depth[1, 2, 2, 3]) and checked.mask[1, 2].equal(views.mask[1, 2])
     assert checked.intrinsics is views.intrinsics and checked.cam_to_world is views.cam_to_world
     assert (
@@ -374,9 +372,8 @@ def test_the_loop_runs_on_cleaned_views_and_a_late_empty_view_is_caught_up_front
     assert all(torch.isfinite(t).all() for t in result.estimates[-1].as_tuple())
     views.mask[0, 2] = False  # the third view: the loop would meet it at iteration 4
     with torch.inference_mode():
-        estimate_shape_and_pose(
-            network, deepddf, views, scene.initial, iterations=1, crop_size=16
-        )  # no error yet
+        # no error yet
+        estimate_shape_and_pose(network, deepddf, views, scene.initial, iterations=1, crop_size=16)
     with pytest.raises(ValueError, match="sample 'scene', view 2, field 'mask'"):
         check_observations(views, ["scene"])
 

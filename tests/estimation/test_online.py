@@ -112,9 +112,8 @@ def test_the_default_start_is_the_median_of_the_first_frames_points(setting):
     rows, columns = torch.nonzero(mask & (depth > 0), as_tuple=True)
     z = depth[rows, columns]
     fx, fy, cx, cy = intrinsics[0, 0], intrinsics[1, 1], intrinsics[0, 2], intrinsics[1, 2]
-    points = torch.stack(
-        [(columns - cx) * z / fx, (rows - cy) * z / fy, z], dim=-1
-    )  # pinhole by hand
+    # pinhole by hand
+    points = torch.stack([(columns - cx) * z / fx, (rows - cy) * z / fy, z], dim=-1)
     torch.testing.assert_close(start.p[0], points.median(dim=0).values)
     torch.testing.assert_close(start.rotation()[0], UPRIGHT_IN_CAMERA)
     assert start.rotation()[0][:, 1].tolist() == [0.0, -1.0, 0.0]  # object up = camera up

@@ -27,17 +27,15 @@ def setting():
 def test_the_pose_approaches_the_truth_and_the_latent_stays(setting):
     deepddf, views, truth = setting
     start = perturbed(truth)
-    start = Estimate(
-        start.p, start.d_g, start.d_r, start.s, start.z + 0.01
-    )  # a latent that is not the truth's
+    # a latent that is not the truth's
+    start = Estimate(start.p, start.d_g, start.d_r, start.s, start.z + 0.01)
     settings = PoseRefinement(steps=60, lr=0.01, rays_per_view=128)  # 30 sat at the bar on one CPU
     with torch.inference_mode():  # as Lightning's test and predict loops run it
         refined = refine_pose(deepddf, views, start, settings)
     torch.testing.assert_close(refined.z, start.z, rtol=0, atol=0)
     sample = sample_pixels(views, settings.rays_per_view, settings.seed, per_view_position=True)
-    terms = ClassicalSettings(
-        pixels_per_view=settings.rays_per_view, lambda_latent=0.0
-    )  # the data term alone
+    # the data term alone
+    terms = ClassicalSettings(pixels_per_view=settings.rays_per_view, lambda_latent=0.0)
     with torch.no_grad():
         before, after = (
             objective(deepddf, e, views, sample, views.valid, terms) for e in (start, refined)

@@ -137,9 +137,8 @@ def test_camera_inside_the_bounding_sphere_sees_only_what_lies_ahead():
     """|eye| = 0.27 < 0.5: rays start at the camera, not at the sphere entry behind it, where a
     second ball lies."""
     K, pose = camera((0.0, 0.1, -0.25))
-    behind = (
-        pose[:3, 3] - 0.1 * pose[:3, 2]
-    )  # 0.1 behind the camera, within the bounding sphere with its radius
+    # 0.1 behind the camera, within the bounding sphere with its radius
+    behind = pose[:3, 3] - 0.1 * pose[:3, 2]
 
     def two_balls(p):
         return torch.minimum(p.norm(dim=-1) - 0.12, (p - behind).norm(dim=-1) - 0.04)
@@ -196,9 +195,8 @@ BOX = dict(
 
 @pytest.mark.parametrize("normals", ["autograd", "central"])
 def test_box_depth_and_normals_match_the_slab_intersection(normals):
-    corner = BOX["rotation"] @ torch.tensor(
-        [0.5, 0.6, -0.62], dtype=torch.float64
-    )  # sees three faces
+    # sees three faces
+    corner = BOX["rotation"] @ torch.tensor([0.5, 0.6, -0.62], dtype=torch.float64)
     K, pose = camera((corner / corner.norm()).tolist())
     traced = trace_depth(box_sdf(**BOX), K, pose, 32, 32, TracingSettings(normals=normals))
     hit, depth, normal, cos, face = slab_closed_form(K, pose, 32, 32, **BOX)
@@ -486,9 +484,8 @@ def test_no_gradient_flows_under_no_grad_and_the_counters_add_up():
     )
     hits = int(counted.mask.sum())
     assert counted.sdf_points == sum(calls) and len(calls) == counted.steps + DEFAULT.grad_steps + 1
-    assert calls[-DEFAULT.grad_steps - 1 :] == [hits] * (
-        DEFAULT.grad_steps + 1
-    )  # gradient steps, normals
+    # gradient steps, normals
+    assert calls[-DEFAULT.grad_steps - 1 :] == [hits] * (DEFAULT.grad_steps + 1)
     calls.clear()
     depth_only = trace_depth(
         lambda p: calls.append(len(p)) or sphere_sdf(0.3)(p),
@@ -498,9 +495,8 @@ def test_no_gradient_flows_under_no_grad_and_the_counters_add_up():
         16,
         TracingSettings(levels=(1,), normals="none"),
     )
-    assert (
-        depth_only.normals is None and len(calls) == counted.steps + DEFAULT.grad_steps
-    )  # no normals' call
+    # no normals' call
+    assert depth_only.normals is None and len(calls) == counted.steps + DEFAULT.grad_steps
     torch.testing.assert_close(depth_only.depth, counted.depth)
 
 

@@ -22,9 +22,8 @@ SIZE = 48
 def test_the_traced_depth_of_a_fitted_deepsdf_matches_the_meshs(row):
     network, latents, identity = load_deepsdf(DEEPSDF)
     assert identity["instances"] == 106  # configs/deepsdf_tiny.yaml: 128 procedural chairs, seed 0
-    mesh = ProceduralSource("chair", 128, seed=0, split="train").mesh(
-        row
-    )  # latent row = training instance
+    # latent row = training instance
+    mesh = ProceduralSource("chair", 128, seed=0, split="train").mesh(row)
     intrinsics, poses = sphere_cameras(
         SIZE, directions=torch.tensor([[0.6, 0.5, -0.9], [-0.3, 0.4, 0.8]])
     )

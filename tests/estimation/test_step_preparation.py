@@ -77,9 +77,8 @@ def scene():
     for b in range(2):
         for k in (1, 2):  # view 0 is the world frame (the first camera)
             eye = translation[b] + np.array([1.2 * k - 1.0, 0.3 * k, -2.2])
-            target = translation[b] + np.array(
-                [0.2, -0.15 * k, 0.0]
-            )  # the object off the image centre
+            # the object off the image centre
+            target = translation[b] + np.array([0.2, -0.15 * k, 0.0])
             cam_to_world[b, k] = look_at(torch.from_numpy(eye), torch.from_numpy(target)).numpy()
     depth = np.zeros((2, 3, HEIGHT, WIDTH))
     mask = np.zeros((2, 3, HEIGHT, WIDTH), dtype=bool)
@@ -577,10 +576,11 @@ def test_a_runaway_translation_is_kept_in_the_box_of_the_views_active_at_each_st
                     torch.from_numpy(expected),
                     msg=f"{name} after step {t}",
                 )
+        # the guard binds
         assert np.any(
             np.isclose(result.estimates[t + 1].p.numpy(), bounds[:, 1])
             | np.isclose(result.estimates[t + 1].p.numpy(), bounds[:, 0])
-        )  # the guard binds
+        )
     assert bound_by_the_active_views
 
 
@@ -609,9 +609,8 @@ def test_the_loop_defaults_are_ten_iterations_a_view_every_two_and_128_crops(sce
         3,
     ]
     assert result.inputs.observed.shape == (2, 3, 4, 128, 128)
-    torch.testing.assert_close(
-        result.estimates[-1].p, initial.p
-    )  # the identity update keeps the estimate
+    # the identity update keeps the estimate
+    torch.testing.assert_close(result.estimates[-1].p, initial.p)
 
 
 def test_the_loop_passes_on_missing_query_inputs_and_attention(scene, stand_in):

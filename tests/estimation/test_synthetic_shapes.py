@@ -49,9 +49,8 @@ def views_and_truth():
     )
     data.setup("fit")
     items = default_collate([data.val_set[0], data.val_set[1]])
-    valid = torch.tensor(
-        [[True, True, True], [True, True, False]]
-    )  # the second trajectory has a padded view
+    # the second trajectory has a padded view
+    valid = torch.tensor([[True, True, True], [True, True, False]])
     views = Views(items["depth"], items["mask"], items["intrinsics"], items["cam_to_world"], valid)
     truth = Estimate.from_pose(
         items["rotation"],

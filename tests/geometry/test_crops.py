@@ -123,12 +123,10 @@ def test_crop_of_the_mask_box_covers_the_mask():
     mask[0, 0, 3:6, 4:15] = 1.0  # 3 rows x 11 columns
     box = mask_box(mask[:, 0] > 0).double()
     crop = crop_to_boxes(mask, box, 7)[0, 0]  # v steps of 0.5 pixel
-    torch.testing.assert_close(
-        crop[1:-1, 1:-1], torch.ones(5, 5, dtype=torch.float64)
-    )  # on mask pixels
-    torch.testing.assert_close(
-        crop[0, 1:-1], torch.full((5,), 0.5, dtype=torch.float64)
-    )  # pixel edges
+    # on mask pixels
+    torch.testing.assert_close(crop[1:-1, 1:-1], torch.ones(5, 5, dtype=torch.float64))
+    # pixel edges
+    torch.testing.assert_close(crop[0, 1:-1], torch.full((5,), 0.5, dtype=torch.float64))
     torch.testing.assert_close(crop[1:-1, 0], torch.full((5,), 0.5, dtype=torch.float64))
     assert float(crop[0, 0]) == pytest.approx(0.25)
 

@@ -113,9 +113,8 @@ def test_clipping_by_hand():
     assert polygon_area(clip_to_rectangle(diamond, -1.0, -5, 5, 5)) == pytest.approx(7.0)
     assert polygon_area(clip_to_rectangle(diamond, -5, -1.0, 5, 5)) == pytest.approx(7.0)
     assert polygon_area(clip_to_rectangle(diamond, -5, -5, 5, 1.0)) == pytest.approx(7.0)
-    assert polygon_area(clip_to_rectangle(diamond, 0.0, 0.0, 5, 5)) == pytest.approx(
-        2.0
-    )  # one quadrant
+    # one quadrant
+    assert polygon_area(clip_to_rectangle(diamond, 0.0, 0.0, 5, 5)) == pytest.approx(2.0)
     assert clip_to_rectangle(diamond, -5, -5, 5, 5) == diamond  # inside: unchanged
     assert clip_to_rectangle(diamond, 3, 3, 5, 5) == []  # apart
     assert clip_to_rectangle(diamond, -5, 2.5, 5, 5) == []
@@ -129,9 +128,8 @@ def test_shoelace_area_matches_scipy_and_brute_force(seed):
     points = np.random.default_rng(seed).uniform(-3, 3, size=(20, 2))
     hull = convex_hull(points)
     assert polygon_area(hull) == pytest.approx(ConvexHull(points).volume, rel=1e-12)
-    assert polygon_area(hull[::-1]) == pytest.approx(
-        polygon_area(hull), rel=1e-12
-    )  # either orientation
+    # either orientation
+    assert polygon_area(hull[::-1]) == pytest.approx(polygon_area(hull), rel=1e-12)
     assert polygon_area(hull) == pytest.approx(brute_force_area(hull), rel=0.01)
 
 

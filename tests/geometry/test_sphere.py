@@ -12,13 +12,14 @@ def test_closed_form_cases():
     )
     directions = torch.tensor([[0.0, 0.0, 1.0]] * 5, dtype=torch.float64)
     t_near, t_far, hit = ray_sphere_intersection(origins, directions)
+    # centre, inside, miss, behind, tangent
     assert hit.tolist() == [
         True,
         True,
         False,
         False,
         False,
-    ]  # centre, inside, miss, behind, tangent
+    ]
     torch.testing.assert_close(t_near[:2], torch.tensor([2.0, -1.0], dtype=torch.float64))
     torch.testing.assert_close(t_far[:2], torch.tensor([4.0, 1.0], dtype=torch.float64))
     assert (t_near[2:] == 0).all() and (t_far[2:] == 0).all()

@@ -57,6 +57,5 @@ def test_empty_mask_gives_zero_map_and_difference_uses_xor():
     )
     difference, xor = surface_map_difference(a, valid_a, b, valid_b)
     assert torch.equal(xor, full & ~half)
-    torch.testing.assert_close(
-        difference[..., 2], torch.where(half, -1.0, 1.0)
-    )  # z: 1 - 2 or 1 - 0
+    # z: 1 - 2 or 1 - 0
+    torch.testing.assert_close(difference[..., 2], torch.where(half, -1.0, 1.0))

@@ -68,6 +68,5 @@ def test_directions_under_anisotropic_scale_keep_points_on_the_ray():
     torch.testing.assert_close(
         mapped_origins + (distance * factor)[..., None] * mapped_dirs, expected
     )
-    assert not np.allclose(
-        factor.numpy(), factor.numpy()[0, 0]
-    )  # anisotropic: factor varies by ray
+    # anisotropic: factor varies by ray
+    assert not np.allclose(factor.numpy(), factor.numpy()[0, 0])

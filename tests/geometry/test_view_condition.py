@@ -236,12 +236,13 @@ def test_view_condition_by_hand():
     intrinsics = torch.tensor([[100.0, 0.0, 49.5], [0.0, 100.0, 39.5], [0.0, 0.0, 1.0]])
     cam_to_obj = torch.eye(4)
     cam_to_obj[:3, 3] = torch.tensor([0.1, 0.2, -2.0])
+    # centre (149.5, 39.5): 100 px right = 45 degrees
     boxes = torch.tensor(
         [
             [39.5, 19.5, 59.5, 59.5],  # centred on the principal point, 20 x 40 pixels
             [139.5, 29.5, 159.5, 49.5],
         ]
-    )  # centre (149.5, 39.5): 100 px right = 45 degrees
+    )
     condition = view_condition(intrinsics, cam_to_obj, (80, 100), boxes)
     assert condition.shape == (2, 7)
     torch.testing.assert_close(condition[:, :3], torch.tensor([[0.1, 0.2, -2.0]] * 2))
@@ -277,9 +278,8 @@ def test_view_condition_of_a_real_camera_and_estimate():
     condition = view_condition(intrinsics, cam_to_obj, (128, 128), full)
     expected_centre = rotation.T @ (cam_to_world[:3, 3] - translation) / scale
     torch.testing.assert_close(condition[:3], expected_centre)
-    torch.testing.assert_close(
-        condition[3:], torch.tensor([0.0, 0.0, 1.0, 1.0])
-    )  # whole image: ratio 1
+    # whole image: ratio 1
+    torch.testing.assert_close(condition[3:], torch.tensor([0.0, 0.0, 1.0, 1.0]))
 
 
 def test_view_condition_refuses_an_empty_or_non_finite_box():

@@ -46,13 +46,11 @@ def test_cli_test_writes_the_per_iteration_errors_and_timing(deepddf_checkpoint,
     )
     report = json.loads((tmp_path / "summary" / "test_errors.json").read_text())
     assert set(report["per_iteration"]) == {"T", "R", "S"}
-    assert all(
-        len(values) == 3 for values in report["per_iteration"].values()
-    )  # initial + 2 iterations
+    # initial + 2 iterations
+    assert all(len(values) == 3 for values in report["per_iteration"].values())
     assert report["mode"] == f"classical_{method}" and report["network"]["method"] == method
-    assert (
-        report["per_iteration"]["T"][1] != report["per_iteration"]["T"][0]
-    )  # the optimiser moved the estimates
+    # the optimiser moved the estimates
+    assert report["per_iteration"]["T"][1] != report["per_iteration"]["T"][0]
     assert (tmp_path / "summary" / "test_convergence.png").is_file()
     timing = json.loads((tmp_path / "summary" / "test_timing.json").read_text())
     assert timing["method"] == method and len(timing["seconds_per_iteration_per_trajectory"]) == 2
@@ -89,9 +87,8 @@ def test_the_deepddf_of_a_transposer_checkpoint_is_used(deepddf_checkpoint, tmp_
     torch.testing.assert_close(module.latent_table, transposer.latent_table)
     for name, value in transposer.deepddf.state_dict().items():
         torch.testing.assert_close(module.deepddf.state_dict()[name], value)
-    assert not hasattr(module, "net") and not any(
-        p.requires_grad for p in module.parameters()
-    )  # nothing to train
+    # nothing to train
+    assert not hasattr(module, "net") and not any(p.requires_grad for p in module.parameters())
 
 
 def test_its_settings_are_its_own_arguments(deepddf_checkpoint):

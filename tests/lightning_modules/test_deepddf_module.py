@@ -72,9 +72,8 @@ def test_training_steps_fit_a_batch():
         losses.append(loss.item())
     assert sum(losses[-5:]) / 5 < 0.7 * sum(losses[:5]) / 5
     looked_up = module.latents(torch.arange(module.latents.num_embeddings))
-    assert (
-        looked_up.norm(dim=-1).max() <= 1.0 + 1e-5
-    )  # latent_max_norm applies at lookup, as in DeepSDF's option
+    # latent_max_norm applies at lookup, as in DeepSDF's option
+    assert looked_up.norm(dim=-1).max() <= 1.0 + 1e-5
     free = DeepDDFModule(num_instances=200, **FAST)  # the paper's default: no bound
     assert free.latents(torch.arange(200)).norm(dim=-1).max() > 1.0
 
@@ -99,9 +98,8 @@ def test_fit_resume_and_test_write_their_outputs(tmp_path):
     )
     resumed_trainer.fit(resumed, datamodule=small_data(), ckpt_path=last)
     assert resumed.global_step == steps_after_two * 3 // 2  # one more epoch, not three
-    torch.testing.assert_close(
-        resumed.initial_latents, saved_initial
-    )  # not the resumed run's fresh draw
+    # not the resumed run's fresh draw
+    torch.testing.assert_close(resumed.initial_latents, saved_initial)
 
     loaded = DeepDDFModule.load_from_checkpoint(last)
     saved = torch.load(last, weights_only=True)["state_dict"]  # the config is an allowed global

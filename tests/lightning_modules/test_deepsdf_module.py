@@ -67,13 +67,11 @@ def test_codes_start_as_deepsdf_initialises_them_and_are_bounded_at_lookup():
     torch.manual_seed(0)
     module = DeepSDFModule(network=PAPER_DEEPSDF, num_instances=400, latent_max_norm=None)
     weight = module.latents.weight.detach()
-    assert abs(weight.std().item() - 1 / math.sqrt(256)) < 0.02 / math.sqrt(
-        256
-    )  # CodeInitStdDev 1 / √Z
+    # CodeInitStdDev 1 / √Z
+    assert abs(weight.std().item() - 1 / math.sqrt(256)) < 0.02 / math.sqrt(256)
     torch.testing.assert_close(module.initial_latents, weight)
-    bounded = DeepSDFModule(
-        network=SMALL_NETWORK, num_instances=50, latent_init_std=4.0
-    )  # CodeBound 1.0
+    # CodeBound 1.0
+    bounded = DeepSDFModule(network=SMALL_NETWORK, num_instances=50, latent_init_std=4.0)
     assert bounded.latents.weight.norm(dim=-1).min() > 1.0
     assert bounded.latents(torch.arange(50)).norm(dim=-1).max() <= 1.0 + 1e-5
 
@@ -166,9 +164,8 @@ def test_fit_resume_and_a_self_contained_checkpoint(tmp_path):
     ]
     assert [record["epoch"] for record in history] == [0, 1]
     last = tmp_path / "checkpoints" / "last.ckpt"
-    saved = torch.load(
-        last, map_location="cpu", weights_only=True
-    )  # the config is an allowed global
+    # the config is an allowed global
+    saved = torch.load(last, map_location="cpu", weights_only=True)
     torch.testing.assert_close(saved["initial_latents"], module.initial_latents)
     assert (
         saved["initial_latents"] - module.latents.weight.detach()

@@ -105,9 +105,8 @@ def test_the_score_aurocs_rank_the_final_estimates_for_both_successes():
     )
     summary = distributions.summary()
     angles, offsets = ANGLES_DEG[-1], OFFSETS_M[-1]
-    usable = [
-        a <= 15 and t <= 0.05 for a, t in zip(angles, offsets, strict=True)
-    ]  # [F, T, T, F, F]
+    # [F, T, T, F, F]
+    usable = [a <= 15 and t <= 0.05 for a, t in zip(angles, offsets, strict=True)]
     coarse = [a <= 30 for a in angles]  # [T, T, T, F, T]
     assert summary["score_auroc"] == pytest.approx(pair_auroc(score, usable)) == pytest.approx(0.5)
     assert (

@@ -139,15 +139,13 @@ def test_one_bad_iteration_is_skipped_and_undone_and_training_goes_on(
     after = module.net.state_dict()
     assert len(calls) == 3 and module.nonfinite.skipped == 1 and module.nonfinite.consecutive == 0
     parameters = [name for name, _ in module.net.named_parameters()]
-    for name in (
-        parameters
-    ):  # iteration 1 (the NaN) took no step: iteration 2 starts from iteration 1's weights
+    # iteration 1 (the NaN) took no step: iteration 2 starts from iteration 1's weights
+    for name in parameters:
         torch.testing.assert_close(snapshots[2][name], snapshots[1][name], rtol=0, atol=0)
     for name, buffer in at_skip[0].items():  # and its forward's BatchNorm statistics were undone
         torch.testing.assert_close(buffer, snapshots[0][name], rtol=0, atol=0)
-    assert any(
-        not torch.equal(before[k], snapshots[1][k]) for k in parameters
-    )  # iteration 0 stepped
+    # iteration 0 stepped
+    assert any(not torch.equal(before[k], snapshots[1][k]) for k in parameters)
     assert any(not torch.equal(snapshots[2][k], after[k]) for k in parameters)  # and iteration 2
     assert all(torch.isfinite(v).all() for v in after.values() if v.is_floating_point())
 
@@ -247,6 +245,7 @@ def test_a_deepddf_checkpoint_records_its_shapes_and_refuses_to_fit_others(tmp_p
                 f"--trainer.default_root_dir={tmp_path / 'other'}",
             ]
         )
+    # its own shapes: validated
     cli.main(
         [
             "validate",
@@ -255,7 +254,7 @@ def test_a_deepddf_checkpoint_records_its_shapes_and_refuses_to_fit_others(tmp_p
             f"--trainer.default_root_dir={tmp_path / 'run'}",
             "--trainer.limit_val_batches=1",
         ]
-    )  # its own shapes: validated
+    )
     # validated on other shapes (its own latents scored against other chairs, silently)
     with pytest.raises(
         ValueError, match="latents belong to .* validate it on the data it was trained on"

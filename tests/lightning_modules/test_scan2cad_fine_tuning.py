@@ -68,12 +68,10 @@ def test_items_hold_the_ground_truth_in_the_first_camera_frame(fixture, tmp_path
         rtol=0,
     )
     torch.testing.assert_close(item["cam_to_world"][0], torch.eye(4), atol=1e-5, rtol=0)
-    assert (
-        item["mask"][item["view_valid"]].flatten(1).any(1).all()
-    )  # every real view sees the object
-    assert (
-        abs(float(item["up"] @ item["rotation"][:, 1]) - 1.0) < 1e-4
-    )  # the object stands upright on the floor
+    # every real view sees the object
+    assert item["mask"][item["view_valid"]].flatten(1).any(1).all()
+    # the object stands upright on the floor
+    assert abs(float(item["up"] @ item["rotation"][:, 1]) - 1.0) < 1e-4
 
 
 def test_oracle_predictions_score_every_object_in_both_conventions(fixture, tmp_path):
@@ -180,17 +178,15 @@ def test_fine_tune_and_test_from_the_cli_write_the_benchmark_tables(fixture, pre
     ]
     cli.main(["fit", *common, "--trainer.max_epochs=1"])
     checkpoint = root / "checkpoints" / "last.ckpt"
-    assert checkpoint.is_file() and list(
-        (tmp_path / "z").rglob("*.pt")
-    )  # the CAD latents were cached
+    # the CAD latents were cached
+    assert checkpoint.is_file() and list((tmp_path / "z").rglob("*.pt"))
     recorded = torch.load(checkpoint, map_location="cpu", weights_only=False)["hyper_parameters"]
     own = set(inspect.signature(TransPoserModule.__init__).parameters) - {"self"}
     assert {
         name for name in recorded if not name.startswith("_")
     } <= own  # test --ckpt_path hands them back
-    assert (
-        recorded["deepddf_network"] is not None and recorded["network"] is not None
-    )  # from the pretrained file
+    # from the pretrained file
+    assert recorded["deepddf_network"] is not None and recorded["network"] is not None
     start.unlink()  # the fine-tuned checkpoint is self-contained
     cli.main(["test", *common, f"--ckpt_path={checkpoint}"])
     summary = root / "summary" / "scan2cad"
@@ -217,9 +213,8 @@ def test_fine_tune_and_test_from_the_cli_write_the_benchmark_tables(fixture, pre
     assert json.loads((summary / "timing.json").read_text())["seconds_per_iteration_per_object"] > 0
     errors = json.loads((root / "summary" / "test_errors.json").read_text())
     assert len(errors["per_iteration"]["T"]) == 3  # initial estimate + 2 iterations
-    rows = (
-        (summary / "scores.csv").read_text().splitlines()
-    )  # the scores' side file: one row per estimate
+    # the scores' side file: one row per estimate
+    rows = (summary / "scores.csv").read_text().splitlines()
     predicted = (
         (summary / "predictions_center" / "scene0001_00.csv").read_text().strip().splitlines()
     )
@@ -233,9 +228,8 @@ def test_fine_tune_and_test_from_the_cli_write_the_benchmark_tables(fixture, pre
     assert errors["score_calibration"]["count"] == len(rows) - 1
     several = json.loads((root / "summary" / "test_errors.json").read_text())
     assert several["score_calibration"]["count"] == len(rows) - 1
-    cli.main(
-        ["predict", *common, f"--ckpt_path={checkpoint}", "--data.init_args.test_split=test"]
-    )  # the option
+    # the option
+    cli.main(["predict", *common, f"--ckpt_path={checkpoint}", "--data.init_args.test_split=test"])
     lines = [
         json.loads(line)
         for path in (root / "predictions").glob("*.jsonl")

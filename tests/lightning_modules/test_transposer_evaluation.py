@@ -35,9 +35,8 @@ def test_shape_errors_without_a_surface_are_counted_not_hidden():
     evaluation.update_test(estimates, shape_errors, batch, target, floor=None)
     summary = evaluation.test_summary()
     assert summary["S_missing_per_iteration"] == [1, 2, 0]
-    assert summary["per_iteration"]["S"] == pytest.approx(
-        [2.0, 2.0, 1.0]
-    )  # x1e-3, over the finite ones
+    # x1e-3, over the finite ones
+    assert summary["per_iteration"]["S"] == pytest.approx([2.0, 2.0, 1.0])
     assert summary["per_iteration"]["T"] == pytest.approx([0.0, 1.0, 4.0])  # (0.1 t)^2 / 1e-2
     assert "S_true_latent" not in summary
     assert not evaluation.test_shape_missing.update_called  # reset for the next test epoch

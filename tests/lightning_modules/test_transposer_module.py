@@ -74,9 +74,8 @@ def test_flags_change_what_is_built(deepddf_checkpoint, fast):
     module = TransPoserModule(
         deepddf_checkpoint, **{**fast, "network": replace(fast["network"], use_nocs=False)}
     )
-    assert (
-        module.net.get_parameter(first_conv).shape[1] == 2
-    )  # depth + mask instead of surface map + mask
+    # depth + mask instead of surface map + mask
+    assert module.net.get_parameter(first_conv).shape[1] == 2
     with pytest.raises(ValueError, match="mode"):
         TransPoserModule(deepddf_checkpoint, mode="ma")
 
@@ -146,9 +145,8 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(
     first = trainer(tmp_path, 1, callbacks=[ModelCheckpoint(dirpath=checkpoints, save_last=True)])
     first.fit(module, datamodule=small_data())
     assert module.iterations_now() == 2  # still in the warm-up after epoch 0
-    assert (
-        first.callback_metrics["val/loss_after_curriculum"] == math.inf
-    )  # no checkpoint choice in the warm-up
+    # no checkpoint choice in the warm-up
+    assert first.callback_metrics["val/loss_after_curriculum"] == math.inf
     resumed = TransPoserModule(deepddf_checkpoint, **{**fast, "warmup_epochs": 2})
     seen = []
     original = resumed.run
@@ -166,13 +164,11 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(
     again.test(resumed, datamodule=small_data())
     report = json.loads((tmp_path / "summary" / "test_errors.json").read_text())
     assert set(report["per_iteration"]) == {"T", "R", "S"}
-    assert (
-        report["start"]["init_rotation"] == resumed.hparams.init_rotation
-    )  # what the test started from
+    # what the test started from
+    assert report["start"]["init_rotation"] == resumed.hparams.init_rotation
     assert report["start"]["multi_start"]["starts"] == 1
-    assert all(
-        len(values) == 5 for values in report["per_iteration"].values()
-    )  # initial + 4 iterations
+    # initial + 4 iterations
+    assert all(len(values) == 5 for values in report["per_iteration"].values())
     assert set(report["median_per_iteration"]) == {"T", "R", "S"}
     assert set(report["success_per_iteration"]) == {
         "R_within_5deg",
@@ -185,9 +181,8 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(
         len(v) == 5 and all(0 <= x <= 1 for x in v)
         for v in report["success_per_iteration"].values()
     )
-    calibration = report[
-        "score_calibration"
-    ]  # every tested estimate scored (limit_test_batches=1, batch 2)
+    # every tested estimate scored (limit_test_batches=1, batch 2)
+    calibration = report["score_calibration"]
     assert calibration["count"] == 2 and calibration["success"] == "R_within_15deg and t_within_5cm"
     assert "score_auroc" in report and sum(row["count"] for row in calibration["reliability"]) == 2
     assert (tmp_path / "summary" / "test_score_reliability.png").stat().st_size > 5_000
@@ -195,9 +190,8 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(
     assert "| 4 |" in (tmp_path / "summary" / "test_convergence.md").read_text()
     attention = torch.tensor(report["attention_per_iteration"])  # (4 iterations, 2 views used)
     assert attention.shape == (4, 2)
-    torch.testing.assert_close(
-        attention[:2], torch.tensor([[1.0, 0.0], [1.0, 0.0]])
-    )  # one view before t = 2
+    # one view before t = 2
+    torch.testing.assert_close(attention[:2], torch.tensor([[1.0, 0.0], [1.0, 0.0]]))
     torch.testing.assert_close(attention.sum(1), torch.ones(4))
     assert (tmp_path / "summary" / "test_attended_views.png").is_file()
     history = [
@@ -208,9 +202,8 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(
     assert all(len(record["per_iteration"]["T"]) == 5 for record in history)
     validation = small_data()
     validation.setup("fit")
-    validated = validation.val_set.instances[
-        :2
-    ]  # = their latent rows; limit_val_batches=1, batch 2
+    # = their latent rows; limit_val_batches=1, batch 2
+    validated = validation.val_set.instances[:2]
     table = resumed.latent_table
     initial_error = (table.mean(0) - table[validated]).pow(2).mean(-1).mean()
     for record in history:  # iteration 0 is the mean training latent
@@ -234,9 +227,8 @@ def test_curriculum_resumes_mid_schedule_and_test_writes_reports(
     # iteration 0 is the mean training latent: its MSE to each known test instance's row of the
     # table
     table = resumed.latent_table
-    tested = [
-        int(known.test_set[i]["latent_index"]) for i in range(2)
-    ]  # limit_test_batches=1, batch 2
+    # limit_test_batches=1, batch 2
+    tested = [int(known.test_set[i]["latent_index"]) for i in range(2)]
     expected = (table.mean(0) - table[tested]).pow(2).mean(-1).mean()
     assert latent_mse[0] == pytest.approx(float(expected), rel=1e-4)
 
@@ -347,12 +339,10 @@ def test_synthetic_shapes_mix_only_transposer_training_latents(
     data = small_data()
     data.setup("fit")
     module = TransPoserModule(deepddf_checkpoint, **fast, synthetic_shape_fraction=0.5)
-    torch.testing.assert_close(
-        module.mixing_latents(), module.latent_table
-    )  # not set up: every row
-    module.trainer = SimpleNamespace(
-        datamodule=data, strategy=None
-    )  # what setup reads of the trainer
+    # not set up: every row
+    torch.testing.assert_close(module.mixing_latents(), module.latent_table)
+    # what setup reads of the trainer
+    module.trainer = SimpleNamespace(datamodule=data, strategy=None)
     module.setup("fit")
     train_rows = {int(data.train_set[i]["latent_index"]) for i in range(len(data.train_set))}
     val_rows = {int(data.val_set[i]["latent_index"]) for i in range(len(data.val_set))}
@@ -612,9 +602,8 @@ def test_the_pose_refinement_follows_the_last_iteration_in_test_and_predict(
     for index, record in enumerate(records):
         item = built.datamodule.test_set[index]
         batch = {k: (v[None] if isinstance(v, torch.Tensor) else [v]) for k, v in item.items()}
-        assert (
-            len(record["per_iteration"]) == 4
-        )  # the initial estimate, 2 iterations, the refined estimate
+        # the initial estimate, 2 iterations, the refined estimate
+        assert len(record["per_iteration"]) == 4
         assert (
             record["per_iteration"][2] == record["per_iteration"][0] != record["per_iteration"][3]
         )

@@ -56,9 +56,8 @@ def test_validation_loss_sums_iterations_one_to_t(deepddf_checkpoint, fast, smal
     latent = module.latent_table[batch["latent_index"]]
     per_iteration = [naive_loss(e, batch, latent) for e in estimates]
     assert per_iteration[0] > 0.05  # the initial estimate is far off: including it would show
-    assert len({round(value, 6) for value in per_iteration}) == len(
-        per_iteration
-    )  # every step moves
+    # every step moves
+    assert len({round(value, 6) for value in per_iteration}) == len(per_iteration)
     summary = module.evaluation.validation_summary()
     assert summary["loss"] == pytest.approx(sum(per_iteration[1:]), rel=1e-5)
     assert summary["loss"] != pytest.approx(sum(per_iteration), rel=1e-3)

@@ -145,9 +145,8 @@ def test_thresholds_are_inclusive():
         "scale": torch.tensor([[1.2, 1.2, 1.2], [1.0, 1.0, 1.0]], dtype=torch.float64),
     }
     result = alignment_accuracy(preds, target, ["03001627", "03001627"])
-    assert (
-        result["instance_average"].item() == 0.5
-    )  # the first sits on all three thresholds; the second 0.001° over
+    # the first sits on all three thresholds; the second 0.001° over
+    assert result["instance_average"].item() == 0.5
 
 
 @pytest.mark.parametrize("two_axis", [False, True])
@@ -168,9 +167,8 @@ def test_benchmark_rotation_error_matches_a_scipy_loop_with_its_quirks():
     rng = np.random.default_rng(3)
     gt = Rotation.random(60, random_state=4)
     pred = gt * Rotation.from_rotvec(rng.normal(scale=0.6, size=(60, 3)))
-    norms = rng.choice(
-        [1.0, 0.9, 1.1, 2.0], size=60
-    )  # unnormalised, as a prediction file may hold them
+    # unnormalised, as a prediction file may hold them
+    norms = rng.choice([1.0, 0.9, 1.1, 2.0], size=60)
     quaternions = pred.as_quat(scalar_first=True) * norms[:, None]
     labels = list(rng.choice(LABELS, 60))
     expected = []
@@ -186,9 +184,8 @@ def test_benchmark_rotation_error_matches_a_scipy_loop_with_its_quirks():
             dot = abs(
                 quaternions[i] @ (gt[i] * _about_up(360.0 * k / steps)).as_quat(scalar_first=True)
             )
-            errors.append(
-                0.0 if dot > 1 else math.degrees(2 * math.acos(dot))
-            )  # acos domain error → 0
+            # acos domain error → 0
+            errors.append(0.0 if dot > 1 else math.degrees(2 * math.acos(dot)))
         expected.append(min(errors))
     target = torch.from_numpy(gt.as_quat(scalar_first=True))
     result = scan2cad_rotation_error(torch.from_numpy(quaternions), target, labels)

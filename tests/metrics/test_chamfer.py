@@ -53,9 +53,8 @@ def test_nearest_neighbour_matches_kdtree(chunk_size, search):
 
 @pytest.mark.parametrize("search", SEARCHES)
 def test_nearest_neighbour_is_accurate_far_from_the_origin_in_float32(search):
-    points, reference = (
-        cloud.float() * 0.05 + 300.0 for cloud in _clouds([500, 400], 2)
-    )  # 5 cm, 300 m away
+    # 5 cm, 300 m away
+    points, reference = (cloud.float() * 0.05 + 300.0 for cloud in _clouds([500, 400], 2))
     expected, _ = cKDTree(reference.double().numpy()).query(points.double().numpy())
     distance = nearest_neighbor_distance(points, reference, chunk_size=64, search=search)
     np.testing.assert_allclose(distance.numpy(), expected, rtol=1e-5)
@@ -134,9 +133,8 @@ def test_a_huge_chunk_size_on_small_clouds_allocates_no_more_than_the_clouds_nee
     largest = max(event.cpu_memory_usage for event in profiler.events())
     assert largest <= 8 * 300 * 200
     np.testing.assert_allclose(distance.numpy(), _brute_force_nearest(points, reference), rtol=1e-6)
-    huge = nearest_neighbor_distance(
-        points, reference, chunk_size=10**15, search=search
-    )  # would be petabytes
+    # would be petabytes
+    huge = nearest_neighbor_distance(points, reference, chunk_size=10**15, search=search)
     torch.testing.assert_close(huge, distance)
 
 
@@ -174,9 +172,8 @@ def test_padded_batch_with_lengths_equals_list():
     preds, target = _clouds([12, 30, 5], 7), _clouds([20, 9, 17], 8)
 
     def pad(clouds):
-        padded = torch.full(
-            (len(clouds), 40, 3), 1e6, dtype=torch.float64
-        )  # far garbage in the padding
+        # far garbage in the padding
+        padded = torch.full((len(clouds), 40, 3), 1e6, dtype=torch.float64)
         for i, cloud in enumerate(clouds):
             padded[i, : len(cloud)] = cloud
         return padded, torch.tensor([len(cloud) for cloud in clouds])

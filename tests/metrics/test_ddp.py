@@ -103,6 +103,5 @@ def test_two_processes_equal_one(tmp_path):
     assert expected["rotation_none"].shape == (N,) and not math.isnan(
         float(expected["chamfer"]["f_score"])
     )
-    assert (
-        0 < float(expected["shape"]["instance_average"]) < 1
-    )  # the sync of both counts is exercised
+    # the sync of both counts is exercised
+    assert 0 < float(expected["shape"]["instance_average"]) < 1

@@ -95,10 +95,11 @@ def test_quaternion_and_two_axis_inputs_equal_matrices():
         rotation_error(quaternions, target, reduction="none").numpy(), expected, atol=1e-7
     )
     matrix = _matrices(pred)
+    # not unit, not orthogonal
     two_axis = (
         3.0 * matrix[..., :, 1],
         matrix[..., :, 0] + 0.5 * matrix[..., :, 1],
-    )  # not unit, not orthogonal
+    )
     np.testing.assert_allclose(
         rotation_error(two_axis, target, reduction="none").numpy(), expected, atol=1e-7
     )

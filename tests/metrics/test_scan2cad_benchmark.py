@@ -147,9 +147,8 @@ def _write_fixture(folder: Path) -> tuple[Path, Path, Path]:
     g2 = a.add("03001627", "chair_a", "__SYM_NONE", [2, 1, 0.4], _upright(50), s, small)
     g3 = a.add("03001627", "chair_b", "__SYM_NONE", [4, 1, 0.4], _upright(90), s, small)
     t1 = a.add("04379243", "table_a", "__SYM_ROTATE_UP_4", [6, 1, 0.4], _upright(0), s, small)
-    a.add(
-        "04379243", "table_a", "__SYM_ROTATE_UP_4", [6.1, 1, 0.4], _upright(0), s, small
-    )  # 0.1 m from T1
+    # 0.1 m from T1
+    a.add("04379243", "table_a", "__SYM_ROTATE_UP_4", [6.1, 1, 0.4], _upright(0), s, small)
     b = a.add("02747177", "bin_a", "__SYM_ROTATE_UP_INF", [8, 1, 0.4], _upright(20), s, small)
     d = a.add(
         "03211117", "disp_a", "__SYM_NONE", [10, 1, 0.4], _upright(0), [0.5, 0.5, 0.5], [0.6, 0, 0]
@@ -200,9 +199,8 @@ def _write_fixture(folder: Path) -> tuple[Path, Path, Path]:
         _row("03928116", "piano_a", *at(p, scale=1.15)),  # 15 % scale error fits
     ]
 
-    scan_b = _Scene(
-        "scene0002_00", _matrix([0, 0, 0], _about("x", -90.0), [1, 1, 1])
-    )  # no CSV: ignored
+    # no CSV: ignored
+    scan_b = _Scene("scene0002_00", _matrix([0, 0, 0], _about("x", -90.0), [1, 1, 1]))
     scan_b.add("03001627", "chair_a", "__SYM_NONE", [0, 0, 0], _upright(0), s, small)
     scan_b.add("04256520", "sofa_a", "__SYM_NONE", [2, 0, 0], _upright(0), s, small)
 
@@ -628,9 +626,8 @@ def test_padded_numbers_alone_are_read_as_the_reference_reads_them(fixture_files
     assert _reference_benchmark(annotations, appearances, predictions) == EXPECTED_WITH_CENTER
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        warnings.filterwarnings(
-            "ignore", message=r"2 prediction rows have a pose"
-        )  # the fixture's half quaternions
+        # the fixture's half quaternions
+        warnings.filterwarnings("ignore", message=r"2 prediction rows have a pose")
         assert _counts(evaluate(annotations, appearances, predictions)) == EXPECTED_WITH_CENTER
 
 
@@ -664,9 +661,8 @@ def test_a_non_pose_is_scored_as_the_reference_does_with_a_warning_or_refused_wh
         r"\(first: .*scene0001_00.csv, row 2: " + problem,
     ):
         result = evaluate(annotations, appearances, predictions)
-    assert _counts(result) == _reference_benchmark(
-        annotations, appearances, predictions
-    )  # the numbers stay
+    # the numbers stay
+    assert _counts(result) == _reference_benchmark(annotations, appearances, predictions)
     with pytest.raises(
         ValueError, match=r"scene0001_00.csv, row 2: " + problem + r" \(--strict refuses"
     ):

@@ -199,9 +199,8 @@ def test_rows_of_the_other_convention_miss_the_models_with_a_large_center(
     shift = np.asarray(prediction_row(cabinet, True)[2:5]) - np.asarray(
         prediction_row(cabinet, False)[2:5]
     )
-    expected_shift = np.linalg.norm(
-        np.array([0.9, 1.4, 0.6]) * np.array([0.35, -0.2, 0.3])
-    )  # |A · c| = |s ⊙ c|
+    # |A · c| = |s ⊙ c|
+    expected_shift = np.linalg.norm(np.array([0.9, 1.4, 0.6]) * np.array([0.35, -0.2, 0.3]))
     assert (
         np.linalg.norm(shift) == pytest.approx(expected_shift, rel=1e-12) and expected_shift > 0.2
     )
@@ -236,9 +235,8 @@ def test_rows_match_a_numpy_decomposition_and_read_back_exactly(tmp_path, use_ce
     _, _, predictions = write_fixture(tmp_path)
     paths = write_prediction_csvs(predictions, tmp_path / "csv", use_center)
     text = paths[0].read_text()
-    assert (
-        text.startswith("02933112,cab_a,") and text.count("\n") == 3
-    )  # no header, leading zero kept
+    # no header, leading zero kept
+    assert text.startswith("02933112,cab_a,") and text.count("\n") == 3
     rows = [row for path in paths for row in read_predictions(path)]
     assert [(row.catid, row.id_cad, row.row) for row in rows] == [
         ("02933112", "cab_a", 1),
@@ -249,9 +247,8 @@ def test_rows_match_a_numpy_decomposition_and_read_back_exactly(tmp_path, use_ce
     ]
     for prediction, row in zip(predictions, rows, strict=True):
         written = torch.cat([row.translation, row.quaternion, row.scale]).numpy()
-        assert written.tolist() == list(
-            prediction_row(prediction, use_center)[2:]
-        )  # repr: exact round trip
+        # repr: exact round trip
+        assert written.tolist() == list(prediction_row(prediction, use_center)[2:])
         np.testing.assert_allclose(written, _numpy_row(prediction, use_center), rtol=0, atol=1e-12)
         assert math.isclose(np.linalg.norm(written[3:7]), 1.0, abs_tol=1e-12)
     assert not list((tmp_path / "csv").glob("*.tmp"))

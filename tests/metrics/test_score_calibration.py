@@ -31,9 +31,8 @@ def test_auroc_and_threshold_match_naive_references(seed):
     score = np.round(rng.random(60), 1)  # ties on purpose
     success = rng.random(60) < 1.2 - score  # lower scores succeed more often
     result = score_calibration(torch.as_tensor(score), torch.as_tensor(success), precision=0.8)
-    assert result["auroc"] == pytest.approx(
-        pair_auroc(score, success), abs=1e-6
-    )  # torchmetrics: float32
+    # torchmetrics: float32
+    assert result["auroc"] == pytest.approx(pair_auroc(score, success), abs=1e-6)
     tau = brute_threshold(score, success, 0.8)
     assert result["threshold"]["score"] == pytest.approx(tau)
     accepted = score <= tau

@@ -93,9 +93,8 @@ def test_identical_clouds_are_perfect():
     "shift, tau, f", [(0.03, 0.05, 1.0), (0.0625, 0.0625, 1.0), (0.1, 0.05, 0.0)]
 )
 def test_a_shifted_cloud_has_twice_the_shift_as_chamfer_distance(shift, tau, f):
-    cloud = (
-        _grid()
-    )  # points 0.5 m apart: the nearest neighbour of a shifted point is its own original
+    # points 0.5 m apart: the nearest neighbour of a shifted point is its own original
+    cloud = _grid()
     moved = cloud + torch.tensor([0.0, 0.0, shift], dtype=torch.float64)
     chamfer, f_score = shape_errors([moved], [cloud], tau)
     assert float(chamfer[0]) == pytest.approx(2 * shift, rel=1e-12)
@@ -116,10 +115,11 @@ def test_extra_far_points_lower_precision_only():
 
 def test_an_f_score_of_exactly_one_half_is_accurate():
     cloud = _grid()
+    # precision = recall = 1/2
     preds, target = (
         torch.cat([cloud, cloud + 10.0]),
         torch.cat([cloud, cloud - 10.0]),
-    )  # precision = recall = 1/2
+    )
     _, f_score = shape_errors([preds], [target])
     assert f_score.tolist() == [0.5]
     assert float(shape_accuracy([preds], [target], ["03001627"])["instance_average"]) == 1.0

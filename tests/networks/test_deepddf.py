@@ -86,9 +86,8 @@ def test_trilinear_features_match_a_hand_interpolation():
                         * (weight[1] if dy else 1 - weight[1])
                         * (weight[2] if dz else 1 - weight[2])
                     )
-                    expected += (
-                        w * grid[0, :, low[2] + dz, low[1] + dy, low[0] + dx]
-                    )  # (D, H, W) = (z, y, x)
+                    # (D, H, W) = (z, y, x)
+                    expected += w * grid[0, :, low[2] + dz, low[1] + dy, low[0] + dx]
         torch.testing.assert_close(features[sample], expected, atol=1e-5, rtol=1e-5)
     assert (features == 0).any() and (features != 0).any()
 
@@ -102,9 +101,8 @@ def camera_setup(distance):
 
 def test_depth_outside_the_sphere_is_sphere_distance_plus_entry_depth():
     torch.manual_seed(1)
-    model = DeepDDF(
-        replace(TINY, hit_threshold=0.0, surface_radius=1.0)
-    )  # hits: before the sphere exit
+    # hits: before the sphere exit
+    model = DeepDDF(replace(TINY, hit_threshold=0.0, surface_radius=1.0))
     latent = torch.randn(1, 16)
     _, pose, directions = camera_setup(2.5)
     result = query_camera_rays(model, latent, pose, directions)
@@ -168,9 +166,8 @@ def test_a_surface_point_outside_the_surface_radius_is_no_hit(radius):
         dim=-1,
     )[None]
     result = query_camera_rays(model, torch.zeros(1, 16), pose, directions)
-    impact = 3.0 * torch.linalg.vector_norm(
-        directions[0, :, :2], dim=-1
-    )  # b = 3 sin(angle to the axis)
+    # b = 3 sin(angle to the axis)
+    impact = 3.0 * torch.linalg.vector_norm(directions[0, :, :2], dim=-1)
     half_chord = (1.0 - impact.square()).clamp_min(0).sqrt()
     surface_radius = (impact.square() + (0.9 - half_chord).square()).sqrt()
     expected = (impact < 1.0) & (surface_radius <= radius)
@@ -307,9 +304,8 @@ def test_render_depth_in_a_region_equals_the_full_rendering_there_and_skips_the_
         if chunk_rays > 144:  # one call, on at most the largest region's rays instead of all 144
             assert len(queried) == 1 and queried[0] <= int(region.flatten(1).sum(1).max()) < 144
     handle.remove()
-    assert (
-        whole.mask[region].any() and whole.mask[~region].any()
-    )  # the region cuts through the object
+    # the region cuts through the object
+    assert whole.mask[region].any() and whole.mask[~region].any()
 
 
 def test_neighbour_directions_turn_right_and_down_by_the_offset():
@@ -343,9 +339,8 @@ def test_normals_from_neighbours_recover_a_plane():
     _, pose, directions = camera_setup(1.2)
     normals, valid = normals_from_neighbours(model, torch.zeros(1, 16), pose, directions)
     assert valid.sum() > 50
-    expected = pose[0, :3, :3].T @ torch.tensor(
-        [0.0, 0.0, -1.0]
-    )  # the plane's normal facing a camera at z < 0
+    # the plane's normal facing a camera at z < 0
+    expected = pose[0, :3, :3].T @ torch.tensor([0.0, 0.0, -1.0])
     angle = torch.rad2deg(torch.acos((normals[valid] @ expected).clamp(max=1.0)))
     assert angle.max() < 0.5
     assert (normals[~valid] == 0).all()

@@ -11,9 +11,8 @@ SMALL = DeepSDFConfig(latent_dim=5, hidden_dim=16, num_layers=6, skip_layers=(3,
 
 
 def linear(fan_in, fan_out, weight_norm=True):
-    return (
-        fan_in * fan_out + fan_out + (fan_out if weight_norm else 0)
-    )  # weight, bias, the norm's gain g
+    # weight, bias, the norm's gain g
+    return fan_in * fan_out + fan_out + (fan_out if weight_norm else 0)
 
 
 def test_the_default_network_is_deepsdfs_published_one():
@@ -46,11 +45,12 @@ def test_the_skip_layer_receives_the_network_input():
     )
     latent, points = torch.randn(2, 5), torch.randn(2, 7, 3)
     model(latent, points)
+    # (16 − 8) features of layer 2, then the 8 input values
     assert seen["input"].shape == (
         2,
         7,
         16,
-    )  # (16 − 8) features of layer 2, then the 8 input values
+    )
     torch.testing.assert_close(seen["input"][..., -8:-3], latent[:, None].expand(-1, 7, -1))
     torch.testing.assert_close(seen["input"][..., -3:], points)
 
@@ -188,9 +188,8 @@ def test_the_folded_field_drops_out_as_the_network_does_in_training_mode():
     torch.manual_seed(7)
     expected = model(latent[None], points[None])[0]
     torch.manual_seed(7)
-    torch.testing.assert_close(
-        sdf(points), expected, atol=1e-6, rtol=0
-    )  # the same masks, drawn in the same order
+    # the same masks, drawn in the same order
+    torch.testing.assert_close(sdf(points), expected, atol=1e-6, rtol=0)
     model.eval()
     torch.testing.assert_close(sdf(points), model(latent[None], points[None])[0], atol=1e-6, rtol=0)
 
@@ -227,9 +226,8 @@ def test_the_folded_fields_latent_graph_survives_point_gradients_and_no_grad_cre
     latent = torch.randn(5, requires_grad=True)
     points = torch.randn(50, 3, requires_grad=True)
     sdf = model.sdf_of(latent)
-    (normals,) = torch.autograd.grad(
-        sdf(points).sum(), points
-    )  # frees its graph, not the folded quantities'
+    # frees its graph, not the folded quantities'
+    (normals,) = torch.autograd.grad(sdf(points).sum(), points)
     assert normals.abs().sum() > 0
     sdf(points.detach()).sum().backward()
     expected = torch.autograd.grad(model(latent[None], points[None].detach())[0].sum(), latent)[0]
@@ -249,9 +247,8 @@ def test_the_folded_field_normalises_the_weights_once_not_per_call(monkeypatch):
     model = perturbed(SMALL, 10)
     latent, points = torch.randn(5), torch.randn(20, 3)
     model(latent[None], points[None])
-    assert (
-        len(calls) == SMALL.num_layers
-    )  # the patch sees the parametrisation: forward normalises every layer
+    # the patch sees the parametrisation: forward normalises every layer
+    assert len(calls) == SMALL.num_layers
     sdf = model.sdf_of(latent)
     assert len(calls) == 2 * SMALL.num_layers
     for _ in range(3):

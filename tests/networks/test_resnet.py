@@ -51,9 +51,8 @@ def test_parameter_count_matches_resnet18(paper_backbone):
     assert count(ResNet18(in_channels=2, width=16)) == resnet18_parameter_count(2, 16)
     assert paper_backbone.conv1.weight.shape == (64, 4, 7, 7)
     convs = [m for m in paper_backbone.modules() if isinstance(m, nn.Conv2d)]
-    assert (
-        sum(m.kernel_size == (3, 3) for m in convs) + 1 == 17
-    )  # 16 block convolutions + the stem: 17 + fc = 18
+    # 16 block convolutions + the stem: 17 + fc = 18
+    assert sum(m.kernel_size == (3, 3) for m in convs) + 1 == 17
     assert not any(isinstance(m, nn.Linear) for m in paper_backbone.modules())
 
 

@@ -118,9 +118,8 @@ def test_paper_defaults_and_sizes():
     assert all(count(layer) == 2 * attention + feed_forward for layer in model.decoder_layers)
     for projection in (model.encoder_token_proj, model.decoder_token_proj, model.current_view_proj):
         assert count(projection) == feature * d + d
-    assert (
-        model.camera_pe.weight.shape == (d, 7) and model.camera_pe.bias is None
-    )  # W_PE (7 x 256), transposed
+    # W_PE (7 x 256), transposed
+    assert model.camera_pe.weight.shape == (d, 7) and model.camera_pe.bias is None
     head_inputs = {name: head[0].in_features for name, head in model.update_heads.mlps.items()}
     assert head_inputs == {"p": d + 3, "d_g": d + 3, "d_r": d + 3, "s": d + 3, "z": d + 256}
     head_outputs = {name: head[-1].out_features for name, head in model.update_heads.mlps.items()}
@@ -250,9 +249,8 @@ def test_current_view_token_is_the_newest_view_projection():
     observed, predicted, difference, condition = make_inputs(2, 3)
     mask = torch.tensor([[True, True, False], [True, True, True]])
     previous = torch.randn(2, 2, model.query_input_dim)
-    previous_mask = torch.tensor(
-        [[True, False], [True, True]]
-    )  # sample 0: 2 > 1 views; sample 1: 3 > 2
+    # sample 0: 2 > 1 views; sample 1: 3 > 2
+    previous_mask = torch.tensor([[True, False], [True, True]])
     with torch.no_grad():
         features = model.features(observed, predicted, difference, mask)
         tokens = torch.cat([features, condition], dim=-1)
@@ -315,9 +313,8 @@ def test_first_step_queries_are_every_views_current_view_token():
         )
     assert torch.equal(query_mask, mask) and torch.equal(plain_mask, mask)
     torch.testing.assert_close(queries[mask], expected[mask])
-    torch.testing.assert_close(
-        plain[mask], expected_plain[mask]
-    )  # without the token: the decoder projection
+    # without the token: the decoder projection
+    torch.testing.assert_close(plain[mask], expected_plain[mask])
     assert (queries[~mask] == 0).all() and (plain[~mask] == 0).all()
 
 
@@ -330,9 +327,8 @@ def test_padded_views_do_not_change_the_output(train):
     estimate = make_estimate(2)
     previous = torch.randn(2, 5, model.query_input_dim)
     mask = torch.tensor([[True, True, True, False, False], [True] * 5])
-    previous_mask = torch.tensor(
-        [[True, True, False, False, False], [True] * 5]
-    )  # sample 0 just added a view
+    # sample 0 just added a view
+    previous_mask = torch.tensor([[True, True, False, False, False], [True] * 5])
     for tensor in (observed, predicted, difference, condition):
         tensor[0, 3:] = float("nan")
     previous[0, 2:] = float("nan")
@@ -356,9 +352,8 @@ def test_padded_views_do_not_change_the_output(train):
     torch.testing.assert_close(
         padded.attention[:, [0, 1, 5]][..., :3], alone.attention, atol=1e-5, rtol=1e-5
     )
-    if (
-        not train
-    ):  # in eval mode BatchNorm does not mix the samples: batch the padded one with another
+    # in eval mode BatchNorm does not mix the samples: batch the padded one with another
+    if not train:
         batched = run([0, 1], slice(None), slice(None))
         assert_updates_close(
             Update(*(t[:1] for t in batched.update.as_tuple())), alone.update, atol=1e-5, rtol=1e-5
@@ -414,9 +409,8 @@ def test_viewing_condition_and_previous_tokens_matter_only_when_built():
             full(*inputs, mask, estimate).update.p, full(*changed, mask, estimate).update.p
         )
         a = full(*inputs, mask, estimate, previous).update.p
-        assert not torch.allclose(
-            a, full(*inputs, mask, estimate, previous + 1.0).update.p
-        )  # momentum input
+        # momentum input
+        assert not torch.allclose(a, full(*inputs, mask, estimate, previous + 1.0).update.p)
         no_pe = model_of(replace(SMALL, use_camera_pe=False)).eval()
         torch.testing.assert_close(
             no_pe(*inputs, mask, estimate).update.p, no_pe(*changed, mask, estimate).update.p

@@ -291,9 +291,8 @@ def test_cabinet_fronts_and_handles_face_minus_z():
 def test_display_screens_face_minus_z_with_nothing_in_front():
     for instance in generate_many("display", 100):
         (screen,) = _parts(instance, "screen")
-        normal = -screen.rotation_matrix[
-            :, 2
-        ]  # the screen's thin axis is local Z, its front local -Z
+        # the screen's thin axis is local Z, its front local -Z
+        normal = -screen.rotation_matrix[:, 2]
         assert normal[2] < -math.cos(math.radians(13.0)), instance.key
         half = np.array(screen.size)
         for primitive in instance.primitives:

@@ -59,9 +59,8 @@ def test_chair_is_zero_on_its_surface_and_the_mesh_distance_outside():
     values = union_sdf(chair.primitives, on_surface)
     assert values.max() < 2e-3 and np.median(np.abs(values)) < 1e-6
     outside = np.random.default_rng(1).normal(size=(300, 3))
-    outside = (
-        outside / np.linalg.norm(outside, axis=1, keepdims=True) * 0.7
-    )  # beyond the 0.5 bounding sphere
+    # beyond the 0.5 bounding sphere
+    outside = outside / np.linalg.norm(outside, axis=1, keepdims=True) * 0.7
     np.testing.assert_allclose(
         union_sdf(chair.primitives, outside), surface_distance(mesh, outside), atol=3e-3
     )

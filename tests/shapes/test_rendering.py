@@ -133,9 +133,8 @@ def test_box_depth_and_normals_match_closed_form(renderer, eye):
     K, pose = camera(eye)
     view = renderer.render(box, K, pose)
     hit, depth, normals, face = box_closed_form(K, pose, half)
-    same_face = maximum_filter(face, size=3) == minimum_filter(
-        face, size=3
-    )  # no edges, no silhouettes
+    # no edges, no silhouettes
+    same_face = maximum_filter(face, size=3) == minimum_filter(face, size=3)
     inside = same_face & hit
     assert inside.sum() > 500 and len(np.unique(face[inside])) == 3  # three faces visible
     assert np.array_equal(view.mask[same_face], hit[same_face])

@@ -86,9 +86,8 @@ def test_deepsdfs_proportions_and_noise_scales():
     )
     radii = np.linalg.norm(uniform, axis=1)
     assert radii.max() <= 1.0 and uniform.shape == (1200, 3)
-    assert (
-        abs((radii < 0.5).mean() - 1 / 8) < 0.03
-    )  # uniform in the ball's volume, not in the radius
+    # uniform in the ball's volume, not in the radius
+    assert abs((radii < 0.5).mean() - 1 / 8) < 0.03
     assert abs((uniform > 0).mean() - 0.5) < 0.05
 
 
@@ -139,9 +138,8 @@ def test_an_inward_wound_mesh_flips_every_sign():
         mesh_sdf(BOX_MESH, points, 20_000, seed=1),
         mesh_sdf(inverted, points, 20_000, seed=1),
     )
-    clear = (
-        np.abs(outward) > 0.01
-    )  # beyond the samples' spacing (0.005), where the outward signs are right
+    # beyond the samples' spacing (0.005), where the outward signs are right
+    clear = np.abs(outward) > 0.01
     assert clear.mean() > 0.4
     np.testing.assert_array_equal(np.sign(inward[clear]), -np.sign(outward[clear]))
     np.testing.assert_allclose(np.abs(inward), np.abs(outward), atol=0.01)
