@@ -179,8 +179,7 @@ def demo(
     report = write_demo_report(out, runs["deepddf"], methods, online, figures, provenance, stages)
     print(
         f"\nwrote {report}; per-iteration test errors (0 = the initial estimate; T ×10⁻² m², R "
-        "×10⁻¹ rad, "
-        f"S ×10⁻³):\n"
+        "×10⁻¹ rad, S ×10⁻³):\n"
     )
     print(
         comparison_table(
@@ -237,10 +236,8 @@ def _check_run_folders(
     if used and not overwrite:
         raise RunFolderInUse(
             f"{', '.join(map(str, used))} already hold{'s' if len(used) == 1 else ''} a run: pass "
-            "--overwrite true "
-            f"to {command} to start over (deletes the checkpoints, summary/, predictions/ and "
-            "config*.yaml there), "
-            f"{alternative}, or choose another --out"
+            f"--overwrite true to {command} to start over (deletes the checkpoints, summary/, "
+            f"predictions/ and config*.yaml there), {alternative}, or choose another --out"
         )
 
 

@@ -41,8 +41,8 @@ def resolve_aliases(argv: list[str]) -> list[str]:
         normalised = value.strip().lower()
         if target in seen and seen[target][1] != normalised:
             raise ValueError(
-                f"conflicting values for {target}: {seen[target][0]} {seen[target][1]} and "
-                f"{key} {value}"
+                f"conflicting values for {target}: {seen[target][0]} {seen[target][1]} and {key} "
+                f"{value}"
             )
         seen[target] = (key, normalised)
         out.append(f"{target}={value}")

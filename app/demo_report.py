@@ -255,8 +255,8 @@ def confidence_table(reports: dict[str, dict]) -> str:
             "—"
             if threshold is None
             else (
-                f"score ≤ {threshold['score']:.3f}: {threshold['precision']:.0%} "
-                f"succeed, {threshold['accepted']:.0%} of estimates kept"
+                f"score ≤ {threshold['score']:.3f}: {threshold['precision']:.0%} succeed, "
+                f"{threshold['accepted']:.0%} of estimates kept"
             )
         )
         coarse = report.get("score_auroc_coarse")
@@ -304,13 +304,11 @@ def _deepddf_section(run: Path, out: Path) -> list[str]:
     lines = [
         "## DeepDDF: shape inference from one view",
         "",
-        "Each test chair's latent is inferred from one depth view, then 6 DeepDDF views of it are "
-        "fused "
-        f"into a point cloud and compared with the true mesh: mean squared Chamfer distance "
-        f"**{chamfer['mean'] / 1e-3:.2f} ×10⁻³** over {len(chamfer['per_instance'])} test chairs "
-        "(normalised "
-        f"by the true bounding-box diagonal; the paper's Table 2 unit). Per chair: "
-        f"[{_link(path, out)}]({_link(path, out)}).",
+        "Each test chair's latent is inferred from one depth view, then 6 DeepDDF views of it "
+        "are fused into a point cloud and compared with the true mesh: mean squared Chamfer "
+        f"distance **{chamfer['mean'] / 1e-3:.2f} ×10⁻³** over {len(chamfer['per_instance'])} "
+        "test chairs (normalised by the true bounding-box diagonal; the paper's Table 2 unit). "
+        f"Per chair: [{_link(path, out)}]({_link(path, out)}).",
         "",
     ]
     reconstructions = sorted((summary / "reconstructions").glob("*.ply"))
@@ -325,31 +323,26 @@ def _deepddf_section(run: Path, out: Path) -> list[str]:
     if history.is_file() and history.read_text().strip():
         last = json.loads(history.read_text().strip().splitlines()[-1])
         lines += [
-            "Validation (held-out views of training chairs, rendered with their learned latents): "
-            "mean "
-            f"inverse-distance error {last['val/inverse_depth_l1']:.4f} with the learned latents "
-            "vs "
-            f"{last['val/inverse_depth_l1_mean_shape']:.4f} with the mean latent; normals "
-            f"{last['val/normal_error_deg']:.1f}° off.",
+            "Validation (held-out views of training chairs, rendered with their learned "
+            f"latents): mean inverse-distance error {last['val/inverse_depth_l1']:.4f} with the "
+            f"learned latents vs {last['val/inverse_depth_l1_mean_shape']:.4f} with the mean "
+            f"latent; normals {last['val/normal_error_deg']:.1f}° off.",
             "",
         ]
     pca = summary / "latent_pca.png"
     if pca.is_file():
         drawn_by = (
             " Drawn by a `validate` of the tested checkpoint, so its title counts that run's "
-            "epochs (0), not "
-            "the training's."
+            "epochs (0), not the training's."
             if (Path(run) / "config_validate.yaml").is_file()
             else ""
         )
         lines += [
             "The learned latent codes, one point per training chair (numbered by latent row), on "
-            "their first two "
-            "principal components, each labelled with its share of the codes' variance: codes "
-            "still near their "
-            "random start share it out evenly, a few per cent per component; shape variation "
-            "DeepDDF has "
-            f"learned gathers it in the first components.{drawn_by}",
+            "their first two principal components, each labelled with its share of the codes' "
+            "variance: codes still near their random start share it out evenly, a few per cent "
+            "per component; shape variation DeepDDF has learned gathers it in the first "
+            f"components.{drawn_by}",
             "",
             f"![latent PCA]({_link(pca, out)})",
             "",
@@ -360,8 +353,7 @@ def _deepddf_section(run: Path, out: Path) -> list[str]:
     if views:
         lines += [
             "Held-out views of two training chairs, ground truth (left) and DeepDDF with the "
-            "learned latent "
-            "(right), depth above and normals below:",
+            "learned latent (right), depth above and normals below:",
             "",
             " ".join(
                 f'<img src="{_link(view, out)}" width="256" alt="truth | DeepDDF">'
@@ -413,14 +405,10 @@ def write_demo_report(
             "## How often the estimate is right",
             "",
             "After the last iteration on the unseen test trajectories (from the test's initial "
-            "estimates: "
-            f"{start_description(next(iter(reports.values())).get('start'))}, the true translation "
-            "plus noise): the "
-            "median rotation error and the fraction of trajectories whose rotation "
-            "(symmetry-aware) and translation "
-            "lie within each bound. An estimate is useful to a robot only within such bounds; the "
-            "means below hide "
-            "how many are.",
+            f"estimates: {start_description(next(iter(reports.values())).get('start'))}, the true "
+            "translation plus noise): the median rotation error and the fraction of trajectories "
+            "whose rotation (symmetry-aware) and translation lie within each bound. An estimate "
+            "is useful to a robot only within such bounds; the means below hide how many are.",
             "",
             successes,
         ]
@@ -439,11 +427,9 @@ def write_demo_report(
             "## Can an estimate be trusted?",
             "",
             "Every estimate carries a score computed from the observations alone: how well "
-            "DeepDDF's rendering at "
-            "the estimate explains the observed depth and silhouettes (0 best, 1 worst; "
-            "docs/confidence.md). The "
-            "AUROC says how well it separates right estimates from wrong ones (0.5 chance, 1 "
-            "perfect).",
+            "DeepDDF's rendering at the estimate explains the observed depth and silhouettes (0 "
+            "best, 1 worst; docs/confidence.md). The AUROC says how well it separates right "
+            "estimates from wrong ones (0.5 chance, 1 perfect).",
             "",
             confidence,
             *figures,
@@ -462,8 +448,7 @@ def write_demo_report(
         "## The data",
         "",
         "The embedded procedural dataset: rendered depth and normal images of each category's "
-        "instances "
-        f"([instances.json]({_link(out / 'instances.json', out)}) lists their keys and "
+        f"instances ([instances.json]({_link(out / 'instances.json', out)}) lists their keys and "
         "parameters).",
         "",
         f"![contact sheet]({_link(sheet, out)})",
@@ -472,14 +457,10 @@ def write_demo_report(
         "## TransPoser and the baseline on the test trajectories",
         "",
         "Every test trajectory starts from the same initial estimate for every method (iteration "
-        "0: the true "
-        "translation plus noise, a random rotation, random scale, the mean shape); each iteration "
-        "refines "
-        "it, with a new view of the trajectory every few iterations. T = translation MSE (×10⁻² "
-        "m²), R = "
-        "rotation error, symmetry-aware (×10⁻¹ rad), S = squared Chamfer distance of the estimated "
-        "shape "
-        "(×10⁻³). Per run: "
+        "0: the true translation plus noise, a random rotation, random scale, the mean shape); "
+        "each iteration refines it, with a new view of the trajectory every few iterations. T = "
+        "translation MSE (×10⁻² m²), R = rotation error, symmetry-aware (×10⁻¹ rad), S = squared "
+        "Chamfer distance of the estimated shape (×10⁻³). Per run: "
         + ", ".join(
             f"[{name}]({_link(run / 'summary' / 'test_errors.json', out)})"
             for name, run in methods.items()
@@ -495,14 +476,10 @@ def write_demo_report(
             "## Test trajectories, iteration by iteration",
             "",
             f"{next(iter(methods))} on {len(trajectory_figures)} test trajectories. Each row is "
-            "one iteration "
-            "(row 0: the initial estimate): the newest view the estimate has used, its observed "
-            "depth | the "
-            "estimate's DeepDDF depth rendered in that camera | their absolute difference (grey: "
-            "only one "
-            "silhouette covers the pixel; the mismatch is the fraction of the crop where the "
-            "silhouettes "
-            f"disagree). Colour bars in metres.",
+            "one iteration (row 0: the initial estimate): the newest view the estimate has used, "
+            "its observed depth | the estimate's DeepDDF depth rendered in that camera | their "
+            "absolute difference (grey: only one silhouette covers the pixel; the mismatch is "
+            "the fraction of the crop where the silhouettes disagree). Colour bars in metres.",
             "",
         ]
         lines += [
@@ -514,10 +491,9 @@ def write_demo_report(
             "## Online estimation, frame by frame",
             "",
             f"{next(iter(methods))} as `OnlineEstimator` (estimation/online.py) runs it on a live "
-            "sequence: "
-            "a frame in, the estimate out, starting from the first frame's median point, upright, "
-            "scale 1 "
-            "(not from the test's initial estimate). Rotation error not symmetry-aware.",
+            "sequence: a frame in, the estimate out, starting from the first frame's median "
+            "point, upright, scale 1 (not from the test's initial estimate). Rotation error not "
+            "symmetry-aware.",
             "",
             "```",
             *online_lines,

@@ -77,9 +77,8 @@ def shipped_weights(folder: Path, names: dict[str, str]) -> dict[str, Path]:
 
     how = (
         "`make reproduce` trains the three tiny models and exports them into weights/tiny/ (a few "
-        "hours on "
-        "2 CPU cores), or `python cli.py demo --train true` trains them for this demo without "
-        f"{folder}"
+        "hours on 2 CPU cores), or `python cli.py demo --train true` trains them for this demo "
+        f"without {folder}"
     )
     try:
         listed = verify_weights(folder)
@@ -106,8 +105,7 @@ def shipped_provenance(folder: Path, checkpoints: dict[str, Path]) -> list[str]:
     listed = read_checksums(folder)
     lines = [
         f"Shipped weights from `{folder}` (each file's sha256 checked against "
-        f"`{folder / CHECKSUMS}`; "
-        f"`make reproduce` trains them again):",
+        f"`{folder / CHECKSUMS}`; `make reproduce` trains them again):",
         "",
     ]
     for path in checkpoints.values():

@@ -136,8 +136,7 @@ def check_options(
     if scored_after is not None and scored_after < 1:
         raise ValueError(
             "--scored_after must be at least 1 (iterations before the hypotheses are pruned; "
-            "null: "
-            f"never), got {scored_after}"
+            f"null: never), got {scored_after}"
         )
     if kept < 1:
         raise ValueError(
@@ -146,14 +145,13 @@ def check_options(
     if not (math.isfinite(initial_size) and initial_size > 0):
         raise ValueError(
             "--initial_size must be positive and finite (the initial bounding-box diagonal in "
-            "metres: "
-            f"1 for chairs and displays, 2 for tables and cabinets), got {initial_size}"
+            f"metres: 1 for chairs and displays, 2 for tables and cabinets), got {initial_size}"
         )
     if up is not None:
         values = [float(value) for value in up]
         if len(values) != 3 or not all(map(math.isfinite, values)) or math.hypot(*values) < 1e-6:
             raise ValueError(
-                f"--up must be three finite numbers X Y Z, not all 0 (the world's up direction in "
+                "--up must be three finite numbers X Y Z, not all 0 (the world's up direction in "
                 f"the folder's poses; ScanNet: --up 0 0 1), got {values}"
             )
         up = torch.tensor(values, dtype=torch.float64)
@@ -183,7 +181,7 @@ def command_line(arguments: list[str]) -> list[str]:
             numbers.append(arguments.pop(0))
         if numbers and len(numbers) < 3:
             raise ValueError(
-                f"--up takes three numbers X Y Z (the world's up direction; ScanNet: --up 0 0 1), "
+                "--up takes three numbers X Y Z (the world's up direction; ScanNet: --up 0 0 1), "
                 f"got {' '.join(numbers)}"
             )
         joined.append(f"--up=[{','.join(numbers)}]" if numbers else argument)
@@ -376,8 +374,7 @@ def predict_folder(
     mesh = write_world_mesh(out / "shape_mesh.ply", module.deepddf, estimate, fusion_size)
     print(
         f"{len(records)} frames (final score {estimate.score:.3f}, 0 best, 1 worst): wrote "
-        f"{estimates}, {shape}, "
-        f"{mesh} and {len(overlays)} overlays in {out / 'overlays'}"
+        f"{estimates}, {shape}, {mesh} and {len(overlays)} overlays in {out / 'overlays'}"
     )
     return {"estimates": estimates, "shape": shape, "mesh": mesh, "overlays": overlays}
 

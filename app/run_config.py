@@ -51,8 +51,8 @@ class RunConfigCallback(SaveConfigCallback):
         if run_evidence(self.written.parent, checkpoint_dirs) == [self.written]:
             self.written.unlink()
             print(
-                f"the fit stopped before it wrote a checkpoint or a validation record: removed its "
-                f"{self.written}, so the folder can take the corrected run",
+                "the fit stopped before it wrote a checkpoint or a validation record: removed "
+                f"its {self.written}, so the folder can take the corrected run",
                 file=sys.stderr,
             )
         self.written = None

@@ -91,9 +91,9 @@ def check_scan2cad_paths(model, data) -> None:
             problems.append(f"model.init_args.init_weights is not set ({variable})")
         elif not Path(path).is_file():
             problems.append(
-                f"model.init_args.init_weights = {path} does not exist ({variable}: the "
-                "TransPoser checkpoint trained on synthetic trajectories that fine-tuning starts "
-                "from, python cli.py fit --config configs/transposer_<category>.yaml)"
+                f"model.init_args.init_weights = {path} does not exist ({variable}: the TransPoser "
+                "checkpoint trained on synthetic trajectories that fine-tuning starts from, "
+                "python cli.py fit --config configs/transposer_<category>.yaml)"
             )
     problems += path_problems({name: data_arguments.get(name) for name in PATHS})
     if problems:
@@ -175,12 +175,9 @@ def _in_use_message(
     )
     return (
         f"{root} already holds a run ({shown}): {other}a new fit there would mix its checkpoints "
-        "and "
-        f"history with the old run's.\n{resume}"
-        "  to start over:     add --overwrite true (deletes its checkpoints, summary/, "
-        "predictions/ and "
-        f"config*.yaml)\n"
-        f"  to keep both:      choose another --trainer.default_root_dir"
+        f"and history with the old run's.\n{resume}  to start over:     add --overwrite true "
+        "(deletes its checkpoints, summary/, predictions/ and config*.yaml)\n  to keep both:      "
+        "choose another --trainer.default_root_dir"
     )
 
 
@@ -270,7 +267,7 @@ def prepare_run_folder(trainer: dict, ckpt_path, overwrite: bool) -> None:
     if resumes and overwrite:
         raise RunFolderInUse(
             f"--overwrite true would delete the checkpoint that --ckpt_path {ckpt_path} resumes "
-            f"from: resume without --overwrite, or start over without --ckpt_path"
+            "from: resume without --overwrite, or start over without --ckpt_path"
         )
     if resumes:
         step = _checkpoint_step(Path(ckpt_path)) if Path(ckpt_path).is_file() else None

@@ -122,7 +122,7 @@ def verify_weights(folder: str | Path) -> dict[str, str]:
         if actual != expected:
             raise WeightsError(
                 f"{path}: sha256 {actual} differs from {expected} listed in {folder / CHECKSUMS} "
-                f"(a changed or truncated file, e.g. a Git LFS pointer instead of the weights)"
+                "(a changed or truncated file, e.g. a Git LFS pointer instead of the weights)"
             )
     return listed
 

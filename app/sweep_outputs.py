@@ -61,9 +61,8 @@ def write_slurm_array(
             "# one (variant, seed) per task; add your cluster's --partition/--gres/--time lines "
             "here.",
             f"# when all tasks have finished: python cli.py ablation_sweep --config={config} "
-            f"--out={out} "
-            f"--known_shapes={str(known_shapes).lower()} --launcher=collect (with the same "
-            "--variants/--seeds)",
+            f"--out={out} --known_shapes={str(known_shapes).lower()} --launcher=collect (with the "
+            "same --variants/--seeds)",
             "set -euo pipefail",
             f"cd {shlex.quote(str(cli_path.parent))}",
             "TASKS=(",
@@ -164,9 +163,8 @@ def distribution_lines(
     rates = ("R_within_5deg", "R_within_15deg", "R_within_30deg", "t_within_5cm")
     lines = [
         "",
-        "After the last iteration: median R (degrees) and the fractions of trajectories within 5°, "
-        "15°, "
-        "30° and 5 cm (mean ± std over the seeds):",
+        "After the last iteration: median R (degrees) and the fractions of trajectories within "
+        "5°, 15°, 30° and 5 cm (mean ± std over the seeds):",
         "",
     ]
     rows, numbers = [], {}
@@ -200,8 +198,8 @@ def known_shape_lines(
     lines = [
         "",
         "Known shapes (the validation chairs: DeepDDF training shapes, unseen by TransPoser; "
-        "S_true = S of "
-        "the true latents, the floor DeepDDF sets; gap closed = (S_0 - S_T) / (S_0 - S_true)):",
+        "S_true = S of the true latents, the floor DeepDDF sets; gap closed = (S_0 - S_T) / (S_0 "
+        "- S_true)):",
         "",
     ]
     rows, numbers = [], {}

@@ -221,9 +221,8 @@ def report(summary: dict) -> str:
     """The numbers of :func:`run` as a markdown table."""
     lines = [
         f"{summary['points']} × {summary['reference']} points (float32), {summary['threads']} "
-        "thread(s), "
-        f"chunk_size {summary['chunk_size']}, median of {summary['repeats']}; {summary['cpu']}; "
-        f"torch {summary['torch']}, scipy {summary['scipy']}",
+        f"thread(s), chunk_size {summary['chunk_size']}, median of {summary['repeats']}; "
+        f"{summary['cpu']}; torch {summary['torch']}, scipy {summary['scipy']}",
         *markdown_table(
             ["search", "seconds", "ratio (baseline / this)", "Chamfer", "rel. diff. vs exact"],
             [

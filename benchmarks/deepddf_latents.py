@@ -147,8 +147,7 @@ def training_source(checkpoint: str) -> ProceduralSource:
     if data.get("source") != "procedural" and data.get("shapenet_root"):
         raise ValueError(
             f"{checkpoint}: trained on ShapeNet ({data.get('shapenet_root')}); this benchmark "
-            "reads "
-            f"the procedural generator's parameters"
+            "reads the procedural generator's parameters"
         )
     source = ProceduralSource(
         data.get("category", "chair"),

@@ -458,8 +458,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"square GEMM {args.square_gemm}³ {dtype_name}: {rate:.3g} GFLOP/s")
     print(
         f"chunk_rays {args.chunk_rays}; {args.repeats} repeats (medians); {args.clock} clock; "
-        "paper's GPU: "
-        f"{PAPER_GPU_SECONDS_256} s per 256² image\n"
+        f"paper's GPU: {PAPER_GPU_SECONDS_256} s per 256² image\n"
     )
     results = []
     for network in args.networks:
@@ -480,28 +479,24 @@ def main(argv: list[str] | None = None) -> None:
                 results.append(result)
                 print(
                     f"  {network} {size}² {dtype_name}: {result.seconds:.3g} s, fraction "
-                    f"{result.fraction:.0%}"
-                    f" (repeats: {', '.join(f'{s:.3g} s' for s in result.all_seconds)})",
+                    f"{result.fraction:.0%} (repeats: "
+                    f"{', '.join(f'{s:.3g} s' for s in result.all_seconds)})",
                     flush=True,
                 )
     print()
     print(format_table(results))
     print(
         "\nProfile columns: share of one render's time (decoder = f_d, sampling = ray_features, "
-        "MLP = "
-        "f_mlp, rest = rays, sphere, chunking, images). GEMM GFLOP/s: F.linear over f_mlp's layer "
-        "shapes "
-        "in the same dtype, measured right before and after each render (median over repeats); "
-        "fraction: "
-        "the median over repeats of achieved / that render's GEMM rate (under changing load it can "
-        "differ "
-        "from the ratio of the two medians)."
+        "MLP = f_mlp, rest = rays, sphere, chunking, images). GEMM GFLOP/s: F.linear over f_mlp's "
+        "layer shapes in the same dtype, measured right before and after each render (median over "
+        "repeats); fraction: the median over repeats of achieved / that render's GEMM rate (under "
+        "changing load it can differ from the ratio of the two medians)."
     )
     if "bf16" in args.dtypes and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
         print(
-            "bf16: this CPU has no bf16 matrix instructions (avx512_bf16 / AMX) and oneDNN refuses "
-            "bf16, so "
-            "bf16 matrix products run in torch's reference kernel; fp32 is the fast path here."
+            "bf16: this CPU has no bf16 matrix instructions (avx512_bf16 / AMX) and oneDNN "
+            "refuses bf16, so bf16 matrix products run in torch's reference kernel; fp32 is the "
+            "fast path here."
         )
     if args.check_flops:
         for network in args.networks:
@@ -511,8 +506,8 @@ def main(argv: list[str] | None = None) -> None:
             rays = entering_rays(intrinsics(size), cam_to_obj, size, model.config.surface_radius)
             print(
                 f"FLOPs {network} {size}²: analytical "
-                f"{flops_per_image(model, size, size, rays):,}, "
-                f"FlopCounterMode {counted_flops(model, size, args.chunk_rays):,}"
+                f"{flops_per_image(model, size, size, rays):,}, FlopCounterMode "
+                f"{counted_flops(model, size, args.chunk_rays):,}"
             )
     agreements = []
     if args.agreement_views and "bf16" in args.dtypes:

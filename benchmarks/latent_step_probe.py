@@ -61,8 +61,7 @@ def probe_data(
     if data.num_latents != len(module.latent_table):
         raise ValueError(
             f"the data (num_procedural {settings.get('num_procedural')}) has {data.num_latents} "
-            "DeepDDF "
-            f"training chairs, the checkpoint's DeepDDF {len(module.latent_table)} latents"
+            f"DeepDDF training chairs, the checkpoint's DeepDDF {len(module.latent_table)} latents"
         )
     batch = default_collate(
         [data.test_set[i] for i in range(min(trajectories, len(data.test_set)))]

@@ -76,8 +76,8 @@ def main(argv: list[str] | None = None) -> dict:
         if values["step"]:
             print(
                 f"{name}: {len(values['step'])} validations, last at step {values['step'][-1]}: "
-                "median R "
-                f"{values['R_median_deg'][-1]:.1f}°, within 15° {values['R_within_15deg'][-1]:.0%}"
+                f"median R {values['R_median_deg'][-1]:.1f}°, within 15° "
+                f"{values['R_within_15deg'][-1]:.0%}"
             )
     plot(curves, args.plot)
     if args.json is not None:

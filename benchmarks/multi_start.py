@@ -197,8 +197,7 @@ def main(argv: list[str] | None = None) -> dict:
                 row = rows[-1]
                 print(
                     f"{mode} H={starts} {schedule}: median R {row['R_median_deg']:.1f}°, within "
-                    "15° "
-                    f"{row['R_within_15deg']:.0%}, AUROC {row['score_auroc']:.2f}, "
+                    f"15° {row['R_within_15deg']:.0%}, AUROC {row['score_auroc']:.2f}, "
                     f"{row['cpu_seconds_per_estimate']:.2f} CPU s per estimate",
                     flush=True,
                 )

@@ -115,11 +115,9 @@ def check_same_shapes(
         if deepddf_identity.get(key) != deepsdf_identity.get(key):
             raise ValueError(
                 f"the DeepDDF ({deepddf}) and the DeepSDF ({deepsdf}) were trained on different "
-                "shapes: "
-                f"{key} {deepddf_identity.get(key)!r} vs {deepsdf_identity.get(key)!r}; train the "
-                "DeepSDF "
-                f"with the DeepDDF run's data settings (configs/deepsdf_tiny.yaml matches "
-                f"configs/deepddf_tiny.yaml)"
+                f"shapes: {key} {deepddf_identity.get(key)!r} vs {deepsdf_identity.get(key)!r}; "
+                "train the DeepSDF with the DeepDDF run's data settings "
+                "(configs/deepsdf_tiny.yaml matches configs/deepddf_tiny.yaml)"
             )
 
 
@@ -340,11 +338,9 @@ def report(result: dict, args: argparse.Namespace) -> str:
     """The table of :func:`main` as markdown, with the DIST / DeepDDF ratios."""
     lines = [
         f"{result['shapes']} test shapes, {args.size}² observed view, {args.steps} Adam steps at "
-        f"lr {args.lr}; "
-        f"renders {args.render_size}²; DIST's tracer: {args.tracer}, omega {args.dist_omega}, "
-        f"{result['DIST']['sdf_points_per_render']:,} SDF points per render; seconds: {args.clock} "
-        "clock; "
-        f"{result['machine']}",
+        f"lr {args.lr}; renders {args.render_size}²; DIST's tracer: {args.tracer}, omega "
+        f"{args.dist_omega}, {result['DIST']['sdf_points_per_render']:,} SDF points per render; "
+        f"seconds: {args.clock} clock; {result['machine']}",
         "",
     ]
     rows = []

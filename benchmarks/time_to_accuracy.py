@@ -433,8 +433,7 @@ def main(argv: list[str] | None = None) -> dict:
     count = sum(len(batch["depth"]) for batch in batches)
     print(
         f"{count} test trajectories in {len(batches)} batches; {', '.join(methods)}; "
-        f"{args.threads} thread(s) "
-        f"on {device}",
+        f"{args.threads} thread(s) on {device}",
         flush=True,
     )
     estimates, seconds = measure(methods, reference, batches, device)
@@ -481,16 +480,15 @@ def main(argv: list[str] | None = None) -> dict:
     title = f"time to accuracy, {count} test trajectories, {args.threads} thread(s), {device}"
     write_plot(out / f"{RESULT_NAME}.png", curves, title)
     tables = (
-        f"### Summary\n\n{summary_table(curves)}\n"
-        f"### Time to accuracy\n\n{comparison_table(comparisons)}"
+        f"### Summary\n\n{summary_table(curves)}\n### Time to "
+        f"accuracy\n\n{comparison_table(comparisons)}"
     )
     header = (
         f"# Time to accuracy\n\n    {command}\n\n{date}; {machine}; {count} test trajectories "
         f"(batches of {len(batches[0]['depth'])}). Seconds: cumulative wall-clock seconds per "
-        "trajectory of "
-        "the estimation alone; T ×10⁻², R ×10⁻¹ rad, S ×10⁻³ (means over the trajectories); "
-        "iteration 0 is "
-        f"the shared initial estimate.\n\n![time to accuracy]({RESULT_NAME}.png)\n\n"
+        "trajectory of the estimation alone; T ×10⁻², R ×10⁻¹ rad, S ×10⁻³ (means over the "
+        "trajectories); iteration 0 is the shared initial estimate.\n\n![time to "
+        f"accuracy]({RESULT_NAME}.png)\n\n"
     )
     write_text_atomic(
         out / f"{RESULT_NAME}.md", header + tables + f"\n### Curves\n\n{curves_table(curves)}"

@@ -147,9 +147,8 @@ def machine_description() -> str:
     bf16_units = bool(flags & {"avx512_bf16", "amx_bf16"})
     return (
         f"{model_name}, {os.cpu_count()} CPUs, torch {torch.__version__} with "
-        f"{torch.get_num_threads()} "
-        f"threads, CPU capability {torch.backends.cpu.get_cpu_capability()}; flags: "
-        f"{' '.join(relevant)}; "
-        f"bf16 matrix units: {'yes' if bf16_units else 'no'} (oneDNN bf16 supported: "
+        f"{torch.get_num_threads()} threads, CPU capability "
+        f"{torch.backends.cpu.get_cpu_capability()}; flags: {' '.join(relevant)}; bf16 matrix "
+        f"units: {'yes' if bf16_units else 'no'} (oneDNN bf16 supported: "
         f"{torch.ops.mkldnn._is_mkldnn_bf16_supported()})"
     )

@@ -121,8 +121,7 @@ def main(argv: list[str] | None = None) -> dict:
     }
     print(
         f"training step {result['training_step_cpu_seconds']:.3f} CPU s per optimiser step; "
-        "inference "
-        f"{result['inference_iteration_cpu_seconds']:.3f} CPU s per iteration"
+        f"inference {result['inference_iteration_cpu_seconds']:.3f} CPU s per iteration"
     )
     if args.json is not None:
         write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")

@@ -424,8 +424,8 @@ def format_details(result: Result) -> str:
         if v
     )
     return (
-        f"  {result.network} {result.size}², active views per iteration {result.active_views} "
-        f"(× batch {result.batch}); {calls} GEMM-GFLOP per iteration "
+        f"  {result.network} {result.size}², active views per iteration {result.active_views} (× "
+        f"batch {result.batch}); {calls} GEMM-GFLOP per iteration "
         f"{result.gemm_gflop_per_iteration:.3g}"
     )
 
@@ -488,10 +488,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"GPU: {torch.cuda.get_device_name()}")
     print(
         f"{args.device}; {args.views} views of {args.size}², {args.iterations} iterations (a view "
-        "every "
-        f"{VIEWS_EVERY}), batch {args.batch}, crops {args.crop_size}²; {args.repeats} repeats "
-        "(median); "
-        f"{args.clock} clock; reference GEMM {args.square_gemm}³ fp32; paper: "
+        f"every {VIEWS_EVERY}), batch {args.batch}, crops {args.crop_size}²; {args.repeats} "
+        f"repeats (median); {args.clock} clock; reference GEMM {args.square_gemm}³ fp32; paper: "
         f"{PAPER_GPU_SECONDS_PER_ITERATION} s per iteration on an RTX 2080 Ti\n"
     )
     results = []
@@ -521,12 +519,10 @@ def main(argv: list[str] | None = None) -> None:
     print(format_table(results))
     print(
         "\nShares of the median estimate's time (module docstring: rendering = render_depth, "
-        "backbone = "
-        "network.features, transformer+heads = the rest of network.forward, latent gradient = the "
-        "gradient-informed latent step's direction, rest = surface maps, crops, "
+        "backbone = network.features, transformer+heads = the rest of network.forward, latent "
+        "gradient = the gradient-informed latent step's direction, rest = surface maps, crops, "
         "viewing condition, update). GEMM GFLOP/s: a square fp32 product right before and after "
-        "each "
-        "estimate. Per-call milliseconds of the median estimate:"
+        "each estimate. Per-call milliseconds of the median estimate:"
     )
     for result in results:
         print(format_details(result))

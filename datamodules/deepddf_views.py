@@ -71,18 +71,16 @@ def data_source(source: str | None, shapenet_root: Path | str | None) -> str:
         raise ValueError(
             "data.init_args.source is 'shapenet' but no ShapeNetCore v2 folder is given "
             "(data.init_args.shapenet_root, which the paper configs read from $SHAPENET_ROOT, is "
-            "unset). Either "
-            "point at ShapeNet: SHAPENET_ROOT=/path/to/ShapeNetCore.v2 python cli.py fit --config "
-            "…, or train on "
-            "the embedded procedural furniture instead: --data.init_args.source=procedural"
+            "unset). Either point at ShapeNet: SHAPENET_ROOT=/path/to/ShapeNetCore.v2 python "
+            "cli.py fit --config …, or train on the embedded procedural furniture instead: "
+            "--data.init_args.source=procedural"
         )
     if source == "procedural" and root is not None:
         raise ValueError(
             "data.init_args.source is 'procedural' but data.init_args.shapenet_root is set "
-            f"({root}; the paper "
-            "configs read $SHAPENET_ROOT): unset SHAPENET_ROOT or pass "
-            "--data.init_args.shapenet_root=null for "
-            "the procedural furniture, or --data.init_args.source=shapenet for ShapeNet"
+            f"({root}; the paper configs read $SHAPENET_ROOT): unset SHAPENET_ROOT or pass "
+            "--data.init_args.shapenet_root=null for the procedural furniture, or "
+            "--data.init_args.source=shapenet for ShapeNet"
         )
     return source
 
@@ -120,7 +118,7 @@ def empty_test_split(
     where = _where(source, shapenet_root, num_procedural)
     return (
         f"no test instances of {category!r} in {where}: each instance's split is a hash of its key "
-        f"(shapes.splits), and every one fell in train or val; test needs more instances"
+        "(shapes.splits), and every one fell in train or val; test needs more instances"
     )
 
 
@@ -145,12 +143,10 @@ def training_source(
     if len(train) == 0:
         raise ValueError(
             f"no training instances of {category!r} in "
-            f"{_where(source, shapenet_root, num_procedural)}: "
-            "the DeepDDF latent table (one row per training instance) and the data's latent "
-            "indices "
-            "are built from them in every stage, test included; each instance's split is a hash "
-            "of "
-            f"its key (shapes.splits), so this category needs more instances"
+            f"{_where(source, shapenet_root, num_procedural)}: the DeepDDF latent table (one row "
+            "per training instance) and the data's latent indices are built from them in every "
+            "stage, test included; each instance's split is a hash of its key (shapes.splits), so "
+            "this category needs more instances"
         )
     return train
 

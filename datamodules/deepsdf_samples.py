@@ -107,7 +107,7 @@ class SDFSubsetsDataset(Dataset):
     def __init__(self, samples: InstanceSDFSamples, samples_per_item: int, seed: int):
         if not 0 < samples_per_item <= samples.count:
             raise ValueError(
-                f"data.init_args.samples_per_item must lie in 1 … samples_per_instance = "
+                "data.init_args.samples_per_item must lie in 1 … samples_per_instance = "
                 f"{samples.count}, got {samples_per_item}"
             )
         self.samples, self.samples_per_item, self.seed = samples, samples_per_item, seed

@@ -175,7 +175,7 @@ class Scan2CADObjectsDataset(Dataset):
             if frame is None:
                 raise RuntimeError(
                     f"{scene.scene_dir}: frame {frame_index} became unusable ({reason}) after the "
-                    f"frame index was built: delete the scene's file in the cache folder"
+                    "frame index was built: delete the scene's file in the cache folder"
                 )
             frames.append(frame)
         depth = torch.stack([frame.depth for frame in frames])
@@ -360,8 +360,7 @@ class Scan2CADDataModule(LightningDataModule):
         }
         logger.info(
             "Scan2CAD %s (%s split) %s: %d usable objects in %d scenes; objects skipped: %s; "
-            "frames skipped: "
-            "%s",
+            "frames skipped: %s",
             role,
             split,
             h.category,
@@ -373,8 +372,7 @@ class Scan2CADDataModule(LightningDataModule):
         if not samples:
             hint = (
                 " (Scan2CAD's public annotations cover no scannetv2_test.txt scene: the usual "
-                "protocol tests on "
-                "the validation scans, data.init_args.test_split=val)"
+                "protocol tests on the validation scans, data.init_args.test_split=val)"
                 if split == "test"
                 else ""
             )
@@ -455,8 +453,7 @@ if __name__ == "__main__":
     if sys.argv[1:2] != ["inspect"]:
         sys.exit(
             "usage: python -m datamodules.scan2cad inspect --scannet-root R --annotations F "
-            "--appearances F "
-            "--shapenet-root S [--scenes ID ...] --json OUT"
+            "--appearances F --shapenet-root S [--scenes ID ...] --json OUT"
         )
     from datamodules.scan2cad_inspect import main
 

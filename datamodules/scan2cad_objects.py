@@ -108,8 +108,7 @@ def canonical_pose(
     if shear > _SHEAR_TOLERANCE or torch.linalg.det(rotation) <= 0:
         raise ValueError(
             f"scan {obj.id_scan}, aligned model {obj.model_index} ({obj.catid_cad}/{obj.id_cad}): "
-            "scan pose is "
-            f"not rotation · diag(scale) (column Gram deviation {shear:.2e}, det "
+            f"scan pose is not rotation · diag(scale) (column Gram deviation {shear:.2e}, det "
             f"{torch.linalg.det(rotation):.3f})"
         )
     return rotation, scale, translation

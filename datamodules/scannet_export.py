@@ -125,8 +125,8 @@ def read_camera_pose(path: str | Path) -> torch.Tensor | None:
     error = (rotation.T @ rotation - torch.eye(3, dtype=torch.float64)).abs().max().item()
     if error > 1e-3 or torch.linalg.det(rotation) <= 0:
         raise ValueError(
-            f"{path}: camera pose rotation is not a proper rotation (|RᵀR − I| = {error:.2e}, "
-            f"det = {torch.linalg.det(rotation).item():.4f})"
+            f"{path}: camera pose rotation is not a proper rotation (|RᵀR − I| = {error:.2e}, det "
+            f"= {torch.linalg.det(rotation).item():.4f})"
         )
     return pose
 

@@ -203,8 +203,8 @@ class TrajectoryDataModule(LightningDataModule):
         if self.train_set is None:
             deepddf_train, train, val = self._deepddf_training
             logger.info(
-                "TransPoser data: %d training / %d validation %s instances (of %d DeepDDF training "
-                "instances) from %s",
+                "TransPoser data: %d training / %d validation %s instances (of %d DeepDDF "
+                "training instances) from %s",
                 len(train),
                 len(val),
                 h.category,
@@ -215,9 +215,8 @@ class TrajectoryDataModule(LightningDataModule):
             )
             if not train:
                 raise ValueError(
-                    f"no TransPoser training instances for {h.category!r} "
-                    f"({len(deepddf_train)} DeepDDF training instances, "
-                    f"shapenet_root={h.shapenet_root})"
+                    f"no TransPoser training instances for {h.category!r} ({len(deepddf_train)} "
+                    f"DeepDDF training instances, shapenet_root={h.shapenet_root})"
                 )
             if not val and h.val_fraction > 0:
                 logger.warning(

@@ -118,7 +118,7 @@ class TrajectoryDataset(Dataset):
     ):
         if trajectories_per_instance < 1 or views_per_trajectory < 1:
             raise ValueError(
-                f"need trajectories_per_instance ≥ 1 and views_per_trajectory ≥ 1, got "
+                "need trajectories_per_instance ≥ 1 and views_per_trajectory ≥ 1, got "
                 f"{trajectories_per_instance}, {views_per_trajectory}"
             )
         if not 0.0 < scale_range[0] <= scale_range[1]:

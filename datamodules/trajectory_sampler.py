@@ -168,8 +168,7 @@ def sample_camera_path(
     if len(grid) == 0:
         raise ValueError(
             f"no grid point (step {grid_step}) in the hemisphere of radius {radius} lies outside "
-            "the "
-            f"object's box (half extents {half.round(3).tolist()}) + clearance {clearance}"
+            f"the object's box (half extents {half.round(3).tolist()}) + clearance {clearance}"
         )
     # occupancy of the admissible points, padded by one move
     extent = int(np.abs(grid).max()) + max_move

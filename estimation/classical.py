@@ -131,8 +131,7 @@ class ClassicalSettings:
         if not (self.damping_up > 1 and 0 < self.damping_down < 1):
             raise ValueError(
                 f"damping_up must exceed 1 and damping_down lie in (0, 1), got {self.damping_up} "
-                "and "
-                f"{self.damping_down}"
+                f"and {self.damping_down}"
             )
         if self.lambda_depth < 0 or self.lambda_latent < 0:
             raise ValueError(

@@ -108,8 +108,8 @@ def read_depth_folder(folder: str | Path) -> list[DepthFrame]:
     intrinsics = _read_matrix(folder / "intrinsics.txt", "intrinsics", (3, 3))
     if not (intrinsics[0, 0] > 0 and intrinsics[1, 1] > 0):
         raise DepthFolderError(
-            f"{folder / 'intrinsics.txt'}: intrinsics: focal lengths must be positive, "
-            f"got fx={intrinsics[0, 0]}, fy={intrinsics[1, 1]}"
+            f"{folder / 'intrinsics.txt'}: intrinsics: focal lengths must be positive, got "
+            f"fx={intrinsics[0, 0]}, fy={intrinsics[1, 1]}"
         )
     frames, size = [], None
     for name in names:
@@ -128,8 +128,8 @@ def read_depth_folder(folder: str | Path) -> list[DepthFrame]:
         mask = _read_png(mask_path, "mask")
         if mask.shape != depth.shape:
             raise DepthFolderError(
-                f"{mask_path}: mask: size {mask.shape[1]}×{mask.shape[0]} (W×H) differs from "
-                f"the depth's {depth.shape[1]}×{depth.shape[0]} ({depth_path})"
+                f"{mask_path}: mask: size {mask.shape[1]}×{mask.shape[0]} (W×H) differs from the "
+                f"depth's {depth.shape[1]}×{depth.shape[0]} ({depth_path})"
             )
         pose_path = folder / "pose" / f"{name}.txt"
         pose = _read_matrix(pose_path, "pose", (4, 4))
@@ -241,7 +241,7 @@ def _read_matrix(path: Path, field: str, shape: tuple[int, int]) -> np.ndarray:
     if not np.isfinite(matrix).all():
         raise DepthFolderError(
             f"{path}: {field}: non-finite values (ScanNet marks frames without a pose with -inf; "
-            f"leave such frames out)"
+            "leave such frames out)"
         )
     return matrix.astype(np.float32)
 
@@ -255,6 +255,6 @@ def _check_rigid(pose: np.ndarray, path: Path) -> None:
     error = np.abs(rotation.T @ rotation - np.eye(3)).max()
     if error > RIGID_TOLERANCE or abs(np.linalg.det(rotation) - 1.0) > RIGID_TOLERANCE:
         raise DepthFolderError(
-            f"{path}: pose: the top-left 3×3 is not a rotation (|RᵀR − I| up to {error:.2g}, "
-            f"det {np.linalg.det(rotation):.4g}); T_world_cam must be rigid"
+            f"{path}: pose: the top-left 3×3 is not a rotation (|RᵀR − I| up to {error:.2g}, det "
+            f"{np.linalg.det(rotation):.4g}); T_world_cam must be rigid"
         )

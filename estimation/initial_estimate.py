@@ -110,8 +110,8 @@ def initial_estimate(
     check_rotation_mode(rotation_mode, rotation_max_deg)
     if rotation_mode != "haar" and (rotation is None or rotation.shape != (size, 3, 3)):
         raise ValueError(
-            f"rotation_mode {rotation_mode!r} turns the true rotation: pass rotation as "
-            f"({size}, 3, 3), got {None if rotation is None else tuple(rotation.shape)}"
+            f"rotation_mode {rotation_mode!r} turns the true rotation: pass rotation as ({size}, "
+            f"3, 3), got {None if rotation is None else tuple(rotation.shape)}"
         )
     low, high = scale_range
     noise, scale, turns = [], [], []

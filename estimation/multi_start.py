@@ -153,8 +153,8 @@ def estimate_with_starts(
     starts, batch = schedule.starts, len(views.depth)
     if len(initial.p) != batch * starts:
         raise ValueError(
-            f"initial: need {batch} trajectories x {starts} starts = {batch * starts} rows, "
-            f"got {len(initial.p)}"
+            f"initial: need {batch} trajectories x {starts} starts = {batch * starts} rows, got "
+            f"{len(initial.p)}"
         )
     wide = repeat_views(views, starts) if starts > 1 else views
     split = iterations if schedule.scored_after is None else min(schedule.scored_after, iterations)

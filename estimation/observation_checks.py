@@ -413,8 +413,8 @@ def _raise(
             )
             extra = (
                 f": {nonfinite + nonpositive} of {total} mask pixels ({nonfinite} NaN/inf, "
-                f"{nonpositive} ≤ 0), "
-                f"above max_invalid_depth_fraction {policy.max_invalid_depth_fraction}"
+                f"{nonpositive} ≤ 0), above max_invalid_depth_fraction "
+                f"{policy.max_invalid_depth_fraction}"
             )
         elif name == "mask_emptied":
             pixels = int(details["mask_pixels"][b, v])
@@ -460,9 +460,9 @@ def _warn(
     if len(places) > MAX_LISTED:
         listed.append(f"… and {len(places) - MAX_LISTED} more views")
     logger.warning(
-        "observations cleaned in %d views: %d mask pixels with NaN/inf depth and %d with depth ≤ 0 "
-        "removed from the mask (their depth set to 0), %d NaN/inf depths outside the mask set to "
-        "0:\n  %s",
+        "observations cleaned in %d views: %d mask pixels with NaN/inf depth and %d with depth ≤ "
+        "0 removed from the mask (their depth set to 0), %d NaN/inf depths outside the mask set "
+        "to 0:\n  %s",
         report.views_cleaned,
         report.depth_nonfinite_in_mask,
         report.depth_nonpositive_in_mask,

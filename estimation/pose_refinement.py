@@ -68,7 +68,7 @@ class PoseRefinement:
     def __post_init__(self):
         if self.steps < 0 or self.latent_rounds < 0 or self.latent_steps < 0:
             raise ValueError(
-                f"refinement steps, latent_rounds and latent_steps must not be negative, got "
+                "refinement steps, latent_rounds and latent_steps must not be negative, got "
                 f"{self.steps}, {self.latent_rounds} and {self.latent_steps}"
             )
         if not self.lr > 0 or not self.latent_lr > 0:
@@ -77,7 +77,7 @@ class PoseRefinement:
             )
         if self.rays_per_view is not None and self.rays_per_view < 1:
             raise ValueError(
-                f"refinement rays_per_view must be at least 1 (or None: every pixel), got "
+                "refinement rays_per_view must be at least 1 (or None: every pixel), got "
                 f"{self.rays_per_view}"
             )
 

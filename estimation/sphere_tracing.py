@@ -132,8 +132,7 @@ class _CountedField:
             )
             raise ValueError(
                 f"sdf must return a tensor of shape ({len(points)},) for points ({len(points)}, "
-                "3), "
-                f"got {shape}"
+                f"3), got {shape}"
             )
         finite = torch.isfinite(values)
         if not finite.all():
@@ -322,8 +321,7 @@ def _sdf_gradient(
         if not values.requires_grad:
             raise ValueError(
                 "the sdf's values carry no autograd graph, so its gradient cannot give the "
-                "normals: "
-                "use TracingSettings(normals='central')"
+                "normals: use TracingSettings(normals='central')"
             )
         (gradient,) = torch.autograd.grad(values.sum(), inputs, create_graph=create_graph)
     return gradient
@@ -354,8 +352,7 @@ def _check_inputs(
     if intrinsics.dtype != cam_to_obj.dtype or intrinsics.device != cam_to_obj.device:
         raise ValueError(
             f"intrinsics ({intrinsics.dtype}, {intrinsics.device}) and cam_to_obj "
-            f"({cam_to_obj.dtype}, "
-            f"{cam_to_obj.device}) must share dtype and device"
+            f"({cam_to_obj.dtype}, {cam_to_obj.device}) must share dtype and device"
         )
     if not (intrinsics[0, 0] > 0 and intrinsics[1, 1] > 0):
         raise ValueError(

@@ -111,7 +111,7 @@ class ObservedStart:
         if rotation_mode not in (None, "yaw"):
             raise ValueError(
                 f"the observed start is upright with a random yaw; rotation_mode {rotation_mode!r} "
-                f"needs the true pose (a synthetic start)"
+                "needs the true pose (a synthetic start)"
             )
         seeds = [sample_seed(self.seed, int(i), 0) for i in batch["instance"]] if fixed else None
         first = {

@@ -106,8 +106,7 @@ class ClassicalModule(EstimationModule):
         if self.multi_start.keep_up:
             raise ValueError(
                 "multi_start.keep_up: the classical optimisers (estimation/classical.py) do not "
-                "keep an "
-                "up axis; set it false for them"
+                "keep an up axis; set it false for them"
             )
         self.mode = f"classical_{settings.method}"
         self.settings = self.config = settings

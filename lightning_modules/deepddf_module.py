@@ -291,8 +291,8 @@ class DeepDDFModule(LatentTable, SkipNonFiniteSteps, LightningModule):
         if any(empty):
             raise ValueError(
                 "DeepDDF predicts no surface for test instances "
-                f"{batch['instance'][empty].tolist()}: "
-                "the model is untrained or the hit threshold too high"
+                f"{batch['instance'][empty].tolist()}: the model is untrained or the hit threshold "
+                "too high"
             )
         self.test_chamfer.update(clouds, truth)
         self.test_instances.update(batch["instance"].float())

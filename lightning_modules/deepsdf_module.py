@@ -182,7 +182,7 @@ def load_deepsdf(checkpoint: str | Path) -> tuple[DeepSDF, torch.Tensor, dict]:
     if not Path(checkpoint).is_file():
         raise FileNotFoundError(
             f"DeepSDF checkpoint {checkpoint}: no such file (python cli.py fit --config "
-            f"configs/deepsdf_tiny.yaml writes one)"
+            "configs/deepsdf_tiny.yaml writes one)"
         )
     module = DeepSDFModule.load_from_checkpoint(checkpoint, map_location="cpu")
     return (

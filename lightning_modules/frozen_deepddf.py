@@ -31,8 +31,8 @@ def load_frozen_deepddf(
     if checkpoint is None or not Path(checkpoint).is_file():
         raise FileNotFoundError(
             f"deepddf_checkpoint {checkpoint}: no such file. A TransPoser fit starts from a "
-            f"trained DeepDDF checkpoint (python cli.py fit --config configs/deepddf_tiny.yaml); "
-            f"test/predict of a TransPoser checkpoint need only --ckpt_path"
+            "trained DeepDDF checkpoint (python cli.py fit --config configs/deepddf_tiny.yaml); "
+            "test/predict of a TransPoser checkpoint need only --ckpt_path"
         )
     module = DeepDDFModule.load_from_checkpoint(checkpoint, map_location="cpu")
     latents = module.latents.weight.detach().clone()
@@ -68,11 +68,9 @@ def check_latent_data(recorded: dict | None, data: dict, checkpoint: str | Path 
         if mine is not None and theirs is not None and mine != theirs:
             raise ValueError(
                 f"the DeepDDF ({checkpoint}) was trained on {field} {mine!r}, the data's latent "
-                "rows "
-                f"are {field} {theirs!r} (DeepDDF {recorded}, data {data}): use the DeepDDF of "
-                "this "
-                f"category and shape set, or the data settings (category, num_procedural, seed, "
-                f"shapenet_root) of the DeepDDF run"
+                f"rows are {field} {theirs!r} (DeepDDF {recorded}, data {data}): use the DeepDDF "
+                "of this category and shape set, or the data settings (category, num_procedural, "
+                "seed, shapenet_root) of the DeepDDF run"
             )
 
 
@@ -101,10 +99,8 @@ def check_latent_table(
     if data.num_latents != len(latents):
         raise ValueError(
             f"the DeepDDF ({checkpoint}) holds {len(latents)} latents, but the data has "
-            f"{data.num_latents} DeepDDF "
-            "training instances: data.num_procedural, data.seed and data.shapenet_root must be "
-            "those of the "
-            f"DeepDDF run"
+            f"{data.num_latents} DeepDDF training instances: data.num_procedural, data.seed and "
+            "data.shapenet_root must be those of the DeepDDF run"
         )
     check_latent_data(identity, latent_table_identity(data.category, data.latent_keys), checkpoint)
 

@@ -54,8 +54,7 @@ class LatentTable:
                 )
                 raise ValueError(
                     f"this {type(self).__name__}'s latents belong to {recorded}, the data's "
-                    "training "
-                    f"shapes are {identity}: {fix}"
+                    f"training shapes are {identity}: {fix}"
                 )
             if stage == "fit":
                 self.hparams.data_identity = identity

@@ -26,7 +26,7 @@ def read_network_start(checkpoint: str | Path) -> dict:
     if not Path(checkpoint).is_file():
         raise FileNotFoundError(
             f"model.init_args.init_weights {checkpoint}: no such file (a TransPoser checkpoint "
-            f"whose network weights start this fit)"
+            "whose network weights start this fit)"
         )
     saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
     hparams = saved.get("hyper_parameters", {})
@@ -59,8 +59,7 @@ def load_network_start(
     if hparams.get("mode", "transposer") != mode:
         raise ValueError(
             f"model.init_args.init_weights {checkpoint}: a {hparams.get('mode')!r} checkpoint, "
-            "this fit "
-            f"trains mode {mode!r}"
+            f"this fit trains mode {mode!r}"
         )
     check_latent_data(hparams.get("deepddf_data"), deepddf_data or {}, checkpoint)
     weights = {

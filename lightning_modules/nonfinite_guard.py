@@ -60,8 +60,8 @@ def check_finite_state(checkpoint: dict) -> None:
     )
     if bad:
         raise FloatingPointError(
-            f"refusing to save a checkpoint with non-finite tensors: {', '.join(bad[:8])}"
-            f"{' …' if len(bad) > 8 else ''} ({len(bad)} in all)"
+            "refusing to save a checkpoint with non-finite tensors: "
+            f"{', '.join(bad[:8])}{' …' if len(bad) > 8 else ''} ({len(bad)} in all)"
         )
 
 
@@ -89,13 +89,13 @@ class NonFiniteGuard:
         self.consecutive += 1
         self.skipped += 1
         message = (
-            f"non-finite {what} at {where}: step skipped "
-            f"({self.consecutive} in a row, {self.skipped} in all)"
+            f"non-finite {what} at {where}: step skipped ({self.consecutive} in a row, "
+            f"{self.skipped} in all)"
         )
         if self.consecutive >= self.max_consecutive:
             raise FloatingPointError(
-                f"{message}; stopping after {self.max_consecutive} skipped steps in a row "
-                f"(the last checkpoint holds the last good state)"
+                f"{message}; stopping after {self.max_consecutive} skipped steps in a row (the "
+                "last checkpoint holds the last good state)"
             )
         logger.warning(message)
 

@@ -63,8 +63,8 @@ class Scan2CADBenchmarkWriter(Callback):
         if stage == "test" and not is_scan_objects(trainer.datamodule):
             raise TypeError(
                 "Scan2CADBenchmarkWriter needs a datamodule implementing "
-                f"datamodules.contracts.ScanObjectsData; {type(trainer.datamodule).__name__} "
-                "is not one"
+                f"datamodules.contracts.ScanObjectsData; {type(trainer.datamodule).__name__} is "
+                "not one"
             )
 
     def on_test_start(self, trainer: Trainer, pl_module: LightningModule) -> None:

@@ -360,8 +360,8 @@ class TransPoserModule(EstimationModule):
                 self.net,
                 good_buffers,
                 lambda: (
-                    f"epoch {self.current_epoch}, batch {batch_idx}, iteration {t}, "
-                    f"instances {batch['instance'].tolist()}"
+                    f"epoch {self.current_epoch}, batch {batch_idx}, iteration {t}, instances "
+                    f"{batch['instance'].tolist()}"
                 ),
             ):
                 taken += 1

@@ -146,8 +146,7 @@ class BenchmarkResult:
         t = self.thresholds
         lines = [
             f"Scan2CAD alignment accuracy (t <= {t.translation} m, r <= {t.rotation} deg, s <= "
-            f"{t.scale} %), "
-            f"ground truth {'with' if self.use_center else 'without'} center",
+            f"{t.scale} %), ground truth {'with' if self.use_center else 'without'} center",
             f"{'class':<18}{'good':>6}{'total':>7}{'accuracy':>11}",
         ]
         for name, value in zip(SCAN2CAD_CLASS_NAMES, accuracy["per_class"], strict=True):
@@ -262,12 +261,9 @@ def check_poses(scenes: list, predictions: Path, strict: bool) -> None:
         raise ValueError(f"{where}: {problem} (--strict refuses such rows; {len(unusual)} in all)")
     warnings.warn(
         f"{len(unusual)} prediction rows have a pose the reference script scores as written "
-        f"(first: {where}: "
-        f"{problem}); the numbers here stay equal to the reference's, but a non-unit quaternion "
-        "can count as "
-        "aligned there whatever its rotation. Normalise the quaternions and keep scales positive, "
-        "or pass "
-        f"--strict to refuse such rows.",
+        f"(first: {where}: {problem}); the numbers here stay equal to the reference's, but a "
+        "non-unit quaternion can count as aligned there whatever its rotation. Normalise the "
+        "quaternions and keep scales positive, or pass --strict to refuse such rows.",
         stacklevel=3,
     )
 
@@ -304,8 +300,7 @@ def evaluate(
     if unknown:
         warnings.warn(
             f"{len(unknown)} CSV files in {predictions} have no scene in the annotations and are "
-            "ignored: "
-            f"{unknown[:5]}",
+            f"ignored: {unknown[:5]}",
             stacklevel=2,
         )
     scenes = [
@@ -316,9 +311,8 @@ def evaluate(
     if not scenes:
         raise ValueError(
             f"nothing to evaluate: no CSV in {predictions} belongs to an annotated scene "
-            f"({len(csv_files)} .csv "
-            f"files, {len(unknown)} of them of scenes not in {annotations}); the files must be "
-            "named <id_scan>.csv"
+            f"({len(csv_files)} .csv files, {len(unknown)} of them of scenes not in "
+            f"{annotations}); the files must be named <id_scan>.csv"
         )
     missing = [
         scan.id_scan for scan, rows in scenes if rows and scan.id_scan not in scene_appearances
@@ -326,23 +320,19 @@ def evaluate(
     if missing:
         raise ValueError(
             f"{appearances}: no entry for {len(missing)} scenes that have prediction rows: "
-            f"{missing[:5]}; the "
-            "reference script stops there (KeyError), and without an entry every row would be "
-            "skipped. Are "
-            f"{appearances} and {annotations} from the same release?"
+            f"{missing[:5]}; the reference script stops there (KeyError), and without an entry "
+            f"every row would be skipped. Are {appearances} and {annotations} from the same "
+            "release?"
         )
     padded = [(scan.id_scan, row.row) for scan, rows in scenes for row in rows if row.ids_padded]
     if padded:
         files = len({id_scan for id_scan, _ in padded})
         warnings.warn(
             f"{len(padded)} prediction rows in {files} CSV files have whitespace around catid or "
-            "id_cad (first: "
-            f"{predictions / (padded[0][0] + '.csv')}, row {padded[0][1]}); they are evaluated "
-            "stripped here, "
-            "but the reference script compares these fields as written, finds no such CAD model "
-            "and skips "
-            "the rows, scoring them as misses. Write the CSVs without spaces for numbers it "
-            "reproduces.",
+            f"id_cad (first: {predictions / (padded[0][0] + '.csv')}, row {padded[0][1]}); they "
+            "are evaluated stripped here, but the reference script compares these fields as "
+            "written, finds no such CAD model and skips the rows, scoring them as misses. Write "
+            "the CSVs without spaces for numbers it reproduces.",
             stacklevel=2,
         )
     check_poses(scenes, predictions, strict)
@@ -356,8 +346,7 @@ def evaluate(
     if not sum(total.values()):
         raise ValueError(
             f"nothing to evaluate: the {len(scenes)} annotated scenes with a CSV in {predictions} "
-            "have no "
-            f"ground-truth alignments, so the accuracies are undefined"
+            "have no ground-truth alignments, so the accuracies are undefined"
         )
     return BenchmarkResult(
         good={name: good[name] for name in SCAN2CAD_CLASS_NAMES},

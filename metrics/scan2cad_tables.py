@@ -91,14 +91,10 @@ def table5_markdown(results: Mapping[str, BenchmarkResult]) -> str:
     t = thresholds.pop()
     caption = (
         "Scan2CAD alignment accuracy (%) on ScanNet: an alignment fits when its translation error "
-        "is "
-        f"<= {t.translation} m, rotation error <= {t.rotation} deg and scale error <= {t.scale} %. "
-        "Class "
-        "average: mean of the per-class accuracies over the classes with ground truth, 'other' "
-        "included; "
-        f"paper class average: mean over {', '.join(PAPER_CLASSES)} (the paper's average); "
-        "instance "
-        f"average: fits / ground-truth alignments. '-': no ground truth."
+        f"is <= {t.translation} m, rotation error <= {t.rotation} deg and scale error <= {t.scale} "
+        "%. Class average: mean of the per-class accuracies over the classes with ground truth, "
+        f"'other' included; paper class average: mean over {', '.join(PAPER_CLASSES)} (the paper's "
+        "average); instance average: fits / ground-truth alignments. '-': no ground truth."
     )
     labels = list(results)
     lines = [caption, "", "| class | " + " | ".join(labels) + " |", "|---|" + "---:|" * len(labels)]

@@ -53,8 +53,8 @@ class DeepDDFConfig:
     def __post_init__(self):
         if not 0.0 < self.surface_radius <= 1.0:
             raise ValueError(
-                f"surface_radius must lie in (0, 1] (within the canonical sphere), "
-                f"got {self.surface_radius}"
+                "surface_radius must lie in (0, 1] (within the canonical sphere), got "
+                f"{self.surface_radius}"
             )
 
 

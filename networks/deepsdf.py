@@ -69,8 +69,7 @@ class DeepSDFConfig:
         if any(not 0 < layer < self.num_layers for layer in self.skip_layers):
             raise ValueError(
                 "DeepSDFConfig.skip_layers must lie in 1 … num_layers - 1 = "
-                f"{self.num_layers - 1}, "
-                f"got {self.skip_layers}"
+                f"{self.num_layers - 1}, got {self.skip_layers}"
             )
         if self.skip_layers and self.hidden_dim <= self.latent_dim + 3:
             raise ValueError(
@@ -167,8 +166,8 @@ class DeepSDF(nn.Module):
         """
         if latent.shape != (self.config.latent_dim,):
             raise ValueError(
-                f"DeepSDF.sdf_of takes one latent ({self.config.latent_dim},), "
-                f"got {tuple(latent.shape)}"
+                f"DeepSDF.sdf_of takes one latent ({self.config.latent_dim},), got "
+                f"{tuple(latent.shape)}"
             )
         config = self.config
         skips = set(config.skip_layers)

@@ -32,8 +32,7 @@ def build_network(
     if network.latent_dim is not None and network.latent_dim != latent_dim:
         raise ValueError(
             f"network.latent_dim is {network.latent_dim} but the DeepDDF's latents have "
-            f"{latent_dim} "
-            f"entries; leave network.latent_dim unset (null) to take the DeepDDF's"
+            f"{latent_dim} entries; leave network.latent_dim unset (null) to take the DeepDDF's"
         )
     if mode == "transposer":
         config = replace(network, latent_dim=latent_dim)
@@ -41,7 +40,7 @@ def build_network(
     switched_off = [name for name in TRANSPOSER_ONLY_SWITCHES if not getattr(network, name)]
     if switched_off:
         raise ValueError(
-            f"mode baseline_ma has no decoder, camera PE or current-view token: "
+            "mode baseline_ma has no decoder, camera PE or current-view token: "
             f"network.{switched_off[0]}=false applies to TransPoser only"
         )
     config = BaselineMAConfig(

@@ -280,8 +280,7 @@ class TransPoser(nn.Module):
         ):
             raise ValueError(
                 f"previous_query_inputs must be (B={batch}, K', {self.query_input_dim}) (the "
-                "previous "
-                f"step's query_inputs), got {tuple(previous_query_inputs.shape)}"
+                f"previous step's query_inputs), got {tuple(previous_query_inputs.shape)}"
             )
         if previous_mask is None:
             previous_mask = torch.ones(

@@ -73,7 +73,7 @@ class TransPoserConfig:
             )
         if self.encoder_layers < 1 or (self.use_decoder and self.decoder_layers < 1):
             raise ValueError(
-                f"need at least one encoder layer and, with use_decoder, one decoder layer; got "
+                "need at least one encoder layer and, with use_decoder, one decoder layer; got "
                 f"{self.encoder_layers} and {self.decoder_layers}"
             )
         if not 0.0 <= self.dropout < 1.0:

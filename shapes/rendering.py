@@ -76,8 +76,8 @@ def _process_context() -> pyrender.OffscreenRenderer:
     if _CONTEXT is not None and _CONTEXT_PID != os.getpid():
         raise RuntimeError(
             "this process was forked from one that had already used EGL: its GL context cannot be "
-            "used "
-            "here. Start DataLoader workers with multiprocessing_context='spawn' (or 'forkserver')."
+            "used here. Start DataLoader workers with multiprocessing_context='spawn' (or "
+            "'forkserver')."
         )
     if _CONTEXT is None:
         try:
@@ -86,9 +86,8 @@ def _process_context() -> pyrender.OffscreenRenderer:
             platform = os.environ.get("PYOPENGL_PLATFORM")
             raise RuntimeError(
                 f"cannot create an offscreen OpenGL context (PYOPENGL_PLATFORM={platform!r}): "
-                f"{error}. "
-                "Headless rendering needs EGL with Mesa: on Debian/Ubuntu `apt-get install libegl1 "
-                "libegl-mesa0 libgl1-mesa-dri`."
+                f"{error}. Headless rendering needs EGL with Mesa: on Debian/Ubuntu `apt-get "
+                "install libegl1 libegl-mesa0 libgl1-mesa-dri`."
             ) from error
         _CONTEXT._renderer._program_cache = _FaceIdProgramCache()
         _CONTEXT_PID = os.getpid()

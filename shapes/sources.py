@@ -90,7 +90,7 @@ def validate_mesh(mesh: trimesh.Trimesh, name: str) -> trimesh.Trimesh:
     if not area > 1e-12 * diagonal**2:
         raise InvalidMeshError(
             f"{name}: every face is degenerate (total area {area:.3g}; collinear or coincident "
-            f"vertices): nothing to render or sample"
+            "vertices): nothing to render or sample"
         )
     return mesh
 

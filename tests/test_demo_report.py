@@ -435,6 +435,6 @@ def test_the_report_says_where_the_tests_started():
         "multi_start": {"starts": 8},
     }
     assert start_description(bounded) == (
-        "the true rotation turned by up to 90° about a random axis, 8 starts per "
-        "trajectory, the best-scored kept"
+        "the true rotation turned by up to 90° about a random axis, 8 starts per trajectory, the "
+        "best-scored kept"
     )

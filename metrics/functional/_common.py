@@ -45,8 +45,8 @@ def check_vectors(preds: torch.Tensor, target: torch.Tensor, name: str) -> None:
     """Check a pair of (B, 3) tensors: same shape, three components, finite."""
     if preds.shape != target.shape or preds.ndim != 2 or preds.shape[-1] != 3:
         raise ValueError(
-            f"{name}: preds and target must both have shape (B, 3), got {tuple(preds.shape)} "
-            f"and {tuple(target.shape)}"
+            f"{name}: preds and target must both have shape (B, 3), got {tuple(preds.shape)} and "
+            f"{tuple(target.shape)}"
         )
     check_finite(preds, f"preds {name}")
     check_finite(target, f"target {name}")

@@ -66,8 +66,7 @@ def as_rotation_matrix(rotation: RotationInput, name: str = "rotation") -> torch
             bad = int(deviation.argmax())
             raise ValueError(
                 f"{name}: quaternion {bad} has norm {float(deviation[bad]) + 1.0:.6g}, expected a "
-                "unit "
-                "quaternion (w, x, y, z); normalise it first"
+                "unit quaternion (w, x, y, z); normalise it first"
             )
         return quaternion_to_matrix(rotation)
     if rotation.ndim == 3 and rotation.shape[-2:] == (3, 3):

@@ -103,8 +103,8 @@ def test_a_renderer_of_one_file_refuses_two(tmp_path):
             tmp_path / f"docs/results/{name}.json",
         )
     (tmp_path / "docs" / "page.md").write_text(
-        "<!-- table: multi_start docs/results/a.json docs/results/b.json -->\n| x |\n"
-        "<!-- end table -->\n"
+        "<!-- table: multi_start docs/results/a.json docs/results/b.json -->\n| x |\n<!-- end "
+        "table -->\n"
     )
     with pytest.raises(ValueError, match=f"{PAGE}: a multi_start table renders one result file"):
         stale_tables(tmp_path)

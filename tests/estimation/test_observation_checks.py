@@ -162,8 +162,8 @@ def test_an_empty_mask_of_a_valid_view_is_refused_before_any_iteration_but_a_pad
     with pytest.raises(ValueError) as caught:
         check_observations(views, NAMES)
     assert problems(caught) == [
-        "sample 'chair/a (instance 4, trajectory 0)', view 2, field 'mask': is empty in a "
-        "valid view (the loop crops every view to its mask's box)"
+        "sample 'chair/a (instance 4, trajectory 0)', view 2, field 'mask': is empty in a valid "
+        "view (the loop crops every view to its mask's box)"
     ]
     assert (
         check_observations(views, NAMES, ObservationPolicy(require_mask=False))[1].views_checked

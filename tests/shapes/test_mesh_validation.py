@@ -56,8 +56,8 @@ def write_obj(root, model_id, text):
     folder = root / CHAIR / model_id / "models"
     folder.mkdir(parents=True)
     header = (
-        "# hand-made fixture\nmtllib model_normalized.mtl\no mesh\ng part_0\n"
-        "vt 0.0 0.0\nvn 0.0 1.0 0.0\n"
+        "# hand-made fixture\nmtllib model_normalized.mtl\no mesh\ng part_0\nvt 0.0 0.0\nvn 0.0 "
+        "1.0 0.0\n"
     )
     path = folder / "model_normalized.obj"
     path.write_text(header + "usemtl material_0\n" + text if text else "")
