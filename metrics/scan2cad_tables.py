@@ -31,6 +31,7 @@ from pathlib import Path
 
 from metrics.functional.alignment import SCAN2CAD_CLASS_NAMES
 from metrics.scan2cad_benchmark import BenchmarkResult, evaluate
+from reports.tables import markdown_table
 
 PAPER_CLASSES = ("cabinet", "chair", "display", "table")
 """The classes of the paper's Table 5, in its column order."""
@@ -97,10 +98,10 @@ def table5_markdown(results: Mapping[str, BenchmarkResult]) -> str:
         "average); instance average: fits / ground-truth alignments. '-': no ground truth."
     )
     labels = list(results)
-    lines = [caption, "", "| class | " + " | ".join(labels) + " |", "|---|" + "---:|" * len(labels)]
-    for name, values in table5_rows(results):
-        lines.append(f"| {name} | " + " | ".join(_percent(v) for v in values) + " |")
-    return "\n".join(lines) + "\n"
+    rows = [[name, *(_percent(v) for v in values)] for name, values in table5_rows(results)]
+    return f"{caption}\n\n" + markdown_table(
+        ["class", *labels], rows, align="l" + "r" * len(labels)
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -21,7 +21,7 @@ ALLOWED = {  # package: the project packages it may import
     "reports": set(),
     "shapes": {"geometry"},
     "networks": {"geometry"},
-    "metrics": {"geometry"},
+    "metrics": {"geometry", "reports"},
     "datamodules": {"geometry", "shapes", "metrics"},
     "estimation": {"geometry", "shapes", "networks", "metrics"},
     "lightning_modules": BELOW_THE_MODULES,
