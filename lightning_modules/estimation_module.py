@@ -32,7 +32,7 @@ from lightning.pytorch import LightningModule
 from lightning.pytorch.core.mixins import HyperparametersMixin
 from lightning.pytorch.utilities.parsing import collect_init_args
 
-from datamodules.contracts import ScanObjectsData, TrajectoryData, check_contract
+from datamodules.contracts import TrajectoryData, check_contract
 from estimation.estimators import Estimator, Schedule
 from estimation.loop import Views
 from estimation.multi_start import SINGLE_START, MultiStart, ScoredResult
@@ -182,8 +182,7 @@ class EstimationModule(LightningModule):
         on other instances would give wrong or out-of-range targets). Real scans
         (:mod:`lightning_modules.scan_objects`): the start becomes the observed one."""
         data = self.trainer.datamodule
-        if is_scan_objects(data):
-            check_contract(data, ScanObjectsData, type(self).__name__)
+        if is_scan_objects(data):  # it implements ScanObjectsData
             self.initialisation = observed_start(data, self.initialisation.seed)
             return
         check_contract(data, TrajectoryData, type(self).__name__)
