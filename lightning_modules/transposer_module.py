@@ -200,9 +200,12 @@ class TransPoserModule(EstimationModule):
         self.net, self.config = build_network(mode, network, self.deepddf.config.latent_dim)
         self.weights = LossWeights(lambda_p, lambda_g, lambda_r, lambda_s, lambda_z)
         self.nonfinite = NonFiniteGuard(max_nonfinite_steps)
+        # optimiser steps of init_weights when its network is already loaded here (else None)
+        self.started_steps: int | None = None
         if pretrained is not None:
             self.load_state_dict(pretrained["state_dict"])  # the network and the frozen DeepDDF
             self.deepddf_loaded = True
+            self.started_steps = int(pretrained.get("global_step", 0))
 
     # ------------------------------------------------------------------------------------ set-up
 
@@ -230,7 +233,11 @@ class TransPoserModule(EstimationModule):
     def on_fit_start(self) -> None:
         self._require_deepddf()
         if self.init_weights is not None and self.trainer.ckpt_path is None:
-            steps = load_network_start(self.net, self.init_weights, self.mode, self.deepddf_data)
+            steps = self.started_steps  # read with the DeepDDF when the module was built
+            if steps is None:
+                steps = load_network_start(
+                    self.net, self.init_weights, self.mode, self.deepddf_data
+                )
             logger.info(
                 "network weights from %s (%d optimiser steps); the optimiser starts afresh",
                 self.init_weights,
